@@ -1,0 +1,183 @@
+"""Benchmark: the reference solver against scipy.optimize.least_squares(method="lm").
+
+Same problem, same start, same residual model, measured in the same run, with two baselines:
+  numpy  - the residuals written the way a Python user would: vectorised numpy, the same model
+           (light time, Earth rotation, light-time factor, troposphere and its rate);
+  kernel - scipy driving the solver's own jitted residual kernel: the strictest comparison, it
+           measures the estimator alone (scipy then pays mostly for its finite-difference Jacobian).
+Prints time per solve, the ratios and the solution differences. Not a test: machines are shared
+and noisy; run it on a quiet machine and read the ratios, not the absolute times.
+
+    python benchmarks/bench_solver.py [--repeat N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from scenarios import USER_ECEF, exact_rows, iov_orbit, stack  # noqa: E402
+
+from firmware_ref import solver as kern  # noqa: E402
+from firmware_ref import workspace as wsp  # noqa: E402
+from firmware_ref.api import SspSolver  # noqa: E402
+from firmware_ref.constants import C_MPS, FREQ_X1_HZ, OMEGA_E_RADPS  # noqa: E402
+from firmware_ref.geometry import enu_basis, geodetic_from_ecef  # noqa: E402
+from firmware_ref.models import tropo_zenith_m  # noqa: E402
+
+START_OFFSET_M = np.array([2000.0, -1500.0, 800.0])
+
+
+def noisy(cols, rng, sigma_pr=1.0, sigma_rr=0.02):
+    c = dict(cols)
+    c["pr_m"] = cols["pr_m"] + rng.normal(0, sigma_pr, cols["pr_m"].shape)
+    c["dopp_hz"] = cols["dopp_hz"] - rng.normal(0, sigma_rr, cols["pr_m"].shape) * FREQ_X1_HZ / C_MPS
+    c["cn0_dbhz"] = np.full(cols["pr_m"].shape, 45.0)
+    return c
+
+
+def cases(rng):
+    single = noisy(exact_rows(iov_orbit(), USER_ECEF, np.linspace(100.0, 540.0, 600), bias_m=800.0,
+                              drift_mps=-30.0, with_tropo=True), rng)
+    windows = [(100.0, 540.0), (41620.0, 41820.0), (47180.0, 47600.0)]
+    parts = [noisy(exact_rows(iov_orbit(), USER_ECEF, np.arange(a, b, 2.0), pass_id=k,
+                              bias_m=100.0 * (k + 1), drift_mps=5.0 - 3.0 * k, with_tropo=True), rng)
+             for k, (a, b) in enumerate(windows)]
+    return {"single pass, 600 epochs": stack(single), "three passes, 430 epochs": stack(*parts)}
+
+
+def best_time(fn, repeat: int, rounds: int = 5) -> float:
+    """Seconds per call, the best of ``rounds`` batches of ``repeat`` calls: the least disturbed
+    estimate on a shared machine (both solvers are timed the same way)."""
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / repeat)
+    return best
+
+
+def time_ours(s: SspSolver, repeat: int):
+    start = USER_ECEF + START_OFFSET_M
+    ws, st = s.ws, s.st
+
+    def once():
+        ws.x[:3] = start
+        return kern.solve_from(ws, st)
+
+    once()                            # compiled already by the edge; warm caches
+    dt = best_time(once, repeat)
+    code = once()
+    return dt, code, ws.x[: ws.n_state].copy(), int(ws.iterations)
+
+
+def numpy_residuals(ws, st):
+    """The measurement model of DESIGN.md in vectorised numpy, over the loaded rows: the baseline
+    a Python user would write (it agrees with the kernel to ~1e-9 m)."""
+    n = int(ws.n_meas)
+    s_pos, s_vel = ws.meas_sat_pos_m[:n].copy(), ws.meas_sat_vel_mps[:n].copy()
+    has_pr = ws.meas_has_pr[:n].astype(bool)
+    has_rr = ws.meas_has_dopp[:n].astype(bool)
+    pr, sig_pr = ws.meas_pr_m[:n][has_pr], ws.meas_sigma_pr_m[:n][has_pr]
+    rr_obs = (-C_MPS / ws.meas_freq_hz[:n] * ws.meas_dopp_hz[:n])[has_rr]
+    sig_rr = ws.meas_sigma_rr_mps[:n][has_rr]
+    p = ws.meas_pass[:n]
+    dt = ws.meas_t_s[:n] - ws.pass_t0_s[p]
+    w = OMEGA_E_RADPS
+    v_in = s_vel + w * np.column_stack([-s_pos[:, 1], s_pos[:, 0], np.zeros(n)])
+
+    def rot(v, th):
+        c, s = np.cos(th), np.sin(th)
+        return np.column_stack([v[:, 0] * c + v[:, 1] * s, v[:, 1] * c - v[:, 0] * s, v[:, 2]])
+
+    def residuals(x):
+        r = x[:3]
+        tau = np.linalg.norm(s_pos - r, axis=1) / C_MPS
+        for _ in range(4):
+            tau = np.linalg.norm(rot(s_pos, w * tau) - r, axis=1) / C_MPS
+        th = w * tau
+        d = rot(s_pos, th) - r
+        rho = np.linalg.norm(d, axis=1)
+        u = d / rho[:, None]
+        vi = rot(v_in, th)
+        wv = vi - w * np.array([-r[1], r[0], 0.0])
+        rr = np.einsum("ij,ij->i", u, wv) / (1.0 + np.einsum("ij,ij->i", u, vi) / C_MPS)
+        lat, lon, h = geodetic_from_ecef(*r)
+        zen = tropo_zenith_m(lat, h) if st.use_tropo else 0.0
+        up = np.array(enu_basis(lat, lon)[6:9])
+        sin_el = np.clip(u @ up, 0.0, None)
+        q = 0.002001 + sin_el**2
+        vr = rot(s_vel, th)
+        ds_dt = (vr - np.einsum("ij,ij->i", u, vr)[:, None] * u) @ up / rho
+        trop = zen * 1.001 / np.sqrt(q)
+        trop_rate = zen * (-1.001 * sin_el / q**1.5) * ds_dt
+        bias, drift = x[3 + 2 * p], x[4 + 2 * p]
+        r_pr = (pr - (rho + trop + bias + drift * dt)[has_pr]) / sig_pr
+        r_rr = (rr_obs - (rr + trop_rate + drift)[has_rr]) / sig_rr
+        return np.concatenate([r_pr, r_rr])
+
+    return residuals
+
+
+def kernel_residuals(ws, st):
+    """scipy driving the solver's own residual kernel (ACC_COST mode)."""
+    n = int(ws.n_meas)
+    has_pr = ws.meas_has_pr[:n].astype(bool)
+    has_rr = ws.meas_has_dopp[:n].astype(bool)
+    full = np.zeros(ws.x.shape[0])
+
+    def residuals(x):
+        full[: x.size] = x
+        kern.accumulate(ws, st, full, kern.ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+        return np.concatenate([ws.meas_res_pr_m[:n][has_pr] / ws.meas_sigma_pr_m[:n][has_pr],
+                               ws.meas_res_rr_mps[:n][has_rr] / ws.meas_sigma_rr_mps[:n][has_rr]])
+
+    return residuals
+
+
+def time_scipy(s: SspSolver, make_residuals, repeat: int):
+    ws, st = s.ws, s.st
+    ns = int(ws.n_state)
+    # the same start: position offset, clocks initialised the way the solver does it
+    ws.x[:3] = USER_ECEF + START_OFFSET_M
+    kern.prepare(ws, st)
+    kern.init_clocks(ws, st)
+    x0 = ws.x[:ns].copy()
+    fun = make_residuals(ws, st)
+    def once():
+        return least_squares(fun, x0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+
+    res = once()
+    return best_time(once, repeat), res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=20, help="solves timed per case (default 20)")
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(5)
+    print(f"workspace: {wsp.footprint_bytes()} bytes (N_MAX 2048, K_MAX 4)")
+    print(f"{'case':26s} {'ours':>9s} {'it':>3s} | {'scipy+numpy':>11s} {'ratio':>6s} {'|dpos|':>8s} "
+          f"| {'scipy+kernel':>12s} {'ratio':>6s} {'|dpos|':>8s}   (times per solve, ms; |dpos| in m)")
+    for name, meas in cases(rng).items():
+        s = SspSolver(use_tropo=1)
+        s.load(meas)
+        t_ours, code, x_ours, iters = time_ours(s, args.repeat)
+        row = f"{name:26s} {t_ours * 1e3:9.3f} {iters:3d}"
+        for make in (numpy_residuals, kernel_residuals):
+            t_sp, res = time_scipy(s, make, max(1, args.repeat // 4))
+            dpos = np.linalg.norm(x_ours[:3] - res.x[:3])
+            row += f" | {t_sp * 1e3:12.2f} {t_sp / t_ours:5.0f}x {dpos:8.1e}"
+        print(row + f"   (status {code})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

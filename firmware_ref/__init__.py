@@ -1,0 +1,31 @@
+"""Pulsar SSP firmware reference: what a receiver runs.
+
+Kernels (numba, allocation-free, status codes): ``geometry``, ``models``, ``solver``.
+Sizes and layout: ``sizes``, ``workspace``, ``settings``, ``status``.
+Python edge: ``api`` (SspSolver, Measurements, Solution), ``measlog`` (log v1), ``cli`` (ssp-solve).
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+
+__version__ = "0.1.0"
+
+
+def _kernel_cache_dir() -> str:
+    """numba's on-disk cache, keyed by a hash of every kernel source in this package.
+
+    numba invalidates a cached function only when its own file changes, not when a kernel it
+    calls in another module does (a stale ``solver`` would keep an old ``models.predict``
+    inlined). Keying the folder by all sources makes any edit a clean recompile.
+    """
+    digest = hashlib.sha1(numba.__version__.encode())
+    for src in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(src.read_bytes())
+    base = os.environ.get("NUMBA_CACHE_DIR") or str(Path.home() / ".cache" / "pulsar-ssp-numba")
+    return str(Path(base) / f"firmware_ref-{digest.hexdigest()[:16]}")
+
+
+numba.config.CACHE_DIR = _kernel_cache_dir()

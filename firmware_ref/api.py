@@ -1,0 +1,260 @@
+"""The Python edge of the solver: validates and converts inputs, owns the workspace, maps status
+codes to the enum and the workspace to a ``Solution``. The kernels below it never raise; this
+layer raises ``InputError`` with a message that names the offending row and field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import sizes, solver
+from . import workspace as wsp
+from .constants import FREQ_X1_HZ
+from .geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
+from .settings import make_settings
+from .status import MESSAGES, Status
+
+
+class InputError(ValueError):
+    """Unusable input: the message names what is wrong and where."""
+
+
+@dataclass
+class Measurements:
+    """Measurement rows (one satellite at one epoch), in time order.
+
+    Missing observables are NaN (``pr_m``, ``dopp_hz``, ``cn0_dbhz``); ``pass_id`` are the log's
+    clock segment ids (any integers); ``row_labels`` name each row in error messages
+    (for example ``"log.csv:12"``).
+    """
+
+    t_rx_s: np.ndarray
+    sv: np.ndarray
+    pass_id: np.ndarray
+    sat_pos_m: np.ndarray
+    sat_vel_mps: np.ndarray
+    pr_m: np.ndarray
+    dopp_hz: np.ndarray
+    cn0_dbhz: np.ndarray
+    freq_hz: np.ndarray
+    row_labels: list[str] | None = None
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.t_rx_s).shape[0])
+
+    @classmethod
+    def from_columns(cls, t_rx_s, sv, sat_pos_m, sat_vel_mps, pr_m=None, dopp_hz=None,
+                     pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None) -> Measurements:
+        """Build from array-likes; absent optional columns become NaN / pass 0 / X1."""
+        t = np.asarray(t_rx_s, dtype=float)
+        n = t.shape[0]
+
+        def col(v, fill):
+            return np.full(n, fill, dtype=float) if v is None else np.asarray(v, dtype=float)
+
+        return cls(
+            t_rx_s=t,
+            sv=np.asarray(sv, dtype=np.int64),
+            pass_id=np.zeros(n, np.int64) if pass_id is None else np.asarray(pass_id, np.int64),
+            sat_pos_m=np.asarray(sat_pos_m, dtype=float).reshape(n, 3),
+            sat_vel_mps=np.asarray(sat_vel_mps, dtype=float).reshape(n, 3),
+            pr_m=col(pr_m, np.nan),
+            dopp_hz=col(dopp_hz, np.nan),
+            cn0_dbhz=col(cn0_dbhz, np.nan),
+            freq_hz=col(freq_hz, FREQ_X1_HZ),
+            row_labels=row_labels,
+        )
+
+
+@dataclass
+class PassClock:
+    pass_id: int
+    bias_m: float | None      # None when pinned (Doppler-only pass: bias unobservable)
+    drift_mps: float | None
+    bias_pinned: bool
+    t0_s: float
+
+
+@dataclass
+class Solution:
+    """What a solve produced. Position fields are None when ``status.has_estimate`` is false."""
+
+    status: Status
+    iterations: int
+    total_iterations: int
+    n_candidates: int
+    ecef_m: np.ndarray | None
+    lla: tuple[float, float, float] | None
+    clocks: list[PassClock]
+    cov_state: np.ndarray | None
+    sigma_h_m: float | None
+    sigma_v_m: float | None
+    n_used: int
+    n_rejected: int
+    n_pr: int
+    n_rr: int
+    rms_pr_m: float | None
+    rms_rr_mps: float | None
+    chi2: float | None
+    dof: int
+    iteration_record: list[dict] = field(default_factory=list)
+
+    @property
+    def cov_ecef_m2(self) -> np.ndarray | None:
+        return None if self.cov_state is None else self.cov_state[:3, :3]
+
+    def to_json_dict(self) -> dict:
+        """The solution object of spec/measurement-log-v1.md (plus chi2, dof, iteration counts)."""
+        def f(v):
+            return None if v is None else float(v)
+
+        return {
+            "status": self.status.name.lower(),
+            "status_code": int(self.status),
+            "iterations": self.iterations,
+            "total_iterations": self.total_iterations,
+            "ecef_m": None if self.ecef_m is None else [float(v) for v in self.ecef_m],
+            "lla": None if self.lla is None else [float(v) for v in self.lla],
+            "clock": [{"pass": c.pass_id, "bias_m": f(c.bias_m), "drift_mps": f(c.drift_mps),
+                       "bias_pinned": c.bias_pinned} for c in self.clocks],
+            "cov_ecef_m2": None if self.cov_state is None else self.cov_ecef_m2.tolist(),
+            "sigma_h_m": f(self.sigma_h_m),
+            "sigma_v_m": f(self.sigma_v_m),
+            "n_used": self.n_used,
+            "n_rejected": self.n_rejected,
+            "rms_pr_m": f(self.rms_pr_m),
+            "rms_rr_mps": f(self.rms_rr_mps),
+            "chi2": f(self.chi2),
+            "dof": self.dof,
+        }
+
+
+def lla_to_ecef(lat_deg: float, lon_deg: float, h_m: float) -> np.ndarray:
+    """Geodetic degrees / metres -> ECEF metres (WGS-84)."""
+    return np.array(ecef_from_geodetic(math.radians(lat_deg), math.radians(lon_deg), h_m))
+
+
+def ecef_to_lla(ecef_m) -> tuple[float, float, float]:
+    """ECEF metres -> (lat_deg, lon_deg, h_m) (WGS-84)."""
+    lat, lon, h = geodetic_from_ecef(*map(float, ecef_m))
+    return math.degrees(lat), math.degrees(lon), h
+
+
+def enu_error(est_ecef, truth_ecef) -> np.ndarray:
+    """East, north, up of est - truth in the local frame at the truth [m]."""
+    lat, lon, _h = geodetic_from_ecef(*map(float, truth_ecef))
+    e = np.array(enu_basis(lat, lon)).reshape(3, 3)
+    return e @ (np.asarray(est_ecef, float) - np.asarray(truth_ecef, float))
+
+
+class SspSolver:
+    """Owns one workspace (allocated here, once) and one settings record.
+
+    >>> solver = SspSolver(solver=SOLVER_LM)       # settings by keyword, see settings.DEFAULTS
+    >>> solver.load(measurements)                  # raises InputError naming a bad row
+    >>> solution = solver.solve(init_ecef=None)    # cold start without a prior
+    """
+
+    def __init__(self, n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, **settings):
+        self.n_max = n_max
+        self.k_max = k_max
+        self.ws = wsp.allocate(n_max, k_max)
+        self.st = make_settings(**settings)
+        self._pass_ids: list[int] = []
+
+    @property
+    def workspace_bytes(self) -> int:
+        return self.ws.dtype.itemsize
+
+    def load(self, meas: Measurements) -> None:
+        """Put every row into the workspace buffer, or raise InputError naming the first bad row."""
+        n = len(meas)
+        if n > self.n_max:
+            raise InputError(f"{n} measurement rows exceed the buffer (N_MAX = {self.n_max})")
+        ids: list[int] = []
+        for p in meas.pass_id:
+            if int(p) not in ids:
+                ids.append(int(p))
+        if len(ids) > self.k_max + 1:
+            raise InputError(f"{len(ids)} passes need K = {len(ids) - 1} extra passes, more than "
+                             f"K_MAX = {self.k_max}")
+        index = {p: i for i, p in enumerate(ids)}
+        self._pass_ids = ids
+        solver.buffer_reset(self.ws)
+        for i in range(n):
+            pr, dopp, cn0 = float(meas.pr_m[i]), float(meas.dopp_hz[i]), float(meas.cn0_dbhz[i])
+            code = solver.buffer_push(
+                self.ws, float(meas.t_rx_s[i]), int(meas.sv[i]), index[int(meas.pass_id[i])],
+                *map(float, meas.sat_pos_m[i]), *map(float, meas.sat_vel_mps[i]),
+                pr if not math.isnan(pr) else 0.0, not math.isnan(pr),
+                dopp if not math.isnan(dopp) else 0.0, not math.isnan(dopp),
+                cn0 if not math.isnan(cn0) else 0.0, not math.isnan(cn0), float(meas.freq_hz[i]))
+            if code != 0:
+                where = meas.row_labels[i] if meas.row_labels else f"row {i}"
+                raise InputError(f"{where}: {MESSAGES[Status(code)]}")
+
+    def solve(self, init_ecef=None) -> Solution:
+        """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""
+        ws = self.ws
+        if init_ecef is None:
+            code = solver.solve_cold(ws, self.st)
+        else:
+            init = np.asarray(init_ecef, dtype=float)
+            if init.shape != (3,) or not np.all(np.isfinite(init)):
+                raise InputError(f"initial position must be 3 finite ECEF metres, got {init_ecef!r}")
+            ws.x[0], ws.x[1], ws.x[2] = init
+            code = solver.solve_from(ws, self.st)
+            ws.total_iterations = ws.iterations
+            ws.n_candidates = 0
+        return self._solution(Status(code))
+
+    def _solution(self, status: Status) -> Solution:
+        ws = self.ws
+        ok = status.has_estimate
+        n_pass = len(self._pass_ids)
+        clocks = []
+        for p, pid in enumerate(self._pass_ids):
+            pinned = bool(ws.pass_bias_pinned[p])
+            clocks.append(PassClock(
+                pass_id=pid,
+                bias_m=float(ws.x[sizes.bias_index(p)]) if ok and not pinned else None,
+                drift_mps=float(ws.x[sizes.drift_index(p)]) if ok else None,
+                bias_pinned=pinned, t0_s=float(ws.pass_t0_s[p])))
+        ns = sizes.n_state(n_pass)
+        n_obs = int(ws.meas_has_pr[:ws.n_meas].sum() + ws.meas_has_dopp[:ws.n_meas].sum())
+        n_unknown = 3 + sum(2 - int(ws.pass_bias_pinned[p]) - int(ws.pass_drift_pinned[p])
+                            for p in range(n_pass))
+        record = [{"cost": float(ws.iter_cost[k]), "step": float(ws.iter_step_norm[k]),
+                   "mu": float(ws.iter_mu[k]), "accepted": bool(ws.iter_accepted[k])}
+                  for k in range(int(ws.iterations))]
+        return Solution(
+            status=status,
+            iterations=int(ws.iterations),
+            total_iterations=int(ws.total_iterations),
+            n_candidates=int(ws.n_candidates),
+            ecef_m=ws.x[:3].copy() if ok else None,
+            lla=ecef_to_lla(ws.x[:3]) if ok else None,
+            clocks=clocks,
+            cov_state=ws.cov[:ns, :ns].copy() if ok else None,
+            sigma_h_m=float(ws.sigma_h_m) if ok else None,
+            sigma_v_m=float(ws.sigma_v_m) if ok else None,
+            n_used=int(ws.n_meas),
+            n_rejected=0,
+            n_pr=int(ws.n_pr),
+            n_rr=int(ws.n_rr),
+            rms_pr_m=float(ws.rms_pr_m) if ok else None,
+            rms_rr_mps=float(ws.rms_rr_mps) if ok else None,
+            chi2=float(ws.chi2) if ok else None,
+            dof=n_obs - n_unknown,
+            iteration_record=record,
+        )
+
+
+def solve_measurements(meas: Measurements, init_ecef=None, **settings) -> Solution:
+    """One-shot convenience: a solver sized for the defaults, load, solve."""
+    s = SspSolver(**settings)
+    s.load(meas)
+    return s.solve(init_ecef)

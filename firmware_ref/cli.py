@@ -1,0 +1,153 @@
+"""``ssp-solve``: solve a measurement log offline with the reference solver.
+
+Contract: ``../shared/spec/cli.md`` and ``measurement-log-v1.md``. Exit 0 whenever a solution
+object was printed (whatever its status), 2 with a one-line error for unusable input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import sizes
+from . import workspace as wsp
+from .api import InputError, SspSolver, enu_error, lla_to_ecef
+from .measlog import LogError, read_log
+from .settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
+
+EPILOG = """\
+examples:
+  ssp-solve firmware_ref/examples/iov-outdoor.csv
+  ssp-solve LOG.csv --json --solver gn --no-tropo
+  ssp-solve LOG.csv --init 45.50,-73.57,40 --sigma-pr 2 --sigma-rr 0.02
+  ssp-solve --footprint
+
+Without --init the solver needs no prior: it tries the Earth's centre (when four or more
+satellites have pseudoranges) and, per satellite, the two mirror points across the ground track
+implied by the Doppler curve, and keeps the best fit. A single pass whose two mirror fits are
+nearly equal can pick the wrong side; --init near the user avoids that.
+
+If LOG.truth.json exists beside LOG.csv (emulator output), the text report adds the error.
+"""
+
+
+def _parse_init(text: str) -> np.ndarray:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise InputError(f"--init wants LAT,LON,H (degrees, degrees, metres), got {text!r}")
+    try:
+        lat, lon, h = (float(p) for p in parts)
+    except ValueError:
+        raise InputError(f"--init wants three numbers LAT,LON,H, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0) or not (-180.0 <= lon <= 360.0) or not (-1e4 <= h <= 1e5):
+        raise InputError(f"--init {text!r}: latitude must be in [-90, 90], longitude in "
+                         "[-180, 360], height in [-10 km, 100 km]")
+    return lla_to_ecef(lat, lon, h)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ssp-solve",
+        description="Solve a Pulsar SSP measurement log (log v1 CSV) for the receiver's position and "
+                    "per-pass clock bias and drift, with the fixed-footprint reference solver.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", nargs="?", type=Path, help="measurement log v1 (CSV)")
+    p.add_argument("--json", action="store_true", help="print the solution object as JSON on stdout")
+    p.add_argument("--init", metavar="LAT,LON,H", help="initial position (deg, deg, m); default: cold start")
+    p.add_argument("--solver", choices=("gn", "lm"), default="lm",
+                   help="gn: unweighted Gauss-Newton (paper eq. 9); lm: weighted Levenberg-Marquardt "
+                        "(eq. 10, default)")
+    p.add_argument("--sigma-pr", type=float, metavar="M",
+                   help=f"fixed pseudorange sigma for every row (default: from C/N0, else "
+                        f"{DEFAULTS['sigma_pr_m']} m)")
+    p.add_argument("--sigma-rr", type=float, metavar="MPS",
+                   help=f"fixed range-rate sigma for every row (default: from C/N0, else "
+                        f"{DEFAULTS['sigma_rr_mps']} m/s)")
+    p.add_argument("--no-tropo", action="store_true", help="no troposphere model (pre-corrected data)")
+    p.add_argument("--max-iter", type=int, default=DEFAULTS["max_iter"],
+                   help=f"iteration cap per start (1..{sizes.MAX_ITER}, default {DEFAULTS['max_iter']})")
+    p.add_argument("--footprint", action="store_true",
+                   help="print the workspace footprint for the default N_MAX, K_MAX and exit")
+    return p
+
+
+def _settings_from(args) -> dict:
+    s = {"solver": SOLVER_GN if args.solver == "gn" else SOLVER_LM, "max_iter": args.max_iter,
+         "use_tropo": 0 if args.no_tropo else 1}
+    if args.sigma_pr is not None or args.sigma_rr is not None:
+        s["weight_mode"] = WEIGHT_FIXED
+        if args.sigma_pr is not None:
+            s["sigma_pr_m"] = args.sigma_pr
+        if args.sigma_rr is not None:
+            s["sigma_rr_mps"] = args.sigma_rr
+    return s
+
+
+def _truth_for(log: Path) -> dict | None:
+    path = log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
+    if path is None or not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _report(log: Path, sol, truth: dict | None) -> str:
+    out = [f"ssp-solve: {log}: {sol.n_used} rows ({sol.n_pr} pseudoranges, {sol.n_rr} Dopplers), "
+           f"{len(sol.clocks)} pass(es)"]
+    starts = (f"; {sol.total_iterations} over {sol.n_candidates} cold-start candidates"
+              if sol.n_candidates else "")
+    out.append(f"status      {sol.status.name.lower()} ({sol.iterations} iterations{starts}): "
+               f"{sol.status.message}")
+    if not sol.status.has_estimate:
+        return "\n".join(out)
+    lat, lon, h = sol.lla
+    out.append(f"position    lat {lat:.7f}, lon {lon:.7f}, h {h:.2f} m   "
+               f"(ECEF {sol.ecef_m[0]:.2f}, {sol.ecef_m[1]:.2f}, {sol.ecef_m[2]:.2f})")
+    out.append(f"sigma       horizontal {sol.sigma_h_m:.2f} m, vertical {sol.sigma_v_m:.2f} m "
+               "(formal, 1-sigma)")
+    for c in sol.clocks:
+        bias = "pinned (no pseudorange)" if c.bias_pinned else f"{c.bias_m:.3f} m"
+        out.append(f"clock       pass {c.pass_id}: bias {bias}, drift {c.drift_mps:.4f} m/s")
+    rms_pr = f"{sol.rms_pr_m:.3f} m" if sol.n_pr else "n/a"
+    rms_rr = f"{sol.rms_rr_mps:.4f} m/s" if sol.n_rr else "n/a"
+    out.append(f"residuals   rms pr {rms_pr}, rms range-rate {rms_rr}, chi2 {sol.chi2:.1f} / dof {sol.dof}")
+    if truth and "ecef_m" in truth:
+        e, n, u = enu_error(sol.ecef_m, truth["ecef_m"])
+        out.append(f"truth       east {e:.2f} m, north {n:.2f} m, up {u:.2f} m; horizontal "
+                   f"{np.hypot(e, n):.2f} m, 3D {np.sqrt(e * e + n * n + u * u):.2f} m")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.footprint:
+        print(wsp.footprint_table())
+        print(wsp.footprint_formula())
+        return 0
+    if args.log is None:
+        print("ssp-solve: error: a measurement log is required (see --help)", file=sys.stderr)
+        return 2
+    try:
+        init = _parse_init(args.init) if args.init else None
+        solver = SspSolver(**_settings_from(args))
+        meas = read_log(args.log)
+        solver.load(meas)
+        sol = solver.solve(init)
+    except (LogError, InputError, SettingsError) as exc:
+        print(f"ssp-solve: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(sol.to_json_dict(), indent=1))
+    else:
+        print(_report(args.log, sol, _truth_for(args.log)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Solver settings: a C-layout record with named defaults, validated at the edge.
+
+The kernels read the record; ``make_settings`` builds it from keyword overrides and ``validate``
+names the first field outside its range (the kernels check the same ranges and return
+``INVALID_SETTINGS`` rather than trusting the caller).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import sizes
+
+SOLVER_GN = 0   # unweighted Gauss-Newton (paper eq. 9)
+SOLVER_LM = 1   # weighted Levenberg-Marquardt with adaptive damping (paper eq. 10)
+
+WEIGHT_FIXED = 0  # every row uses sigma_pr_m / sigma_rr_mps
+WEIGHT_CN0 = 1    # rows with C/N0 use the DLL/FLL tracking-noise formulas, others the fixed sigmas
+
+SETTINGS_DTYPE = np.dtype([
+    ("solver", np.int64),
+    ("max_iter", np.int64),
+    ("use_tropo", np.int64),
+    ("weight_mode", np.int64),
+    ("step_tol_m", np.float64),       # converged when the largest step component is below this
+    ("sigma_pr_m", np.float64),       # fixed pseudorange sigma
+    ("sigma_rr_mps", np.float64),     # fixed range-rate sigma
+    ("lm_mu_init", np.float64),       # initial damping, relative to the largest diagonal
+    ("lm_mu_max", np.float64),        # damping ceiling (relative): above it the solve stops
+    ("pivot_rel_tol", np.float64),    # Cholesky pivot / original diagonal below this -> SINGULAR
+    ("max_radius_m", np.float64),     # |r| beyond this -> DIVERGED
+    ("dll_bw_hz", np.float64),        # DLL noise bandwidth
+    ("dll_spacing_chip", np.float64),  # early-late correlator spacing
+    ("t_coh_s", np.float64),          # coherent integration time (DLL squaring loss, FLL)
+    ("fll_bw_hz", np.float64),        # FLL noise bandwidth
+], align=True)
+
+DEFAULTS = {
+    "solver": SOLVER_LM,
+    "max_iter": 30,
+    "use_tropo": 1,
+    "weight_mode": WEIGHT_CN0,
+    "step_tol_m": 1e-4,
+    "sigma_pr_m": 3.0,
+    "sigma_rr_mps": 0.05,
+    "lm_mu_init": 1e-6,
+    "lm_mu_max": 1e12,
+    "pivot_rel_tol": 1e-13,
+    "max_radius_m": 5.0e7,
+    "dll_bw_hz": 1.0,
+    "dll_spacing_chip": 0.5,
+    "t_coh_s": 0.02,
+    "fll_bw_hz": 1.0,
+}
+
+# (low, high) inclusive ranges; the kernel check mirrors these.
+RANGES = {
+    "solver": (SOLVER_GN, SOLVER_LM),
+    "max_iter": (1, sizes.MAX_ITER),
+    "use_tropo": (0, 1),
+    "weight_mode": (WEIGHT_FIXED, WEIGHT_CN0),
+    "step_tol_m": (1e-9, 1e3),
+    "sigma_pr_m": (1e-6, 1e7),
+    "sigma_rr_mps": (1e-9, 1e5),
+    "lm_mu_init": (1e-12, 1e6),
+    "lm_mu_max": (1.0, 1e300),
+    "pivot_rel_tol": (1e-16, 1e-3),
+    "max_radius_m": (1e6, 1e12),
+    "dll_bw_hz": (1e-3, 1e3),
+    "dll_spacing_chip": (1e-3, 1.0),
+    "t_coh_s": (1e-4, 1.0),
+    "fll_bw_hz": (1e-3, 1e3),
+}
+
+
+class SettingsError(ValueError):
+    """A setting outside its documented range (the message names it)."""
+
+
+def validate(values: dict) -> None:
+    """Raise ``SettingsError`` naming the first unknown key or out-of-range value."""
+    for key, value in values.items():
+        if key not in RANGES:
+            raise SettingsError(f"unknown solver setting {key!r}; known: {', '.join(RANGES)}")
+        low, high = RANGES[key]
+        if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, bool):
+            raise SettingsError(f"setting {key!r} must be a number, got {value!r}")
+        if not math.isfinite(float(value)) or not (low <= value <= high):
+            raise SettingsError(f"setting {key!r} = {value!r} is outside [{low}, {high}]")
+        if SETTINGS_DTYPE[key].kind == "i" and float(value) != int(value):
+            raise SettingsError(f"setting {key!r} must be an integer, got {value!r}")
+
+
+def make_settings(**overrides) -> np.record:
+    """A settings record with the defaults, overridden by keyword (validated)."""
+    values = dict(DEFAULTS)
+    values.update(overrides)
+    validate(values)
+    rec = np.zeros(1, dtype=SETTINGS_DTYPE).view(np.recarray)[0]
+    for key, value in values.items():
+        rec[key] = value
+    return rec
+
+
+def as_dict(rec: np.record) -> dict:
+    """The record's values as plain Python numbers (for reports and vector files)."""
+    return {k: rec[k].item() for k in SETTINGS_DTYPE.names}

@@ -1,0 +1,771 @@
+"""The SSP solver kernels: measurement buffer, normal equations, Cholesky, Gauss-Newton and
+Levenberg-Marquardt, covariance and cold start.
+
+Every function takes the workspace record ``ws`` (workspace.py) and the settings record ``st``
+(settings.py), returns an integer status (status.py) and never allocates or raises. State layout
+(sizes.py): x[0:3] receiver ECEF position [m], then per pass p: x[3 + 2p] clock bias [m] and
+x[4 + 2p] clock drift [m/s]. Only the leading ``ws.n_state`` entries are active.
+
+Normal equations are accumulated row by row: a row touches five state entries (position, its
+pass's bias and drift), so no Jacobian is stored and memory is O(N_STATE^2).
+"""
+
+import math
+
+import numba
+
+from . import status as st_codes
+from .constants import C_MPS
+from .geometry import enu_basis, geodetic_from_ecef
+from .models import (
+    chip_rate_for,
+    dll_sigma_m,
+    fll_sigma_mps,
+    predict,
+    tropo_delay_and_rate,
+    tropo_zenith_m,
+)
+from .settings import SOLVER_GN, SOLVER_LM, WEIGHT_CN0
+
+# Accumulation modes
+ACC_COST = 0        # residuals and cost only
+ACC_UNWEIGHTED = 1  # J^T J, J^T r (Gauss-Newton)
+ACC_WEIGHTED = 2    # J^T W J, J^T W r (Levenberg-Marquardt, covariance)
+ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
+
+EARTH_RADIUS_M = 6371.0e3   # mean radius, for cold-start candidates only
+COST_REL_EPS = 1e-12        # LM: a predicted gain below this fraction of the cost is rounding
+SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
+SAT_RADIUS_MAX_M = 1.0e8
+SAT_SPEED_MAX_MPS = 2.0e4
+FREQ_MIN_HZ = 1.0e6
+CN0_MAX_DBHZ = 80.0
+
+
+# ---------------------------------------------------------------------------------------------
+# measurement buffer
+
+
+@numba.njit(cache=True)
+def buffer_reset(ws):
+    """Empty the measurement buffer and the pass table."""
+    ws.n_meas = 0
+    ws.n_pass = 0
+    for p in range(ws.pass_t0_s.shape[0]):
+        ws.pass_t0_s[p] = 0.0
+        ws.pass_n_pr[p] = 0
+        ws.pass_n_rr[p] = 0
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True)
+def _finite(v):
+    return not (math.isnan(v) or math.isinf(v))
+
+
+@numba.njit(cache=True)
+def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
+                pr_m, has_pr, dopp_hz, has_dopp, cn0_dbhz, has_cn0, freq_hz):
+    """Append one measurement row; returns 0 or an input-error status (row not stored)."""
+    n = ws.n_meas
+    if n >= ws.meas_t_s.shape[0]:
+        return st_codes.BUFFER_FULL
+    if pass_idx < 0 or pass_idx >= ws.pass_t0_s.shape[0]:
+        return st_codes.PASS_OUT_OF_RANGE
+    if not (has_pr or has_dopp):
+        return st_codes.INVALID_INPUT
+    if not (_finite(t_s) and _finite(sx) and _finite(sy) and _finite(sz)
+            and _finite(vx) and _finite(vy) and _finite(vz) and _finite(freq_hz)):
+        return st_codes.INVALID_INPUT
+    if (has_pr and not _finite(pr_m)) or (has_dopp and not _finite(dopp_hz)):
+        return st_codes.INVALID_INPUT
+    if has_cn0 and not (_finite(cn0_dbhz) and 0.0 <= cn0_dbhz <= CN0_MAX_DBHZ):
+        return st_codes.INVALID_INPUT
+    r_sat = math.sqrt(sx * sx + sy * sy + sz * sz)
+    v_sat = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if r_sat < SAT_RADIUS_MIN_M or r_sat > SAT_RADIUS_MAX_M or v_sat > SAT_SPEED_MAX_MPS:
+        return st_codes.INVALID_INPUT
+    if freq_hz < FREQ_MIN_HZ or (has_pr and pr_m <= 0.0):
+        return st_codes.INVALID_INPUT
+    if n > 0 and t_s < ws.meas_t_s[n - 1]:
+        return st_codes.TIME_NOT_MONOTONIC
+    if ws.pass_n_pr[pass_idx] + ws.pass_n_rr[pass_idx] == 0:
+        ws.pass_t0_s[pass_idx] = t_s
+    ws.meas_t_s[n] = t_s
+    ws.meas_sv[n] = sv
+    ws.meas_pass[n] = pass_idx
+    ws.meas_sat_pos_m[n, 0] = sx
+    ws.meas_sat_pos_m[n, 1] = sy
+    ws.meas_sat_pos_m[n, 2] = sz
+    ws.meas_sat_vel_mps[n, 0] = vx
+    ws.meas_sat_vel_mps[n, 1] = vy
+    ws.meas_sat_vel_mps[n, 2] = vz
+    ws.meas_pr_m[n] = pr_m if has_pr else 0.0
+    ws.meas_dopp_hz[n] = dopp_hz if has_dopp else 0.0
+    ws.meas_cn0_dbhz[n] = cn0_dbhz if has_cn0 else 0.0
+    ws.meas_freq_hz[n] = freq_hz
+    ws.meas_has_pr[n] = 1 if has_pr else 0
+    ws.meas_has_dopp[n] = 1 if has_dopp else 0
+    ws.meas_has_cn0[n] = 1 if has_cn0 else 0
+    if has_pr:
+        ws.pass_n_pr[pass_idx] += 1
+    if has_dopp:
+        ws.pass_n_rr[pass_idx] += 1
+    if pass_idx + 1 > ws.n_pass:
+        ws.n_pass = pass_idx + 1
+    ws.n_meas = n + 1
+    return st_codes.CONVERGED
+
+
+# ---------------------------------------------------------------------------------------------
+# settings and preparation
+
+
+@numba.njit(cache=True)
+def settings_check(st, max_iter_slots):
+    """Mirror of settings.RANGES for the fields the kernels depend on."""
+    if st.solver != SOLVER_GN and st.solver != SOLVER_LM:
+        return st_codes.INVALID_SETTINGS
+    if st.max_iter < 1 or st.max_iter > max_iter_slots:
+        return st_codes.INVALID_SETTINGS
+    if not (st.step_tol_m > 0.0 and st.sigma_pr_m > 0.0 and st.sigma_rr_mps > 0.0):
+        return st_codes.INVALID_SETTINGS
+    if not (st.lm_mu_init > 0.0 and st.lm_mu_max >= 1.0 and st.pivot_rel_tol > 0.0):
+        return st_codes.INVALID_SETTINGS
+    if not (st.max_radius_m > 0.0 and st.dll_bw_hz > 0.0 and st.fll_bw_hz > 0.0):
+        return st_codes.INVALID_SETTINGS
+    if not (0.0 < st.dll_spacing_chip <= 1.0 and st.t_coh_s > 0.0):
+        return st_codes.INVALID_SETTINGS
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True)
+def prepare(ws, st):
+    """Sigmas per row, the pass table's pinned flags, the active state size; checks counts."""
+    s = settings_check(st, ws.iter_cost.shape[0])
+    if s != st_codes.CONVERGED:
+        return s
+    n_obs = 0
+    for i in range(ws.n_meas):
+        if st.weight_mode == WEIGHT_CN0 and ws.meas_has_cn0[i]:
+            f = ws.meas_freq_hz[i]
+            ws.meas_sigma_pr_m[i] = dll_sigma_m(ws.meas_cn0_dbhz[i], chip_rate_for(f), st.dll_bw_hz,
+                                                st.dll_spacing_chip, st.t_coh_s)
+            ws.meas_sigma_rr_mps[i] = fll_sigma_mps(ws.meas_cn0_dbhz[i], f, st.fll_bw_hz, st.t_coh_s)
+        else:
+            ws.meas_sigma_pr_m[i] = st.sigma_pr_m
+            ws.meas_sigma_rr_mps[i] = st.sigma_rr_mps
+        n_obs += ws.meas_has_pr[i] + ws.meas_has_dopp[i]
+    ws.n_state = 3 + 2 * ws.n_pass
+    n_unknown = 3
+    for p in range(ws.n_pass):
+        ws.pass_bias_pinned[p] = 1 if ws.pass_n_pr[p] == 0 else 0
+        ws.pass_drift_pinned[p] = 1 if ws.pass_n_pr[p] + ws.pass_n_rr[p] == 0 else 0
+        n_unknown += 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
+    if ws.n_meas == 0 or n_obs < n_unknown:
+        return st_codes.TOO_FEW_MEASUREMENTS
+    return st_codes.CONVERGED
+
+
+# ---------------------------------------------------------------------------------------------
+# residuals and normal equations
+
+
+@numba.njit(cache=True)
+def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
+    """Upper triangle of nmat += w h h^T, rhs += w h res (and aux += w_aux h h^T) over the row's
+    five entries: position (0, 1, 2) and its pass's bias and drift (b, b + 1). The lower triangle
+    is filled once per accumulation by _symmetrize."""
+    idx = (0, 1, 2, b, b + 1)
+    h = (h0, h1, h2, h3, h4)
+    for a in range(5):
+        wa = w * h[a]
+        if wa == 0.0:
+            continue
+        ia = idx[a]
+        rhs[ia] += wa * res
+        for c in range(a, 5):
+            nmat[ia, idx[c]] += wa * h[c]
+        if with_aux:
+            wx = w_aux * h[a]
+            for c in range(a, 5):
+                aux[ia, idx[c]] += wx * h[c]
+
+
+@numba.njit(cache=True)
+def _symmetrize(mat, n):
+    for a in range(n):
+        for c in range(a + 1, n):
+            mat[c, a] = mat[a, c]
+
+
+@numba.njit(cache=True)
+def accumulate(ws, st, x, mode, nmat, rhs, aux):
+    """Residuals at state x into ws.meas_res_*, and (by mode) the normal equations.
+
+    Returns (chi2, solver_cost): chi2 = sum((res / sigma)^2); solver_cost is what the estimator
+    minimises: 0.5 * sum(res^2) for Gauss-Newton (unweighted), 0.5 * chi2 for LM.
+    """
+    ns = ws.n_state
+    build = mode != ACC_COST
+    with_aux = mode == ACC_SANDWICH
+    if build:
+        for a in range(ns):
+            rhs[a] = 0.0
+            for c in range(ns):
+                nmat[a, c] = 0.0
+                if with_aux:
+                    aux[a, c] = 0.0
+    rx, ry, rz = x[0], x[1], x[2]
+    lat, lon, h = geodetic_from_ecef(rx, ry, rz)
+    zenith = tropo_zenith_m(lat, h) if st.use_tropo else 0.0
+    # d zenith / d h, for the troposphere's share of the pseudorange partials (once per pass over
+    # the data; the model is smooth, so a 1 m central difference is exact to ~1e-9 m/m)
+    dzen_dh = 0.5 * (tropo_zenith_m(lat, h + 1.0) - tropo_zenith_m(lat, h - 1.0)) if zenith > 0.0 else 0.0
+    r_norm = _radius(x)
+    b_ = enu_basis(lat, lon)
+    upx, upy, upz = b_[6], b_[7], b_[8]
+    chi2 = 0.0
+    cost_unw = 0.0
+    # the record's arrays, taken once (a view per row access would be rebuilt inside the loop)
+    pos, vel = ws.meas_sat_pos_m, ws.meas_sat_vel_mps
+    t_s, t0_s, pass_of = ws.meas_t_s, ws.pass_t0_s, ws.meas_pass
+    has_pr, has_dopp = ws.meas_has_pr, ws.meas_has_dopp
+    pr_m, dopp_hz, freq_hz = ws.meas_pr_m, ws.meas_dopp_hz, ws.meas_freq_hz
+    sig_pr, sig_rr = ws.meas_sigma_pr_m, ws.meas_sigma_rr_mps
+    res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
+    for i in range(ws.n_meas):
+        p = pass_of[i]
+        bi = 3 + 2 * p
+        dt = t_s[i] - t0_s[p]
+        rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict(
+            pos[i, 0], pos[i, 1], pos[i, 2], vel[i, 0], vel[i, 1], vel[i, 2], rx, ry, rz)
+        trop, trop_rate = 0.0, 0.0
+        if zenith > 0.0:
+            trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
+                zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, rho, r_norm)
+            grx, gry, grz = grx + tgx, gry + tgy, grz + tgz
+            hx, hy, hz = hx + thx, hy + thy, hz + thz
+        if has_pr[i]:
+            res = pr_m[i] - (rho + trop + x[bi] + x[bi + 1] * dt)
+            res_pr[i] = res
+            sig = sig_pr[i]
+            chi2 += (res / sig) ** 2
+            cost_unw += res * res
+            if build:
+                w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
+                _add_row(nmat, rhs, aux, bi, grx, gry, grz, 1.0, dt, w, res, sig * sig, with_aux)
+        if has_dopp[i]:
+            obs = -C_MPS / freq_hz[i] * dopp_hz[i]
+            res = obs - (rr + trop_rate + x[bi + 1])
+            res_rr[i] = res
+            sig = sig_rr[i]
+            chi2 += (res / sig) ** 2
+            cost_unw += res * res
+            if build:
+                w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
+                _add_row(nmat, rhs, aux, bi, hx, hy, hz, 0.0, 1.0, w, res, sig * sig, with_aux)
+    if build:
+        _symmetrize(nmat, ns)
+        if with_aux:
+            _symmetrize(aux, ns)
+        _pin_unobservable(ws, nmat, rhs, aux, with_aux)
+    if st.solver == SOLVER_GN:
+        return chi2, 0.5 * cost_unw
+    return chi2, 0.5 * chi2
+
+
+@numba.njit(cache=True)
+def _pin_one(nmat, rhs, aux, k, ns, with_aux):
+    for a in range(ns):
+        nmat[k, a] = 0.0
+        nmat[a, k] = 0.0
+        if with_aux:
+            aux[k, a] = 0.0
+            aux[a, k] = 0.0
+    nmat[k, k] = 1.0
+    rhs[k] = 0.0
+
+
+@numba.njit(cache=True)
+def _pin_unobservable(ws, nmat, rhs, aux, with_aux):
+    """A Doppler-only pass has no bias information, an empty pass none at all: hold those states
+    (identity rows, zero right-hand side) so the factorisation stays regular and says nothing
+    false about them."""
+    ns = ws.n_state
+    for p in range(ws.n_pass):
+        if ws.pass_bias_pinned[p]:
+            _pin_one(nmat, rhs, aux, 3 + 2 * p, ns, with_aux)
+        if ws.pass_drift_pinned[p]:
+            _pin_one(nmat, rhs, aux, 4 + 2 * p, ns, with_aux)
+
+
+# ---------------------------------------------------------------------------------------------
+# linear algebra (fixed size, pivot-checked)
+
+
+@numba.njit(cache=True)
+def cholesky(a, lower, n, pivot_rel_tol):
+    """Lower Cholesky factor of the leading n x n block of a into ``lower``.
+
+    Returns SINGULAR when a pivot falls below pivot_rel_tol times its original diagonal (or the
+    diagonal is not positive), instead of dividing by ~0.
+    """
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= lower[j, k] * lower[j, k]
+        if not (a[j, j] > 0.0) or not (d > pivot_rel_tol * a[j, j]):
+            return st_codes.SINGULAR
+        ljj = math.sqrt(d)
+        lower[j, j] = ljj
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= lower[i, k] * lower[j, k]
+            lower[i, j] = s / ljj
+        for i in range(j):
+            lower[i, j] = 0.0
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True)
+def cholesky_solve(lower, b, out, n):
+    """Solve L L^T out = b (leading n entries); out may alias b."""
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= lower[i, k] * out[k]
+        out[i] = s / lower[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= lower[k, i] * out[k]
+        out[i] = s / lower[i, i]
+
+
+@numba.njit(cache=True)
+def cholesky_inverse(lower, inv, col, n):
+    """inv = (L L^T)^-1, one unit column at a time through the scratch vector col."""
+    for j in range(n):
+        for i in range(n):
+            col[i] = 1.0 if i == j else 0.0
+        cholesky_solve(lower, col, col, n)
+        for i in range(n):
+            inv[i, j] = col[i]
+
+
+# ---------------------------------------------------------------------------------------------
+# iteration
+
+
+@numba.njit(cache=True)
+def init_clocks(ws, st):
+    """Clock states from the data at the current position: drift = mean range-rate residual,
+    bias = mean pseudorange residual after the drift, per pass. Linear, so one pass over the data
+    spares the estimator iterations (and LM damping) on states it could solve exactly."""
+    for p in range(ws.n_pass):
+        ws.x[3 + 2 * p] = 0.0
+        ws.x[4 + 2 * p] = 0.0
+    accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+    for p in range(ws.n_pass):
+        s_rr = 0.0
+        for i in range(ws.n_meas):
+            if ws.meas_pass[i] == p and ws.meas_has_dopp[i]:
+                s_rr += ws.meas_res_rr_mps[i]
+        drift = s_rr / ws.pass_n_rr[p] if ws.pass_n_rr[p] > 0 else 0.0
+        s_pr = 0.0
+        for i in range(ws.n_meas):
+            if ws.meas_pass[i] == p and ws.meas_has_pr[i]:
+                s_pr += ws.meas_res_pr_m[i] - drift * (ws.meas_t_s[i] - ws.pass_t0_s[p])
+        ws.x[3 + 2 * p] = s_pr / ws.pass_n_pr[p] if ws.pass_n_pr[p] > 0 else 0.0
+        ws.x[4 + 2 * p] = drift
+
+
+@numba.njit(cache=True)
+def _step_size(ws, dx):
+    """Largest step component, position and bias in m, drift in m/s (times 1 s)."""
+    m = 0.0
+    for a in range(ws.n_state):
+        m = max(m, abs(dx[a]))
+    return m
+
+
+@numba.njit(cache=True)
+def _radius(x):
+    return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+
+
+@numba.njit(cache=True)
+def _record(ws, k, cost, step, mu, accepted):
+    ws.iter_cost[k] = cost
+    ws.iter_step_norm[k] = step
+    ws.iter_mu[k] = mu
+    ws.iter_accepted[k] = 1 if accepted else 0
+
+
+@numba.njit(cache=True)
+def _gauss_newton(ws, st):
+    """Unweighted Gauss-Newton (paper eq. 9): x += (J^T J)^-1 J^T r until the step is small."""
+    ns = ws.n_state
+    for k in range(st.max_iter):
+        chi2, cost = accumulate(ws, st, ws.x, ACC_UNWEIGHTED, ws.normal, ws.rhs, ws.normal_aux)
+        if not _finite(cost):
+            ws.iterations = k
+            return st_codes.DIVERGED
+        s = cholesky(ws.normal, ws.chol, ns, st.pivot_rel_tol)
+        if s != st_codes.CONVERGED:
+            ws.iterations = k
+            return s
+        cholesky_solve(ws.chol, ws.rhs, ws.dx, ns)
+        step = _step_size(ws, ws.dx)
+        for a in range(ns):
+            ws.x[a] += ws.dx[a]
+        _record(ws, k, cost, step, 0.0, True)
+        ws.iterations = k + 1
+        if not (_finite(step) and _radius(ws.x) < st.max_radius_m):
+            return st_codes.DIVERGED
+        if step < st.step_tol_m:
+            return st_codes.CONVERGED
+    return st_codes.ITERATION_CAP
+
+
+@numba.njit(cache=True)
+def _levenberg_marquardt(ws, st):
+    """Weighted LM (paper eq. 10) with Marquardt's diagonal scaling, (N + mu diag(N)) h = g, and
+    Nielsen's gain-ratio damping update: a rejected step multiplies mu by nu (doubling nu), an
+    accepted one scales it by max(1/3, 1 - (2 rho - 1)^3)."""
+    ns = ws.n_state
+    chi2, cost = accumulate(ws, st, ws.x, ACC_WEIGHTED, ws.normal, ws.rhs, ws.normal_aux)
+    if not _finite(cost):
+        ws.iterations = 0
+        return st_codes.DIVERGED
+    mu = st.lm_mu_init
+    nu = 2.0
+    for k in range(st.max_iter):
+        # damped matrix N + mu diag(N) in normal_trial (free until the trial point is evaluated)
+        for a in range(ns):
+            ws.diag_scale[a] = ws.normal[a, a]
+            for c in range(ns):
+                ws.normal_trial[a, c] = ws.normal[a, c]
+            ws.normal_trial[a, a] += mu * ws.diag_scale[a]
+        s = cholesky(ws.normal_trial, ws.chol, ns, st.pivot_rel_tol)
+        if s != st_codes.CONVERGED:
+            ws.iterations = k
+            return s
+        cholesky_solve(ws.chol, ws.rhs, ws.dx, ns)
+        step = _step_size(ws, ws.dx)
+        if not _finite(step):
+            ws.iterations = k
+            return st_codes.DIVERGED
+        if step < st.step_tol_m:
+            for a in range(ns):
+                ws.x[a] += ws.dx[a]
+            _record(ws, k, cost, step, mu, True)
+            ws.iterations = k + 1
+            return st_codes.CONVERGED
+        # predicted reduction of the linear model: 0.5 h^T (mu D h + g)
+        pred = 0.0
+        for a in range(ns):
+            pred += ws.dx[a] * (mu * ws.diag_scale[a] * ws.dx[a] + ws.rhs[a])
+        pred *= 0.5
+        if pred <= COST_REL_EPS * cost:
+            # the model promises less than the cost's own rounding: a trial could not be judged
+            for a in range(ns):
+                ws.x[a] += ws.dx[a]
+            _record(ws, k, cost, step, mu, True)
+            ws.iterations = k + 1
+            return st_codes.CONVERGED
+        for a in range(ns):
+            ws.x_trial[a] = ws.x[a] + ws.dx[a]
+        if _radius(ws.x_trial) > st.max_radius_m:
+            trial_cost = math.inf
+        else:
+            trial_chi2, trial_cost = accumulate(ws, st, ws.x_trial, ACC_WEIGHTED, ws.normal_trial,
+                                                ws.rhs_trial, ws.normal_aux)
+        gain = (cost - trial_cost) / pred if pred > 0.0 else -1.0
+        accepted = _finite(trial_cost) and gain > 0.0
+        _record(ws, k, cost, step, mu, accepted)
+        ws.iterations = k + 1
+        if accepted:
+            for a in range(ns):
+                ws.x[a] = ws.x_trial[a]
+                ws.rhs[a] = ws.rhs_trial[a]
+                for c in range(ns):
+                    ws.normal[a, c] = ws.normal_trial[a, c]
+            cost = trial_cost
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+            nu = 2.0
+        else:
+            mu *= nu
+            nu *= 2.0
+            if mu > st.lm_mu_max:
+                return st_codes.ITERATION_CAP
+    return st_codes.ITERATION_CAP
+
+
+@numba.njit(cache=True)
+def _covariance(ws, st):
+    """Formal covariance at ws.x into ws.cov, residual statistics, horizontal/vertical sigma.
+
+    LM (weighted): (J^T W J)^-1. GN (unweighted): the sandwich (J^T J)^-1 J^T Sigma J (J^T J)^-1,
+    which is the true covariance of an unweighted estimate. Pinned states get zero rows.
+    """
+    ns = ws.n_state
+    if st.solver == SOLVER_GN:
+        chi2, cost = accumulate(ws, st, ws.x, ACC_SANDWICH, ws.normal, ws.rhs, ws.normal_aux)
+    else:
+        chi2, cost = accumulate(ws, st, ws.x, ACC_WEIGHTED, ws.normal, ws.rhs, ws.normal_aux)
+    ws.chi2 = chi2
+    ws.cost = cost
+    s = cholesky(ws.normal, ws.chol, ns, st.pivot_rel_tol)
+    if s != st_codes.CONVERGED:
+        return s
+    cholesky_inverse(ws.chol, ws.cov, ws.dx, ns)
+    if st.solver == SOLVER_GN:
+        # normal <- aux * inv ; chol <- inv * normal ; cov <- chol
+        for a in range(ns):
+            for c in range(ns):
+                acc = 0.0
+                for k in range(ns):
+                    acc += ws.normal_aux[a, k] * ws.cov[k, c]
+                ws.normal[a, c] = acc
+        for a in range(ns):
+            for c in range(ns):
+                acc = 0.0
+                for k in range(ns):
+                    acc += ws.cov[a, k] * ws.normal[k, c]
+                ws.chol[a, c] = acc
+        for a in range(ns):
+            for c in range(ns):
+                ws.cov[a, c] = ws.chol[a, c]
+    for p in range(ws.n_pass):
+        for k in (3 + 2 * p, 4 + 2 * p):
+            pinned = ws.pass_bias_pinned[p] if k == 3 + 2 * p else ws.pass_drift_pinned[p]
+            if pinned:
+                for a in range(ns):
+                    ws.cov[k, a] = 0.0
+                    ws.cov[a, k] = 0.0
+    # residual RMS per type
+    spr, srr = 0.0, 0.0
+    npr, nrr = 0, 0
+    for i in range(ws.n_meas):
+        if ws.meas_has_pr[i]:
+            spr += ws.meas_res_pr_m[i] ** 2
+            npr += 1
+        if ws.meas_has_dopp[i]:
+            srr += ws.meas_res_rr_mps[i] ** 2
+            nrr += 1
+    ws.n_pr = npr
+    ws.n_rr = nrr
+    ws.rms_pr_m = math.sqrt(spr / npr) if npr > 0 else 0.0
+    ws.rms_rr_mps = math.sqrt(srr / nrr) if nrr > 0 else 0.0
+    # horizontal / vertical sigma from the ENU rotation of the position block
+    lat, lon, h = geodetic_from_ecef(ws.x[0], ws.x[1], ws.x[2])
+    e = enu_basis(lat, lon)
+    var_e = _quad(ws.cov, e[0], e[1], e[2])
+    var_n = _quad(ws.cov, e[3], e[4], e[5])
+    var_u = _quad(ws.cov, e[6], e[7], e[8])
+    ws.sigma_h_m = math.sqrt(max(var_e + var_n, 0.0))
+    ws.sigma_v_m = math.sqrt(max(var_u, 0.0))
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True)
+def _quad(cov, a0, a1, a2):
+    """a^T C a over the position block."""
+    a = (a0, a1, a2)
+    acc = 0.0
+    for i in range(3):
+        for j in range(3):
+            acc += a[i] * cov[i, j] * a[j]
+    return acc
+
+
+@numba.njit(cache=True)
+def solve_from(ws, st):
+    """Solve from the position in ws.x[0:3] (clocks initialised from the data).
+
+    Returns the status, also stored in ws.status; on status >= 0 ws.x, ws.cov and the outputs
+    hold the estimate.
+    """
+    s = prepare(ws, st)
+    if s != st_codes.CONVERGED:
+        ws.status = s
+        ws.iterations = 0
+        return s
+    for k in range(ws.iter_cost.shape[0]):
+        _record(ws, k, 0.0, 0.0, 0.0, False)
+    for a in range(ws.n_state, ws.x.shape[0]):
+        ws.x[a] = 0.0
+    init_clocks(ws, st)
+    if st.solver == SOLVER_GN:
+        s = _gauss_newton(ws, st)
+    else:
+        s = _levenberg_marquardt(ws, st)
+    if s >= 0:
+        c = _covariance(ws, st)
+        if c != st_codes.CONVERGED:
+            s = c
+    ws.status = s
+    return s
+
+
+# ---------------------------------------------------------------------------------------------
+# cold start
+
+
+@numba.njit(cache=True)
+def _add_candidate(ws, n, px, py, pz):
+    if n < ws.cand_pos_m.shape[0]:
+        ws.cand_pos_m[n, 0] = px
+        ws.cand_pos_m[n, 1] = py
+        ws.cand_pos_m[n, 2] = pz
+        return n + 1
+    return n
+
+
+@numba.njit(cache=True)
+def _sv_seen_before(ws, i):
+    for j in range(i):
+        if ws.meas_sv[j] == ws.meas_sv[i]:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def cold_start_candidates(ws):
+    """Fill ws.cand_pos_m with start positions that need no prior; returns how many.
+
+    1. Pseudoranges from 4 or more satellites: the Earth's centre (the classic GNSS start).
+    2. For each satellite with Doppler (in order of appearance), the closest-approach geometry of
+       a straight fly-by, read off the row with the smallest |range-rate| and the local slope of
+       the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho, so the range
+       at closest approach is rho cos(a), reached (rho sin(a) / v) later. The central angle
+       between the sub-satellite point and the user follows, and the two mirror points across the
+       ground track are both candidates (a single pass cannot tell them apart by geometry alone).
+    3. Nothing usable: the sub-satellite point of the first row.
+    The receiver clock drift shifts the zero crossing by drift / slope (seconds for a TCXO), and
+    the fly-by is not straight: candidates are starts, not fixes.
+    """
+    n = 0
+    n_sv_pr = 0
+    for i in range(ws.n_meas):
+        if ws.meas_has_pr[i] and not _sv_seen_before(ws, i):
+            n_sv_pr += 1
+    if n_sv_pr >= 4:
+        n = _add_candidate(ws, n, 0.0, 0.0, 0.0)
+    for i in range(ws.n_meas):
+        if n + 2 > ws.cand_pos_m.shape[0]:
+            break
+        if _sv_seen_before(ws, i):
+            continue
+        sv = ws.meas_sv[i]
+        # row of this satellite with the smallest |range-rate|
+        best = -1
+        best_rr = math.inf
+        for j in range(i, ws.n_meas):
+            if ws.meas_sv[j] == sv and ws.meas_has_dopp[j]:
+                rr = -C_MPS / ws.meas_freq_hz[j] * ws.meas_dopp_hz[j]
+                if abs(rr) < best_rr:
+                    best_rr = abs(rr)
+                    best = j
+        if best < 0:
+            continue
+        prev, nxt = -1, -1
+        for j in range(best - 1, -1, -1):
+            if ws.meas_sv[j] == sv and ws.meas_has_dopp[j] and ws.meas_t_s[j] < ws.meas_t_s[best]:
+                prev = j
+                break
+        for j in range(best + 1, ws.n_meas):
+            if ws.meas_sv[j] == sv and ws.meas_has_dopp[j] and ws.meas_t_s[j] > ws.meas_t_s[best]:
+                nxt = j
+                break
+        a = prev if prev >= 0 else best
+        b = nxt if nxt >= 0 else best
+        if a == b:
+            continue
+        rr_a = -C_MPS / ws.meas_freq_hz[a] * ws.meas_dopp_hz[a]
+        rr_b = -C_MPS / ws.meas_freq_hz[b] * ws.meas_dopp_hz[b]
+        slope = (rr_b - rr_a) / (ws.meas_t_s[b] - ws.meas_t_s[a])
+        if not slope > 0.0:
+            continue
+        vx, vy, vz = ws.meas_sat_vel_mps[best, 0], ws.meas_sat_vel_mps[best, 1], ws.meas_sat_vel_mps[best, 2]
+        v = math.sqrt(vx * vx + vy * vy + vz * vz)
+        rr = -C_MPS / ws.meas_freq_hz[best] * ws.meas_dopp_hz[best]
+        sin_a = max(-0.99, min(0.99, rr / v))
+        cos_a = math.sqrt(1.0 - sin_a * sin_a)
+        rho = v * v * cos_a * cos_a / slope
+        rho_min = rho * cos_a
+        dt_ca = -rho * sin_a / v   # closest approach is this much after the row
+        sx = ws.meas_sat_pos_m[best, 0] + vx * dt_ca
+        sy = ws.meas_sat_pos_m[best, 1] + vy * dt_ca
+        sz = ws.meas_sat_pos_m[best, 2] + vz * dt_ca
+        rs = math.sqrt(sx * sx + sy * sy + sz * sz)
+        re = EARTH_RADIUS_M
+        cos_phi = (re * re + rs * rs - rho_min * rho_min) / (2.0 * re * rs)
+        cos_phi = max(-1.0, min(1.0, cos_phi))
+        sin_phi = math.sqrt(1.0 - cos_phi * cos_phi)
+        # orbit normal (cross-track direction)
+        nx, ny, nz = sy * vz - sz * vy, sz * vx - sx * vz, sx * vy - sy * vx
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nn == 0.0:
+            continue
+        nx, ny, nz = nx / nn, ny / nn, nz / nn
+        for side in (1.0, -1.0):
+            n = _add_candidate(ws, n, re * (cos_phi * sx / rs + side * sin_phi * nx),
+                               re * (cos_phi * sy / rs + side * sin_phi * ny),
+                               re * (cos_phi * sz / rs + side * sin_phi * nz))
+    if n == 0 and ws.n_meas > 0:
+        sx, sy, sz = ws.meas_sat_pos_m[0, 0], ws.meas_sat_pos_m[0, 1], ws.meas_sat_pos_m[0, 2]
+        rs = math.sqrt(sx * sx + sy * sy + sz * sz)
+        n = _add_candidate(ws, n, EARTH_RADIUS_M * sx / rs, EARTH_RADIUS_M * sy / rs,
+                           EARTH_RADIUS_M * sz / rs)
+    return n
+
+
+@numba.njit(cache=True)
+def solve_cold(ws, st):
+    """Solve without a prior: every cold-start candidate is solved, and the one with the lowest
+    chi-square among those that converged (else among those with an estimate) is solved again so
+    the workspace holds its full result. Iterations over all candidates are in
+    ws.total_iterations; bounded by (MAX_CANDIDATES + 1) * max_iter."""
+    s = prepare(ws, st)
+    if s != st_codes.CONVERGED:
+        ws.status = s
+        ws.iterations = 0
+        ws.total_iterations = 0
+        ws.n_candidates = 0
+        return s
+    nc = cold_start_candidates(ws)
+    ws.n_candidates = nc
+    total = 0
+    best = -1
+    first_fail = st_codes.SINGULAR
+    for c in range(nc):
+        ws.x[0] = ws.cand_pos_m[c, 0]
+        ws.x[1] = ws.cand_pos_m[c, 1]
+        ws.x[2] = ws.cand_pos_m[c, 2]
+        s = solve_from(ws, st)
+        total += ws.iterations
+        ws.cand_status[c] = s
+        ws.cand_chi2[c] = ws.chi2 if s >= 0 else math.inf
+        if s < 0:
+            if c == 0:
+                first_fail = s
+            continue
+        if best < 0:
+            best = c
+        elif ws.cand_status[c] < ws.cand_status[best] or (
+                ws.cand_status[c] == ws.cand_status[best] and ws.cand_chi2[c] < ws.cand_chi2[best]):
+            best = c
+    if best < 0:
+        ws.status = first_fail
+        ws.total_iterations = total
+        return first_fail
+    ws.x[0] = ws.cand_pos_m[best, 0]
+    ws.x[1] = ws.cand_pos_m[best, 1]
+    ws.x[2] = ws.cand_pos_m[best, 2]
+    s = solve_from(ws, st)
+    ws.total_iterations = total + ws.iterations
+    return s

@@ -1,0 +1,59 @@
+"""Integer status codes returned by every kernel, and their messages (only here, at the edge).
+
+Convention (libswiftnav, CMSIS): >= 0 means the state holds an estimate, < 0 means it does not.
+Solver outcomes and input errors are separate ranges so a caller can tell "bad data" from
+"hard geometry".
+"""
+
+import enum
+
+# Solver outcomes: an estimate exists.
+CONVERGED = 0
+ITERATION_CAP = 1       # estimate = last accepted iterate; steps had not fallen below tolerance
+# Solver outcomes: no estimate.
+SINGULAR = -1           # normal matrix not positive definite: geometry leaves the state unobservable
+DIVERGED = -2           # iterate left the plausible region or became non-finite
+TOO_FEW_MEASUREMENTS = -3  # fewer scalar observations than unknowns
+# Input errors (from the buffer and settings checks), never from the iteration itself.
+BUFFER_FULL = -10       # a push beyond N_MAX rows
+PASS_OUT_OF_RANGE = -11  # pass index >= P_MAX (K > K_MAX) or negative
+INVALID_INPUT = -12     # non-finite or impossible measurement field
+INVALID_SETTINGS = -13  # a setting outside its documented range
+TIME_NOT_MONOTONIC = -14  # a time tag earlier than the previous row
+
+
+class Status(enum.IntEnum):
+    """Python-side view of the kernel status codes."""
+
+    CONVERGED = CONVERGED
+    ITERATION_CAP = ITERATION_CAP
+    SINGULAR = SINGULAR
+    DIVERGED = DIVERGED
+    TOO_FEW_MEASUREMENTS = TOO_FEW_MEASUREMENTS
+    BUFFER_FULL = BUFFER_FULL
+    PASS_OUT_OF_RANGE = PASS_OUT_OF_RANGE
+    INVALID_INPUT = INVALID_INPUT
+    INVALID_SETTINGS = INVALID_SETTINGS
+    TIME_NOT_MONOTONIC = TIME_NOT_MONOTONIC
+
+    @property
+    def has_estimate(self) -> bool:
+        return self.value >= 0
+
+    @property
+    def message(self) -> str:
+        return MESSAGES[self]
+
+
+MESSAGES = {
+    Status.CONVERGED: "converged: step below tolerance",
+    Status.ITERATION_CAP: "iteration cap reached before the step fell below tolerance",
+    Status.SINGULAR: "normal matrix singular: the state is not observable from these measurements",
+    Status.DIVERGED: "diverged: the iterate left the plausible region or became non-finite",
+    Status.TOO_FEW_MEASUREMENTS: "too few measurements for the number of unknowns",
+    Status.BUFFER_FULL: "measurement buffer full (N_MAX rows)",
+    Status.PASS_OUT_OF_RANGE: "pass index out of range (more than K_MAX extra passes)",
+    Status.INVALID_INPUT: "invalid measurement: non-finite or impossible value",
+    Status.INVALID_SETTINGS: "invalid solver settings",
+    Status.TIME_NOT_MONOTONIC: "time tag earlier than the previous measurement",
+}

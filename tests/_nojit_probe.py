@@ -1,0 +1,24 @@
+"""Solve one case and print status and state as JSON (run with and without NUMBA_DISABLE_JIT)."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from scenarios import USER_ECEF, exact_rows, iov_orbit, stack  # noqa: E402
+
+from firmware_ref.api import SspSolver  # noqa: E402
+
+rng = np.random.default_rng(7)
+cols = exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 5.0), bias_m=20.0, drift_mps=-4.0,
+                  with_tropo=True)
+cols["pr_m"] = cols["pr_m"] + rng.normal(0.0, 2.0, cols["pr_m"].shape)
+cols["dopp_hz"] = cols["dopp_hz"] + rng.normal(0.0, 0.1, cols["dopp_hz"].shape)
+cols["cn0_dbhz"] = np.full(cols["pr_m"].shape, 44.0)
+s = SspSolver()
+s.load(stack(cols))
+sol = s.solve(USER_ECEF + np.array([2000.0, -1500.0, 800.0]))
+print(json.dumps({"status": int(sol.status), "iterations": sol.iterations,
+                  "state": s.ws.x[:5].tolist(), "cov_diag": np.diag(sol.cov_state).tolist()}))

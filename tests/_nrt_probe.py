@@ -1,0 +1,65 @@
+"""Run in a subprocess with NUMBA_NRT_STATS=1 (it must be set before numba starts): counts NRT
+allocations of N solves inside an njit driver, so argument boxing is not counted."""
+
+import json
+import sys
+from pathlib import Path
+
+import numba
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from numba.core.runtime import rtsys  # noqa: E402
+from scenarios import USER_ECEF, exact_rows, iov_orbit, stack  # noqa: E402
+
+from firmware_ref import solver as kern  # noqa: E402
+from firmware_ref.api import SspSolver  # noqa: E402
+
+
+@numba.njit
+def drive_cold(ws, st, n):
+    s = 0
+    for _ in range(n):
+        s += kern.solve_cold(ws, st)
+    return s
+
+
+@numba.njit
+def drive_warm(ws, st, n, x0, y0, z0):
+    s = 0
+    for _ in range(n):
+        ws.x[0], ws.x[1], ws.x[2] = x0, y0, z0
+        s += kern.solve_from(ws, st)
+    return s
+
+
+@numba.njit
+def allocates(n):
+    s = 0.0
+    for _ in range(n):
+        s += np.empty(3)[0] * 0.0
+    return s
+
+
+def count(fn, *args):
+    a0 = rtsys.get_allocation_stats()
+    fn(*args)
+    a1 = rtsys.get_allocation_stats()
+    return a1.alloc - a0.alloc, a1.free - a0.free
+
+
+allocates(1)
+out = {"control_ten": count(allocates, 10)}   # proves the counters count
+parts = [exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 1.0), pass_id=0, bias_m=10.0),
+         exact_rows(iov_orbit(), USER_ECEF, np.arange(41620.0, 41820.0, 1.0), pass_id=1, drift_mps=3.0)]
+for solver in (0, 1):
+    s = SspSolver(solver=solver)
+    s.load(stack(*parts))
+    drive_cold(s.ws, s.st, 1)               # compile + warm up
+    x0, y0, z0 = USER_ECEF + 3000.0
+    drive_warm(s.ws, s.st, 1, x0, y0, z0)
+    one = count(drive_cold, s.ws, s.st, 1)
+    many = count(drive_cold, s.ws, s.st, 20)
+    warm = count(drive_warm, s.ws, s.st, 20, x0, y0, z0)
+    out[str(solver)] = {"one": one, "twenty": many, "warm_twenty": warm, "status": int(s.ws.status)}
+print(json.dumps(out))

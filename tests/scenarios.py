@@ -1,0 +1,58 @@
+"""Exact test scenarios built with the inertial-frame generator (host_tools.observables), which
+shares no model code with the solver."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from firmware_ref.api import Measurements, lla_to_ecef
+from firmware_ref.constants import C_MPS, FREQ_X1_HZ, WGS84_A_M
+from host_tools.observables import exact_observables
+from host_tools.orbits import CircularOrbit
+
+USER_LLA = (45.50, -73.57, 40.0)   # Montreal, where the paper's live passes were taken
+USER_ECEF = lla_to_ecef(*USER_LLA)
+
+
+def iov_orbit(node_offset_deg: float = 5.0, arg_lat_deg: float = 25.0) -> CircularOrbit:
+    """A Pulsar-0-like orbit (520 km, 97 deg) whose first pass over USER is at t ~ 100-550 s."""
+    return CircularOrbit(WGS84_A_M + 520e3, math.radians(97.0),
+                         math.radians(USER_LLA[1] + node_offset_deg), math.radians(arg_lat_deg))
+
+
+def visible_windows(orbit, user_ecef, t_end_s, mask_deg=10.0, step_s=10.0):
+    """[(t_start, t_end)] intervals above the mask, found on a step_s grid."""
+    t = np.arange(0.0, t_end_s, step_s)
+    up = np.degrees(exact_observables(orbit, user_ecef, t).elevation_rad) > mask_deg
+    out, start = [], None
+    for ti, v in zip(t, up):
+        if v and start is None:
+            start = ti
+        if not v and start is not None:
+            out.append((start, ti - step_s))
+            start = None
+    return out
+
+
+def exact_rows(orbit, user_ecef, t, sv=1, pass_id=0, bias_m=0.0, drift_mps=0.0, t0=None,
+               with_pr=True, with_dopp=True, with_tropo=False, freq_hz=FREQ_X1_HZ):
+    """Columns of exact measurements with a constant clock (bias + drift (t - t0))."""
+    t = np.asarray(t, dtype=float)
+    ob = exact_observables(orbit, user_ecef, t, with_tropo=with_tropo)
+    t0 = t[0] if t0 is None else t0
+    pr = ob.range_m + bias_m + drift_mps * (t - t0) if with_pr else np.full(t.shape, np.nan)
+    dopp = -(ob.range_rate_mps + drift_mps) * freq_hz / C_MPS if with_dopp else np.full(t.shape, np.nan)
+    n = t.shape[0]
+    return dict(t_rx_s=t, sv=np.full(n, sv), pass_id=np.full(n, pass_id), sat_pos_m=ob.sat_pos_m,
+                sat_vel_mps=ob.sat_vel_mps, pr_m=pr, dopp_hz=dopp, freq_hz=np.full(n, freq_hz),
+                cn0_dbhz=np.full(n, np.nan))
+
+
+def stack(*parts) -> Measurements:
+    """Rows of several exact_rows() dicts merged in time order (stable)."""
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    order = np.argsort(cols["t_rx_s"], kind="stable")
+    cols = {k: v[order] for k, v in cols.items()}
+    return Measurements.from_columns(**cols)

@@ -1,0 +1,103 @@
+"""Issue 2, test 1: exact, noise-free data from the independent inertial-frame generator.
+
+Tolerances: position 1 cm, bias 1 cm, drift 1 mm/s. What is seen in practice is ~1e-6 m or better,
+so these tests fail on any model error (a missing Sagnac term costs ~10 m, the light-time factor
+in the range-rate ~1 m).
+"""
+
+import numpy as np
+import pytest
+from scenarios import USER_ECEF, exact_rows, iov_orbit, stack
+
+from firmware_ref.api import SspSolver, enu_error
+from firmware_ref.constants import FREQ_X5_HZ
+from firmware_ref.settings import SOLVER_GN, SOLVER_LM
+from firmware_ref.status import Status
+
+ONE_PASS_T = np.arange(100.0, 540.0, 1.0)
+PASSES = [(np.arange(100.0, 540.0, 2.0), 1523.4, -41.2),
+          (np.arange(41620.0, 41820.0, 2.0), -820.0, 12.5),
+          (np.arange(47180.0, 47600.0, 2.0), 77.7, 3.3)]
+
+
+def solve(meas, init=None, **settings):
+    s = SspSolver(**settings)
+    s.load(meas)
+    return s.solve(init)
+
+
+def assert_exact(sol, truth_clocks, pos_tol=0.01, bias_tol=0.01, drift_tol=1e-3):
+    assert sol.status == Status.CONVERGED, sol.status
+    err = np.linalg.norm(sol.ecef_m - USER_ECEF)
+    assert err < pos_tol, f"position error {err} m"
+    for c, (bias, drift) in zip(sol.clocks, truth_clocks):
+        if bias is not None:
+            assert abs(c.bias_m - bias) < bias_tol, (c.pass_id, c.bias_m, bias)
+        assert abs(c.drift_mps - drift) < drift_tol, (c.pass_id, c.drift_mps, drift)
+
+
+@pytest.mark.parametrize("solver", [SOLVER_GN, SOLVER_LM])
+def test_one_pass_cold_start(solver):
+    meas = stack(exact_rows(iov_orbit(), USER_ECEF, ONE_PASS_T, bias_m=1234.5, drift_mps=-56.7))
+    sol = solve(meas, solver=solver, use_tropo=0)
+    assert_exact(sol, [(1234.5, -56.7)])
+    assert sol.n_candidates >= 2          # both mirror candidates were tried
+    assert sol.rms_pr_m < 1e-3 and sol.rms_rr_mps < 1e-4
+
+
+@pytest.mark.parametrize("solver", [SOLVER_GN, SOLVER_LM])
+def test_three_passes_own_clocks(solver):
+    parts = [exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=b, drift_mps=d)
+             for k, (t, b, d) in enumerate(PASSES)]
+    sol = solve(stack(*parts), solver=solver, use_tropo=0)
+    assert len(sol.clocks) == 3 and sol.cov_state.shape == (9, 9)   # 5 + 2k, k = 2
+    assert_exact(sol, [(b, d) for _t, b, d in PASSES])
+
+
+def test_two_satellites_share_one_clock():
+    t = np.arange(100.0, 370.0, 1.0)
+    second = iov_orbit(node_offset_deg=-8.0, arg_lat_deg=30.0)
+    meas = stack(exact_rows(iov_orbit(), USER_ECEF, t, sv=1, bias_m=-300.0, drift_mps=20.0),
+                 exact_rows(second, USER_ECEF, t, sv=2, bias_m=-300.0, drift_mps=20.0))
+    sol = solve(meas, use_tropo=0)
+    assert_exact(sol, [(-300.0, 20.0)])
+    assert sol.n_used == 2 * t.size
+
+
+def test_doppler_only_pass_pins_bias():
+    meas = stack(exact_rows(iov_orbit(), USER_ECEF, ONE_PASS_T, drift_mps=-56.7, with_pr=False))
+    sol = solve(meas, use_tropo=0)
+    assert sol.clocks[0].bias_pinned and sol.clocks[0].bias_m is None
+    assert_exact(sol, [(None, -56.7)])
+    assert np.all(sol.cov_state[3, :] == 0.0)        # pinned state carries no false information
+
+
+def test_code_only_pass():
+    meas = stack(exact_rows(iov_orbit(), USER_ECEF, ONE_PASS_T, bias_m=50.0, drift_mps=2.0,
+                            with_dopp=False))
+    sol = solve(meas, init=USER_ECEF + 2000.0, use_tropo=0)
+    assert_exact(sol, [(50.0, 2.0)])
+
+
+def test_troposphere_model_and_rate_match_exact_slant_delay():
+    """The generator adds the slant delay and differentiates it numerically; the solver's analytic
+    rate term must agree (at low elevation it is worth ~0.1 m/s)."""
+    t = np.arange(100.0, 540.0, 1.0)
+    meas = stack(exact_rows(iov_orbit(), USER_ECEF, t, bias_m=10.0, drift_mps=1.0, with_tropo=True))
+    sol = solve(meas, use_tropo=1)
+    assert_exact(sol, [(10.0, 1.0)])
+    assert sol.rms_rr_mps < 1e-4
+    off = solve(meas, use_tropo=0)   # ignoring a real delay must show: metres of error
+    assert np.linalg.norm(off.ecef_m - USER_ECEF) > 1.0
+
+
+def test_x5_carrier():
+    meas = stack(exact_rows(iov_orbit(), USER_ECEF, ONE_PASS_T, bias_m=1.0, drift_mps=0.5,
+                            freq_hz=FREQ_X5_HZ))
+    assert_exact(solve(meas, use_tropo=0), [(1.0, 0.5)])
+
+
+def test_enu_error_is_zero_at_truth_and_axes_are_local():
+    assert np.allclose(enu_error(USER_ECEF, USER_ECEF), 0.0)
+    up = USER_ECEF / np.linalg.norm(USER_ECEF)
+    assert enu_error(USER_ECEF + 10.0 * up, USER_ECEF)[2] == pytest.approx(10.0, abs=0.04)

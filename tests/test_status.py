@@ -1,0 +1,132 @@
+"""Issue 2, test 5: every status code, each reached by perturbing one nominal case; N > N_MAX and
+K > K_MAX refused cleanly."""
+
+import math
+
+import numpy as np
+import pytest
+from scenarios import USER_ECEF, exact_rows, iov_orbit
+
+from firmware_ref import solver as kern
+from firmware_ref.api import InputError, Measurements, SspSolver
+from firmware_ref.settings import SettingsError, make_settings
+from firmware_ref.status import MESSAGES, Status
+
+T = np.arange(100.0, 540.0, 4.0)
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return exact_rows(iov_orbit(), USER_ECEF, T, bias_m=100.0, drift_mps=-3.0)
+
+
+def meas_of(cols, **changes):
+    c = {k: np.array(v, copy=True) for k, v in cols.items()}
+    c.update(changes)
+    return Measurements.from_columns(**c)
+
+
+def solver_for(meas, n_max=2048, k_max=4, **settings):
+    s = SspSolver(n_max=n_max, k_max=k_max, use_tropo=0, **settings)
+    s.load(meas)
+    return s
+
+
+def push_row(s, cols, i=0, **over):
+    """Push row i of cols into solver s's workspace directly, with fields overridden."""
+    r = dict(t=cols["t_rx_s"][i], sv=1, p=0, pos=cols["sat_pos_m"][i], vel=cols["sat_vel_mps"][i],
+             pr=cols["pr_m"][i], has_pr=True, dopp=cols["dopp_hz"][i], has_dopp=True, cn0=45.0,
+             has_cn0=True, f=cols["freq_hz"][i])
+    r.update(over)
+    return kern.buffer_push(s.ws, r["t"], r["sv"], r["p"], *r["pos"], *r["vel"], r["pr"], r["has_pr"],
+                            r["dopp"], r["has_dopp"], r["cn0"], r["has_cn0"], r["f"])
+
+
+def test_nominal_converges(nominal):
+    assert solver_for(meas_of(nominal)).solve().status == Status.CONVERGED
+
+
+def test_iteration_cap(nominal):
+    sol = solver_for(meas_of(nominal), max_iter=1).solve(USER_ECEF + 5000.0)
+    assert sol.status == Status.ITERATION_CAP and sol.status.has_estimate and sol.iterations == 1
+
+
+def test_singular_when_satellite_does_not_move(nominal):
+    # every row from one fixed satellite position, zero velocity: position not observable
+    pos = np.repeat(nominal["sat_pos_m"][:1], T.size, axis=0)
+    vel = np.zeros_like(pos)
+    sol = solver_for(meas_of(nominal, sat_pos_m=pos, sat_vel_mps=vel)).solve(USER_ECEF + 100.0)
+    assert sol.status == Status.SINGULAR and sol.ecef_m is None
+
+
+def test_diverged_when_ranges_are_absurd(nominal):
+    # pseudoranges fifty times too long, no Doppler to hold the fit: Gauss-Newton flies off
+    meas = meas_of(nominal, pr_m=nominal["pr_m"] * 50.0, dopp_hz=np.full(T.size, np.nan))
+    assert solver_for(meas, solver=0).solve(USER_ECEF).status == Status.DIVERGED
+    # LM accepts only steps that lower the cost, so on the same data it stalls instead
+    sol = solver_for(meas, solver=1).solve(USER_ECEF)
+    assert sol.status == Status.ITERATION_CAP
+    assert all(np.diff([r["cost"] for r in sol.iteration_record]) <= 0.0)
+
+
+def test_too_few_measurements(nominal):
+    cols = {k: v[:2] for k, v in nominal.items()}     # 4 observations, 5 unknowns
+    assert solver_for(meas_of(cols)).solve().status == Status.TOO_FEW_MEASUREMENTS
+
+
+def test_buffer_full_at_kernel_and_refused_at_edge(nominal):
+    s = SspSolver(n_max=3, use_tropo=0)
+    for i in range(3):
+        assert push_row(s, nominal, i) == 0
+    assert push_row(s, nominal, 3) == Status.BUFFER_FULL and s.ws.n_meas == 3
+    with pytest.raises(InputError, match=r"exceed the buffer \(N_MAX = 3\)"):
+        SspSolver(n_max=3).load(meas_of(nominal))
+
+
+def test_pass_out_of_range_at_kernel_and_refused_at_edge(nominal):
+    s = SspSolver(k_max=1)
+    assert push_row(s, nominal, 0, p=2) == Status.PASS_OUT_OF_RANGE
+    assert push_row(s, nominal, 0, p=-1) == Status.PASS_OUT_OF_RANGE
+    pass_id = np.arange(T.size) % 3                      # three passes: K = 2 > K_MAX = 1
+    with pytest.raises(InputError, match="K = 2 extra passes, more than K_MAX = 1"):
+        SspSolver(k_max=1).load(meas_of(nominal, pass_id=pass_id))
+
+
+@pytest.mark.parametrize("over", [
+    {"pr": math.nan}, {"dopp": math.inf}, {"t": math.nan}, {"pos": (0.0, 0.0, 1.0e3)},
+    {"vel": (3e4, 0.0, 0.0)}, {"f": -1.0}, {"cn0": 120.0}, {"pr": -5.0},
+    {"has_pr": False, "has_dopp": False},
+])
+def test_invalid_input_rows(nominal, over):
+    s = SspSolver()
+    assert push_row(s, nominal, 0, **over) == Status.INVALID_INPUT
+    assert s.ws.n_meas == 0
+
+
+def test_time_not_monotonic(nominal):
+    s = SspSolver()
+    assert push_row(s, nominal, 5) == 0
+    assert push_row(s, nominal, 4) == Status.TIME_NOT_MONOTONIC
+
+
+def test_invalid_settings_at_kernel_and_edge(nominal):
+    s = solver_for(meas_of(nominal))
+    s.st.max_iter = 10_000
+    assert s.solve().status == Status.INVALID_SETTINGS
+    with pytest.raises(SettingsError, match="'max_iter' = 0 is outside"):
+        make_settings(max_iter=0)
+    with pytest.raises(SettingsError, match="unknown solver setting 'dampign'"):
+        make_settings(dampign=1.0)
+
+
+def test_edge_names_the_bad_row(nominal):
+    pr = nominal["pr_m"].copy()
+    pr[7] = np.inf
+    m = meas_of(nominal, pr_m=pr)
+    m.row_labels = [f"log.csv:{i + 2}" for i in range(len(m))]
+    with pytest.raises(InputError, match="log.csv:9: invalid measurement"):
+        SspSolver().load(m)
+
+
+def test_every_status_has_a_message():
+    assert set(MESSAGES) == set(Status)
