@@ -1,14 +1,19 @@
 """Exact observables of a static receiver, computed in the inertial frame.
 
 This is the emulator's geometric core and, for the tests, an independent check of the solver:
-it shares no model code with ``firmware_ref.models``. The light time is solved in the inertial
-frame (receiver at receive time, satellite at transmit time), the range-rate is the numerical
-time derivative of the solved range (a five-point stencil), and the satellite state handed to the
-receiver is its ECEF state at transmit time in the ECEF frame of transmit time.
+it shares no geometry code with ``firmware_ref.models``. The light time is solved in the inertial
+frame (receiver at receive time, satellite at transmit time), rates are numerical time derivatives
+of the solved paths (a five-point stencil), and the satellite state handed to the receiver is its
+ECEF state at transmit time in the ECEF frame of transmit time.
+
+Propagation delays ride on the same geometry: the troposphere (the Saastamoinen zenith delay of
+``firmware_ref.models`` times a truth scale factor, the same mapping) and the ionosphere above the
+satellite's shell (``ionosphere_delay_m``), each with its numerically differentiated rate.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,26 +22,63 @@ from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
 from firmware_ref.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.models import tropo_mapping, tropo_zenith_m
 
-from .orbits import CircularOrbit, ecef_to_eci_position, eci_to_ecef
+from .orbits import ecef_to_eci_position, eci_to_ecef
 
 LIGHT_TIME_ITER = 12   # plenty: the fixed point contracts by v/c ~ 3e-5 per iteration
 DERIV_STEP_S = 0.05    # five-point stencil step: truncation ~ h^4, round-off ~ 1e-9 m/s
+EARTH_RADIUS_M = 6371e3
+IONO_SHELL_M = 350e3     # thin-shell height for the obliquity factor, and the F2 peak
+IONO_TOPSIDE_SCALE_M = 100e3  # Chapman scale height of the topside, for the fraction below the orbit
+IONO_K = 40.3            # group delay = 40.3 TEC / f^2 [m, TEC in electrons / m^2]
 
 
 @dataclass
 class Observables:
-    """Per receive epoch: geometric range and range-rate (+ troposphere if asked), satellite ECEF
-    state at transmit time, elevation."""
+    """Per receive epoch: geometric range and range-rate, the troposphere and ionosphere (code)
+    delays and their rates, the satellite ECEF state at transmit time, the elevation."""
 
     t_rx_s: np.ndarray
     range_m: np.ndarray
     range_rate_mps: np.ndarray
+    tropo_m: np.ndarray
+    tropo_rate_mps: np.ndarray
+    iono_m: np.ndarray
+    iono_rate_mps: np.ndarray
     sat_pos_m: np.ndarray
     sat_vel_mps: np.ndarray
     elevation_rad: np.ndarray
 
 
-def _light_time(orbit: CircularOrbit, user_ecef: np.ndarray, t_rx: np.ndarray):
+@dataclass(frozen=True)
+class Atmosphere:
+    """Truth atmosphere: tropo_scale multiplies the standard-atmosphere zenith delay (0 = none);
+    vtec_tecu is the vertical total electron content (0 = none); sat_altitude_m sets how much of it
+    lies below the satellite; freq_hz the carrier."""
+
+    tropo_scale: float = 0.0
+    vtec_tecu: float = 0.0
+    sat_altitude_m: float = 520e3
+    freq_hz: float = 1593.3225e6
+
+
+def iono_fraction_below(altitude_m: float) -> float:
+    """Share of the vertical TEC below ``altitude_m`` for a Chapman layer peaking at 350 km:
+    the cumulative of exp(1 - z - e^-z) is exp(-e^-z), z = (h - h_peak) / H."""
+    z = (altitude_m - IONO_SHELL_M) / IONO_TOPSIDE_SCALE_M
+    return math.exp(-math.exp(-z))
+
+
+def ionosphere_delay_m(sin_el, atm: Atmosphere):
+    """Slant ionospheric group delay [m]: 40.3 VTEC F(h_sat) / f^2 times the thin-shell obliquity."""
+    if atm.vtec_tecu == 0.0:
+        return np.zeros_like(sin_el)
+    cos_el = np.sqrt(np.clip(1.0 - sin_el**2, 0.0, 1.0))
+    obliq = 1.0 / np.sqrt(1.0 - (EARTH_RADIUS_M * cos_el / (EARTH_RADIUS_M + IONO_SHELL_M)) ** 2)
+    tec = atm.vtec_tecu * 1e16 * iono_fraction_below(atm.sat_altitude_m)
+    return IONO_K * tec / atm.freq_hz**2 * obliq
+
+
+def _light_time(orbit, user_ecef: np.ndarray, t_rx: np.ndarray):
     r_i = ecef_to_eci_position(np.asarray(user_ecef, float), t_rx)
     tau = np.zeros_like(t_rx)
     for _ in range(LIGHT_TIME_ITER):
@@ -45,8 +87,8 @@ def _light_time(orbit: CircularOrbit, user_ecef: np.ndarray, t_rx: np.ndarray):
     return tau, r_i
 
 
-def _slant_delay(orbit, user_ecef, t_rx, with_tropo):
-    """Range plus troposphere (if asked) as a function of receive time, and the elevation."""
+def _paths(orbit, user_ecef, t_rx, atm: Atmosphere):
+    """(geometric range, troposphere, ionosphere, elevation, light time) at receive times t_rx."""
     tau, r_i = _light_time(orbit, user_ecef, t_rx)
     rng = C_MPS * tau
     s_i, _ = orbit.eci(t_rx - tau)
@@ -59,21 +101,29 @@ def _slant_delay(orbit, user_ecef, t_rx, with_tropo):
     lat, lon, h = geodetic_from_ecef(*map(float, user_ecef))
     up = np.array(enu_basis(lat, lon)[6:9])
     sin_el = los_e @ up / np.linalg.norm(los_e, axis=-1)
-    if with_tropo:
-        zen = tropo_zenith_m(lat, h)
-        rng = rng + np.array([zen * tropo_mapping(v)[0] for v in sin_el])
-    return rng, np.arcsin(sin_el), tau
+    if atm.tropo_scale != 0.0:
+        zen = atm.tropo_scale * tropo_zenith_m(lat, h)
+        trop = np.array([zen * tropo_mapping(v)[0] for v in sin_el])
+    else:
+        trop = np.zeros_like(rng)
+    return rng, trop, ionosphere_delay_m(sin_el, atm), np.arcsin(sin_el), tau
 
 
-def exact_observables(orbit: CircularOrbit, user_ecef, t_rx_s, with_tropo: bool = False) -> Observables:
-    """Exact range/range-rate of ``orbit`` seen from the static ECEF point ``user_ecef``."""
+def _rate(f_m2, f_m1, f_p1, f_p2, h):
+    return (f_m2 - 8.0 * f_m1 + 8.0 * f_p1 - f_p2) / (12.0 * h)
+
+
+def exact_observables(orbit, user_ecef, t_rx_s, atmosphere: Atmosphere | None = None) -> Observables:
+    """Exact range, range-rate and delays of ``orbit`` seen from the static ECEF point ``user_ecef``
+    (no atmosphere unless one is given)."""
+    atm = atmosphere if atmosphere is not None else Atmosphere()
     t = np.asarray(t_rx_s, dtype=float)
     user = np.asarray(user_ecef, dtype=float)
-    rng, el, tau = _slant_delay(orbit, user, t, with_tropo)
+    rng, trop, iono, el, tau = _paths(orbit, user, t, atm)
     h = DERIV_STEP_S
-    f = [_slant_delay(orbit, user, t + k * h, with_tropo)[0] for k in (-2, -1, 1, 2)]
-    rate = (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3]) / (12.0 * h)
+    f = [_paths(orbit, user, t + k * h, atm) for k in (-2, -1, 1, 2)]
+    rates = [_rate(*(fk[j] for fk in f), h) for j in range(3)]
     t_tx = t - tau
     s_i, v_i = orbit.eci(t_tx)
     pos_e, vel_e = eci_to_ecef(s_i, v_i, t_tx)
-    return Observables(t, rng, rate, pos_e, vel_e, el)
+    return Observables(t, rng, rates[0], trop, rates[1], iono, rates[2], pos_e, vel_e, el)

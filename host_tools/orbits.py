@@ -84,3 +84,205 @@ def ecef_to_eci_position(pos_e: np.ndarray, t_s) -> np.ndarray:
     c, s = np.cos(th), np.sin(th)
     x, y, z = pos_e[..., 0], pos_e[..., 1], pos_e[..., 2]
     return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, np.shape(c * x))], axis=-1)
+
+
+# ---------------------------------------------------------------------------------------------
+# SGP4 from a TLE
+
+
+class TleError(ValueError):
+    """A two-line element set that cannot be used (the message says why)."""
+
+
+def _tle_checksum_ok(line: str) -> bool:
+    digits = sum(int(ch) for ch in line[:68] if ch.isdigit()) + line[:68].count("-")
+    return line[68].isdigit() and digits % 10 == int(line[68])
+
+
+@dataclass(frozen=True)
+class TleOrbit:
+    """SGP4 propagation of a two-line element set; ``t = 0`` is ``epoch_jd`` (a Julian date, UTC).
+
+    SGP4 gives TEME; ECEF follows by the rotation through GMST (IAU-82), polar motion neglected
+    (< 15 m at the satellite, common to the truth and the broadcast state alike). ``eci`` returns
+    the state in the same inertial frame as CircularOrbit (the ECEF axes frozen at t = 0), so the
+    light-time solution in ``observables`` treats both alike.
+    """
+
+    line1: str
+    line2: str
+    epoch_jd: float | None = None
+
+    def __post_init__(self):
+        from sgp4.api import Satrec
+
+        for k, line in ((1, self.line1), (2, self.line2)):
+            if len(line.rstrip()) < 69:
+                raise TleError(f"TLE line {k} has {len(line.rstrip())} characters, 69 expected")
+            if not line.startswith(f"{k} "):
+                raise TleError(f"TLE line {k} must start with '{k} '")
+            if not _tle_checksum_ok(line):
+                raise TleError(f"TLE line {k}: checksum digit does not match")
+        sat = Satrec.twoline2rv(self.line1, self.line2)
+        if sat.error != 0:
+            raise TleError(f"TLE rejected by SGP4 (error code {sat.error})")
+        object.__setattr__(self, "_sat", sat)
+        if self.epoch_jd is None:
+            object.__setattr__(self, "epoch_jd", sat.jdsatepoch + sat.jdsatepochF)
+
+    def _teme(self, t_s):
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        jd = self.epoch_jd + t / 86400.0
+        jd_whole = np.floor(jd)
+        err, r, v = self._sat.sgp4_array(jd_whole, jd - jd_whole)
+        if np.any(err != 0):
+            raise TleError(f"SGP4 failed (error {int(err[err != 0][0])}) within the requested interval")
+        return jd, r * 1e3, v * 1e3
+
+    def ecef(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """ECEF position [m] and velocity [m/s] at times t_s (seconds after epoch_jd)."""
+        jd, r, v = self._teme(t_s)
+        theta = gmst_rad(jd)
+        pos_i = np.column_stack([r[:, 0], r[:, 1], r[:, 2]])
+        return _rotate_to_rotating(pos_i, v, theta)
+
+    def eci(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """State in the frozen-at-t=0 ECEF frame (see class doc), via ECEF at each instant."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        pe, ve = self.ecef(t)
+        th = OMEGA_E_RADPS * t
+        c, s = np.cos(th), np.sin(th)
+        vi = ve.copy()
+        vi[:, 0] -= OMEGA_E_RADPS * pe[:, 1]
+        vi[:, 1] += OMEGA_E_RADPS * pe[:, 0]
+        pos = np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
+        vel = np.column_stack([c * vi[:, 0] - s * vi[:, 1], s * vi[:, 0] + c * vi[:, 1], vi[:, 2]])
+        return pos, vel
+
+
+def gmst_rad(jd_ut1) -> np.ndarray:
+    """Greenwich mean sidereal time (IAU-82, Vallado eq. 3-47) [rad]."""
+    t = (np.asarray(jd_ut1) - 2451545.0) / 36525.0
+    sec = 67310.54841 + (876600.0 * 3600.0 + 8640184.812866) * t + 0.093104 * t**2 - 6.2e-6 * t**3
+    return np.mod(sec * (2.0 * math.pi / 86400.0), 2.0 * math.pi)
+
+
+def _rotate_to_rotating(pos_i, vel_i, theta):
+    c, s = np.cos(theta), np.sin(theta)
+    pe = np.column_stack([c * pos_i[:, 0] + s * pos_i[:, 1], -s * pos_i[:, 0] + c * pos_i[:, 1], pos_i[:, 2]])
+    ve = np.column_stack([c * vel_i[:, 0] + s * vel_i[:, 1], -s * vel_i[:, 0] + c * vel_i[:, 1], vel_i[:, 2]])
+    ve[:, 0] += OMEGA_E_RADPS * pe[:, 1]
+    ve[:, 1] -= OMEGA_E_RADPS * pe[:, 0]
+    return pe, ve
+
+
+# ---------------------------------------------------------------------------------------------
+# constellations
+
+# Table 1 of the paper (nominal constellations)
+IOV_ALT_M = 520e3
+FOC_ALT_M = 1080e3
+GPS_RADIUS_M = 26551e3 + 0.0
+
+
+def walker(n_planes: int, per_plane: int, inc_deg: float, a_m: float, phasing: int,
+           raan0_deg: float = 0.0, first_id: int = 1) -> list[tuple[int, CircularOrbit]]:
+    """Walker-delta style planes: node spread evenly over 360 deg, satellites evenly in each
+    plane, and satellite k of plane p shifted in argument of latitude by p * phasing * 360 / T
+    (T = total satellites): the fixed phasing between adjacent planes."""
+    total = n_planes * per_plane
+    out = []
+    sid = first_id
+    for p in range(n_planes):
+        raan = math.radians(raan0_deg + 360.0 * p / n_planes)
+        for k in range(per_plane):
+            u = math.radians(360.0 * k / per_plane + 360.0 * phasing * p / total)
+            out.append((sid, CircularOrbit(a_m, math.radians(inc_deg), raan, u)))
+            sid += 1
+    return out
+
+
+def constellation(name: str) -> list[tuple[int, CircularOrbit]]:
+    """Preset constellations: pulsar-iov, pulsar-foc (258), gps (24). Ids are satellite numbers."""
+    re = WGS84_A_M
+    if name == "pulsar-iov":
+        return [(1, CircularOrbit(re + IOV_ALT_M, math.radians(97.0), 0.0, 0.0))]
+    if name == "pulsar-foc":
+        # 6 polar planes x 11 at 97 deg and 12 inclined x 16 at 53 deg, phasing factor 1
+        polar = walker(6, 11, 97.0, re + FOC_ALT_M, phasing=1)
+        inclined = walker(12, 16, 53.0, re + FOC_ALT_M, phasing=1, raan0_deg=15.0, first_id=101)
+        return polar + inclined
+    if name == "gps":
+        return walker(6, 4, 55.0, GPS_RADIUS_M, phasing=1, first_id=1)
+    raise ValueError(f"unknown constellation {name!r}; known: pulsar-iov, pulsar-foc, gps")
+
+
+# ---------------------------------------------------------------------------------------------
+# pass prediction
+
+
+@dataclass(frozen=True)
+class Pass:
+    t_rise_s: float
+    t_set_s: float
+    t_max_s: float
+    max_elevation_deg: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_set_s - self.t_rise_s
+
+
+def elevation_deg(orbit, user_ecef, t_s) -> np.ndarray:
+    """Geometric elevation of the satellite (ECEF at t, no light time: for prediction only)."""
+    from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+
+    t = np.atleast_1d(np.asarray(t_s, dtype=float))
+    if isinstance(orbit, TleOrbit):
+        pe, _ = orbit.ecef(t)
+    else:
+        pe, _ = eci_to_ecef(*orbit.eci(t), t)
+    user = np.asarray(user_ecef, dtype=float)
+    lat, lon, _ = geodetic_from_ecef(*user)
+    up = np.array(enu_basis(lat, lon)[6:9])
+    los = pe - user
+    return np.degrees(np.arcsin(los @ up / np.linalg.norm(los, axis=1)))
+
+
+def find_passes(orbit, user_ecef, t_start_s: float, t_end_s: float, mask_deg: float = 0.0,
+                step_s: float = 20.0) -> list[Pass]:
+    """Passes above ``mask_deg`` in [t_start, t_end], edges refined to 0.01 s by bisection."""
+    t = np.arange(t_start_s, t_end_s + step_s, step_s)
+    el = elevation_deg(orbit, user_ecef, t)
+    above = el > mask_deg
+
+    def edge(a, b, rising):
+        for _ in range(40):
+            m = 0.5 * (a + b)
+            if (elevation_deg(orbit, user_ecef, m)[0] > mask_deg) == rising:
+                b = m
+            else:
+                a = m
+            if b - a < 0.01:
+                break
+        return 0.5 * (a + b)
+
+    passes = []
+    k = 0
+    while k < len(t):
+        if not above[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(t) and above[j + 1]:
+            j += 1
+        if k == 0 or j == len(t) - 1:   # cut by the window: not a whole pass
+            k = j + 1
+            continue
+        rise = edge(t[k - 1], t[k], True)
+        set_ = edge(t[j], t[j + 1], False)
+        fine = np.linspace(rise, set_, 400)
+        e = elevation_deg(orbit, user_ecef, fine)
+        passes.append(Pass(float(rise), float(set_), float(fine[np.argmax(e)]), float(e.max())))
+        k = j + 1
+    return passes

@@ -9,7 +9,7 @@ import numpy as np
 
 from firmware_ref.api import Measurements, lla_to_ecef
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ, WGS84_A_M
-from host_tools.observables import exact_observables
+from host_tools.observables import Atmosphere, exact_observables
 from host_tools.orbits import CircularOrbit
 
 USER_LLA = (45.50, -73.57, 40.0)   # Montreal, where the paper's live passes were taken
@@ -40,10 +40,11 @@ def exact_rows(orbit, user_ecef, t, sv=1, pass_id=0, bias_m=0.0, drift_mps=0.0, 
                with_pr=True, with_dopp=True, with_tropo=False, freq_hz=FREQ_X1_HZ):
     """Columns of exact measurements with a constant clock (bias + drift (t - t0))."""
     t = np.asarray(t, dtype=float)
-    ob = exact_observables(orbit, user_ecef, t, with_tropo=with_tropo)
+    ob = exact_observables(orbit, user_ecef, t, Atmosphere(tropo_scale=1.0 if with_tropo else 0.0))
     t0 = t[0] if t0 is None else t0
-    pr = ob.range_m + bias_m + drift_mps * (t - t0) if with_pr else np.full(t.shape, np.nan)
-    dopp = -(ob.range_rate_mps + drift_mps) * freq_hz / C_MPS if with_dopp else np.full(t.shape, np.nan)
+    rng, rate = ob.range_m + ob.tropo_m, ob.range_rate_mps + ob.tropo_rate_mps
+    pr = rng + bias_m + drift_mps * (t - t0) if with_pr else np.full(t.shape, np.nan)
+    dopp = -(rate + drift_mps) * freq_hz / C_MPS if with_dopp else np.full(t.shape, np.nan)
     n = t.shape[0]
     return dict(t_rx_s=t, sv=np.full(n, sv), pass_id=np.full(n, pass_id), sat_pos_m=ob.sat_pos_m,
                 sat_vel_mps=ob.sat_vel_mps, pr_m=pr, dopp_hz=dopp, freq_hz=np.full(n, freq_hz),

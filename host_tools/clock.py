@@ -1,0 +1,100 @@
+"""Receiver oscillator: bias, drift and the two-state random walk of the power-law model.
+
+The fractional-frequency noise is white FM (h0) plus random-walk FM (h-2) (flicker FM, h-1, has
+no finite-state model and is left out; the presets keep its share small at pass time scales).
+Two states, phase x [s] and fractional frequency y, over a step dt (Brown & Hwang, sec. 9.3):
+
+    x' = x + y dt + w_x,  y' = y + w_y,
+    Q = [[q1 dt + q2 dt^3 / 3, q2 dt^2 / 2], [q2 dt^2 / 2, q2 dt]],  q1 = h0 / 2,  q2 = 2 pi^2 h-2,
+
+whose Allan variance is sigma_y^2(tau) = h0 / (2 tau) + (2 pi^2 / 3) h-2 tau. Bias and drift in
+metres and m/s are c x and c y.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_ref.constants import C_MPS
+
+
+@dataclass(frozen=True)
+class Oscillator:
+    """An oscillator class by its Allan parameters and its initial frequency offset spread."""
+
+    name: str
+    h0: float          # white FM [s]
+    h_2: float         # random-walk FM [1/s]
+    freq_offset_sigma: float  # 1-sigma initial fractional frequency offset (drift = c * offset)
+    description: str
+
+    def allan_deviation(self, tau_s) -> np.ndarray:
+        tau = np.asarray(tau_s, dtype=float)
+        return np.sqrt(self.h0 / (2.0 * tau) + (2.0 * math.pi**2 / 3.0) * self.h_2 * tau)
+
+
+# Brown & Hwang (Introduction to Random Signals and Applied Kalman Filtering, table 9.1) give
+# h0, h-2 for a compensated crystal (TCXO) 2e-19, 2e-20; ovenized (OCXO) 8e-20, 4e-23;
+# rubidium 2e-20, 4e-29. "ocxo-good" is a premium double-oven part (an order of magnitude
+# better h-2), "ideal" has no wander at all.
+OSCILLATORS = {
+    o.name: o for o in (
+        Oscillator("tcxo", 2e-19, 2e-20, 5e-7, "temperature-compensated crystal (typical receiver)"),
+        Oscillator("ocxo", 8e-20, 4e-23, 5e-8, "oven-controlled crystal"),
+        Oscillator("ocxo-good", 2e-21, 4e-24, 1e-8, "premium double-oven crystal"),
+        Oscillator("rubidium", 2e-20, 4e-29, 1e-10, "rubidium standard"),
+        Oscillator("ideal", 0.0, 0.0, 5e-7, "no random walk: constant bias and drift"),
+    )
+}
+
+
+def oscillator(name: str) -> Oscillator:
+    if name not in OSCILLATORS:
+        raise ValueError(f"unknown oscillator {name!r}; known: {', '.join(OSCILLATORS)}")
+    return OSCILLATORS[name]
+
+
+def simulate_clock(osc: Oscillator, t_s: np.ndarray, x0_s: float, y0: float,
+                   rng: np.random.Generator | None, wander: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Phase x [s] and fractional frequency y at the (non-decreasing) times t_s.
+
+    With ``wander`` false (or an ideal oscillator) the clock is exactly x0 + y0 (t - t[0]).
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.empty_like(t)
+    y = np.empty_like(t)
+    x[0], y[0] = x0_s, y0
+    q1, q2 = osc.h0 / 2.0, 2.0 * math.pi**2 * osc.h_2
+    noisy = wander and rng is not None and (q1 > 0.0 or q2 > 0.0)
+    for k in range(1, t.size):
+        dt = t[k] - t[k - 1]
+        x[k] = x[k - 1] + y[k - 1] * dt
+        y[k] = y[k - 1]
+        if noisy and dt > 0.0:
+            qxx = q1 * dt + q2 * dt**3 / 3.0
+            qxy = q2 * dt**2 / 2.0
+            qyy = q2 * dt
+            # Cholesky of the 2x2 Q, written out
+            lxx = math.sqrt(qxx)
+            lyx = qxy / lxx if lxx > 0.0 else 0.0
+            lyy = math.sqrt(max(qyy - lyx * lyx, 0.0))
+            n1, n2 = rng.standard_normal(2)
+            x[k] += lxx * n1
+            y[k] += lyx * n1 + lyy * n2
+    return x, y
+
+
+def bias_drift_m(x_s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Clock bias [m] and drift [m/s] from phase and fractional frequency."""
+    return C_MPS * x_s, C_MPS * y
+
+
+def overlapping_adev(x_s: np.ndarray, dt_s: float, m: int) -> float:
+    """Overlapping Allan deviation at tau = m dt from phase samples x (IEEE 1139)."""
+    x = np.asarray(x_s, dtype=float)
+    d = x[2 * m:] - 2.0 * x[m:-m] + x[: -2 * m]
+    tau = m * dt_s
+    return float(np.sqrt(np.mean(d * d) / (2.0 * tau * tau)))
