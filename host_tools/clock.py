@@ -37,14 +37,16 @@ class Oscillator:
 
 
 # Brown & Hwang (Introduction to Random Signals and Applied Kalman Filtering, table 9.1) give
-# h0, h-2 for a compensated crystal (TCXO) 2e-19, 2e-20; ovenized (OCXO) 8e-20, 4e-23;
-# rubidium 2e-20, 4e-29. "ocxo-good" is a premium double-oven part (an order of magnitude
-# better h-2), "ideal" has no wander at all.
+# h0, h-2 for a compensated crystal (TCXO) 2e-19, 2e-20, an ovenized one (OCXO) 8e-20, 4e-23 and
+# rubidium 2e-20, 4e-29. "ocxo-good" is a premium double-oven part: sigma_y = 2e-12 at 1 s and
+# 5e-12 at 100 s. "ideal" has no wander at all. Allan deviations at 1 / 100 / 1000 s:
+#   tcxo 4.8e-10 / 3.6e-9 / 1.1e-8;  ocxo 2.0e-10 / 1.6e-10 / 5.1e-10;
+#   ocxo-good 2.1e-12 / 5.1e-12 / 1.6e-11;  rubidium 1.0e-10 / 1.0e-11 / 3.2e-12.
 OSCILLATORS = {
     o.name: o for o in (
         Oscillator("tcxo", 2e-19, 2e-20, 5e-7, "temperature-compensated crystal (typical receiver)"),
         Oscillator("ocxo", 8e-20, 4e-23, 5e-8, "oven-controlled crystal"),
-        Oscillator("ocxo-good", 2e-21, 4e-24, 1e-8, "premium double-oven crystal"),
+        Oscillator("ocxo-good", 8e-24, 4e-26, 1e-8, "premium double-oven crystal"),
         Oscillator("rubidium", 2e-20, 4e-29, 1e-10, "rubidium standard"),
         Oscillator("ideal", 0.0, 0.0, 5e-7, "no random walk: constant bias and drift"),
     )

@@ -35,7 +35,7 @@ ENVIRONMENTS = {
     e.name: e for e in (
         Environment("outdoor", 0.0, 0.0, 1.0, 0.0, "open sky, roof antenna"),
         Environment("window", 12.0, 2.0, 10.0, 0.01, "behind a window, 3rd floor"),
-        Environment("indoor", 31.0, 3.0, 8.0, 0.05, "5th-floor stairwell: attenuated, multipath"),
+        Environment("indoor", 33.0, 3.0, 8.0, 0.05, "5th-floor stairwell: attenuated, multipath"),
     )
 }
 

@@ -3,7 +3,7 @@
 This is the emulator's geometric core and, for the tests, an independent check of the solver:
 it shares no geometry code with ``firmware_ref.models``. The light time is solved in the inertial
 frame (receiver at receive time, satellite at transmit time), rates are numerical time derivatives
-of the solved paths (a five-point stencil), and the satellite state handed to the receiver is its
+of the solved paths (a seven-point stencil), and the satellite state handed to the receiver is its
 ECEF state at transmit time in the ECEF frame of transmit time.
 
 Propagation delays ride on the same geometry: the troposphere (the Saastamoinen zenith delay of
@@ -25,7 +25,9 @@ from firmware_ref.models import tropo_mapping, tropo_zenith_m
 from .orbits import ecef_to_eci_position, eci_to_ecef
 
 LIGHT_TIME_ITER = 12   # plenty: the fixed point contracts by v/c ~ 3e-5 per iteration
-DERIV_STEP_S = 0.05    # five-point stencil step: truncation ~ h^4, round-off ~ 1e-9 m/s
+DERIV_STEP_S = 2.0     # seven-point stencil step: truncation ~4e-8 m/s for LEO at closest approach
+                       # (h^6 / 140 times the range's 7th derivative), and SGP4's ~1e-6 m position
+                       # noise stays ~1e-6 m/s in the rate
 EARTH_RADIUS_M = 6371e3
 IONO_SHELL_M = 350e3     # thin-shell height for the obliquity factor, and the F2 peak
 IONO_TOPSIDE_SCALE_M = 100e3  # Chapman scale height of the topside, for the fraction below the orbit
@@ -109,8 +111,11 @@ def _paths(orbit, user_ecef, t_rx, atm: Atmosphere):
     return rng, trop, ionosphere_delay_m(sin_el, atm), np.arcsin(sin_el), tau
 
 
-def _rate(f_m2, f_m1, f_p1, f_p2, h):
-    return (f_m2 - 8.0 * f_m1 + 8.0 * f_p1 - f_p2) / (12.0 * h)
+STENCIL = ((-3, -1.0), (-2, 9.0), (-1, -45.0), (1, 45.0), (2, -9.0), (3, 1.0))  # / (60 h)
+
+
+def _rate(samples, h):
+    return sum(w * f for (_k, w), f in zip(STENCIL, samples)) / (60.0 * h)
 
 
 def exact_observables(orbit, user_ecef, t_rx_s, atmosphere: Atmosphere | None = None) -> Observables:
@@ -121,8 +126,8 @@ def exact_observables(orbit, user_ecef, t_rx_s, atmosphere: Atmosphere | None = 
     user = np.asarray(user_ecef, dtype=float)
     rng, trop, iono, el, tau = _paths(orbit, user, t, atm)
     h = DERIV_STEP_S
-    f = [_paths(orbit, user, t + k * h, atm) for k in (-2, -1, 1, 2)]
-    rates = [_rate(*(fk[j] for fk in f), h) for j in range(3)]
+    f = [_paths(orbit, user, t + k * h, atm) for k, _w in STENCIL]
+    rates = [_rate([fk[j] for fk in f], h) for j in range(3)]
     t_tx = t - tau
     s_i, v_i = orbit.eci(t_tx)
     pos_e, vel_e = eci_to_ecef(s_i, v_i, t_tx)

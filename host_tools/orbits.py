@@ -131,18 +131,34 @@ class TleOrbit:
             object.__setattr__(self, "epoch_jd", sat.jdsatepoch + sat.jdsatepochF)
 
     def _teme(self, t_s):
+        # A Julian date in one float64 resolves only ~25 microseconds (0.2 m along track, and
+        # noise in any numerical rate): keep the whole day and the fraction apart throughout.
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        jd = self.epoch_jd + t / 86400.0
-        jd_whole = np.floor(jd)
-        err, r, v = self._sat.sgp4_array(jd_whole, jd - jd_whole)
+        day0 = math.floor(self.epoch_jd)
+        frac = (self.epoch_jd - day0) + t / 86400.0
+        whole = np.full(t.shape, float(day0))
+        err, r, v = self._sat.sgp4_array(whole, frac)
         if np.any(err != 0):
             raise TleError(f"SGP4 failed (error {int(err[err != 0][0])}) within the requested interval")
-        return jd, r * 1e3, v * 1e3
+        return (day0 - 2451545.0) + frac, r * 1e3, v * 1e3
+
+    def _teme_consistent(self, t_s):
+        """TEME position and its own time derivative (five-point stencil, h = 1 s: ~1e-9 m/s).
+
+        SGP4's analytic velocity differs from the derivative of its position by up to ~1 cm/s;
+        an emulator whose Doppler follows the position must hand out the matching velocity.
+        """
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        days, r, _v = self._teme(t)
+        h = 1.0
+        f = [self._teme(t + k * h)[1] for k in (-2, -1, 1, 2)]
+        v = (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3]) / (12.0 * h)
+        return days, r, v
 
     def ecef(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """ECEF position [m] and velocity [m/s] at times t_s (seconds after epoch_jd)."""
-        jd, r, v = self._teme(t_s)
-        theta = gmst_rad(jd)
+        days_j2000, r, v = self._teme_consistent(t_s)
+        theta = gmst_rad(days_j2000)
         pos_i = np.column_stack([r[:, 0], r[:, 1], r[:, 2]])
         return _rotate_to_rotating(pos_i, v, theta)
 
@@ -160,9 +176,9 @@ class TleOrbit:
         return pos, vel
 
 
-def gmst_rad(jd_ut1) -> np.ndarray:
-    """Greenwich mean sidereal time (IAU-82, Vallado eq. 3-47) [rad]."""
-    t = (np.asarray(jd_ut1) - 2451545.0) / 36525.0
+def gmst_rad(days_since_j2000) -> np.ndarray:
+    """Greenwich mean sidereal time (IAU-82, Vallado eq. 3-47) [rad], from UT1 days since J2000."""
+    t = np.asarray(days_since_j2000) / 36525.0
     sec = 67310.54841 + (876600.0 * 3600.0 + 8640184.812866) * t + 0.093104 * t**2 - 6.2e-6 * t**3
     return np.mod(sec * (2.0 * math.pi / 86400.0), 2.0 * math.pi)
 

@@ -1,0 +1,170 @@
+"""``ssp-emu``: the Pulsar constellation and receiver emulator.
+
+Contract: ``../shared/spec/cli.md``. Every command prints a one-line error and exits 2 on
+unusable input; ``--json`` output goes to standard output alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+EPILOG = """\
+examples:
+  ssp-emu list
+  ssp-emu scenario iov-outdoor --seed 1 --out out/iov.csv          # then: ssp-solve out/iov.csv
+  ssp-emu scenario iov-outdoor --seed 1 --out out/exact.csv --errors none   # solve with --no-tropo
+  ssp-emu scenario foc-lat30-3pass --seed 4 --out out/foc.csv --oscillator ocxo
+  ssp-emu scenario iov-outdoor --tle pulsar0.tle --lat 45.5 --lon -73.6 --h 40 --out out/tle.csv
+  ssp-emu table1
+  ssp-emu plot out/iov.csv --out out/iov.png
+
+--errors none turns every error source off: exact geometry and a constant clock, no atmosphere.
+Solve such a log with `ssp-solve --no-tropo`, or the solver models a troposphere the data lacks.
+"""
+
+
+def _fail(msg: str) -> int:
+    print(f"ssp-emu: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _read_tle(path: Path) -> tuple[str, str]:
+    from .orbits import TleError
+
+    try:
+        lines = [ln.rstrip("\n") for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+    except OSError as exc:
+        raise TleError(f"{path}: cannot read: {exc.strerror}") from None
+    lines = [ln for ln in lines if ln[:2] in ("1 ", "2 ")]
+    if len(lines) != 2:
+        raise TleError(f"{path}: expected two element lines starting '1 ' and '2 ', found {len(lines)}")
+    return lines[0], lines[1]
+
+
+def cmd_list(_args) -> int:
+    from .clock import OSCILLATORS
+    from .link import ENVIRONMENTS
+    from .scenarios import SCENARIOS
+
+    for sc in SCENARIOS.values():
+        print(f"{sc.name:20s} {sc.description}")
+    print("\noscillators:  " + ", ".join(f"{o.name} ({o.description})" for o in OSCILLATORS.values()))
+    print("environments: " + ", ".join(f"{e.name} ({e.description})" for e in ENVIRONMENTS.values()))
+    return 0
+
+
+def cmd_scenario(args) -> int:
+    from firmware_ref.measlog import write_log
+
+    from .emulator import ScenarioError, emulate
+    from .orbits import TleError
+    from .scenarios import scenario
+
+    try:
+        overrides = {"rate_hz": args.rate, "oscillator": args.oscillator, "environment": args.environment,
+                     "signal": args.signal, "n_passes": args.passes, "mask_deg": args.mask}
+        if args.tle:
+            overrides.update(constellation="tle", tle=_read_tle(args.tle), min_max_elevation_deg=0.0)
+        sc = scenario(args.name, args.errors, **overrides)
+        if any(v is not None for v in (args.lat, args.lon, args.h)):
+            lat, lon, h = sc.user_lla
+            sc = replace(sc, user_lla=(args.lat if args.lat is not None else lat,
+                                       args.lon if args.lon is not None else lon,
+                                       args.h if args.h is not None else h))
+            sc.validate()
+        print(f"ssp-emu: emulating {sc.name} (seed {args.seed})...", file=sys.stderr)
+        ses = emulate(sc, args.seed)
+    except (ScenarioError, TleError) as exc:
+        return _fail(str(exc))
+    out = args.out
+    if out.suffix != ".csv":
+        return _fail(f"--out {out}: the log must end in .csv (the truth goes beside it as .truth.json)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_log(out, ses.meas, comments=[f"ssp-emu scenario {sc.name} --seed {args.seed} --errors {args.errors}",
+                                       sc.description, f"truth: {out.stem}.truth.json"])
+    truth_path = out.with_name(out.stem + ".truth.json")
+    truth_path.write_text(json.dumps(ses.truth(), indent=1) + "\n", encoding="utf-8")
+    for p in ses.passes:
+        print(f"  pass {p.pass_id}: sv {p.sv}, {p.t_rise_s:.0f}-{p.t_set_s:.0f} s, max elevation "
+              f"{p.max_elevation_deg:.1f} deg, {p.n_rows} rows above the tracking threshold", file=sys.stderr)
+    print(f"wrote {out} ({len(ses.meas)} rows) and {truth_path}")
+    return 0
+
+
+def cmd_table1(args) -> int:
+    from .table1 import format_table, table1
+
+    t = table1(with_sampling=not args.no_sampling)
+    if args.json:
+        print(json.dumps(t, indent=1))
+    else:
+        print(format_table(t))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from firmware_ref.measlog import LogError, read_log
+
+    from .plot import plot_log
+
+    try:
+        meas = read_log(args.log)
+    except LogError as exc:
+        return _fail(str(exc))
+    out = args.out or args.log.with_suffix(".png")
+    truth_path = args.log.with_name(args.log.name[:-4] + ".truth.json")
+    truth = json.loads(truth_path.read_text()) if truth_path.exists() else None
+    where = plot_log(meas, truth, out, title=args.log.name)
+    print(f"wrote {out} ({where})")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ssp-emu",
+        description="Emulate Pulsar-0, the 258-satellite Pulsar constellation or GPS, and a receiver's "
+                    "measurement output (log v1 with a truth sidecar).",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
+    sub.add_parser("list", help="the named scenarios, oscillators and environments")
+    s = sub.add_parser("scenario", help="emulate a named scenario into a measurement log",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+    s.add_argument("name", help="scenario name (see 'ssp-emu list')")
+    s.add_argument("--seed", type=int, required=True, help="random seed: same seed, same log, byte for byte")
+    s.add_argument("--out", type=Path, required=True, help="log to write (LOG.csv; LOG.truth.json beside it)")
+    s.add_argument("--errors", choices=("default", "none"), default="default",
+                   help="default: every error source at realistic size; none: exact geometry, constant clock")
+    s.add_argument("--lat", type=float, help="user latitude [deg] (default: the scenario's)")
+    s.add_argument("--lon", type=float, help="user longitude [deg]")
+    s.add_argument("--h", type=float, help="user height [m]")
+    s.add_argument("--rate", type=float, help="measurement rate [Hz]")
+    s.add_argument("--mask", type=float, help="elevation mask [deg]")
+    s.add_argument("--passes", type=int, help="number of consecutive passes (1..5)")
+    s.add_argument("--oscillator", help="receiver oscillator class (see 'ssp-emu list')")
+    s.add_argument("--environment", help="outdoor, window or indoor")
+    s.add_argument("--signal", choices=("X1", "X5"), help="carrier (default X1)")
+    s.add_argument("--tle", type=Path, help="a TLE file: the satellite is propagated with SGP4 instead")
+    t = sub.add_parser("table1", help="the paper's Table 1 from the orbit models, beside the paper's values")
+    t.add_argument("--json", action="store_true", help="JSON on stdout")
+    t.add_argument("--no-sampling", action="store_true", help="closed forms only (skip the propagation)")
+    pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
+    pl.add_argument("log", type=Path)
+    pl.add_argument("--out", type=Path, help="PNG to write (default: LOG.png)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.cmd is None:
+        parser.print_help()
+        return 2
+    return {"list": cmd_list, "scenario": cmd_scenario, "table1": cmd_table1, "plot": cmd_plot}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Issue 3: the emulator's exact geometry, Table 1, statistics, reproducibility, bad settings."""
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import optimize, stats
+
+from firmware_ref.api import SspSolver
+from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
+from firmware_ref.measlog import read_log
+from host_tools.clock import oscillator, overlapping_adev, simulate_clock
+from host_tools.emulator import Errors, emulate
+from host_tools.link import ENVIRONMENTS, Receiver, cn0_dbhz, received_power_dbw
+from host_tools.orbits import TleError, TleOrbit
+from host_tools.scenarios import scenario
+from host_tools.table1 import FIELDS, PAPER, ROWS, closed_form
+
+DATA = Path(__file__).parent / "data"
+P_LIMIT = 1e-3
+
+
+def emu_cli(*args):
+    return subprocess.run([sys.executable, "-m", "host_tools.cli", *map(str, args)], capture_output=True,
+                          text=True)
+
+
+@pytest.fixture(scope="module", params=["iov-outdoor", "foc-lat30-2pass"])
+def exact_log(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp("emu") / f"{request.param}.csv"
+    proc = emu_cli("scenario", request.param, "--seed", 3, "--out", out, "--errors", "none")
+    assert proc.returncode == 0, proc.stderr
+    return read_log(out), json.loads(out.with_name(out.stem + ".truth.json").read_text())
+
+
+def clock_of(truth, meas):
+    by_pass = {p["pass"]: p for p in truth["passes"]}
+    b = np.array([by_pass[p]["bias_m"] for p in meas.pass_id])
+    d = np.array([by_pass[p]["drift_mps"] for p in meas.pass_id])
+    t0 = np.array([by_pass[p]["t0_s"] for p in meas.pass_id])
+    return b + d * (meas.t_rx_s - t0), d
+
+
+def test_exact_pseudorange_closes_the_light_time_equation(exact_log):
+    """pr - clock must equal c tau where tau solves c tau = |Rz(omega tau) s - r| (solved here by
+    bracketing, not by the emulator's inertial iteration nor by the solver's fixed point)."""
+    meas, truth = exact_log
+    r = np.array(truth["ecef_m"])
+    clock, _ = clock_of(truth, meas)
+    worst = 0.0
+    for i in range(0, len(meas), 7):
+        s = meas.sat_pos_m[i]
+
+        def f(tau, s=s):
+            c, sn = math.cos(OMEGA_E_RADPS * tau), math.sin(OMEGA_E_RADPS * tau)
+            rot = np.array([c * s[0] + sn * s[1], c * s[1] - sn * s[0], s[2]])
+            return C_MPS * tau - np.linalg.norm(rot - r)
+
+        tau = optimize.brentq(f, 1e-4, 0.2, xtol=1e-16, rtol=4 * np.finfo(float).eps)
+        worst = max(worst, abs(meas.pr_m[i] - clock[i] - C_MPS * tau))
+    assert worst < 1e-3, worst
+
+
+def test_exact_doppler_is_the_derivative_of_the_pseudorange(exact_log):
+    """-lambda D = d(pr)/dt (both carry the same clock drift), with d(pr)/dt from a local
+    degree-8 polynomial over nine consecutive rows of one satellite."""
+    meas, _ = exact_log
+    rr = -meas.dopp_hz * C_MPS / meas.freq_hz
+    worst = 0.0
+    checked = 0
+    for key in {(s, p) for s, p in zip(meas.sv, meas.pass_id)}:
+        idx = np.flatnonzero((meas.sv == key[0]) & (meas.pass_id == key[1]))
+        for k in range(4, idx.size - 4, 25):
+            w = idx[k - 4:k + 5]
+            t = meas.t_rx_s[w] - meas.t_rx_s[idx[k]]
+            coef = np.polynomial.polynomial.polyfit(t, meas.pr_m[w] - meas.pr_m[idx[k]], 8)
+            worst = max(worst, abs(coef[1] - rr[idx[k]]))
+            checked += 1
+    assert checked > 10
+    assert worst < 1e-4, worst
+
+
+def test_solver_recovers_exact_truth(exact_log):
+    meas, truth = exact_log
+    s = SspSolver(use_tropo=0)
+    s.load(meas)
+    sol = s.solve()
+    assert sol.status == 0
+    assert np.linalg.norm(sol.ecef_m - np.array(truth["ecef_m"])) < 0.01
+    for c, p in zip(sol.clocks, truth["passes"]):
+        assert abs(c.bias_m - p["bias_m"]) < 0.01 and abs(c.drift_mps - p["drift_mps"]) < 1e-3
+
+
+def test_tle_orbit_exact_round_trip():
+    """SGP4 from a TLE through the same pipeline: the solver recovers the truth from an exact log."""
+    line1, line2 = [ln for ln in (DATA / "iss-2008.tle").read_text().splitlines() if ln[:2] in ("1 ", "2 ")]
+    orbit = TleOrbit(line1, line2)
+    pos, vel = orbit.ecef(np.array([0.0, 60.0]))
+    assert 6.6e6 < np.linalg.norm(pos[0]) < 6.8e6 and 7.0e3 < np.linalg.norm(vel[0]) < 7.8e3
+    sc = replace(scenario("iov-outdoor", "none"), constellation="tle", tle=(line1, line2),
+                 min_max_elevation_deg=30.0)
+    ses = emulate(sc, 1)
+    s = SspSolver(use_tropo=0)
+    s.load(ses.meas)
+    sol = s.solve()
+    assert sol.status == 0 and np.linalg.norm(sol.ecef_m - ses.user_ecef) < 0.01
+
+
+@pytest.mark.parametrize("row", list(ROWS))
+def test_table1_closed_forms_match_the_paper(row):
+    got = closed_form(row)
+    for f in FIELDS:
+        assert abs(got[f] - PAPER[row][f]) <= 1.0, (row, f, got[f], PAPER[row][f])
+
+
+def test_table1_cli_json_contract():
+    proc = emu_cli("table1", "--json", "--no-sampling")
+    assert proc.returncode == 0
+    rows = json.loads(proc.stdout)["rows"]
+    assert set(rows) == {"iov", "foc_polar", "foc_inclined", "gps"}
+    assert set(rows["iov"]) == set(FIELDS)
+
+
+def test_table1_sampled_maxima_agree_with_closed_forms():
+    from host_tools.table1 import sampled
+
+    for row in ("iov", "foc_inclined"):
+        s, c = sampled(row, n_users=7), closed_form(row)
+        assert s["max_ecef_speed_mps"] == pytest.approx(c["max_ecef_speed_mps"], rel=1e-4)
+        assert s["max_relative_speed_mps"] == pytest.approx(c["max_relative_speed_mps"], rel=2e-3)
+
+
+def test_tracking_noise_matches_its_formulas():
+    base = scenario("iov-outdoor", "none")
+    exact = emulate(base, 11)
+    noisy = emulate(replace(base, errors=replace(Errors.none(), tracking_noise=True)), 11)
+    assert np.array_equal(exact.meas.t_rx_s, noisy.meas.t_rx_s)
+    z_pr = (noisy.meas.pr_m - exact.meas.pr_m) / noisy.sigma_pr_m
+    rr = -C_MPS / noisy.meas.freq_hz
+    z_rr = (rr * noisy.meas.dopp_hz - rr * exact.meas.dopp_hz) / noisy.sigma_rr_mps
+    n = z_pr.size
+    lo, hi = stats.chi2.ppf([P_LIMIT / 2, 1 - P_LIMIT / 2], n) / n
+    for z in (z_pr, z_rr):
+        assert lo < np.mean(z * z) < hi
+        assert abs(z.mean()) < 3.3 / math.sqrt(n)
+    # and the sigmas are those of the DLL / FLL formulas at the logged C/N0
+    from firmware_ref.models import dll_sigma_m, fll_sigma_mps
+
+    i = n // 2
+    assert noisy.sigma_pr_m[i] == pytest.approx(dll_sigma_m(noisy.meas.cn0_dbhz[i], 1.023e6, 1.0, 0.5, 0.02),
+                                                rel=1e-3)
+    assert noisy.sigma_rr_mps[i] == pytest.approx(
+        fll_sigma_mps(noisy.meas.cn0_dbhz[i], noisy.meas.freq_hz[i], 1.0, 0.02), rel=1e-3)
+
+
+@pytest.mark.parametrize("name", ["tcxo", "ocxo"])
+def test_clock_allan_deviation_matches_h_parameters(name):
+    osc = oscillator(name)
+    t = np.arange(0.0, 40000.0, 1.0)
+    x, _ = simulate_clock(osc, t, 0.0, 0.0, np.random.default_rng(2))
+    for m in (1, 10, 100):
+        adev = overlapping_adev(x, 1.0, m)
+        # overlapping estimator with ~N / m effective samples: 10 % at tau = 100 s and 40000 s of data
+        assert adev == pytest.approx(float(osc.allan_deviation(m)), rel=0.1), (name, m)
+
+
+def test_outdoor_cn0_spans_the_link_budget():
+    ses = emulate(scenario("iov-outdoor"), 5)
+    rx, env = Receiver(), ENVIRONMENTS["outdoor"]
+    assert received_power_dbw(math.radians(10.0), 520e3) == pytest.approx(-148.2, abs=1e-9)
+    assert received_power_dbw(math.radians(90.0), 520e3) == pytest.approx(-139.1, abs=1e-9)
+    el = np.radians(ses.elevation_deg)
+    lo = cn0_dbhz(el.min(), 520e3, rx, env)
+    hi = cn0_dbhz(el.max(), 520e3, rx, env)
+    assert ses.meas.cn0_dbhz.min() == pytest.approx(lo, abs=0.02)
+    assert ses.meas.cn0_dbhz.max() == pytest.approx(hi, abs=0.02)
+    spec_span = cn0_dbhz(math.radians(90.0), 520e3, rx, env) - cn0_dbhz(math.radians(10.0), 520e3, rx, env)
+    assert spec_span == pytest.approx(9.1 + 5.0, abs=1e-6)   # power spread + antenna gain spread
+
+
+def test_indoor_session_is_short():
+    rows = [len(emulate(scenario("iov-indoor"), s).meas) for s in range(6)]
+    assert max(rows) < 120 and min(rows) > 5, rows
+
+
+def test_same_seed_same_bytes_different_seed_differs(tmp_path):
+    paths = []
+    for seed, name in ((7, "a"), (7, "b"), (8, "c")):
+        p = tmp_path / f"{name}.csv"
+        assert emu_cli("scenario", "iov-outdoor", "--seed", seed, "--out", p).returncode == 0
+        paths.append(p)
+    a, b, c = (p.read_bytes() for p in paths)
+    assert a.split(b"\n", 3)[3] == b.split(b"\n", 3)[3]   # identical but for nothing: rows and header
+    assert a == b.replace(b"b.truth.json", b"a.truth.json")
+    assert a.split(b"\n", 3)[3] != c.split(b"\n", 3)[3]
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["scenario", "nope", "--seed", "1", "--out", "x.csv"], "unknown scenario 'nope'"),
+    (["scenario", "iov-outdoor", "--seed", "1", "--out", "x.csv", "--lat", "95"], "latitude 95.0 deg is outside"),
+    (["scenario", "iov-outdoor", "--seed", "1", "--out", "x.csv", "--rate", "-1"], "rate -1.0 Hz is outside"),
+    (["scenario", "iov-outdoor", "--seed", "1", "--out", "x.csv", "--oscillator", "quartz"],
+     "unknown oscillator 'quartz'"),
+    (["scenario", "iov-outdoor", "--seed", "1", "--out", "x.txt"], "must end in .csv"),
+])
+def test_bad_settings_one_line_errors(tmp_path, args, msg):
+    proc = subprocess.run([sys.executable, "-m", "host_tools.cli", *args], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert proc.returncode == 2
+    err = proc.stderr.strip().splitlines()
+    assert err[-1].startswith("ssp-emu: error:") and msg in err[-1], proc.stderr
+
+
+@pytest.mark.parametrize("mutate, msg", [
+    (lambda l1, l2: (l1[:-1] + "0", l2), "checksum"),
+    (lambda l1, l2: (l1[:40], l2), "69 expected"),
+    (lambda l1, l2: (l2, l1), "must start with '1 '"),
+])
+def test_malformed_tle(tmp_path, mutate, msg):
+    l1, l2 = [ln for ln in (DATA / "iss-2008.tle").read_text().splitlines() if ln[:2] in ("1 ", "2 ")]
+    a, b = mutate(l1, l2)
+    with pytest.raises(TleError, match=msg):
+        TleOrbit(a, b)
+    bad = tmp_path / "bad.tle"
+    bad.write_text(f"{a}\n{b}\n")
+    proc = emu_cli("scenario", "iov-outdoor", "--seed", 1, "--out", tmp_path / "x.csv", "--tle", bad)
+    assert proc.returncode == 2 and msg in proc.stderr
+
+
+def test_plot_writes_a_png(tmp_path):
+    log = tmp_path / "p.csv"
+    assert emu_cli("scenario", "iov-outdoor-3pass", "--seed", 1, "--out", log).returncode == 0
+    proc = emu_cli("plot", log)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
