@@ -20,6 +20,7 @@ examples:
   ssp-emu scenario foc-lat30-3pass --seed 4 --out out/foc.csv --oscillator ocxo
   ssp-emu scenario iov-outdoor --tle pulsar0.tle --lat 45.5 --lon -73.6 --h 40 --out out/tle.csv
   ssp-emu table1
+  ssp-emu budget iov-outdoor --seeds 20
   ssp-emu plot out/iov.csv --out out/iov.png
 
 --errors none turns every error source off: exact geometry and a constant clock, no atmosphere.
@@ -123,6 +124,22 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_budget(args) -> int:
+    from .budget import error_budget, format_budget, stderr_progress
+    from .emulator import ScenarioError
+    from .scenarios import scenario
+
+    if args.seeds < 1:
+        return _fail(f"--seeds must be at least 1, got {args.seeds}")
+    try:
+        sc = scenario(args.name)
+    except ScenarioError as exc:
+        return _fail(str(exc))
+    rows = error_budget(sc, range(args.seeds), progress=None if args.json else stderr_progress)
+    print(json.dumps({"scenario": sc.name, "rows": rows}, indent=1) if args.json else format_budget(sc.name, rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ssp-emu",
@@ -151,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("table1", help="the paper's Table 1 from the orbit models, beside the paper's values")
     t.add_argument("--json", action="store_true", help="JSON on stdout")
     t.add_argument("--no-sampling", action="store_true", help="closed forms only (skip the propagation)")
+    b = sub.add_parser("budget", help="the solver's error with each error source alone, then all")
+    b.add_argument("name", help="scenario name")
+    b.add_argument("--seeds", type=int, default=10, help="seeds per source (default 10)")
+    b.add_argument("--json", action="store_true", help="JSON on stdout")
     pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
     pl.add_argument("log", type=Path)
     pl.add_argument("--out", type=Path, help="PNG to write (default: LOG.png)")
@@ -163,7 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd is None:
         parser.print_help()
         return 2
-    return {"list": cmd_list, "scenario": cmd_scenario, "table1": cmd_table1, "plot": cmd_plot}[args.cmd](args)
+    commands = {"list": cmd_list, "scenario": cmd_scenario, "table1": cmd_table1, "plot": cmd_plot,
+                "budget": cmd_budget}
+    return commands[args.cmd](args)
 
 
 if __name__ == "__main__":

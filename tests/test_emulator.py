@@ -238,3 +238,14 @@ def test_plot_writes_a_png(tmp_path):
     proc = emu_cli("plot", log)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_budget_cli_names_every_source():
+    proc = emu_cli("budget", "iov-outdoor", "--seeds", 1, "--json")
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["source"]: r for r in json.loads(proc.stdout)["rows"]}
+    assert set(rows) == {*("clock_wander", "tracking_noise", "troposphere", "ionosphere", "ephemeris",
+                           "sat_clock", "multipath", "fading"), "all"}
+    # a constant satellite clock residual is absorbed by the receiver clock states exactly
+    assert rows["sat_clock"]["h50_m"] < 0.01
+    assert emu_cli("budget", "iov-outdoor", "--seeds", 0).returncode == 2
