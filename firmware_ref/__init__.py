@@ -14,16 +14,20 @@ import numba
 __version__ = "0.1.0"
 
 
+# what the jitted kernels are compiled from: their own modules and those whose globals they read
+KERNEL_SOURCES = ("constants.py", "sizes.py", "settings.py", "status.py", "geometry.py", "models.py", "solver.py")
+
+
 def _kernel_cache_dir() -> str:
     """numba's on-disk cache, keyed by a hash of every kernel source in this package.
 
     numba invalidates a cached function only when its own file changes, not when a kernel it
     calls in another module does (a stale ``solver`` would keep an old ``models.predict``
-    inlined). Keying the folder by all sources makes any edit a clean recompile.
+    inlined). Keying the folder by the kernel sources makes any kernel edit a clean recompile.
     """
     digest = hashlib.sha1(numba.__version__.encode())
-    for src in sorted(Path(__file__).parent.glob("*.py")):
-        digest.update(src.read_bytes())
+    for name in KERNEL_SOURCES:
+        digest.update((Path(__file__).parent / name).read_bytes())
     base = os.environ.get("NUMBA_CACHE_DIR") or str(Path.home() / ".cache" / "pulsar-ssp-numba")
     return str(Path(base) / f"firmware_ref-{digest.hexdigest()[:16]}")
 

@@ -169,32 +169,50 @@ class SspSolver:
     def workspace_bytes(self) -> int:
         return self.ws.dtype.itemsize
 
+    def reset(self) -> None:
+        """Empty the measurement buffer and forget the pass ids."""
+        solver.buffer_reset(self.ws)
+        self._pass_ids = []
+
+    def push(self, t_rx_s: float, sv: int, pass_id: int, sat_pos_m, sat_vel_mps, pr_m: float,
+             dopp_hz: float, cn0_dbhz: float, freq_hz: float) -> Status:
+        """Append one row (NaN for a missing observable); returns the buffer's status, never raises.
+
+        Pass ids (any integers) get state slots in order of first appearance; one more than
+        K_MAX + 1 distinct ids is PASS_OUT_OF_RANGE.
+        """
+        new_pass = pass_id not in self._pass_ids
+        if new_pass:
+            if len(self._pass_ids) >= self.k_max + 1:
+                return Status.PASS_OUT_OF_RANGE
+            self._pass_ids.append(pass_id)
+        has_pr, has_dopp, has_cn0 = not math.isnan(pr_m), not math.isnan(dopp_hz), not math.isnan(cn0_dbhz)
+        code = solver.buffer_push(
+            self.ws, float(t_rx_s), int(sv), self._pass_ids.index(pass_id),
+            *map(float, sat_pos_m), *map(float, sat_vel_mps),
+            pr_m if has_pr else 0.0, has_pr, dopp_hz if has_dopp else 0.0, has_dopp,
+            cn0_dbhz if has_cn0 else 0.0, has_cn0, float(freq_hz))
+        if code != 0 and new_pass:
+            self._pass_ids.pop()   # a refused first row does not open a pass
+        return Status(code)
+
     def load(self, meas: Measurements) -> None:
         """Put every row into the workspace buffer, or raise InputError naming the first bad row."""
         n = len(meas)
         if n > self.n_max:
             raise InputError(f"{n} measurement rows exceed the buffer (N_MAX = {self.n_max})")
-        ids: list[int] = []
-        for p in meas.pass_id:
-            if int(p) not in ids:
-                ids.append(int(p))
-        if len(ids) > self.k_max + 1:
-            raise InputError(f"{len(ids)} passes need K = {len(ids) - 1} extra passes, more than "
+        n_pass = len(set(int(p) for p in meas.pass_id))
+        if n_pass > self.k_max + 1:
+            raise InputError(f"{n_pass} passes need K = {n_pass - 1} extra passes, more than "
                              f"K_MAX = {self.k_max}")
-        index = {p: i for i, p in enumerate(ids)}
-        self._pass_ids = ids
-        solver.buffer_reset(self.ws)
+        self.reset()
         for i in range(n):
-            pr, dopp, cn0 = float(meas.pr_m[i]), float(meas.dopp_hz[i]), float(meas.cn0_dbhz[i])
-            code = solver.buffer_push(
-                self.ws, float(meas.t_rx_s[i]), int(meas.sv[i]), index[int(meas.pass_id[i])],
-                *map(float, meas.sat_pos_m[i]), *map(float, meas.sat_vel_mps[i]),
-                pr if not math.isnan(pr) else 0.0, not math.isnan(pr),
-                dopp if not math.isnan(dopp) else 0.0, not math.isnan(dopp),
-                cn0 if not math.isnan(cn0) else 0.0, not math.isnan(cn0), float(meas.freq_hz[i]))
+            code = self.push(meas.t_rx_s[i], int(meas.sv[i]), int(meas.pass_id[i]), meas.sat_pos_m[i],
+                             meas.sat_vel_mps[i], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
+                             float(meas.cn0_dbhz[i]), meas.freq_hz[i])
             if code != 0:
                 where = meas.row_labels[i] if meas.row_labels else f"row {i}"
-                raise InputError(f"{where}: {MESSAGES[Status(code)]}")
+                raise InputError(f"{where}: {MESSAGES[code]}")
 
     def solve(self, init_ecef=None) -> Solution:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""

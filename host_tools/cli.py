@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,6 +26,16 @@ examples:
 
 --errors none turns every error source off: exact geometry and a constant clock, no atmosphere.
 Solve such a log with `ssp-solve --no-tropo`, or the solver models a troposphere the data lacks.
+"""
+
+
+STREAM_EPILOG = """\
+examples:
+  ssp-emu stream iov-outdoor --interface socketcan --channel vcan0 --fd --speed 10
+  ssp-emu stream --log out/iov.csv --interface remote --channel ws://127.0.0.1:54701/ --speed 0 --wait 5
+  ssp-emu stream iov-outdoor --speed 0 --record out/iov.blf --no-solve
+  ssp-emu stream --replay out/iov.blf --interface remote --channel ws://127.0.0.1:54701/ --speed 0
+Time tags go on the bus relative to the first row (T_RX is unsigned, 1 us steps).
 """
 
 
@@ -140,6 +151,69 @@ def cmd_budget(args) -> int:
     return 0
 
 
+def cmd_stream(args) -> int:
+    import can
+
+    from firmware_ref.measlog import LogError, read_log
+
+    from .canbus import SolutionCollector, StreamError, open_bus, record_to, replay, send_control, stream
+    from .emulator import ScenarioError, emulate
+    from .scenarios import scenario
+
+    try:
+        if args.replay is None:
+            if (args.name is None) == (args.log is None):
+                return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
+            meas = read_log(args.log) if args.log else emulate(scenario(args.name, args.errors), args.seed).meas
+        bus = open_bus(args.interface, args.channel, fd=args.fd)
+    except (LogError, ScenarioError, StreamError) as exc:
+        return _fail(str(exc))
+    collector = SolutionCollector()
+    try:
+        recorder = record_to(args.record) if args.record else None
+    except StreamError as exc:
+        bus.shutdown()
+        return _fail(str(exc))
+    notifier = can.Notifier(bus, [collector])
+
+    def tee(_k, frames):
+        """What we send goes into the recording too (from this thread only: writers are not
+        thread-safe, so the recorder is not a bus listener)."""
+        if recorder is not None:
+            for arb, data in frames:
+                recorder.on_message_received(can.Message(arbitration_id=arb, data=data, is_extended_id=False,
+                                                         is_fd=len(data) > 8, timestamp=time.time()))
+        return frames
+
+    try:
+        if args.replay is not None:
+            stats = replay(bus, args.replay, args.speed)
+            print(f"ssp-emu: replayed {stats.frames_sent} frames in {stats.seconds:.2f} s", file=sys.stderr)
+        else:
+            def progress(k, n):
+                print(f"\r  {k}/{n} groups", end="", file=sys.stderr, flush=True)
+
+            stats = stream(bus, meas, fd=args.fd, speed=args.speed, transform=tee, progress=progress)
+            print(f"\rssp-emu: sent {stats.groups_sent} groups in {stats.frames_sent} frames in "
+                  f"{stats.seconds:.2f} s", file=sys.stderr)
+            if not args.no_solve:
+                tee(0, [send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": 1})])
+        if args.wait > 0:
+            got = collector.wait(1, args.wait)
+            if got:
+                print(json.dumps(collector.solutions[-1].__dict__))
+            else:
+                print(f"ssp-emu: no solution frames within {args.wait} s (is a node on the bus?)", file=sys.stderr)
+    except (StreamError, can.CanError) as exc:
+        return _fail(str(exc))
+    finally:
+        notifier.stop()
+        if recorder is not None:
+            recorder.stop()
+        bus.shutdown()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ssp-emu",
@@ -172,6 +246,22 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("name", help="scenario name")
     b.add_argument("--seeds", type=int, default=10, help="seeds per source (default 10)")
     b.add_argument("--json", action="store_true", help="JSON on stdout")
+    st = sub.add_parser("stream", help="the receiver emulator: put measurement frames on a CAN bus",
+                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=STREAM_EPILOG)
+    st.add_argument("name", nargs="?", help="scenario to emulate (or --log / --replay)")
+    st.add_argument("--log", type=Path, help="stream this measurement log instead")
+    st.add_argument("--replay", type=Path, help="replay a python-can log file (.blf, .asc, .log)")
+    st.add_argument("--seed", type=int, default=1, help="scenario seed (default 1)")
+    st.add_argument("--errors", choices=("default", "none"), default="default")
+    st.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
+    st.add_argument("--channel", default="ssp", help="python-can channel (default ssp)")
+    st.add_argument("--fd", action="store_true", help="CAN FD: one MEAS_FD frame per measurement")
+    st.add_argument("--speed", type=float, default=1.0,
+                    help="1 = real time (default), 50 = fifty times faster, 0 = as fast as possible")
+    st.add_argument("--record", type=Path, help="also write the frames to a python-can log (.blf/.asc/.log)")
+    st.add_argument("--no-solve", action="store_true", help="do not send CTRL_SOLVE at the end")
+    st.add_argument("--wait", type=float, default=0.0, metavar="S",
+                    help="wait up to S seconds for a solution and print it as JSON")
     pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
     pl.add_argument("log", type=Path)
     pl.add_argument("--out", type=Path, help="PNG to write (default: LOG.png)")
@@ -185,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     commands = {"list": cmd_list, "scenario": cmd_scenario, "table1": cmd_table1, "plot": cmd_plot,
-                "budget": cmd_budget}
+                "budget": cmd_budget, "stream": cmd_stream}
     return commands[args.cmd](args)
 
 

@@ -1,0 +1,86 @@
+"""``ssp-node``: the reference device on a CAN bus, until SIGINT / SIGTERM.
+
+It consumes measurement frames, solves at the end of each pass, on CTRL_SOLVE, and when the bus
+falls idle, and answers with solution frames; each solution is also printed as one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+import can
+
+EPILOG = """\
+examples:
+  ssp-node --interface socketcan --channel vcan0 --fd      # a Linux host with SocketCAN
+  python -m can_remote -i virtual -c ssp -H 127.0.0.1 -p 54701 &   # a bus across processes
+  ssp-node --interface remote --channel ws://127.0.0.1:54701/
+Setting up vcan0 on Linux (root):  modprobe vcan; ip link add dev vcan0 type vcan;
+  ip link set vcan0 mtu 72 (for CAN FD); ip link set up vcan0
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ssp-node", description=__doc__.split("\n\n")[0] + ".",
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
+    p.add_argument("--channel", default="ssp", help="python-can channel (default ssp)")
+    p.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode (MEAS_FD frames)")
+    p.add_argument("--idle-solve", type=float, default=0.5, metavar="S",
+                   help="solve when no frame came for this long and new data is in (default 0.5 s)")
+    p.add_argument("--solver", choices=("gn", "lm"), default="lm")
+    p.add_argument("--no-tropo", action="store_true")
+    p.add_argument("--stop-after", type=int, default=0, metavar="N",
+                   help="exit after N solutions (0: run until stopped)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from ..settings import SOLVER_GN, SOLVER_LM
+    from .node import ReferenceNode
+
+    if args.interface == "udp_multicast":
+        print("ssp-node: error: udp_multicast leaves this machine; use virtual, remote or socketcan",
+              file=sys.stderr)
+        return 2
+    try:
+        bus = can.Bus(interface=args.interface, channel=args.channel, fd=args.fd)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        print(f"ssp-node: error: cannot open {args.interface} bus on {args.channel!r}: {exc}", file=sys.stderr)
+        return 2
+    node = ReferenceNode(bus, fd=args.fd, idle_solve_s=args.idle_solve,
+                         solver=SOLVER_GN if args.solver == "gn" else SOLVER_LM, use_tropo=0 if args.no_tropo else 1)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    notifier = can.Notifier(bus, [node])
+    print(f"ssp-node: listening on {args.interface} {args.channel} ({'FD' if args.fd else 'classic'}), "
+          f"workspace {node.solver.workspace_bytes} bytes", file=sys.stderr, flush=True)
+    printed = 0
+    try:
+        while not stop.is_set():
+            node.poll()
+            while printed < len(node.solutions):
+                s = node.solutions[printed]
+                print(json.dumps({"solve_id": s.solve_id, "status": s.status.name.lower(), "ecef_m": s.ecef_m,
+                                  "lla": s.lla, "sigma_h_m": s.sigma_h_m, "iterations": s.iterations,
+                                  "latency_ms": s.latency_ms, "rows": s.n_rows,
+                                  "counters": node.counters.as_dict()}), flush=True)
+                printed += 1
+            if args.stop_after and printed >= args.stop_after:
+                break
+            stop.wait(0.02)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+        print(f"ssp-node: stopped; counters {json.dumps(node.counters.as_dict())}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

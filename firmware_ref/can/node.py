@@ -1,0 +1,326 @@
+"""The reference node: what a receiver's positioning firmware does on the bus.
+
+It consumes measurement frames (classic or FD), checks every group (length, id, CRC, sequence,
+values), puts the good ones into the solver's fixed workspace in time order, solves at the end of
+a pass, on CTRL_SOLVE, every N groups, or when the bus falls idle, and answers with solution
+frames. Nothing it receives can raise out of ``on_message_received``; every frame is counted.
+
+Bounded state, as a firmware would have it: at most ``REASSEMBLY_SLOTS`` classic groups being
+reassembled, at most ``REORDER_DEPTH`` complete groups waiting to be put in time order, and the
+workspace itself (N_MAX rows).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+
+from ..api import SspSolver, ecef_to_lla, lla_to_ecef
+from ..settings import SOLVER_GN, SOLVER_LM, WEIGHT_CN0, WEIGHT_FIXED
+from ..status import Status
+from . import codec
+
+log = logging.getLogger(__name__)
+
+REASSEMBLY_SLOTS = 8     # classic groups in flight
+REORDER_DEPTH = 16       # complete groups held back to restore time order
+SEQ_MOD = 256
+
+
+@dataclass
+class Counters:
+    frames_received: int = 0
+    frames_bad_length: int = 0
+    frames_unknown_id: int = 0
+    frames_undecodable: int = 0
+    groups_accepted: int = 0      # into the workspace
+    groups_duplicate: int = 0
+    groups_out_of_order: int = 0  # arrived after a later group (still used if in the reorder window)
+    groups_corrupt: int = 0       # CRC mismatch: never used
+    groups_incomplete: int = 0    # classic groups evicted before all ten frames came
+    groups_rejected: int = 0      # complete and intact, but refused (impossible values, too late, full)
+    seq_highest: int | None = None
+    seq_first: int | None = None
+    seq_unique: int = 0
+
+    @property
+    def groups_missing(self) -> int:
+        """Sequence numbers never seen intact, less those accounted for as corrupt or incomplete."""
+        if self.seq_first is None:
+            return 0
+        span = self.seq_highest - self.seq_first + 1
+        return max(0, span - self.seq_unique - self.groups_corrupt - self.groups_incomplete)
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if not k.startswith("seq_")}
+        d["groups_missing"] = self.groups_missing
+        return d
+
+
+@dataclass
+class NodeSolution:
+    solve_id: int
+    status: Status
+    iterations: int
+    total_iterations: int
+    ecef_m: list | None
+    lla: tuple | None
+    sigma_h_m: float | None
+    sigma_v_m: float | None
+    clocks: list = field(default_factory=list)
+    latency_ms: float = 0.0
+    workspace_bytes: int = 0
+    n_rows: int = 0
+
+
+class ReferenceNode(can.Listener):
+    """A python-can Listener; give it a bus to answer on (or None to only collect solutions)."""
+
+    def __init__(self, bus: can.BusABC | None = None, fd: bool = False, idle_solve_s: float = 0.5, **settings):
+        self.bus = bus
+        self.fd = fd
+        self.idle_solve_s = idle_solve_s
+        self.solver = SspSolver(**settings)
+        self.lock = threading.Lock()
+        self.solve_at_pass_end = True
+        self.solve_every = 0
+        self.init_ecef = None
+        self.solutions: list[NodeSolution] = []
+        self._reset_state()
+
+    # -- state -------------------------------------------------------------------------------
+    def _reset_state(self) -> None:
+        self.counters = Counters()
+        self.slots: dict[int, dict[int, bytes]] = {}     # seq -> {mux: data}, insertion ordered
+        self.pending: list[tuple[float, int, dict]] = []  # (t_rx, unwrapped seq, values)
+        self.recent: dict[int, float] = {}                # unwrapped seq -> t_rx of accepted groups
+        self.last_pass: int | None = None
+        self.last_flushed_t = -math.inf
+        self.dirty = False
+        self.last_frame_time = time.monotonic()
+        self.solve_id = 0
+        self.solver.reset()
+
+    # -- python-can Listener -----------------------------------------------------------------
+    def on_message_received(self, msg: can.Message) -> None:
+        with self.lock:
+            self.last_frame_time = time.monotonic()
+            self.counters.frames_received += 1
+            try:
+                self._handle(msg)
+            except codec.FrameError as exc:
+                text = str(exc)
+                if "unknown frame id" in text:
+                    self.counters.frames_unknown_id += 1
+                elif "bytes," in text:
+                    self.counters.frames_bad_length += 1
+                else:
+                    self.counters.frames_undecodable += 1
+                log.debug("rejected frame: %s", text)
+
+    def on_error(self, exc: Exception) -> None:
+        log.warning("bus error: %s", exc)
+
+    def _handle(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            raise codec.FrameError("unknown frame id (error or remote frame)")
+        fid = msg.arbitration_id
+        if fid == codec.ID_MEAS_FD:
+            values = codec.decode(fid, msg.data)
+            self._group(values)
+        elif fid == codec.ID_MEAS_C:
+            values = codec.decode(fid, msg.data)
+            self._classic(int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
+        elif fid == codec.ID_CTRL_SOLVE:
+            codec.decode(fid, msg.data)
+            self._flush(all_of_it=True)
+            self._solve()
+        elif fid == codec.ID_CTRL_RESET:
+            if codec.decode(fid, msg.data)["MAGIC"] == codec.RESET_MAGIC:
+                self._reset_state()
+        elif fid == codec.ID_CTRL_SET_INIT:
+            v = codec.decode(fid, msg.data)
+            self.init_ecef = lla_to_ecef(v["INIT_LAT"], v["INIT_LON"], v["INIT_H"])
+        elif fid == codec.ID_CTRL_SETTINGS:
+            self._settings(codec.decode(fid, msg.data))
+        else:
+            # solution frames (ours, echoed) are not errors; anything else is unknown
+            codec.decode(fid, msg.data)
+            if not (codec.ID_SOL_X <= fid <= codec.ID_SOL_COUNT_B):
+                raise codec.FrameError(f"unknown frame id 0x{fid:03X}")
+            self.counters.frames_received -= 1
+
+    # -- groups --------------------------------------------------------------------------------
+    def _classic(self, mux: int, seq: int, data: bytes) -> None:
+        if mux >= codec.CLASSIC_FRAMES_PER_GROUP:
+            raise codec.FrameError(f"MEAS_C multiplexer {mux} out of range")
+        slot = self.slots.get(seq)
+        if slot is None:
+            if len(self.slots) >= REASSEMBLY_SLOTS:
+                oldest = next(iter(self.slots))
+                del self.slots[oldest]
+                self.counters.groups_incomplete += 1
+            slot = self.slots[seq] = {}
+        if mux in slot:
+            if slot[mux] == data:
+                return  # a repeated frame of a group in progress: harmless, the group is counted once
+            # two different frames claim one place: the group cannot be trusted
+        slot[mux] = data
+        if len(slot) == codec.CLASSIC_FRAMES_PER_GROUP:
+            del self.slots[seq]
+            values = {}
+            for d in slot.values():
+                values.update(codec.decode(codec.ID_MEAS_C, d))
+            values.pop("MUX", None)
+            self._group(values)
+
+    def _unwrap(self, seq: int) -> int:
+        c = self.counters
+        if c.seq_highest is None:
+            return seq
+        base = c.seq_highest - (c.seq_highest % SEQ_MOD)
+        cand = base + seq
+        # choose the unwrapped value nearest to the highest seen
+        if cand - c.seq_highest > SEQ_MOD // 2:
+            cand -= SEQ_MOD
+        elif c.seq_highest - cand > SEQ_MOD // 2:
+            cand += SEQ_MOD
+        return cand
+
+    def _group(self, values: dict) -> None:
+        c = self.counters
+        crc = int(values["CRC"])
+        if codec.group_crc(values) != crc:
+            c.groups_corrupt += 1
+            return
+        useq = self._unwrap(int(values["SEQ"]))
+        if useq in self.recent or any(p[1] == useq for p in self.pending):
+            c.groups_duplicate += 1
+            return
+        if c.seq_highest is None:
+            c.seq_first = c.seq_highest = useq
+        elif useq < c.seq_highest:
+            c.groups_out_of_order += 1
+            c.seq_first = min(c.seq_first, useq)
+        else:
+            c.seq_highest = useq
+        c.seq_unique += 1
+        self.recent[useq] = values["T_RX"]
+        if len(self.recent) > 4 * SEQ_MOD:
+            for k in sorted(self.recent)[: SEQ_MOD]:
+                del self.recent[k]
+        # a new pass ends the previous one: solve what came before it
+        pid = int(values["PASS"])
+        if self.solve_at_pass_end and self.last_pass is not None and pid != self.last_pass and self.dirty:
+            self._flush(all_of_it=True)
+            self._solve()
+        self.last_pass = pid
+        self.pending.append((values["T_RX"], useq, values))
+        self.pending.sort(key=lambda p: (p[0], p[1]))
+        self._flush(all_of_it=False)
+        if self.solve_every and c.groups_accepted and c.groups_accepted % self.solve_every == 0:
+            self._solve()
+
+    def _flush(self, all_of_it: bool) -> None:
+        """Move groups from the reorder window into the workspace, oldest first."""
+        while self.pending and (all_of_it or len(self.pending) > REORDER_DEPTH):
+            t_rx, _useq, v = self.pending.pop(0)
+            if t_rx < self.last_flushed_t:
+                self.counters.groups_rejected += 1    # arrived after later data was committed
+                continue
+            self._push(v)
+
+    def _push(self, v: dict) -> None:
+        nan = math.nan
+        code = self.solver.push(
+            v["T_RX"], int(v["SV"]), int(v["PASS"]), (v["SAT_X"], v["SAT_Y"], v["SAT_Z"]),
+            (v["SAT_VX"], v["SAT_VY"], v["SAT_VZ"]), v["PR"] if v["HAS_PR"] else nan,
+            v["DOPP"] if v["HAS_DOPP"] else nan, v["CN0"] if v["HAS_CN0"] else nan, float(v["FREQ"]))
+        if code != Status.CONVERGED:
+            self.counters.groups_rejected += 1
+            log.debug("group seq %s refused by the buffer: %s", v["SEQ"], code.name)
+            return
+        self.last_flushed_t = v["T_RX"]
+        self.counters.groups_accepted += 1
+        self.dirty = True
+
+    def _settings(self, v: dict) -> None:
+        st = self.solver.st
+        st.solver = SOLVER_LM if v["SOLVER"] else SOLVER_GN
+        st.use_tropo = int(v["USE_TROPO"])
+        st.weight_mode = WEIGHT_CN0 if v["WEIGHT_MODE"] else WEIGHT_FIXED
+        st.max_iter = max(1, min(int(v["MAX_ITER"]), 50))
+        st.sigma_pr_m = max(float(v["SIGMA_PR"]), 0.01)
+        st.sigma_rr_mps = max(float(v["SIGMA_RR"]), 1e-4)
+        self.solve_at_pass_end = bool(v["SOLVE_AT_PASS_END"])
+        self.solve_every = int(v["SOLVE_EVERY"])
+
+    # -- solving -------------------------------------------------------------------------------
+    def poll(self) -> None:
+        """Call periodically: solves when the bus has been idle for idle_solve_s with new data."""
+        with self.lock:
+            if self.dirty and time.monotonic() - self.last_frame_time > self.idle_solve_s:
+                self._flush(all_of_it=True)
+                self._solve()
+
+    def _solve(self) -> None:
+        ws = self.solver.ws
+        if ws.n_meas == 0:
+            return
+        t0 = time.perf_counter()
+        sol = self.solver.solve(self.init_ecef)
+        latency = (time.perf_counter() - t0) * 1e3
+        self.dirty = False
+        self.solve_id = (self.solve_id + 1) % 256
+        ns = NodeSolution(self.solve_id, sol.status, sol.iterations, sol.total_iterations,
+                          None if sol.ecef_m is None else [float(v) for v in sol.ecef_m],
+                          None if sol.ecef_m is None else ecef_to_lla(sol.ecef_m),
+                          sol.sigma_h_m, sol.sigma_v_m, sol.clocks, latency, self.solver.workspace_bytes,
+                          int(ws.n_meas))
+        self.solutions.append(ns)
+        if self.bus is not None:
+            for arb, data in self.solution_frames(ns):
+                try:
+                    self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                except can.CanError as exc:
+                    log.warning("could not send solution frame 0x%03X: %s", arb, exc)
+
+    def solution_frames(self, ns: NodeSolution) -> list[tuple[int, bytes]]:
+        """The solution as frames (values clipped into their signals' ranges, never raising)."""
+        def enc(name, values):
+            msg = codec.message(name)
+            return msg.frame_id, bytes(msg.encode(values, strict=False))
+
+        pos = ns.ecef_m or [0.0, 0.0, 0.0]
+        sh = min(ns.sigma_h_m or 0.0, 167772.0)
+        sv = min(ns.sigma_v_m or 0.0, 167772.0)
+        c = self.counters
+        frames = [
+            enc("SOL_X", {"POS_X": pos[0], "SIGMA_H": sh}),
+            enc("SOL_Y", {"POS_Y": pos[1], "SIGMA_V": sv}),
+            enc("SOL_Z", {"POS_Z": pos[2], "SOLVE_ID": ns.solve_id, "STATUS": int(ns.status),
+                          "ITERATIONS": min(ns.iterations, 255)}),
+        ]
+        for clk in ns.clocks:
+            frames.append(enc("SOL_CLOCK", {"CLK_PASS": clk.pass_id % 16, "BIAS_PINNED": int(clk.bias_pinned),
+                                            "BIAS": max(-2.1e7, min(clk.bias_m or 0.0, 2.1e7)),
+                                            "DRIFT": max(-8388.0, min(clk.drift_mps or 0.0, 8388.0))}))
+        frames.append(enc("SOL_INFO", {"WORKSPACE_BYTES": min(ns.workspace_bytes, 16777215),
+                                       "LATENCY": min(ns.latency_ms, 16777.0),
+                                       "TOTAL_ITERATIONS": min(ns.total_iterations, 65535)}))
+        cap = 65535
+        frames.append(enc("SOL_COUNT_A", {"GROUPS_ACCEPTED": min(c.groups_accepted, cap),
+                                          "GROUPS_MISSING": min(c.groups_missing, cap),
+                                          "GROUPS_DUPLICATE": min(c.groups_duplicate, cap),
+                                          "GROUPS_OUT_OF_ORDER": min(c.groups_out_of_order, cap)}))
+        frames.append(enc("SOL_COUNT_B", {"GROUPS_CORRUPT": min(c.groups_corrupt, cap),
+                                          "GROUPS_REJECTED": min(c.groups_rejected + c.groups_incomplete, cap),
+                                          "FRAMES_BAD_LENGTH": min(c.frames_bad_length, cap),
+                                          "FRAMES_UNKNOWN_ID": min(c.frames_unknown_id + c.frames_undecodable,
+                                                                   cap)}))
+        return frames

@@ -1,0 +1,182 @@
+"""The receiver emulator on a CAN bus: measurement rows -> frames, paced in (accelerated) real time,
+python-can log files written and replayed, solution frames collected.
+
+Buses are python-can's: ``virtual`` (in one process; the default), ``remote`` (python-can-remote
+across processes; its server bound to 127.0.0.1), ``socketcan`` (vcan0 / can0 on a Linux host),
+or any other interface by configuration.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from firmware_ref.api import Measurements
+from firmware_ref.can import codec
+
+LOG_SUFFIXES = (".blf", ".asc", ".log")   # python-can writers that keep every frame on stop
+
+
+class StreamError(ValueError):
+    """Unusable stream input (the message says what)."""
+
+
+def open_bus(interface: str = "virtual", channel: str = "ssp", fd: bool = False, **kwargs) -> can.BusABC:
+    """A python-can bus; ``remote`` channels are ws://127.0.0.1:PORT/ addresses."""
+    if interface == "udp_multicast":
+        raise StreamError("the udp_multicast interface leaves this machine: use virtual, remote or socketcan")
+    if interface == "remote" and not str(channel).startswith(("ws://127.0.0.1", "ws://localhost")):
+        raise StreamError(f"remote channel {channel!r}: only servers on 127.0.0.1 are used here "
+                          "(ws://127.0.0.1:PORT/)")
+    try:
+        return can.Bus(interface=interface, channel=channel, fd=fd, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise StreamError(f"cannot open {interface} bus on {channel!r}: {exc}") from None
+
+
+def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[float, list[tuple[int, bytes]]]]:
+    """(t_rx relative to the first row, frames) per row; the log's pass ids map to 0..15."""
+    pass_map: dict[int, int] = {}
+    out = []
+    t_first = float(meas.t_rx_s[0])
+    for i in range(len(meas)):
+        pid = int(meas.pass_id[i])
+        if pid not in pass_map:
+            if len(pass_map) == 16:
+                raise StreamError("more than 16 passes: the PASS field has 4 bits")
+            pass_map[pid] = len(pass_map)
+        t = float(meas.t_rx_s[i]) - t_first
+        v = codec.group_values(t, meas.sv[i], pass_map[pid], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
+                               float(meas.cn0_dbhz[i]), float(meas.freq_hz[i]), meas.sat_pos_m[i],
+                               meas.sat_vel_mps[i], seq0 + i)
+        out.append((t, codec.encode_group(v, fd)))
+    return out
+
+
+@dataclass
+class StreamStats:
+    groups_sent: int = 0
+    frames_sent: int = 0
+    seconds: float = 0.0
+
+
+def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float = 0.0,
+           transform=None, progress=None) -> StreamStats:
+    """Send every row as a measurement group. ``speed`` > 0 paces by the time tags (1 = real time,
+    100 = a hundred times faster), 0 sends as fast as the bus takes them. ``transform`` may alter
+    the frame list of each group (the HIL fault injector); it returns the frames to send."""
+    stats = StreamStats()
+    frames = group_frames(meas, fd)
+    t0 = time.perf_counter()
+    for k, (t_rel, group) in enumerate(frames):
+        if speed > 0.0:
+            wait = t_rel / speed - (time.perf_counter() - t0)
+            if wait > 0:
+                time.sleep(wait)
+        to_send = transform(k, group) if transform else group
+        for arb, data in to_send:
+            bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=len(data) > 8,
+                                 bitrate_switch=len(data) > 8))
+            stats.frames_sent += 1
+        stats.groups_sent += 1
+        if progress and k % 100 == 0:
+            progress(k, len(frames))
+    stats.seconds = time.perf_counter() - t0
+    return stats
+
+
+def send_control(bus: can.BusABC, name: str, values: dict | None = None) -> tuple[int, bytes]:
+    """Send a control frame; returns it as (id, payload)."""
+    msg = codec.message(name)
+    data = bytes(msg.encode(values or {}, strict=True))
+    bus.send(can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False))
+    return msg.frame_id, data
+
+
+@dataclass
+class CollectedSolution:
+    values: dict = field(default_factory=dict)
+    clocks: list = field(default_factory=list)
+
+
+class SolutionCollector(can.Listener):
+    """Collects solution frames from a device into complete solutions (SOL_X ... SOL_COUNT_B)."""
+
+    def __init__(self):
+        self.solutions: list[CollectedSolution] = []
+        self._current = CollectedSolution()
+        self.frames = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not (codec.ID_SOL_X <= msg.arbitration_id <= codec.ID_SOL_COUNT_B):
+            return
+        try:
+            v = codec.decode(msg.arbitration_id, msg.data)
+        except codec.FrameError:
+            return
+        self.frames += 1
+        if msg.arbitration_id == codec.ID_SOL_X:
+            self._current = CollectedSolution()
+        if msg.arbitration_id == codec.ID_SOL_CLOCK:
+            self._current.clocks.append(v)
+        else:
+            self._current.values.update(v)
+        if msg.arbitration_id == codec.ID_SOL_COUNT_B:
+            self.solutions.append(self._current)
+
+    def wait(self, n: int, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while len(self.solutions) < n and time.monotonic() < end:
+            time.sleep(0.01)
+        return len(self.solutions) >= n
+
+
+def record_to(path: Path) -> can.Listener:
+    """A python-can writer for ``path`` (.blf, .asc or candump .log)."""
+    if path.suffix not in LOG_SUFFIXES:
+        raise StreamError(f"{path}: record to one of {', '.join(LOG_SUFFIXES)} (python-can's sqlite writer "
+                          "loses frames on stop)")
+    return can.Logger(str(path))
+
+
+def replay(bus: can.BusABC, path: Path, speed: float = 0.0) -> StreamStats:
+    """Send the measurement and control frames of a python-can log file again."""
+    if not path.exists():
+        raise StreamError(f"{path}: no such file")
+    stats = StreamStats()
+    t0 = time.perf_counter()
+    first = None
+    for msg in can.LogReader(str(path)):
+        if msg.arbitration_id not in (codec.ID_MEAS_C, codec.ID_MEAS_FD) and \
+                not (codec.ID_CTRL_RESET <= msg.arbitration_id <= codec.ID_CTRL_SETTINGS):
+            continue
+        if speed > 0.0:
+            first = msg.timestamp if first is None else first
+            wait = (msg.timestamp - first) / speed - (time.perf_counter() - t0)
+            if wait > 0:
+                time.sleep(wait)
+        bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False,
+                             is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch))
+        stats.frames_sent += 1
+    stats.seconds = time.perf_counter() - t0
+    return stats
+
+
+def bus_load(classic_frames_per_s: float, fd_frames_per_s: float = 0.0, fd_payload_bytes: int = 64,
+             bitrate: float = 500e3, data_bitrate: float = 2e6) -> float:
+    """Fraction of a bus in use, worst-case bit stuffing.
+
+    Classic 8-byte standard frame: 44 overhead + 64 data bits, stuffing on the 98 stuffable
+    bits (one per four) -> 132 bits. FD with bit-rate switch: ~29 bits at the nominal rate
+    (SOF, identifier, control up to BRS, ACK, EOF) and, at the data rate, ESI + DLC, the payload with
+    one stuff bit per four, the stuff count and a CRC-21 with its fixed stuff bits.
+    """
+    classic_bits = 44 + 64 + (34 + 64) // 4
+    fd_arb_bits = 29
+    fd_data_bits = 1 + 4 + fd_payload_bytes * 8 * 5 // 4 + 4 + 21 + 6
+    busy = classic_frames_per_s * classic_bits / bitrate
+    busy += fd_frames_per_s * (fd_arb_bits / bitrate + fd_data_bits / data_bitrate)
+    return busy
