@@ -1,0 +1,1 @@
+"""The HIL harness: scenario + device under test + bus + budgets -> verdict and report."""

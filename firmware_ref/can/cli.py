@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     node = ReferenceNode(bus, fd=args.fd, idle_solve_s=args.idle_solve,
                          solver=SOLVER_GN if args.solver == "gn" else SOLVER_LM, use_tropo=0 if args.no_tropo else 1)
+    node.warm_up()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

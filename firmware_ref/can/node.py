@@ -106,6 +106,14 @@ class ReferenceNode(can.Listener):
         self.solve_id = 0
         self.solver.reset()
 
+    def warm_up(self) -> None:
+        """Load the compiled kernels now (an empty buffer returns TOO_FEW_MEASUREMENTS at once), so
+        the first real solve's latency is the solve's, not numba's cache loading."""
+        with self.lock:
+            self.solver.solve(None)
+            self.solver.solve((6.4e6, 0.0, 0.0))
+            self.solver.reset()
+
     # -- python-can Listener -----------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:
         with self.lock:
@@ -138,6 +146,9 @@ class ReferenceNode(can.Listener):
             self._classic(int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
         elif fid == codec.ID_CTRL_SOLVE:
             codec.decode(fid, msg.data)
+            # the sender is done: classic groups still missing frames will not complete
+            self.counters.groups_incomplete += len(self.slots)
+            self.slots.clear()
             self._flush(all_of_it=True)
             self._solve()
         elif fid == codec.ID_CTRL_RESET:

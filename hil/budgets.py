@@ -1,0 +1,63 @@
+"""Budgets: a TOML file with one table per scenario; every key a limit on one measured figure.
+
+    [iov-outdoor]
+    horizontal_error_m = 80.0      # measured h95 56 m over 20 seeds: 40 % margin
+
+Every limit is a maximum; ``availability_s`` is the time a solution may take to arrive.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+# key -> (stat it limits, unit, integer?)
+LIMITS = {
+    "workspace_bytes": ("workspace_bytes", "B", True),
+    "nrt_allocations_per_solve": ("nrt_allocations_per_solve", "", False),
+    "iterations": ("iterations", "", True),
+    "total_iterations": ("total_iterations", "", True),
+    "solve_latency_ms": ("solve_latency_ms", "ms", False),
+    "horizontal_error_m": ("horizontal_error_m", "m", False),
+    "vertical_error_m": ("vertical_error_m", "m", False),
+    "error_3d_m": ("error_3d_m", "m", False),
+    "horizontal_error_sigmas": ("horizontal_error_sigmas", "sigma", False),
+    "availability_s": ("time_to_solution_s", "s", False),
+}
+
+
+class BudgetError(ValueError):
+    """An unusable budget file (the message names the file, table and key)."""
+
+
+def load_budgets(path: str | Path, scenario: str) -> dict[str, float]:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise BudgetError(f"{path}: no such budget file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise BudgetError(f"{path}: not valid TOML: {exc}") from None
+    if scenario not in data:
+        raise BudgetError(f"{path}: no [{scenario}] table (tables: {', '.join(data) or 'none'})")
+    table = data[scenario]
+    if not isinstance(table, dict) or not table:
+        raise BudgetError(f"{path}: [{scenario}] must be a table of limits")
+    out = {}
+    for key, value in table.items():
+        if key not in LIMITS:
+            raise BudgetError(f"{path}: [{scenario}] unknown budget key {key!r}; known: {', '.join(LIMITS)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} is not a finite number")
+        if value < 0 or (key == "availability_s" and value == 0):
+            raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} is impossible (must be "
+                              f"{'positive' if key == 'availability_s' else 'at least 0'})")
+        if LIMITS[key][2] and value != int(value):
+            raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} must be a whole number")
+        out[key] = float(value)
+    return out

@@ -1,0 +1,105 @@
+"""``ssp-hil``: drive a device under test over CAN and enforce budgets.
+
+Exit 0 when every budget holds, 1 when one is exceeded, 2 on unusable input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EPILOG = """\
+examples:
+  ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml              # reference node, virtual bus
+  ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --dut process --fd
+  ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --faults drop=0.02,dup=0.02,corrupt=0.02
+  ssp-hil run --log out/iov.csv --budgets my.toml --dut external --interface socketcan --channel can0 --fd
+  ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --report out/r.json --junit out/r.xml --plot out/r.png
+
+--faults takes drop=P,dup=P,reorder=P,corrupt=P,delay=MS,burst=N (P per measurement group).
+With --log, the budget table is named after the log's file stem (or --budget-table).
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ssp-hil", description=__doc__.split("\n\n")[0],
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
+    r = sub.add_parser("run", help="run one scenario through a device and check the budgets",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = r.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenario", help="named scenario (see 'ssp-emu list')")
+    src.add_argument("--log", type=Path, help="a measurement log (truth from LOG.truth.json if present)")
+    r.add_argument("--budgets", type=Path, required=True, help="budget file (TOML), e.g. hil/budgets.toml")
+    r.add_argument("--budget-table", help="table to use (default: the scenario name or the log's stem)")
+    r.add_argument("--dut", choices=("reference", "process", "external"), default="reference")
+    r.add_argument("--interface", default="virtual", help="external device: python-can interface")
+    r.add_argument("--channel", default="ssp", help="external device: python-can channel")
+    r.add_argument("--fd", action="store_true", help="CAN FD measurement frames")
+    r.add_argument("--faults", help="fault injection spec (see below)")
+    r.add_argument("--seed", type=int, default=1, help="scenario and fault seed (default 1)")
+    r.add_argument("--report", type=Path, help="write the JSON report here")
+    r.add_argument("--junit", type=Path, help="write a JUnit XML report here")
+    r.add_argument("--plot", type=Path, help="write a PNG of the east/north error and the 1-sigma ellipse")
+    r.add_argument("--json", action="store_true", help="print the JSON report on stdout instead of the table")
+    return p
+
+
+def _fail(msg: str) -> int:
+    print(f"ssp-hil: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.cmd != "run":
+        parser.print_help()
+        return 2
+    from host_tools.canbus import StreamError
+    from host_tools.emulator import ScenarioError
+    from host_tools.scenarios import scenario
+
+    from .budgets import BudgetError, load_budgets
+    from .dut import DutError, ExternalDut, ProcessDut, ReferenceDut
+    from .faults import FaultSpec, FaultSpecError
+    from .harness import format_report, junit_xml, plot_report, run
+
+    try:
+        faults = FaultSpec.parse(args.faults)
+        if args.scenario:
+            scenario(args.scenario)   # validates the name before anything starts
+        elif not args.log.exists():
+            return _fail(f"{args.log}: no such file")
+        table = args.budget_table or args.scenario or args.log.stem
+        budgets = load_budgets(args.budgets, table)
+    except (FaultSpecError, BudgetError, ScenarioError) as exc:
+        return _fail(str(exc))
+    dut = {"reference": lambda: ReferenceDut(args.fd), "process": lambda: ProcessDut(args.fd),
+           "external": lambda: ExternalDut(args.interface, args.channel, args.fd)}[args.dut]()
+    try:
+        report = run(dut, budgets, scenario=args.scenario, log=args.log, seed=args.seed, faults=faults, fd=args.fd)
+    except (DutError, StreamError) as exc:
+        return _fail(str(exc))
+    except Exception as exc:  # a log that does not parse, and the like: one line, exit 2
+        from firmware_ref.measlog import LogError
+
+        if isinstance(exc, LogError):
+            return _fail(str(exc))
+        raise
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(report.as_dict(), indent=1) + "\n")
+    if args.junit:
+        args.junit.parent.mkdir(parents=True, exist_ok=True)
+        args.junit.write_text(junit_xml(report))
+    if args.plot:
+        plot_report(report, args.plot)
+    print(json.dumps(report.as_dict(), indent=1) if args.json else format_report(report))
+    return 0 if report.verdict == "pass" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

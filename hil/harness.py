@@ -1,0 +1,261 @@
+"""The harness: a scenario (or a log) goes through the bus, with faults if asked, into a device;
+its answer is checked against the truth and the budgets; the verdict is pass or fail.
+
+Always checked, whatever the budget file says: a solution arrived within ``availability_s``
+(default 30 s), and nothing was lost unaccounted for:
+    measurements sent = accepted + rejected + dropped by the injector,
+and every corrupted group was rejected (detected corrupt == injected corrupt).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from firmware_ref.api import enu_error
+from firmware_ref.can import codec
+from firmware_ref.measlog import read_log
+from firmware_ref.status import Status
+from host_tools.canbus import SolutionCollector, send_control, stream
+from host_tools.emulator import emulate
+from host_tools.scenarios import scenario as named_scenario
+
+from .budgets import LIMITS
+from .faults import FaultSpec, Injector
+
+DEFAULT_AVAILABILITY_S = 30.0
+
+
+@dataclass
+class Check:
+    name: str
+    limit: float | None
+    measured: float | None
+    passed: bool
+    reason: str = ""
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "limit": self.limit, "measured": self.measured, "pass": self.passed,
+                "reason": self.reason}
+
+
+@dataclass
+class Report:
+    title: str
+    checks: list[Check] = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+    enu_error_m: list | None = None
+    cov_en_m2: list | None = None
+
+    @property
+    def verdict(self) -> str:
+        return "pass" if self.checks and all(c.passed for c in self.checks) else "fail"
+
+    def as_dict(self) -> dict:
+        return {"title": self.title, "verdict": self.verdict, "checks": [c.as_dict() for c in self.checks],
+                "stats": self.stats}
+
+
+def _load_input(scenario_name: str | None, log: Path | None, seed: int):
+    if log is not None:
+        import json
+
+        meas = read_log(log)
+        truth_path = log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
+        truth = json.loads(truth_path.read_text()) if truth_path and truth_path.exists() else None
+        return meas, (np.array(truth["ecef_m"]) if truth else None), log.name
+    ses = emulate(named_scenario(scenario_name), seed)
+    return ses.meas, ses.user_ecef, scenario_name
+
+
+def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path | None = None, seed: int = 1,
+        faults: FaultSpec | None = None, fd: bool = False, dut_hook=None) -> Report:
+    """Run one scenario through ``dut``; ``dut_hook(k)`` is called before group k (tests use it to
+    make a device die mid-run)."""
+    faults = faults or FaultSpec()
+    meas, truth_ecef, name = _load_input(scenario, log, seed)
+    report = Report(f"{name} on {dut.kind} ({'FD' if fd else 'classic'}), seed {seed}, "
+                    f"faults {faults}")
+    availability = budgets.get("availability_s", DEFAULT_AVAILABILITY_S)
+    n = len(meas)
+    injector = Injector(faults, np.random.default_rng(seed + 7919), n, fd)
+    stats = report.stats
+    stats.update(measurements_sent=n, frames_sent=0, frames_received=0, status=None, iterations=None,
+                 total_iterations=None, horizontal_error_m=None, vertical_error_m=None, error_3d_m=None,
+                 sigma_h_m=None, sigma_v_m=None, horizontal_error_sigmas=None, workspace_bytes=None,
+                 nrt_allocations_per_solve=None, solve_latency_ms=None, time_to_solution_s=None,
+                 measurements_accepted=None, measurements_rejected=None, measurements_dropped=None,
+                 faults_injected={}, faults_detected={})
+    bus = dut.start()
+    collector = SolutionCollector()
+    notifier = can.Notifier(bus, [collector])
+    try:
+        send_control(bus, "CTRL_RESET", {"MAGIC": codec.RESET_MAGIC})
+        stats["frames_sent"] += 1
+
+        def transform(k, frames):
+            if dut_hook:
+                dut_hook(k)
+            out = injector(k, frames)
+            if k == n - 1:
+                out = out + injector.flush()
+            return out
+
+        s = stream(bus, meas, fd=fd, speed=0.0, transform=transform)
+        stats["frames_sent"] += s.frames_sent
+        send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
+        stats["frames_sent"] += 1
+        t_req = time.monotonic()
+        got = collector.wait(1, availability)
+        stats["time_to_solution_s"] = time.monotonic() - t_req if got else None
+    except can.CanError as exc:
+        got = False
+        report.checks.append(Check("bus", None, None, False, f"bus error: {exc}"))
+    finally:
+        notifier.stop()
+        stats["frames_received"] = collector.frames
+        node = getattr(dut, "node", None)
+        if node is not None and got:
+            ws_sol = node.solver
+            from firmware_ref.nrt import allocations_per_solve
+
+            stats["nrt_allocations_per_solve"] = allocations_per_solve(ws_sol.ws, ws_sol.st, node.init_ecef)
+            if node.solutions and node.solutions[-1].ecef_m is not None and truth_ecef is not None:
+                cov = ws_sol.ws.cov[:3, :3]
+                from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+
+                lat, lon, _ = geodetic_from_ecef(*truth_ecef)
+                rot = np.array(enu_basis(lat, lon)).reshape(3, 3)
+                report.cov_en_m2 = (rot @ cov @ rot.T)[:2, :2].tolist()
+        bus.shutdown()
+        dut.stop()
+    inj = injector.injected
+    stats["faults_injected"] = {k: v for k, v in inj.items() if v}
+    stats["measurements_dropped"] = injector.dropped_groups
+    if not got:
+        report.checks.append(Check("availability_s", availability, None, False,
+                                   f"no complete solution within {availability:g} s of CTRL_SOLVE "
+                                   f"({collector.frames} solution frames seen)"))
+        return report
+    v = collector.solutions[-1].values
+    status = int(v["STATUS"])
+    try:
+        status_name = Status(status).name.lower()
+    except ValueError:
+        status_name = f"unknown({status})"
+    stats.update(status=status_name, status_code=status, iterations=int(v["ITERATIONS"]),
+                 total_iterations=int(v["TOTAL_ITERATIONS"]),
+                 sigma_h_m=float(v["SIGMA_H"]), sigma_v_m=float(v["SIGMA_V"]),
+                 workspace_bytes=int(v["WORKSPACE_BYTES"]), solve_latency_ms=float(v["LATENCY"]),
+                 measurements_accepted=int(v["GROUPS_ACCEPTED"]),
+                 measurements_rejected=int(v["GROUPS_CORRUPT"]) + int(v["GROUPS_REJECTED"]))
+    stats["faults_detected"] = {"drop": int(v["GROUPS_MISSING"]), "dup": int(v["GROUPS_DUPLICATE"]),
+                                "reorder": int(v["GROUPS_OUT_OF_ORDER"]), "corrupt": int(v["GROUPS_CORRUPT"])}
+    if status >= 0 and truth_ecef is not None:
+        pos = np.array([v["POS_X"], v["POS_Y"], v["POS_Z"]])
+        e = enu_error(pos, truth_ecef)
+        report.enu_error_m = e.tolist()
+        stats.update(horizontal_error_m=float(np.hypot(e[0], e[1])), vertical_error_m=float(abs(e[2])),
+                     error_3d_m=float(np.linalg.norm(e)))
+        sig = stats["sigma_h_m"]
+        stats["horizontal_error_sigmas"] = stats["horizontal_error_m"] / sig if sig > 0 else math.inf
+    evaluate(report, budgets, dut.kind, inj["corrupt"])
+    return report
+
+
+def evaluate(report: Report, budgets: dict[str, float], dut_kind: str, corrupt_injected: int) -> Report:
+    """(Re)build the report's checks from its stats: the always-on checks, then every budget."""
+    stats = report.stats
+    report.checks = [c for c in report.checks if c.name == "bus"]
+    status = stats["status_code"]
+    report.checks.append(Check("status", 0, status, status >= 0,
+                               "" if status >= 0 else f"device reports {stats['status']}: no estimate"))
+    n = stats["measurements_sent"]
+    lost = n - stats["measurements_accepted"] - stats["measurements_rejected"] - stats["measurements_dropped"]
+    report.checks.append(Check("measurements_unaccounted", 0, lost, lost == 0,
+                               "" if lost == 0 else f"sent {n} = accepted {stats['measurements_accepted']} + "
+                               f"rejected {stats['measurements_rejected']} + dropped {stats['measurements_dropped']} "
+                               f"fails by {lost}"))
+    detected = stats["faults_detected"]["corrupt"]
+    report.checks.append(Check("corrupt_rejected", corrupt_injected, detected, detected == corrupt_injected,
+                               "" if detected == corrupt_injected else "a corrupted group was not detected"))
+    for key, limit in budgets.items():
+        stat = LIMITS[key][0]
+        measured = stats.get(stat)
+        if measured is None:
+            if key == "nrt_allocations_per_solve" and dut_kind != "reference":
+                continue   # only the reference device can be measured from here
+            report.checks.append(Check(key, limit, None, False, f"{stat} not measured (no estimate)"))
+            continue
+        ok = measured <= limit
+        report.checks.append(Check(key, limit, measured, ok, "" if ok else f"{measured:.4g} > {limit:g}"))
+    return report
+
+
+def format_report(r: Report) -> str:
+    lines = [f"ssp-hil: {r.title}", f"{'check':28s} {'limit':>12s} {'measured':>12s}  result"]
+    for c in r.checks:
+        lim = "" if c.limit is None else f"{c.limit:12.4g}"
+        mea = "" if c.measured is None else f"{c.measured:12.4g}"
+        lines.append(f"{c.name:28s} {lim:>12s} {mea:>12s}  {'pass' if c.passed else 'FAIL'}"
+                     + (f"  ({c.reason})" if c.reason else ""))
+    s = r.stats
+    lines.append(f"measurements: sent {s['measurements_sent']}, accepted {s['measurements_accepted']}, "
+                 f"rejected {s['measurements_rejected']}, dropped by the injector {s['measurements_dropped']}")
+    if s["faults_injected"]:
+        lines.append(f"faults injected {s['faults_injected']}, detected {s['faults_detected']}")
+    lines.append(f"verdict: {r.verdict.upper()}")
+    return "\n".join(lines)
+
+
+def junit_xml(r: Report) -> str:
+    from xml.sax.saxutils import escape, quoteattr
+
+    fails = sum(not c.passed for c in r.checks)
+    out = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<testsuite name={quoteattr("ssp-hil " + r.title)} tests="{len(r.checks)}" failures="{fails}">']
+    for c in r.checks:
+        out.append(f'  <testcase classname="ssp-hil" name={quoteattr(c.name)}>')
+        if not c.passed:
+            out.append(f'    <failure message={quoteattr(c.reason or "budget exceeded")}>'
+                       f'{escape(f"limit {c.limit}, measured {c.measured}")}</failure>')
+        out.append("  </testcase>")
+    out.append("</testsuite>")
+    return "\n".join(out) + "\n"
+
+
+def plot_report(r: Report, path: Path) -> None:
+    """East/north error with the 1-sigma ellipse (the reference node's covariance; otherwise a
+    circle of radius sigma_h / sqrt 2 per axis, all a device reports)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    if r.cov_en_m2 is not None:
+        w, v = np.linalg.eigh(np.array(r.cov_en_m2))
+    else:
+        sh = r.stats.get("sigma_h_m") or 0.0
+        w, v = np.array([sh * sh / 2] * 2), np.eye(2)
+    a = np.linspace(0, 2 * math.pi, 200)
+    ell = v @ (np.sqrt(np.maximum(w, 0))[:, None] * np.array([np.cos(a), np.sin(a)]))
+    centre = r.enu_error_m[:2] if r.enu_error_m is not None else [0.0, 0.0]
+    ax.plot(centre[0] + ell[0], centre[1] + ell[1], "b-", label="reported 1-sigma about the solution")
+    ax.plot(0, 0, "k+", ms=12, label="truth")
+    if r.enu_error_m is not None:
+        ax.plot(r.enu_error_m[0], r.enu_error_m[1], "ro", label="solution")
+    ax.set(xlabel="east error [m]", ylabel="north error [m]", title=f"{r.title}\nverdict {r.verdict}")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+

@@ -1,0 +1,200 @@
+"""Issue 5: the harness. The shipped budgets are CI's budget checks: these tests fail the build
+when the reference device exceeds one."""
+
+import copy
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from firmware_ref.can import codec
+from hil.budgets import LIMITS, BudgetError, load_budgets
+from hil.dut import ExternalDut, ProcessDut, ReferenceDut
+from hil.faults import KINDS, FaultSpec, FaultSpecError
+from hil.harness import evaluate, run
+
+ROOT = Path(__file__).resolve().parents[1]
+BUDGETS = ROOT / "hil" / "budgets.toml"
+SHIPPED = load_budgets(BUDGETS, "iov-outdoor")
+ALL_FAULTS = "drop=0.04,dup=0.04,reorder=0.04,corrupt=0.04,delay=0.2,burst=8"
+
+
+def hil_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "hil.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def reference_report():
+    return run(ReferenceDut(False), SHIPPED, scenario="iov-outdoor", seed=1)
+
+
+def test_reference_device_meets_the_shipped_budgets(reference_report):
+    r = reference_report
+    assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
+    names = {c.name for c in r.checks}
+    assert set(SHIPPED) <= names                      # every budget was checked
+    assert r.stats["nrt_allocations_per_solve"] == 0.0
+    for key in ("status", "iterations", "horizontal_error_m", "vertical_error_m", "sigma_h_m", "workspace_bytes",
+                "nrt_allocations_per_solve", "solve_latency_ms", "frames_sent", "frames_received",
+                "measurements_sent", "measurements_accepted", "measurements_rejected", "faults_injected",
+                "faults_detected"):
+        assert key in r.stats
+
+
+def test_reference_fd_with_all_faults_meets_the_budgets():
+    r = run(ReferenceDut(True), SHIPPED, scenario="iov-outdoor", seed=2, fd=True, faults=FaultSpec.parse(ALL_FAULTS))
+    assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
+    assert sum(r.stats["faults_injected"].values()) > 20
+
+
+def test_process_device_through_the_cli(tmp_path):
+    """ssp-hil run --dut process: harness, python-can-remote server and ssp-node as processes."""
+    rep, junit = tmp_path / "r.json", tmp_path / "r.xml"
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--dut", "process", "--fd",
+                "--faults", "drop=0.03,corrupt=0.03", "--report", rep, "--junit", junit)
+    assert p.returncode == 0, p.stdout + p.stderr
+    report = json.loads(rep.read_text())
+    assert report["verdict"] == "pass" and "verdict: PASS" in p.stdout
+    assert {"name", "limit", "measured", "pass"} <= set(report["checks"][0])
+    assert report["stats"]["nrt_allocations_per_solve"] is None    # not measurable across processes
+    assert "<testsuite" in junit.read_text() and 'failures="0"' in junit.read_text()
+
+
+@pytest.mark.parametrize("key", sorted(LIMITS))
+def test_each_budget_kind_can_fail(reference_report, key):
+    r = copy.deepcopy(reference_report)
+    stat = LIMITS[key][0]
+    measured = r.stats[stat]
+    assert measured is not None
+    if measured == 0:
+        r.stats[stat] = 1.0   # a device that allocates: what an over-budget measurement looks like
+        tight = {key: 0.0}
+    else:
+        tight = {key: measured * 0.5}
+    evaluate(r, tight, "reference", 0)
+    failed = [c for c in r.checks if not c.passed]
+    assert r.verdict == "fail" and [c.name for c in failed] == [key]
+
+
+def test_cli_exits_1_when_a_budget_is_exceeded(tmp_path):
+    b = tmp_path / "tight.toml"
+    b.write_text("[iov-outdoor]\nhorizontal_error_m = 1.0\n")
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", b)
+    assert p.returncode == 1 and "horizontal_error_m" in p.stdout and "verdict: FAIL" in p.stdout
+
+
+@pytest.mark.parametrize("kind", KINDS + ("all",))
+@pytest.mark.parametrize("seed", [3, 4])
+def test_fault_accounting(kind, seed):
+    spec = ALL_FAULTS if kind == "all" else {"drop": "drop=0.08", "dup": "dup=0.08", "reorder": "reorder=0.08",
+                                              "corrupt": "corrupt=0.08", "delay": "delay=0.3",
+                                              "burst": "burst=25"}[kind]
+    fd = seed % 2 == 0
+    r = run(ReferenceDut(fd), {"availability_s": 30}, scenario="iov-outdoor", seed=seed, fd=fd,
+            faults=FaultSpec.parse(spec))
+    s = r.stats
+    inj, det = s["faults_injected"], s["faults_detected"]
+    assert sum(inj.values()) > 0
+    assert s["measurements_sent"] == s["measurements_accepted"] + s["measurements_rejected"] + s["measurements_dropped"]
+    assert det["corrupt"] == inj.get("corrupt", 0)
+    assert det["dup"] == inj.get("dup", 0)
+    if kind in ("drop", "burst"):
+        assert s["measurements_dropped"] == inj.get(kind, 0)
+    if kind == "reorder":
+        assert 0 < det["reorder"] <= inj["reorder"]
+    # enough good data remains for the accuracy budget
+    assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
+
+
+def test_a_device_that_answers_nothing_fails_with_a_reason():
+    r = run(ExternalDut("virtual", "nobody-listens"), {"availability_s": 1.0}, scenario="iov-outdoor", seed=1)
+    assert r.verdict == "fail"
+    assert "no complete solution within 1 s" in r.checks[-1].reason
+
+
+class GarbageDevice(can.Listener):
+    """Answers CTRL_SOLVE with random payloads on the solution ids."""
+
+    def __init__(self, bus):
+        self.bus = bus
+        self.rng = np.random.default_rng(0)
+
+    def on_message_received(self, msg):
+        if msg.arbitration_id == codec.ID_CTRL_SOLVE:
+            for arb in range(codec.ID_SOL_X, codec.ID_SOL_COUNT_B + 1):
+                self.bus.send(can.Message(arbitration_id=arb, data=bytes(self.rng.integers(0, 256, 8).tolist()),
+                                          is_extended_id=False))
+
+
+def test_a_device_that_answers_garbage_fails_with_a_reason():
+    bus = can.Bus(interface="virtual", channel="garbage")
+    dev = GarbageDevice(bus)
+    notifier = can.Notifier(bus, [dev])
+    try:
+        r = run(ExternalDut("virtual", "garbage"), SHIPPED, scenario="iov-outdoor", seed=1)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+    assert r.verdict == "fail"
+    assert any(c.reason for c in r.checks if not c.passed)
+
+
+def test_a_device_that_dies_mid_run_fails_with_a_reason():
+    dut = ProcessDut(fd=True)
+    killed = threading.Event()
+
+    def hook(k):
+        if k == 100 and not killed.is_set():
+            dut.kill_node()
+            killed.set()
+
+    r = run(dut, {"availability_s": 3.0}, scenario="iov-outdoor", seed=1, fd=True, dut_hook=hook)
+    assert killed.is_set() and r.verdict == "fail"
+    assert "no complete solution within 3 s" in r.checks[-1].reason
+    assert not dut.procs   # the harness ended what it started
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("[iov-outdoor]\nhorizontal_eror_m = 3\n", "unknown budget key 'horizontal_eror_m'"),
+    ("[iov-outdoor]\niterations = -1\n", "iterations = -1 is impossible"),
+    ("[iov-outdoor]\nerror_3d_m = nan\n", "is not a finite number"),
+    ("[iov-outdoor]\nerror_3d_m = 'ten'\n", "is not a finite number"),
+    ("[iov-outdoor]\niterations = 2.5\n", "must be a whole number"),
+    ("[iov-outdoor]\navailability_s = 0\n", "must be positive"),
+    ("[other]\niterations = 3\n", "no [iov-outdoor] table"),
+    ("[iov-outdoor\n", "not valid TOML"),
+])
+def test_bad_budget_files(tmp_path, text, msg):
+    b = tmp_path / "b.toml"
+    b.write_text(text)
+    with pytest.raises(BudgetError, match=msg.replace("[", r"\[").replace("(", r"\(")):
+        load_budgets(b, "iov-outdoor")
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", b)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and msg in p.stderr
+
+
+@pytest.mark.parametrize("spec, msg", [
+    ("drop=1.5", "a probability must be in [0, 1]"),
+    ("jitter=3", "unknown fault kind 'jitter'"),
+    ("drop", "expected KIND=VALUE"),
+    ("corrupt=x", "not a number"),
+    ("burst=2.5", "a whole number of groups"),
+    ("delay=-1", "must be a finite number >= 0"),
+])
+def test_bad_fault_specs(spec, msg):
+    with pytest.raises(FaultSpecError, match=msg.replace("[", r"\[")):
+        FaultSpec.parse(spec)
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--faults", spec)
+    assert p.returncode == 2 and msg in p.stderr
+
+
+def test_unknown_scenario_and_missing_log_exit_2(tmp_path):
+    assert hil_cli("run", "--scenario", "nope", "--budgets", BUDGETS).returncode == 2
+    p = hil_cli("run", "--log", tmp_path / "x.csv", "--budgets", BUDGETS)
+    assert p.returncode == 2 and "no such file" in p.stderr
