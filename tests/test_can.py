@@ -221,7 +221,7 @@ def test_bad_frames_are_counted_not_fatal(session):
         node.on_message_received(can.Message(arbitration_id=arb, data=data, is_fd=len(data) > 8))
     c = node.counters
     assert c.frames_received == 5 and c.frames_bad_length == 2 and c.frames_unknown_id == 1
-    assert c.frames_undecodable == 1
+    assert c.frames_undecodable == 1 and c.frames_measurement == 1
     node._flush(all_of_it=True)
     assert c.groups_accepted == 1
 
@@ -238,9 +238,10 @@ def test_fuzz_random_frames_never_crash_and_are_counted(frames):
     node._flush(all_of_it=True)
     c = node.counters
     assert c.frames_received == len(frames)
-    handled = (c.frames_bad_length + c.frames_unknown_id + c.frames_undecodable + c.groups_corrupt
-               + c.groups_accepted + c.groups_rejected + c.groups_duplicate)
-    assert handled <= len(frames)
+    # every frame lands in exactly one bin
+    assert c.frames_received == (c.frames_bad_length + c.frames_unknown_id + c.frames_undecodable
+                                 + c.frames_ignored + c.frames_measurement + c.frames_control)
+    assert c.groups_accepted <= c.frames_measurement
 
 
 @pytest.fixture(scope="module")

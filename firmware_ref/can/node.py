@@ -38,6 +38,9 @@ class Counters:
     frames_bad_length: int = 0
     frames_unknown_id: int = 0
     frames_undecodable: int = 0
+    frames_ignored: int = 0       # valid frames of the message set that a node does not consume
+    frames_measurement: int = 0   # decoded MEAS_C / MEAS_FD frames
+    frames_control: int = 0       # decoded CTRL_* frames
     groups_accepted: int = 0      # into the workspace
     groups_duplicate: int = 0
     groups_out_of_order: int = 0  # arrived after a later group (still used if in the reorder window)
@@ -140,36 +143,45 @@ class ReferenceNode(can.Listener):
         fid = msg.arbitration_id
         if fid == codec.ID_MEAS_FD:
             values = codec.decode(fid, msg.data)
+            self.counters.frames_measurement += 1
             self._group(values)
-        elif fid == codec.ID_MEAS_C:
+            return
+        if fid == codec.ID_MEAS_C:
             values = codec.decode(fid, msg.data)
+            if int(values["MUX"]) >= codec.CLASSIC_FRAMES_PER_GROUP:
+                raise codec.FrameError(f"MEAS_C multiplexer {values['MUX']} out of range")
+            self.counters.frames_measurement += 1
             self._classic(int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
-        elif fid == codec.ID_CTRL_SOLVE:
-            codec.decode(fid, msg.data)
+            return
+        if codec.ID_CTRL_RESET <= fid <= codec.ID_CTRL_SETTINGS:
+            self._control(fid, codec.decode(fid, msg.data))
+            self.counters.frames_control += 1
+            return
+        # solution frames (another device's, or ours echoed) are valid but not for us
+        codec.decode(fid, msg.data)
+        if not (codec.ID_SOL_X <= fid <= codec.ID_SOL_COUNT_B):
+            raise codec.FrameError(f"unknown frame id 0x{fid:03X}")
+        self.counters.frames_ignored += 1
+
+    def _control(self, fid: int, v: dict) -> None:
+        if fid == codec.ID_CTRL_SOLVE:
             # the sender is done: classic groups still missing frames will not complete
             self.counters.groups_incomplete += len(self.slots)
             self.slots.clear()
             self._flush(all_of_it=True)
             self._solve()
         elif fid == codec.ID_CTRL_RESET:
-            if codec.decode(fid, msg.data)["MAGIC"] == codec.RESET_MAGIC:
+            if v["MAGIC"] == codec.RESET_MAGIC:
+                received = self.counters.frames_received
                 self._reset_state()
+                self.counters.frames_received = received   # the reset frame itself was received
         elif fid == codec.ID_CTRL_SET_INIT:
-            v = codec.decode(fid, msg.data)
             self.init_ecef = lla_to_ecef(v["INIT_LAT"], v["INIT_LON"], v["INIT_H"])
         elif fid == codec.ID_CTRL_SETTINGS:
-            self._settings(codec.decode(fid, msg.data))
-        else:
-            # solution frames (ours, echoed) are not errors; anything else is unknown
-            codec.decode(fid, msg.data)
-            if not (codec.ID_SOL_X <= fid <= codec.ID_SOL_COUNT_B):
-                raise codec.FrameError(f"unknown frame id 0x{fid:03X}")
-            self.counters.frames_received -= 1
+            self._settings(v)
 
     # -- groups --------------------------------------------------------------------------------
     def _classic(self, mux: int, seq: int, data: bytes) -> None:
-        if mux >= codec.CLASSIC_FRAMES_PER_GROUP:
-            raise codec.FrameError(f"MEAS_C multiplexer {mux} out of range")
         slot = self.slots.get(seq)
         if slot is None:
             if len(self.slots) >= REASSEMBLY_SLOTS:
