@@ -11,9 +11,10 @@ P_MAX = K_MAX + 1     # clock segments (passes)
 N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
-# Fixed light-time iterations. The fixed point contracts by ~omega_E |s| / c ~ 2e-6 per iteration
-# (the rotation's share of the range), from a first error of ~5e-9 s: two iterations leave ~1e-20 s.
-LIGHT_TIME_ITER = 2
+# Fixed light-time iterations before the final evaluation. The first guess (no rotation) is off by
+# ~5e-9 s; each iteration shrinks that by ~omega_E |s| / c ~ 2e-6, and the range depends on the light
+# time only through the rotation (~500 m/s * error): after one iteration the range is exact to 1e-11 m.
+LIGHT_TIME_ITER = 1
 
 # State layout table: (name, first index, size). The C header generator and the Python indices
 # are both derived from it; pass p's clock states sit at CLOCK0 + 2p (bias) and CLOCK0 + 2p + 1.
