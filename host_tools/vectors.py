@@ -1,0 +1,452 @@
+"""Reference vectors for firmware ports (``ssp-vectors``): self-describing, exact, with tolerances.
+
+A vector file (``vectors.json``) has a schema version, the generator and its version, the
+tolerances with their justification, and groups of cases sharing settings and sizes. Each case has
+an id, a comment, flags, the expected status, the inputs exactly as the solver receives them (every
+float as decimal and as its hex bit pattern), the initial state, and the expected outputs: status,
+iterations, final state, covariance diagonal, and per iteration the intermediates a porting engineer
+compares when a port disagrees (state before the step, normal matrix, right-hand side, damping,
+step, cost, accepted, residual RMS per type).
+
+The per-iteration intermediates are produced by the solver's own kernels: solving with the
+iteration cap at k gives the state before iteration k, and ``accumulate`` / ``cholesky`` at that
+state give what that iteration saw. Nothing here re-implements the solver.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+import firmware_ref
+from firmware_ref import sizes
+from firmware_ref import solver as kern
+from firmware_ref import workspace as wsp
+from firmware_ref.api import SspSolver
+from firmware_ref.settings import SETTINGS_DTYPE, SOLVER_GN, SOLVER_LM, as_dict
+from firmware_ref.status import Status
+
+from .emulator import emulate
+from .scenarios import scenario
+
+SCHEMA_VERSION = 1
+GENERATOR = "host_tools.vectors"
+
+TOLERANCES = {
+    "status": {"exact": True, "why": "an integer outcome: a port that differs has a different algorithm"},
+    "iterations": {"exact": True, "why": "same arithmetic, same path; a different count means a logic change"},
+    "accepted": {"exact": True, "why": "LM acceptance decisions follow the same cost comparisons"},
+    "state": {"abs": 1e-6, "why": "m, m, m/s. Rounding in the residuals (~1e-10 m at 1e6 m ranges) amplified "
+                                  "by the weak single-pass geometry stays below 1e-8; 1e-6 allows FMA contraction "
+                                  "and another summation order"},
+    "cov_diag": {"rel": 1e-6, "why": "inverse of a normal matrix with condition number up to ~1e10: eps * cond"},
+    "cost": {"rel": 1e-9, "abs": 1e-9, "why": "a sum of squares: relative rounding of the sum"},
+    "normal": {"rel_of_max_diag": 1e-9, "why": "entries of J^T W J accumulated in another order"},
+    "rhs": {"rel_of_max": 1e-6, "abs": 1e-9, "why": "near the optimum J^T W r is a difference of large terms"},
+    "dx": {"abs": 1e-6, "why": "the step inherits the state tolerance"},
+    "mu": {"rel": 1e-9, "why": "damping updates are a few multiplications per iteration"},
+    "rms": {"rel": 1e-9, "abs": 1e-9, "why": "root of a mean of squares"},
+}
+
+ROW_FIELDS = ("t_rx_s", "sv", "pass_index", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
+              "sat_vz_mps", "pr_m", "has_pr", "dopp_hz", "has_dopp", "cn0_dbhz", "has_cn0", "freq_hz")
+
+
+def f64(v: float) -> dict:
+    """A float exactly: decimal (repr) and IEEE-754 bits (hex)."""
+    v = float(v)
+    return {"d": repr(v), "x": v.hex()}
+
+
+def from_f64(v) -> float:
+    return float.fromhex(v["x"]) if isinstance(v, dict) else float(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# inputs
+
+
+def _rows_from_session(meas, step: int = 1, n: int | None = None, drop_pr=False, drop_dopp=False) -> list[dict]:
+    idx = np.arange(0, len(meas), step)[:n]
+    ids: list[int] = []
+    rows = []
+    for i in idx:
+        pid = int(meas.pass_id[i])
+        if pid not in ids:
+            ids.append(pid)
+        pr, dopp, cn0 = float(meas.pr_m[i]), float(meas.dopp_hz[i]), float(meas.cn0_dbhz[i])
+        has_pr = not (drop_pr or math.isnan(pr))
+        has_dopp = not (drop_dopp or math.isnan(dopp))
+        rows.append({"t_rx_s": float(meas.t_rx_s[i]), "sv": int(meas.sv[i]), "pass_index": ids.index(pid),
+                     "sat_x_m": float(meas.sat_pos_m[i, 0]), "sat_y_m": float(meas.sat_pos_m[i, 1]),
+                     "sat_z_m": float(meas.sat_pos_m[i, 2]), "sat_vx_mps": float(meas.sat_vel_mps[i, 0]),
+                     "sat_vy_mps": float(meas.sat_vel_mps[i, 1]), "sat_vz_mps": float(meas.sat_vel_mps[i, 2]),
+                     "pr_m": pr if has_pr else 0.0, "has_pr": int(has_pr),
+                     "dopp_hz": dopp if has_dopp else 0.0, "has_dopp": int(has_dopp),
+                     "cn0_dbhz": cn0 if not math.isnan(cn0) else 0.0, "has_cn0": int(not math.isnan(cn0)),
+                     "freq_hz": float(meas.freq_hz[i])})
+    return rows
+
+
+def _push_all(ws, rows: list[dict]) -> tuple[int, int]:
+    """Push rows into a workspace; (status, index of the refused row or -1)."""
+    kern.buffer_reset(ws)
+    for k, r in enumerate(rows):
+        code = kern.buffer_push(ws, r["t_rx_s"], r["sv"], r["pass_index"], r["sat_x_m"], r["sat_y_m"], r["sat_z_m"],
+                                r["sat_vx_mps"], r["sat_vy_mps"], r["sat_vz_mps"], r["pr_m"], bool(r["has_pr"]),
+                                r["dopp_hz"], bool(r["has_dopp"]), r["cn0_dbhz"], bool(r["has_cn0"]), r["freq_hz"])
+        if code != 0:
+            return int(code), k
+    return 0, -1
+
+
+def _two_satellites():
+    """Two Pulsar-0-like satellites seen at once (exact geometry): the second session's
+    pseudoranges are moved onto the first one's receiver clock, so both share it."""
+    from firmware_ref.api import Measurements
+
+    a = emulate(scenario("iov-outdoor", "none"), 1)
+    b = emulate(replace(scenario("iov-outdoor", "none"), iov_node_offset_deg=-8.0, iov_arg_lat_deg=30.0,
+                        min_max_elevation_deg=0.0), 1)
+    pa, pb = a.passes[0], b.passes[0]
+    tb = b.meas.t_rx_s
+    clock_a = pa.bias_m + pa.drift_mps * (tb - pa.t0_s)
+    clock_b = pb.bias_m + pb.drift_mps * (tb - pb.t0_s)
+    keep = (tb >= a.meas.t_rx_s[0]) & (tb <= a.meas.t_rx_s[-1])
+    cols = {}
+    for name in ("t_rx_s", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "sat_pos_m", "sat_vel_mps", "pass_id"):
+        vb = getattr(b.meas, name)[keep]
+        if name == "pr_m":
+            vb = vb + (clock_a - clock_b)[keep]
+        cols[name] = np.concatenate([getattr(a.meas, name), vb])
+    cols["sv"] = np.concatenate([a.meas.sv, np.full(int(keep.sum()), 2)])
+    order = np.argsort(cols["t_rx_s"], kind="stable")
+    return Measurements.from_columns(**{k: v[order] for k, v in cols.items()})
+
+
+# ---------------------------------------------------------------------------------------------
+# running a case with the reference
+
+
+def solve_case(case: dict, group: dict) -> dict:
+    """Run the Python reference on one case's inputs: {status, iterations, state, cov_diag}."""
+    out, _ = _run(case, group, trace=False)
+    return out
+
+
+def _settings_record(group: dict):
+    rec = np.zeros(1, dtype=SETTINGS_DTYPE).view(np.recarray)[0]
+    for k, v in group["settings"].items():
+        rec[k] = v
+    return rec
+
+
+def _run(case: dict, group: dict, trace: bool):
+    ws = wsp.allocate(group["n_max"], group["k_max"])
+    st = _settings_record(group)
+    rows = [{k: (from_f64(v) if isinstance(v, dict) else v) for k, v in r.items()} for r in case["inputs"]["rows"]]
+    code, bad_row = _push_all(ws, rows)
+    if code != 0:
+        return {"status": Status(code).name.lower(), "iterations": 0, "state": [], "cov_diag": [],
+                "refused_row": bad_row}, []
+    init = case["init"]
+    if init == "cold":
+        code = kern.solve_cold(ws, st)
+    else:
+        ws.x[:3] = [from_f64(v) for v in init]
+        code = kern.solve_from(ws, st)
+    ns = int(ws.n_state)
+    ok = code >= 0
+    out = {"status": Status(code).name.lower(), "iterations": int(ws.iterations),
+           "state": [float(v) for v in ws.x[:ns]] if ok else [],
+           "cov_diag": [float(ws.cov[i, i]) for i in range(ns)] if ok else []}
+    steps = []
+    if trace and init != "cold" and int(ws.iterations) > 0:
+        steps = _trace(case, group, rows, int(ws.iterations))
+    return out, steps
+
+
+def _trace(case, group, rows, n_iter: int) -> list[dict]:
+    """Per iteration k: solve with max_iter = k for the state before it (k = 0: the clock
+    initialisation alone), then the kernels' view at that state."""
+    out = []
+    base = group["settings"]
+    for k in range(n_iter):
+        ws = wsp.allocate(group["n_max"], group["k_max"])
+        st = _settings_record(group)
+        _push_all(ws, rows)
+        ws.x[:3] = [from_f64(v) for v in case["init"]]
+        if k == 0:
+            kern.prepare(ws, st)
+            for a in range(ws.n_state, ws.x.shape[0]):
+                ws.x[a] = 0.0
+            kern.init_clocks(ws, st)
+        else:
+            st.max_iter = k
+            kern.solve_from(ws, st)
+        ns = int(ws.n_state)
+        x = ws.x.copy()
+        # the record of iteration k itself, from a run capped at k + 1
+        ws2 = wsp.allocate(group["n_max"], group["k_max"])
+        st2 = _settings_record(group)
+        st2.max_iter = k + 1
+        _push_all(ws2, rows)
+        ws2.x[:3] = [from_f64(v) for v in case["init"]]
+        kern.solve_from(ws2, st2)
+        mu = float(ws2.iter_mu[k])
+        mode = kern.ACC_WEIGHTED if base["solver"] == SOLVER_LM else kern.ACC_UNWEIGHTED
+        kern.prepare(ws, st)
+        chi2, cost = kern.accumulate(ws, st, x, mode, ws.normal, ws.rhs, ws.normal_aux)
+        nmat = ws.normal[:ns, :ns].copy()
+        rhs = ws.rhs[:ns].copy()
+        damped = nmat.copy()
+        if base["solver"] == SOLVER_LM:
+            damped[np.diag_indices(ns)] += mu * np.diag(nmat)
+        low = np.zeros((ns, ns))
+        dx = np.zeros(ns)
+        if kern.cholesky(np.ascontiguousarray(damped), low, ns, st.pivot_rel_tol) == 0:
+            kern.cholesky_solve(low, rhs, dx, ns)
+        n = int(ws.n_meas)
+        pr = ws.meas_res_pr_m[:n][ws.meas_has_pr[:n] == 1]
+        rr = ws.meas_res_rr_mps[:n][ws.meas_has_dopp[:n] == 1]
+        out.append({"k": k, "x": [f64(v) for v in x[:ns]], "cost": f64(cost), "chi2": f64(chi2),
+                    "normal_upper": [f64(nmat[i, j]) for i in range(ns) for j in range(i, ns)],
+                    "rhs": [f64(v) for v in rhs], "mu": f64(mu), "dx": [f64(v) for v in dx],
+                    "step_norm": f64(float(ws2.iter_step_norm[k])), "accepted": bool(ws2.iter_accepted[k]),
+                    "rms_pr_m": f64(float(np.sqrt(np.mean(pr**2))) if pr.size else 0.0),
+                    "rms_rr_mps": f64(float(np.sqrt(np.mean(rr**2))) if rr.size else 0.0)})
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the set
+
+
+def _case(cid, comment, rows, init, flags, group, trace=True) -> dict:
+    case = {"id": cid, "comment": comment, "flags": flags,
+            "inputs": {"n_rows": len(rows), "rows": [{k: (f64(v) if isinstance(v, float) else v)
+                                                      for k, v in r.items()} for r in rows]},
+            "init": "cold" if init is None else [f64(v) for v in init]}
+    expected, steps = _run(case, group, trace)
+    case["expected_status"] = expected["status"]
+    case["expected"] = {"status": expected["status"], "iterations": expected["iterations"],
+                        "state": [f64(v) for v in expected["state"]],
+                        "cov_diag": [f64(v) for v in expected["cov_diag"]]}
+    if "refused_row" in expected:
+        case["expected"]["refused_row"] = expected["refused_row"]
+    case["iterations_trace"] = steps
+    return case
+
+
+def _group(gid, comment, settings, n_max=sizes.N_MAX, k_max=sizes.K_MAX) -> dict:
+    from firmware_ref.settings import make_settings
+
+    return {"id": gid, "comment": comment, "n_max": n_max, "k_max": k_max,
+            "settings": as_dict(make_settings(**settings)), "cases": []}
+
+
+def build_set(small: bool = False) -> dict:
+    """The vector set. ``small`` keeps a few cases per group (the committed golden set)."""
+    step = 20 if small else 10
+    iov = emulate(scenario("iov-outdoor"), 1).meas
+    near = [1266818.0, -4295100.0, 4526650.0]   # ~20 m from the truth: what a port starts from
+    three = emulate(scenario("iov-outdoor-3pass"), 1).meas
+    five = emulate(replace(scenario("iov-outdoor-3pass"), n_passes=5, rate_hz=0.1), 1).meas
+    low = emulate(replace(scenario("iov-outdoor"), min_max_elevation_deg=0.0, iov_node_offset_deg=22.0), 1).meas
+    overhead = emulate(replace(scenario("iov-outdoor"), iov_node_offset_deg=3.2), 1).meas
+    foc = emulate(replace(scenario("foc-lat30"), rate_hz=0.1), 1).meas
+    two_sat = _two_satellites()
+    groups = []
+    for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
+        g = _group(f"{sname}-default", f"{sname.upper()}, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4",
+                   {"solver": solver})
+        g["cases"].append(_case(f"{sname}-iov-mid", "a 61 deg Pulsar-0 pass, pseudorange + Doppler",
+                                _rows_from_session(iov, step), near, ["nominal", "k0", "one-satellite"], g))
+        if not small:
+            g["cases"].append(_case(f"{sname}-iov-overhead", "a near-overhead pass",
+                                    _rows_from_session(overhead, step), None, ["overhead", "cold"], g))
+            g["cases"].append(_case(f"{sname}-iov-low", "a low pass", _rows_from_session(low, step), None,
+                                    ["low", "cold"], g))
+            g["cases"].append(_case(f"{sname}-doppler-only", "Doppler only: the bias is pinned",
+                                    _rows_from_session(iov, step, drop_pr=True), near, ["doppler-only"], g))
+            g["cases"].append(_case(f"{sname}-code-only", "pseudorange only",
+                                    _rows_from_session(iov, step, drop_dopp=True), near, ["code-only"], g))
+            g["cases"].append(_case(f"{sname}-k2", "three passes, per-pass clocks (k = 2)",
+                                    _rows_from_session(three, 4), near, ["k2", "multi-pass"], g))
+            g["cases"].append(_case(f"{sname}-k4", "five passes (k = K_MAX = 4)", _rows_from_session(five, 1),
+                                    near, ["k4", "multi-pass"], g))
+        groups.append(g)
+    if not small:
+        g = _group("lm-fixed-sigma", "LM with fixed sigmas (2 m, 2 cm/s), no troposphere",
+                   {"solver": SOLVER_LM, "weight_mode": 0, "sigma_pr_m": 2.0, "sigma_rr_mps": 0.02, "use_tropo": 0})
+        g["cases"].append(_case("lm-foc-pass", "an FOC pass at 30 deg N, 0.1 Hz", _rows_from_session(foc, 1), None,
+                                ["cold", "foc"], g))
+        g["cases"].append(_case("lm-two-satellites", "two satellites at once sharing one clock, exact geometry",
+                                _rows_from_session(two_sat, 10), None, ["two-satellites", "cold", "exact"], g))
+        groups.append(g)
+    # failure cases, each a perturbation of the nominal one
+    nominal = _rows_from_session(iov, step)
+    g = _group("failures", "failure statuses built by perturbing the nominal LM case", {"solver": SOLVER_LM})
+    pert = []
+    rows = [dict(r) for r in nominal]
+    for r in rows:
+        r.update(sat_x_m=nominal[0]["sat_x_m"], sat_y_m=nominal[0]["sat_y_m"], sat_z_m=nominal[0]["sat_z_m"],
+                 sat_vx_mps=0.0, sat_vy_mps=0.0, sat_vz_mps=0.0)
+    pert.append(("fail-singular", "every row from one motionless satellite position", rows, near, ["singular"]))
+    pert.append(("fail-too-few", "two rows for five unknowns", [dict(r) for r in nominal[:2]], near, ["too-few"]))
+    rows = [dict(r) for r in nominal]
+    rows[3]["pr_m"] = float("inf")
+    pert.append(("fail-non-finite", "row 3's pseudorange is infinite", rows, near, ["invalid-input"]))
+    rows = [dict(r) for r in nominal]
+    rows[4]["t_rx_s"] = rows[2]["t_rx_s"]
+    rows[4], rows[5] = rows[5], rows[4]
+    pert.append(("fail-time-order", "row 5's time tag is earlier than row 4's", rows, near, ["time"]))
+    for cid, comment, rows, init, flags in pert:
+        g["cases"].append(_case(cid, comment, rows, init, flags, g, trace=False))
+    cap = _group("iteration-cap", "LM capped at 2 iterations", {"solver": SOLVER_LM, "max_iter": 2})
+    cap["cases"].append(_case("fail-iteration-cap", "far start, two iterations allowed", nominal,
+                              [near[0] + 3000.0, near[1] - 2000.0, near[2] + 1000.0], ["iteration-cap"], cap))
+    groups += [g, cap]
+    full = _group("buffer-full", "a 16-row buffer (N_MAX = 16) offered the nominal rows", {"solver": SOLVER_LM},
+                  n_max=16)
+    full["cases"].append(_case("fail-buffer-full", "row 16 does not fit", nominal, near, ["buffer-full"], full,
+                               trace=False))
+    groups.append(full)
+    return {"schema_version": SCHEMA_VERSION, "generator": GENERATOR, "generator_version": firmware_ref.__version__,
+            "state_layout": [list(t) for t in sizes.STATE_TABLE], "row_fields": list(ROW_FIELDS),
+            "tolerances": TOLERANCES, "groups": groups}
+
+
+# ---------------------------------------------------------------------------------------------
+# reference and check
+
+
+def reference_results(vectors: dict) -> dict:
+    return {"cases": {c["id"]: solve_case(c, g) for g in vectors["groups"] for c in g["cases"]}}
+
+
+def check_results(vectors: dict, results: dict) -> list[str]:
+    """Mismatches as 'CASE: FIELD: ...' lines (empty when all match)."""
+    tol = vectors["tolerances"]
+    got = results.get("cases", {})
+    bad = []
+    for g in vectors["groups"]:
+        for c in g["cases"]:
+            cid, exp = c["id"], c["expected"]
+            if cid not in got:
+                bad.append(f"{cid}: missing from the results")
+                continue
+            r = got[cid]
+            if r.get("status") != exp["status"]:
+                bad.append(f"{cid}: status: {r.get('status')!r}, expected {exp['status']!r}")
+            if r.get("iterations") != exp["iterations"]:
+                bad.append(f"{cid}: iterations: {r.get('iterations')!r}, expected {exp['iterations']!r}")
+            want = [from_f64(v) for v in exp["state"]]
+            have = [float(v) for v in r.get("state", [])]
+            if len(have) != len(want):
+                bad.append(f"{cid}: state: {len(have)} values, expected {len(want)}")
+            else:
+                for i, (h, w) in enumerate(zip(have, want)):
+                    if not abs(h - w) <= tol["state"]["abs"]:
+                        bad.append(f"{cid}: state[{i}]: {h!r}, expected {w!r} (|diff| {abs(h - w):.3g} > "
+                                   f"{tol['state']['abs']:g})")
+            want = [from_f64(v) for v in exp["cov_diag"]]
+            have = [float(v) for v in r.get("cov_diag", [])]
+            if len(have) != len(want):
+                bad.append(f"{cid}: cov_diag: {len(have)} values, expected {len(want)}")
+            else:
+                for i, (h, w) in enumerate(zip(have, want)):
+                    if not abs(h - w) <= tol["cov_diag"]["rel"] * abs(w) + 1e-300:
+                        bad.append(f"{cid}: cov_diag[{i}]: {h!r}, expected {w!r} (relative "
+                                   f"{abs(h - w) / max(abs(w), 1e-300):.3g} > {tol['cov_diag']['rel']:g})")
+    return bad
+
+
+# ---------------------------------------------------------------------------------------------
+# files: JSON and C headers
+
+BANNER = ("/* Generated by {gen} {ver} (ssp-vectors generate): do not edit.\n"
+          " * Regenerate with `ssp-vectors generate --out DIR`; the JSON beside it is the full set. */\n")
+
+
+def _c_ident(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in s)
+
+
+def _c_double(v: float) -> str:
+    if math.isinf(v):
+        return "(1.0/0.0)" if v > 0 else "(-1.0/0.0)"
+    return float(v).hex()
+
+
+def workspace_header() -> str:
+    """The workspace struct layout and the state table, as a port declares them."""
+    dt = wsp.workspace_dtype()
+    lines = [BANNER.format(gen=GENERATOR, ver=firmware_ref.__version__), "#ifndef SSP_WORKSPACE_H",
+             "#define SSP_WORKSPACE_H", "#include <stdint.h>", "",
+             f"#define SSP_N_MAX {sizes.N_MAX}", f"#define SSP_K_MAX {sizes.K_MAX}",
+             f"#define SSP_N_STATE {sizes.N_STATE}", f"#define SSP_MAX_ITER {sizes.MAX_ITER}",
+             f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}", ""]
+    for name, idx, size in sizes.STATE_TABLE:
+        lines.append(f"#define SSP_STATE_{name.upper()} {idx}  /* size {size}; pass p at +2p for clocks */")
+    lines += ["", "/* field order, sizes and padding match workspace_dtype() (numpy align=True) */",
+              "typedef struct {"]
+    ctype = {"f8": "double", "i8": "int64_t", "i4": "int32_t", "u1": "uint8_t"}
+    for name in dt.names:
+        sub = dt.fields[name][0]
+        base = sub.base if sub.subdtype else sub
+        t = ctype[base.str[1:]]
+        dims = "".join(f"[{d}]" for d in sub.shape) if sub.subdtype else ""
+        lines.append(f"    {t} {name}{dims};")
+    lines += ["} ssp_workspace_t;", "",
+              f"/* sizeof(ssp_workspace_t) == {dt.itemsize} on an LP64 target */", "", "#endif", ""]
+    return "\n".join(lines)
+
+
+def group_header(g: dict) -> str:
+    gid = _c_ident(g["id"])
+    lines = [BANNER.format(gen=GENERATOR, ver=firmware_ref.__version__), f"#ifndef SSP_VECTORS_{gid.upper()}_H",
+             f"#define SSP_VECTORS_{gid.upper()}_H", "#include <stdint.h>", "",
+             f"/* group {g['id']}: {g['comment']} */", f"#define SSP_VEC_{gid.upper()}_N_MAX {g['n_max']}",
+             f"#define SSP_VEC_{gid.upper()}_K_MAX {g['k_max']}", ""]
+    for k, v in g["settings"].items():
+        lines.append(f"#define SSP_VEC_{gid.upper()}_{k.upper()} {v!r}".replace("'", ""))
+    for c in g["cases"]:
+        cid = _c_ident(c["id"])
+        rows = c["inputs"]["rows"]
+        lines += ["", f"/* case {c['id']}: {c['comment']}; expected status {c['expected']['status']} */",
+                  f"static const int ssp_vec_{cid}_n_rows = {len(rows)};"]
+        for f in ROW_FIELDS:
+            vals = [r[f] for r in rows]
+            if isinstance(vals[0], dict):
+                body = ", ".join(_c_double(from_f64(v)) for v in vals)
+                lines.append(f"static const double ssp_vec_{cid}_{f}[{len(vals)}] = {{{body}}};")
+            else:
+                body = ", ".join(str(int(v)) for v in vals)
+                lines.append(f"static const int32_t ssp_vec_{cid}_{f}[{len(vals)}] = {{{body}}};")
+        st = [from_f64(v) for v in c["expected"]["state"]]
+        lines.append(f"static const int ssp_vec_{cid}_expected_iterations = {c['expected']['iterations']};")
+        lines.append(f"static const int ssp_vec_{cid}_expected_n_state = {len(st)};")
+        body = ", ".join(_c_double(v) for v in st) or "0.0"
+        lines.append(f"static const double ssp_vec_{cid}_expected_state[{max(len(st), 1)}] = {{{body}}};")
+    lines += ["", "#endif", ""]
+    return "\n".join(lines)
+
+
+def write_set(vectors: dict, out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "vectors.json"]
+    paths[0].write_text(json.dumps(vectors, indent=1) + "\n", encoding="utf-8")
+    cdir = out / "c"
+    cdir.mkdir(exist_ok=True)
+    (cdir / "ssp_workspace.h").write_text(workspace_header(), encoding="utf-8")
+    paths.append(cdir / "ssp_workspace.h")
+    for g in vectors["groups"]:
+        p = cdir / f"ssp_vectors_{_c_ident(g['id'])}.h"
+        p.write_text(group_header(g), encoding="utf-8")
+        paths.append(p)
+    return paths
