@@ -26,7 +26,6 @@ import firmware_ref
 from firmware_ref import sizes
 from firmware_ref import solver as kern
 from firmware_ref import workspace as wsp
-from firmware_ref.api import SspSolver
 from firmware_ref.settings import SETTINGS_DTYPE, SOLVER_GN, SOLVER_LM, as_dict
 from firmware_ref.status import Status
 
