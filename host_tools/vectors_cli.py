@@ -55,7 +55,8 @@ def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="ssp-vectors", description=__doc__.split("\n\n")[0] + ".",
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
     g = sub.add_parser("generate", help="write the vector set and its C headers")
     g.add_argument("--out", type=Path, required=True)
