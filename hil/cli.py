@@ -24,8 +24,11 @@ With --log, the budget table is named after the log's file stem (or --budget-tab
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ssp-hil", description=__doc__.split("\n\n")[0],
-                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="ssp-hil",
+        description="Drive a device under test over CAN and enforce budgets "
+                    "(exit 0 pass, 1 fail, 2 unusable input).",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
     r = sub.add_parser("run", help="run one scenario through a device and check the budgets",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -54,8 +54,10 @@ def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="ssp-vectors", description=__doc__.split("\n\n")[0] + ".",
-                                epilog=__doc__.split("\n\n", 1)[1],
+    p = argparse.ArgumentParser(
+        prog="ssp-vectors",
+        description="Reference vectors for firmware ports: generate, run the reference, check a port.",
+        epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
     g = sub.add_parser("generate", help="write the vector set and its C headers")

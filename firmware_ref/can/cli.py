@@ -25,8 +25,11 @@ Setting up vcan0 on Linux (root):  modprobe vcan; ip link add dev vcan0 type vca
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ssp-node", description=__doc__.split("\n\n")[0] + ".",
-                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="ssp-node",
+        description="The reference SSP device on a CAN bus, until SIGINT or SIGTERM: consumes measurement "
+                    "frames, solves, answers with solution frames.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
     p.add_argument("--channel", default="ssp", help="python-can channel (default ssp)")
     p.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode (MEAS_FD frames)")
