@@ -57,8 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="ssp-vectors",
         description="Reference vectors for firmware ports: generate, run the reference, check a port.",
-        epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+        epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
     g = sub.add_parser("generate", help="write the vector set and its C headers")
     g.add_argument("--out", type=Path, required=True)
