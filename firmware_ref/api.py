@@ -101,6 +101,8 @@ class Solution:
     chi2: float | None
     dof: int
     iteration_record: list[dict] = field(default_factory=list)
+    alternative_ecef_m: np.ndarray | None = None   # AMBIGUOUS: the other fit
+    alternative_chi2: float | None = None
 
     @property
     def cov_ecef_m2(self) -> np.ndarray | None:
@@ -129,6 +131,8 @@ class Solution:
             "rms_rr_mps": f(self.rms_rr_mps),
             "chi2": f(self.chi2),
             "dof": self.dof,
+            "alternative_ecef_m": None if self.alternative_ecef_m is None else [float(v) for v in self.alternative_ecef_m],
+            "alternative_chi2": f(self.alternative_chi2),
         }
 
 
@@ -268,6 +272,8 @@ class SspSolver:
             chi2=float(ws.chi2) if ok else None,
             dof=n_obs - n_unknown,
             iteration_record=record,
+            alternative_ecef_m=ws.alt_pos_m.copy() if status == Status.AMBIGUOUS else None,
+            alternative_chi2=float(ws.alt_chi2) if status == Status.AMBIGUOUS else None,
         )
 
 

@@ -35,11 +35,14 @@ SETTINGS_DTYPE = np.dtype([
     ("dll_spacing_chip", np.float64),  # early-late correlator spacing
     ("t_coh_s", np.float64),          # coherent integration time (DLL squaring loss, FLL)
     ("fll_bw_hz", np.float64),        # FLL noise bandwidth
+    ("ambiguity_dchi2", np.float64),  # cold start: a distinct fit within this chi-square of the best
+                                      # makes the result AMBIGUOUS (25: five sigma)
+    ("ambiguity_min_sep_m", np.float64),  # fits closer than max(this, 5 sigma_h) are the same fit
 ], align=True)
 
 DEFAULTS = {
     "solver": SOLVER_LM,
-    "max_iter": 30,
+    "max_iter": 50,
     "use_tropo": 1,
     "weight_mode": WEIGHT_CN0,
     "step_tol_m": 1e-4,
@@ -53,6 +56,8 @@ DEFAULTS = {
     "dll_spacing_chip": 0.5,
     "t_coh_s": 0.02,
     "fll_bw_hz": 1.0,
+    "ambiguity_dchi2": 25.0,
+    "ambiguity_min_sep_m": 50.0,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -72,6 +77,8 @@ RANGES = {
     "dll_spacing_chip": (1e-3, 1.0),
     "t_coh_s": (1e-4, 1.0),
     "fll_bw_hz": (1e-3, 1e3),
+    "ambiguity_dchi2": (0.0, 1e15),
+    "ambiguity_min_sep_m": (0.0, 1e7),
 }
 
 

@@ -35,6 +35,8 @@ ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
 
 EARTH_RADIUS_M = 6371.0e3   # mean radius, for cold-start candidates only
 COST_REL_EPS = 1e-12        # LM: a predicted gain below this fraction of the cost is rounding
+SCAN_STEP_RAD = 0.2 * math.pi / 180.0   # cold start: cross-track scan step (~22 km on the ground)
+SCAN_STEPS = 110                          # per side: out to 22 deg (~2450 km), LEO's horizon at 1080 km
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
 SAT_RADIUS_MAX_M = 1.0e8
 SAT_SPEED_MAX_MPS = 2.0e4
@@ -634,7 +636,7 @@ def _sv_seen_before(ws, i):
 
 
 @numba.njit(cache=True)
-def cold_start_candidates(ws):
+def cold_start_candidates(ws, st):
     """Fill ws.cand_pos_m with start positions that need no prior; returns how many.
 
     1. Pseudoranges from 4 or more satellites: the Earth's centre (the classic GNSS start).
@@ -642,11 +644,15 @@ def cold_start_candidates(ws):
        a straight fly-by, read off the row with the smallest |range-rate| and the local slope of
        the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho, so the range
        at closest approach is rho cos(a), reached (rho sin(a) / v) later. The central angle
-       between the sub-satellite point and the user follows, and the two mirror points across the
-       ground track are both candidates (a single pass cannot tell them apart by geometry alone).
+       the sub-satellite point at closest approach follows. Along the cross-track great circle
+       through it, chi-square (clocks fitted at each point by init_clocks) is scanned out to 22 deg
+       on each side in 0.2 deg steps; the best point of each side is a candidate (a single pass
+       cannot tell the two sides apart by geometry alone, and the cross-track distance implied by
+       the Doppler slope is too rough near an overhead pass). Bounded: 2 * SCAN_STEPS cost
+       evaluations per satellite.
     3. Nothing usable: the sub-satellite point of the first row.
     The receiver clock drift shifts the zero crossing by drift / slope (seconds for a TCXO), and
-    the fly-by is not straight: candidates are starts, not fixes.
+    the fly-by is not straight: candidates are starts, not fixes. Needs prepare() first (sigmas).
     """
     n = 0
     n_sv_pr = 0
@@ -696,26 +702,36 @@ def cold_start_candidates(ws):
         sin_a = max(-0.99, min(0.99, rr / v))
         cos_a = math.sqrt(1.0 - sin_a * sin_a)
         rho = v * v * cos_a * cos_a / slope
-        rho_min = rho * cos_a
         dt_ca = -rho * sin_a / v   # closest approach is this much after the row
         sx = ws.meas_sat_pos_m[best, 0] + vx * dt_ca
         sy = ws.meas_sat_pos_m[best, 1] + vy * dt_ca
         sz = ws.meas_sat_pos_m[best, 2] + vz * dt_ca
         rs = math.sqrt(sx * sx + sy * sy + sz * sz)
-        re = EARTH_RADIUS_M
-        cos_phi = (re * re + rs * rs - rho_min * rho_min) / (2.0 * re * rs)
-        cos_phi = max(-1.0, min(1.0, cos_phi))
-        sin_phi = math.sqrt(1.0 - cos_phi * cos_phi)
         # orbit normal (cross-track direction)
         nx, ny, nz = sy * vz - sz * vy, sz * vx - sx * vz, sx * vy - sy * vx
         nn = math.sqrt(nx * nx + ny * ny + nz * nz)
         if nn == 0.0:
             continue
         nx, ny, nz = nx / nn, ny / nn, nz / nn
+        # scan the cross-track great circle through the closest-approach sub-satellite point; the
+        # lowest chi-square on each side of the ground track is a candidate
         for side in (1.0, -1.0):
-            n = _add_candidate(ws, n, re * (cos_phi * sx / rs + side * sin_phi * nx),
-                               re * (cos_phi * sy / rs + side * sin_phi * ny),
-                               re * (cos_phi * sz / rs + side * sin_phi * nz))
+            best_chi2 = math.inf
+            best_theta = 0.0
+            for j in range(SCAN_STEPS):
+                theta = side * (j + 0.5) * SCAN_STEP_RAD
+                ws.x[0] = EARTH_RADIUS_M * (math.cos(theta) * sx / rs + math.sin(theta) * nx)
+                ws.x[1] = EARTH_RADIUS_M * (math.cos(theta) * sy / rs + math.sin(theta) * ny)
+                ws.x[2] = EARTH_RADIUS_M * (math.cos(theta) * sz / rs + math.sin(theta) * nz)
+                init_clocks(ws, st)
+                chi2, _cost = accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+                if chi2 < best_chi2:
+                    best_chi2 = chi2
+                    best_theta = theta
+            c_t, s_t = math.cos(best_theta), math.sin(best_theta)
+            n = _add_candidate(ws, n, EARTH_RADIUS_M * (c_t * sx / rs + s_t * nx),
+                               EARTH_RADIUS_M * (c_t * sy / rs + s_t * ny),
+                               EARTH_RADIUS_M * (c_t * sz / rs + s_t * nz))
     if n == 0 and ws.n_meas > 0:
         sx, sy, sz = ws.meas_sat_pos_m[0, 0], ws.meas_sat_pos_m[0, 1], ws.meas_sat_pos_m[0, 2]
         rs = math.sqrt(sx * sx + sy * sy + sz * sz)
@@ -737,7 +753,7 @@ def solve_cold(ws, st):
         ws.total_iterations = 0
         ws.n_candidates = 0
         return s
-    nc = cold_start_candidates(ws)
+    nc = cold_start_candidates(ws, st)
     ws.n_candidates = nc
     total = 0
     best = -1
@@ -750,6 +766,8 @@ def solve_cold(ws, st):
         total += ws.iterations
         ws.cand_status[c] = s
         ws.cand_chi2[c] = ws.chi2 if s >= 0 else math.inf
+        for a in range(3):
+            ws.cand_final_pos_m[c, a] = ws.x[a]
         if s < 0:
             if c == 0:
                 first_fail = s
@@ -768,4 +786,33 @@ def solve_cold(ws, st):
     ws.x[2] = ws.cand_pos_m[best, 2]
     s = solve_from(ws, st)
     ws.total_iterations = total + ws.iterations
+    if s == st_codes.CONVERGED:
+        s = _ambiguity(ws, st, best, nc)
+        ws.status = s
     return s
+
+
+@numba.njit(cache=True)
+def _ambiguity(ws, st, best, nc):
+    """AMBIGUOUS when a candidate converged to a distinct fit (farther than max(5 sigma_h, the
+    minimum separation)) whose chi-square is within ambiguity_dchi2 of the best's; that fit is
+    kept in ws.alt_pos_m / ws.alt_chi2 (alt_chi2 = inf when there is none)."""
+    sep = max(5.0 * ws.sigma_h_m, st.ambiguity_min_sep_m)
+    alt = -1
+    for c in range(nc):
+        if c == best or ws.cand_status[c] < 0:
+            continue
+        d = 0.0
+        for a in range(3):
+            d += (ws.cand_final_pos_m[c, a] - ws.x[a]) ** 2
+        if math.sqrt(d) > sep and (alt < 0 or ws.cand_chi2[c] < ws.cand_chi2[alt]):
+            alt = c
+    ws.alt_chi2 = math.inf
+    if alt < 0:
+        return st_codes.CONVERGED
+    ws.alt_chi2 = ws.cand_chi2[alt]
+    for a in range(3):
+        ws.alt_pos_m[a] = ws.cand_final_pos_m[alt, a]
+    if ws.cand_chi2[alt] - ws.chi2 < st.ambiguity_dchi2:
+        return st_codes.AMBIGUOUS
+    return st_codes.CONVERGED

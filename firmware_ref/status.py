@@ -10,6 +10,7 @@ import enum
 # Solver outcomes: an estimate exists.
 CONVERGED = 0
 ITERATION_CAP = 1       # estimate = last accepted iterate; steps had not fallen below tolerance
+AMBIGUOUS = 2           # converged, but a distinct fit (the mirror across the ground track) is about as good
 # Solver outcomes: no estimate.
 SINGULAR = -1           # normal matrix not positive definite: geometry leaves the state unobservable
 DIVERGED = -2           # iterate left the plausible region or became non-finite
@@ -27,6 +28,7 @@ class Status(enum.IntEnum):
 
     CONVERGED = CONVERGED
     ITERATION_CAP = ITERATION_CAP
+    AMBIGUOUS = AMBIGUOUS
     SINGULAR = SINGULAR
     DIVERGED = DIVERGED
     TOO_FEW_MEASUREMENTS = TOO_FEW_MEASUREMENTS
@@ -48,6 +50,7 @@ class Status(enum.IntEnum):
 MESSAGES = {
     Status.CONVERGED: "converged: step below tolerance",
     Status.ITERATION_CAP: "iteration cap reached before the step fell below tolerance",
+    Status.AMBIGUOUS: "ambiguous: another fit (mirror across the ground track) is almost as good; both reported",
     Status.SINGULAR: "normal matrix singular: the state is not observable from these measurements",
     Status.DIVERGED: "diverged: the iterate left the plausible region or became non-finite",
     Status.TOO_FEW_MEASUREMENTS: "too few measurements for the number of unknowns",

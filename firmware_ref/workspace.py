@@ -85,6 +85,9 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
         ("cand_pos_m", f8, (nc, 3)),
         ("cand_chi2", f8, (nc,)),
         ("cand_status", i8, (nc,)),
+        ("cand_final_pos_m", f8, (nc, 3)),  # where each candidate converged
+        ("alt_pos_m", f8, (3,)),            # AMBIGUOUS: the other fit
+        ("alt_chi2", f8),
     ]
     return np.dtype(fields, align=True)
 
@@ -115,8 +118,8 @@ BYTES_PER_STATE = 6 * 8                          # state-sized vectors
 BYTES_PER_STATE2 = 5 * 8                         # state x state matrices
 BYTES_PER_PASS = 3 * 8 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
-BYTES_PER_CANDIDATE = 3 * 8 + 8 + 8
-BYTES_FIXED = 9 * 8 + 6 * 8                       # counters and scalar outputs
+BYTES_PER_CANDIDATE = 6 * 8 + 8 + 8
+BYTES_FIXED = 9 * 8 + 6 * 8 + 4 * 8               # counters, scalar outputs, the alternative fit
 
 
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> int:

@@ -10,7 +10,7 @@
 #define SSP_VEC_BUFFER_FULL_K_MAX 4
 
 #define SSP_VEC_BUFFER_FULL_SOLVER 1
-#define SSP_VEC_BUFFER_FULL_MAX_ITER 30
+#define SSP_VEC_BUFFER_FULL_MAX_ITER 50
 #define SSP_VEC_BUFFER_FULL_USE_TROPO 1
 #define SSP_VEC_BUFFER_FULL_WEIGHT_MODE 1
 #define SSP_VEC_BUFFER_FULL_STEP_TOL_M 0.0001
@@ -24,6 +24,8 @@
 #define SSP_VEC_BUFFER_FULL_DLL_SPACING_CHIP 0.5
 #define SSP_VEC_BUFFER_FULL_T_COH_S 0.02
 #define SSP_VEC_BUFFER_FULL_FLL_BW_HZ 1.0
+#define SSP_VEC_BUFFER_FULL_AMBIGUITY_DCHI2 25.0
+#define SSP_VEC_BUFFER_FULL_AMBIGUITY_MIN_SEP_M 50.0
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

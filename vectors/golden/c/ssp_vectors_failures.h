@@ -10,7 +10,7 @@
 #define SSP_VEC_FAILURES_K_MAX 4
 
 #define SSP_VEC_FAILURES_SOLVER 1
-#define SSP_VEC_FAILURES_MAX_ITER 30
+#define SSP_VEC_FAILURES_MAX_ITER 50
 #define SSP_VEC_FAILURES_USE_TROPO 1
 #define SSP_VEC_FAILURES_WEIGHT_MODE 1
 #define SSP_VEC_FAILURES_STEP_TOL_M 0.0001
@@ -24,6 +24,8 @@
 #define SSP_VEC_FAILURES_DLL_SPACING_CHIP 0.5
 #define SSP_VEC_FAILURES_T_COH_S 0.02
 #define SSP_VEC_FAILURES_FLL_BW_HZ 1.0
+#define SSP_VEC_FAILURES_AMBIGUITY_DCHI2 25.0
+#define SSP_VEC_FAILURES_AMBIGUITY_MIN_SEP_M 50.0
 
 /* case fail-singular: every row from one motionless satellite position; expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

@@ -10,7 +10,7 @@
 #define SSP_VEC_GN_DEFAULT_K_MAX 4
 
 #define SSP_VEC_GN_DEFAULT_SOLVER 0
-#define SSP_VEC_GN_DEFAULT_MAX_ITER 30
+#define SSP_VEC_GN_DEFAULT_MAX_ITER 50
 #define SSP_VEC_GN_DEFAULT_USE_TROPO 1
 #define SSP_VEC_GN_DEFAULT_WEIGHT_MODE 1
 #define SSP_VEC_GN_DEFAULT_STEP_TOL_M 0.0001
@@ -24,6 +24,8 @@
 #define SSP_VEC_GN_DEFAULT_DLL_SPACING_CHIP 0.5
 #define SSP_VEC_GN_DEFAULT_T_COH_S 0.02
 #define SSP_VEC_GN_DEFAULT_FLL_BW_HZ 1.0
+#define SSP_VEC_GN_DEFAULT_AMBIGUITY_DCHI2 25.0
+#define SSP_VEC_GN_DEFAULT_AMBIGUITY_MIN_SEP_M 50.0
 
 /* case gn-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_gn_iov_mid_n_rows = 23;

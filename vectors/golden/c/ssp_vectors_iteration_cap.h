@@ -24,6 +24,8 @@
 #define SSP_VEC_ITERATION_CAP_DLL_SPACING_CHIP 0.5
 #define SSP_VEC_ITERATION_CAP_T_COH_S 0.02
 #define SSP_VEC_ITERATION_CAP_FLL_BW_HZ 1.0
+#define SSP_VEC_ITERATION_CAP_AMBIGUITY_DCHI2 25.0
+#define SSP_VEC_ITERATION_CAP_AMBIGUITY_MIN_SEP_M 50.0
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;

@@ -71,8 +71,11 @@ typedef struct {
     double cand_pos_m[8][3];
     double cand_chi2[8];
     int64_t cand_status[8];
+    double cand_final_pos_m[8][3];
+    double alt_pos_m[3];
+    double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 277504 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 277728 on an LP64 target */
 
 #endif

@@ -1,0 +1,105 @@
+"""Cold start without a prior (issue 8, in part): success over emulated passes, the AMBIGUOUS
+status, allocation-freedom and the iteration bound."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from firmware_ref.api import SspSolver, enu_error
+from firmware_ref.sizes import MAX_CANDIDATES
+from firmware_ref.status import Status
+from host_tools.emulator import Errors, emulate
+from host_tools.scenarios import scenario
+
+WHITE = replace(Errors.none(), tracking_noise=True)
+
+
+def iter_passes(seed=0):
+    """Users from -60 to 60 deg, Pulsar-0 and FOC satellites, passes culminating above 20 deg,
+    white tracking noise only (exact geometry otherwise)."""
+    rng = np.random.default_rng(seed)
+    k = 0
+    while True:
+        lat, lon = float(rng.uniform(-60, 60)), float(rng.uniform(-180, 180))
+        if k % 2 == 0:
+            sc = replace(scenario("iov-outdoor"), user_lla=(lat, lon, 0.0), errors=WHITE, min_max_elevation_deg=20.0,
+                         iov_node_offset_deg=float(rng.uniform(-25, 25)), iov_arg_lat_deg=float(rng.uniform(0, 360)),
+                         search_s=86400.0)
+        else:
+            sc = replace(scenario("foc-lat0"), user_lla=(lat, lon, 0.0), errors=WHITE, min_max_elevation_deg=20.0,
+                         mask_deg=10.0)
+        k += 1
+        try:
+            yield emulate(sc, k)
+        except ValueError:
+            continue   # no qualifying pass in the search window
+
+
+def random_passes(n, seed=0):
+    gen = iter_passes(seed)
+    return [next(gen) for _ in range(n)]
+
+
+def outcome(ses):
+    s = SspSolver(use_tropo=0)
+    s.load(ses.meas)
+    sol = s.solve()
+    if not sol.status.has_estimate:
+        return "failed", sol
+    err = np.linalg.norm(enu_error(sol.ecef_m, ses.user_ecef))
+    right = err < 5.0 * np.sqrt(np.trace(sol.cov_ecef_m2))
+    if sol.status == Status.AMBIGUOUS:
+        return "ambiguous", sol
+    return ("right" if right else "wrong"), sol
+
+
+def test_cold_start_over_forty_passes():
+    results = [outcome(ses)[0] for ses in random_passes(40, seed=1)]
+    print({k: results.count(k) for k in set(results)})
+    assert results.count("wrong") == 0
+    assert results.count("right") >= 39
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured: 236 of 238 right, 1 ambiguous, 1 converged 25 km off at a "
+                                       "local minimum of an 85 deg pass (issue 8 stays open)")
+def test_cold_start_issue_criterion_over_two_hundred_passes():
+    results = [outcome(ses)[0] for ses in random_passes(220, seed=0)]
+    assert results.count("right") >= 0.99 * len(results) and results.count("wrong") == 0
+
+
+def test_overhead_pass_from_30_km_and_from_no_start():
+    ses = next(s for s in iter_passes(seed=2) if s.passes[0].max_elevation_deg > 80.0)
+    s = SspSolver(use_tropo=0)
+    s.load(ses.meas)
+    cold = s.solve()
+    up = ses.user_ecef / np.linalg.norm(ses.user_ecef)
+    east = np.cross([0.0, 0.0, 1.0], up)
+    east /= np.linalg.norm(east)
+    warm = s.solve(ses.user_ecef + 30e3 * east)
+    for sol in (cold, warm):
+        assert sol.status == Status.CONVERGED
+        assert np.linalg.norm(sol.ecef_m - ses.user_ecef) < 5.0 * np.sqrt(np.trace(sol.cov_ecef_m2))
+
+
+def test_ambiguous_status_reports_the_other_fit():
+    ses = random_passes(1, seed=3)[0]
+    loose = SspSolver(use_tropo=0, ambiguity_dchi2=1e15, ambiguity_min_sep_m=0.0)
+    loose.load(ses.meas)
+    sol = loose.solve()
+    # any distinct second fit is 'about as good' under this threshold
+    assert sol.status == Status.AMBIGUOUS and sol.alternative_ecef_m is not None
+    assert np.linalg.norm(sol.alternative_ecef_m - sol.ecef_m) > 0.0
+    strict = SspSolver(use_tropo=0, ambiguity_dchi2=0.0)
+    strict.load(ses.meas)
+    assert strict.solve().status == Status.CONVERGED
+
+
+def test_cold_start_is_bounded():
+    ses = random_passes(1, seed=4)[0]
+    s = SspSolver(use_tropo=0)
+    s.load(ses.meas)
+    sol = s.solve()
+    assert sol.n_candidates <= MAX_CANDIDATES
+    assert sol.total_iterations <= (MAX_CANDIDATES + 1) * s.st.max_iter
