@@ -131,7 +131,8 @@ class Solution:
             "rms_rr_mps": f(self.rms_rr_mps),
             "chi2": f(self.chi2),
             "dof": self.dof,
-            "alternative_ecef_m": None if self.alternative_ecef_m is None else [float(v) for v in self.alternative_ecef_m],
+            "alternative_ecef_m": (None if self.alternative_ecef_m is None
+                                   else [float(v) for v in self.alternative_ecef_m]),
             "alternative_chi2": f(self.alternative_chi2),
         }
 
