@@ -103,6 +103,8 @@ class Solution:
     iteration_record: list[dict] = field(default_factory=list)
     alternative_ecef_m: np.ndarray | None = None   # AMBIGUOUS: the other fit
     alternative_chi2: float | None = None
+    excluded_pr_rows: list[int] = field(default_factory=list)   # fault detection's exclusions
+    excluded_rr_rows: list[int] = field(default_factory=list)
 
     @property
     def cov_ecef_m2(self) -> np.ndarray | None:
@@ -247,7 +249,7 @@ class SspSolver:
                 drift_mps=float(ws.x[sizes.drift_index(p)]) if ok else None,
                 bias_pinned=pinned, t0_s=float(ws.pass_t0_s[p])))
         ns = sizes.n_state(n_pass)
-        n_obs = int(ws.meas_has_pr[:ws.n_meas].sum() + ws.meas_has_dopp[:ws.n_meas].sum())
+        n_obs = int(ws.meas_has_pr[:ws.n_meas].sum() + ws.meas_has_dopp[:ws.n_meas].sum()) - int(ws.n_excluded)
         n_unknown = 3 + sum(2 - int(ws.pass_bias_pinned[p]) - int(ws.pass_drift_pinned[p])
                             for p in range(n_pass))
         record = [{"cost": float(ws.iter_cost[k]), "step": float(ws.iter_step_norm[k]),
@@ -265,7 +267,7 @@ class SspSolver:
             sigma_h_m=float(ws.sigma_h_m) if ok else None,
             sigma_v_m=float(ws.sigma_v_m) if ok else None,
             n_used=int(ws.n_meas),
-            n_rejected=0,
+            n_rejected=int(ws.n_excluded),
             n_pr=int(ws.n_pr),
             n_rr=int(ws.n_rr),
             rms_pr_m=float(ws.rms_pr_m) if ok else None,
@@ -275,6 +277,8 @@ class SspSolver:
             iteration_record=record,
             alternative_ecef_m=ws.alt_pos_m.copy() if status == Status.AMBIGUOUS else None,
             alternative_chi2=float(ws.alt_chi2) if status == Status.AMBIGUOUS else None,
+            excluded_pr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_pr[:ws.n_meas])],
+            excluded_rr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_rr[:ws.n_meas])],
         )
 
 

@@ -38,6 +38,10 @@ SETTINGS_DTYPE = np.dtype([
     ("ambiguity_dchi2", np.float64),  # cold start: a distinct fit within this chi-square of the best
                                       # makes the result AMBIGUOUS (25: five sigma)
     ("ambiguity_min_sep_m", np.float64),  # fits closer than max(this, 5 sigma_h) are the same fit
+    ("fde", np.int64),                # fault detection and exclusion after convergence (0 / 1)
+    ("fde_k", np.float64),            # exclude |res / sigma| above fde_k times the robust scale
+    ("fde_max_rounds", np.int64),     # exclusion rounds at most (each re-solves from the estimate)
+    ("fde_max_fraction", np.float64),  # never exclude more than this share of the observations
 ], align=True)
 
 DEFAULTS = {
@@ -58,6 +62,10 @@ DEFAULTS = {
     "fll_bw_hz": 1.0,
     "ambiguity_dchi2": 25.0,
     "ambiguity_min_sep_m": 50.0,
+    "fde": 1,
+    "fde_k": 6.0,
+    "fde_max_rounds": 5,
+    "fde_max_fraction": 0.2,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -79,6 +87,10 @@ RANGES = {
     "fll_bw_hz": (1e-3, 1e3),
     "ambiguity_dchi2": (0.0, 1e15),
     "ambiguity_min_sep_m": (0.0, 1e7),
+    "fde": (0, 1),
+    "fde_k": (2.0, 1e6),
+    "fde_max_rounds": (0, 20),
+    "fde_max_fraction": (0.0, 0.5),
 }
 
 

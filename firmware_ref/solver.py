@@ -36,6 +36,7 @@ ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
 EARTH_RADIUS_M = 6371.0e3   # mean radius, for cold-start candidates only
 COST_REL_EPS = 1e-12        # LM: a predicted gain below this fraction of the cost is rounding
 SCAN_STEP_RAD = 0.2 * math.pi / 180.0   # cold start: cross-track scan step (~22 km on the ground)
+REINCLUDE_FRACTION = 0.8    # fault exclusion: an excluded observation returns below 0.8 x threshold
 SCAN_STEPS = 110                          # per side: out to 22 deg (~2450 km), LEO's horizon at 1080 km
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
 SAT_RADIUS_MAX_M = 1.0e8
@@ -109,6 +110,8 @@ def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
     ws.meas_has_pr[n] = 1 if has_pr else 0
     ws.meas_has_dopp[n] = 1 if has_dopp else 0
     ws.meas_has_cn0[n] = 1 if has_cn0 else 0
+    ws.meas_excl_pr[n] = 0
+    ws.meas_excl_rr[n] = 0
     if has_pr:
         ws.pass_n_pr[pass_idx] += 1
     if has_dopp:
@@ -157,7 +160,7 @@ def prepare(ws, st):
         else:
             ws.meas_sigma_pr_m[i] = st.sigma_pr_m
             ws.meas_sigma_rr_mps[i] = st.sigma_rr_mps
-        n_obs += ws.meas_has_pr[i] + ws.meas_has_dopp[i]
+        n_obs += ws.meas_has_pr[i] * (1 - ws.meas_excl_pr[i]) + ws.meas_has_dopp[i] * (1 - ws.meas_excl_rr[i])
     ws.n_state = 3 + 2 * ws.n_pass
     n_unknown = 3
     for p in range(ws.n_pass):
@@ -236,6 +239,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     pr_m, dopp_hz, freq_hz = ws.meas_pr_m, ws.meas_dopp_hz, ws.meas_freq_hz
     sig_pr, sig_rr = ws.meas_sigma_pr_m, ws.meas_sigma_rr_mps
     res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
+    excl_pr, excl_rr = ws.meas_excl_pr, ws.meas_excl_rr
     for i in range(ws.n_meas):
         p = pass_of[i]
         bi = 3 + 2 * p
@@ -248,9 +252,11 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                 zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, rho, r_norm)
             grx, gry, grz = grx + tgx, gry + tgy, grz + tgz
             hx, hy, hz = hx + thx, hy + thy, hz + thz
+        # excluded observations keep their residual (for the report) and contribute nothing
         if has_pr[i]:
             res = pr_m[i] - (rho + trop + x[bi] + x[bi + 1] * dt)
             res_pr[i] = res
+        if has_pr[i] and not excl_pr[i]:
             sig = sig_pr[i]
             chi2 += (res / sig) ** 2
             cost_unw += res * res
@@ -261,6 +267,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             obs = -C_MPS / freq_hz[i] * dopp_hz[i]
             res = obs - (rr + trop_rate + x[bi + 1])
             res_rr[i] = res
+        if has_dopp[i] and not excl_rr[i]:
             sig = sig_rr[i]
             chi2 += (res / sig) ** 2
             cost_unw += res * res
@@ -552,10 +559,10 @@ def _covariance(ws, st):
     spr, srr = 0.0, 0.0
     npr, nrr = 0, 0
     for i in range(ws.n_meas):
-        if ws.meas_has_pr[i]:
+        if ws.meas_has_pr[i] and not ws.meas_excl_pr[i]:
             spr += ws.meas_res_pr_m[i] ** 2
             npr += 1
-        if ws.meas_has_dopp[i]:
+        if ws.meas_has_dopp[i] and not ws.meas_excl_rr[i]:
             srr += ws.meas_res_rr_mps[i] ** 2
             nrr += 1
     ws.n_pr = npr
@@ -585,12 +592,122 @@ def _quad(cov, a0, a1, a2):
 
 
 @numba.njit(cache=True)
+def _select(a, n, k):
+    """k-th smallest of a[0:n], in place (Hoare's selection; O(n) on average, no allocation)."""
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            return a[k]
+    return a[k]
+
+
+@numba.njit(cache=True)
+def _robust_scale(ws, use_pr):
+    """1.4826 * median |res / sigma| over the included observations of one type (>= 1)."""
+    m = 0
+    for i in range(ws.n_meas):
+        if use_pr and ws.meas_has_pr[i] and not ws.meas_excl_pr[i]:
+            ws.meas_scratch[m] = abs(ws.meas_res_pr_m[i] / ws.meas_sigma_pr_m[i])
+            m += 1
+        elif not use_pr and ws.meas_has_dopp[i] and not ws.meas_excl_rr[i]:
+            ws.meas_scratch[m] = abs(ws.meas_res_rr_mps[i] / ws.meas_sigma_rr_mps[i])
+            m += 1
+    if m == 0:
+        return 1.0
+    return max(1.0, 1.4826 * _select(ws.meas_scratch, m, m // 2))
+
+
+@numba.njit(cache=True)
+def _clear_exclusions(ws):
+    for i in range(ws.n_meas):
+        ws.meas_excl_pr[i] = 0
+        ws.meas_excl_rr[i] = 0
+    ws.n_excluded = 0
+
+
+@numba.njit(cache=True)
+def _iterate(ws, st):
+    if st.solver == SOLVER_GN:
+        return _gauss_newton(ws, st)
+    return _levenberg_marquardt(ws, st)
+
+
+@numba.njit(cache=True)
+def _fault_exclusion(ws, st, s):
+    """After convergence: exclude observations whose |res / sigma| exceeds fde_k times the robust
+    scale of their type (1.4826 * median, at least 1, so white noise at its stated sigma loses
+    nothing), re-include excluded ones that now fit, re-solve from the estimate, and repeat while
+    anything changes; at most fde_max_rounds rounds and fde_max_fraction of the observations.
+    Returns the status of the last solve."""
+    n_obs = 0
+    for i in range(ws.n_meas):
+        n_obs += ws.meas_has_pr[i] + ws.meas_has_dopp[i]
+    total_iter = ws.iterations
+    for _round in range(st.fde_max_rounds):
+        accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+        thr_pr = st.fde_k * _robust_scale(ws, True)
+        thr_rr = st.fde_k * _robust_scale(ws, False)
+        # exclusions made while outliers still pulled the estimate are undone once they fit
+        # (REINCLUDE_FRACTION of the threshold: a hysteresis, so the rounds settle)
+        changed = 0
+        for i in range(ws.n_meas):
+            if ws.meas_has_pr[i]:
+                z = abs(ws.meas_res_pr_m[i] / ws.meas_sigma_pr_m[i])
+                if ws.meas_excl_pr[i] and z < REINCLUDE_FRACTION * thr_pr:
+                    ws.meas_excl_pr[i] = 0
+                    ws.n_excluded -= 1
+                    changed += 1
+                elif not ws.meas_excl_pr[i] and z > thr_pr and ws.n_excluded + 1 <= st.fde_max_fraction * n_obs:
+                    ws.meas_excl_pr[i] = 1
+                    ws.n_excluded += 1
+                    changed += 1
+            if ws.meas_has_dopp[i]:
+                z = abs(ws.meas_res_rr_mps[i] / ws.meas_sigma_rr_mps[i])
+                if ws.meas_excl_rr[i] and z < REINCLUDE_FRACTION * thr_rr:
+                    ws.meas_excl_rr[i] = 0
+                    ws.n_excluded -= 1
+                    changed += 1
+                elif not ws.meas_excl_rr[i] and z > thr_rr and ws.n_excluded + 1 <= st.fde_max_fraction * n_obs:
+                    ws.meas_excl_rr[i] = 1
+                    ws.n_excluded += 1
+                    changed += 1
+        if changed == 0:
+            break
+        p = prepare(ws, st)
+        if p != st_codes.CONVERGED:
+            ws.iterations = total_iter
+            return p
+        s = _iterate(ws, st)
+        total_iter += ws.iterations
+        if s < 0:
+            break
+    ws.iterations = total_iter
+    return s
+
+
+@numba.njit(cache=True)
 def solve_from(ws, st):
     """Solve from the position in ws.x[0:3] (clocks initialised from the data).
 
     Returns the status, also stored in ws.status; on status >= 0 ws.x, ws.cov and the outputs
     hold the estimate.
     """
+    _clear_exclusions(ws)
     s = prepare(ws, st)
     if s != st_codes.CONVERGED:
         ws.status = s
@@ -601,10 +718,9 @@ def solve_from(ws, st):
     for a in range(ws.n_state, ws.x.shape[0]):
         ws.x[a] = 0.0
     init_clocks(ws, st)
-    if st.solver == SOLVER_GN:
-        s = _gauss_newton(ws, st)
-    else:
-        s = _levenberg_marquardt(ws, st)
+    s = _iterate(ws, st)
+    if s >= 0 and st.fde:
+        s = _fault_exclusion(ws, st, s)
     if s >= 0:
         c = _covariance(ws, st)
         if c != st_codes.CONVERGED:

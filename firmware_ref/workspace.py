@@ -34,6 +34,7 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
         ("n_candidates", i8),      # cold-start candidates tried
         ("n_pr", i8),              # pseudoranges used
         ("n_rr", i8),              # range-rates used
+        ("n_excluded", i8),        # observations excluded by fault detection
         # -- measurement buffer (one row = one satellite at one epoch)
         ("meas_t_s", f8, (n_max,)),          # receive time tag, receiver time scale
         ("meas_sat_pos_m", f8, (n_max, 3)),  # ECEF at transmit time, frame of transmit time
@@ -51,6 +52,9 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
         ("meas_has_pr", u1, (n_max,)),
         ("meas_has_dopp", u1, (n_max,)),
         ("meas_has_cn0", u1, (n_max,)),
+        ("meas_excl_pr", u1, (n_max,)),     # excluded by fault detection (reported, not used)
+        ("meas_excl_rr", u1, (n_max,)),
+        ("meas_scratch", f8, (n_max,)),     # normalised residuals for the robust scale
         # -- per pass
         ("pass_t0_s", f8, (p_max,)),       # clock epoch: first measurement of the pass
         ("pass_n_pr", i8, (p_max,)),
@@ -113,13 +117,13 @@ def footprint_bytes(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> int:
 
 
 # Unpadded bytes per unit of each size, read off the field list above.
-BYTES_PER_ROW = 15 * 8 + 2 * 4 + 3 * 1          # 15 doubles, 2 int32, 3 flags
+BYTES_PER_ROW = 16 * 8 + 2 * 4 + 5 * 1          # 16 doubles, 2 int32, 5 flags
 BYTES_PER_STATE = 6 * 8                          # state-sized vectors
 BYTES_PER_STATE2 = 5 * 8                         # state x state matrices
 BYTES_PER_PASS = 3 * 8 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 8
-BYTES_FIXED = 9 * 8 + 6 * 8 + 4 * 8               # counters, scalar outputs, the alternative fit
+BYTES_FIXED = 10 * 8 + 6 * 8 + 4 * 8              # counters, scalar outputs, the alternative fit
 
 
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> int:

@@ -26,6 +26,10 @@
 #define SSP_VEC_BUFFER_FULL_FLL_BW_HZ 1.0
 #define SSP_VEC_BUFFER_FULL_AMBIGUITY_DCHI2 25.0
 #define SSP_VEC_BUFFER_FULL_AMBIGUITY_MIN_SEP_M 50.0
+#define SSP_VEC_BUFFER_FULL_FDE 1
+#define SSP_VEC_BUFFER_FULL_FDE_K 6.0
+#define SSP_VEC_BUFFER_FULL_FDE_MAX_ROUNDS 5
+#define SSP_VEC_BUFFER_FULL_FDE_MAX_FRACTION 0.2
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

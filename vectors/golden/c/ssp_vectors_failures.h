@@ -26,6 +26,10 @@
 #define SSP_VEC_FAILURES_FLL_BW_HZ 1.0
 #define SSP_VEC_FAILURES_AMBIGUITY_DCHI2 25.0
 #define SSP_VEC_FAILURES_AMBIGUITY_MIN_SEP_M 50.0
+#define SSP_VEC_FAILURES_FDE 1
+#define SSP_VEC_FAILURES_FDE_K 6.0
+#define SSP_VEC_FAILURES_FDE_MAX_ROUNDS 5
+#define SSP_VEC_FAILURES_FDE_MAX_FRACTION 0.2
 
 /* case fail-singular: every row from one motionless satellite position; expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

@@ -26,6 +26,10 @@
 #define SSP_VEC_GN_DEFAULT_FLL_BW_HZ 1.0
 #define SSP_VEC_GN_DEFAULT_AMBIGUITY_DCHI2 25.0
 #define SSP_VEC_GN_DEFAULT_AMBIGUITY_MIN_SEP_M 50.0
+#define SSP_VEC_GN_DEFAULT_FDE 1
+#define SSP_VEC_GN_DEFAULT_FDE_K 6.0
+#define SSP_VEC_GN_DEFAULT_FDE_MAX_ROUNDS 5
+#define SSP_VEC_GN_DEFAULT_FDE_MAX_FRACTION 0.2
 
 /* case gn-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_gn_iov_mid_n_rows = 23;

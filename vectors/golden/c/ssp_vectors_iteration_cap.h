@@ -26,6 +26,10 @@
 #define SSP_VEC_ITERATION_CAP_FLL_BW_HZ 1.0
 #define SSP_VEC_ITERATION_CAP_AMBIGUITY_DCHI2 25.0
 #define SSP_VEC_ITERATION_CAP_AMBIGUITY_MIN_SEP_M 50.0
+#define SSP_VEC_ITERATION_CAP_FDE 1
+#define SSP_VEC_ITERATION_CAP_FDE_K 6.0
+#define SSP_VEC_ITERATION_CAP_FDE_MAX_ROUNDS 5
+#define SSP_VEC_ITERATION_CAP_FDE_MAX_FRACTION 0.2
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;

@@ -26,6 +26,7 @@ typedef struct {
     int64_t n_candidates;
     int64_t n_pr;
     int64_t n_rr;
+    int64_t n_excluded;
     double meas_t_s[2048];
     double meas_sat_pos_m[2048][3];
     double meas_sat_vel_mps[2048][3];
@@ -42,6 +43,9 @@ typedef struct {
     uint8_t meas_has_pr[2048];
     uint8_t meas_has_dopp[2048];
     uint8_t meas_has_cn0[2048];
+    uint8_t meas_excl_pr[2048];
+    uint8_t meas_excl_rr[2048];
+    double meas_scratch[2048];
     double pass_t0_s[5];
     int64_t pass_n_pr[5];
     int64_t pass_n_rr[5];
@@ -76,6 +80,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 277728 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 298216 on an LP64 target */
 
 #endif

@@ -1,5 +1,5 @@
-"""Cold start without a prior (issue 8, in part): success over emulated passes, the AMBIGUOUS
-status, allocation-freedom and the iteration bound."""
+"""Solver robustness (issue 8, in part): cold start over emulated passes, the AMBIGUOUS status,
+the iteration bound, and fault detection and exclusion of gross errors."""
 
 from dataclasses import replace
 
@@ -103,3 +103,31 @@ def test_cold_start_is_bounded():
     sol = s.solve()
     assert sol.n_candidates <= MAX_CANDIDATES
     assert sol.total_iterations <= (MAX_CANDIDATES + 1) * s.st.max_iter
+
+
+def test_gross_errors_are_excluded_and_reported():
+    """5 % of pseudoranges 100 m off and 5 % of range-rates 5 m/s off: exactly those are excluded,
+    and the fix stays within twice the clean solution's formal sigma."""
+    ses = emulate(replace(scenario("iov-outdoor"), errors=WHITE), 5)
+    s = SspSolver(use_tropo=0)
+    s.load(ses.meas)
+    clean = s.solve()
+    assert clean.n_rejected == 0                     # white noise at its stated sigma loses nothing
+    m = ses.meas
+    rng = np.random.default_rng(5)
+    n = len(m)
+    bad_pr = rng.choice(n, n // 20, replace=False)
+    bad_rr = rng.choice(n, n // 20, replace=False)
+    m.pr_m = m.pr_m.copy()
+    m.pr_m[bad_pr] += 100.0
+    m.dopp_hz = m.dopp_hz.copy()
+    m.dopp_hz[bad_rr] += 5.0 * m.freq_hz[bad_rr] / 299792458.0
+    s.load(m)
+    sol = s.solve()
+    assert sol.status == Status.CONVERGED
+    assert set(sol.excluded_pr_rows) == set(bad_pr.tolist()) and set(sol.excluded_rr_rows) == set(bad_rr.tolist())
+    assert sol.n_rejected == 2 * (n // 20)
+    assert np.linalg.norm(sol.ecef_m - clean.ecef_m) < 2.0 * clean.sigma_h_m
+    off = SspSolver(use_tropo=0, fde=0)
+    off.load(m)
+    assert np.linalg.norm(off.solve().ecef_m - clean.ecef_m) > 10.0 * clean.sigma_h_m   # what it saves
