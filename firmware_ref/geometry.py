@@ -9,7 +9,7 @@ from .constants import WGS84_A_M, WGS84_E2
 GEODETIC_ITER = 6  # fixed iterations: < 1e-9 m in height for |h| < 1e5 m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def geodetic_from_ecef(x, y, z):
     """ECEF [m] -> (lat [rad], lon [rad], h [m]) on WGS-84.
 
@@ -34,7 +34,7 @@ def geodetic_from_ecef(x, y, z):
     return lat, lon, h
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def ecef_from_geodetic(lat, lon, h):
     """(lat [rad], lon [rad], h [m]) -> ECEF [m] on WGS-84."""
     s = math.sin(lat)
@@ -43,7 +43,7 @@ def ecef_from_geodetic(lat, lon, h):
     return ((n + h) * c * math.cos(lon), (n + h) * c * math.sin(lon), (n * (1.0 - WGS84_E2) + h) * s)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def enu_basis(lat, lon):
     """Unit vectors east, north, up in ECEF, as a flat 9-tuple (ex, ey, ez, nx, ny, nz, ux, uy, uz)."""
     sl, cl = math.sin(lat), math.cos(lat)

@@ -21,7 +21,7 @@ TROPO_MIN_HEIGHT_M = -1.0e3
 INV_C = 1.0 / C_MPS   # multiplications instead of divisions in the per-row model (an MCU's divide is slow)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def tropo_zenith_m(lat, h):
     """Saastamoinen zenith delay [m] (hydrostatic + wet) with a standard atmosphere at height h."""
     if h < TROPO_MIN_HEIGHT_M or h > TROPO_MAX_HEIGHT_M:
@@ -35,7 +35,7 @@ def tropo_zenith_m(lat, h):
     return dry + wet
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def tropo_mapping(sin_el):
     """Black-Eisner style mapping m = 1.001 / sqrt(0.002001 + sin^2 el) and its first and second
     derivatives with respect to sin(el).
@@ -53,7 +53,7 @@ def tropo_mapping(sin_el):
     return m, dm, d2m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def small_angle_cos_sin(th):
     """cos and sin of the Earth-rotation angle over a light time, by Taylor series.
 
@@ -65,7 +65,7 @@ def small_angle_cos_sin(th):
     return 1.0 - 0.5 * t2, th * (1.0 - t2 / 6.0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def predict(sx, sy, sz, vx, vy, vz, rx, ry, rz):
     """Geometric range [m] and range-rate [m/s] of one satellite seen from receiver r, and partials.
 
@@ -142,7 +142,7 @@ def predict(sx, sy, sz, vx, vy, vz, rx, ry, rz):
     return rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, rho, r_m):
     """Slant troposphere delay T [m] and its rate [m/s] along line of sight u, for the local up
     vector, and the gradients of both with respect to the receiver position.
@@ -184,14 +184,14 @@ def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, v
     return zenith_m * m, zenith_m * dm * ds_dt, gx, gy, gz, hx, hy, hz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def chip_rate_for(freq_hz):
     """Primary code chip rate [chip/s] by carrier: 10.23 Mchip/s below 1.3 GHz (X5, GPS L5),
     1.023 Mchip/s above (X1, GPS L1 C/A)."""
     return 10.23e6 if freq_hz < 1.3e9 else 1.023e6
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def dll_sigma_m(cn0_dbhz, chip_rate_cps, bw_hz, spacing_chip, t_coh_s):
     """Code tracking (non-coherent early-minus-late DLL) thermal noise, 1 sigma [m].
 
@@ -202,7 +202,7 @@ def dll_sigma_m(cn0_dbhz, chip_rate_cps, bw_hz, spacing_chip, t_coh_s):
     return C_MPS / chip_rate_cps * math.sqrt(var_chip2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def fll_sigma_mps(cn0_dbhz, freq_hz, bw_hz, t_coh_s):
     """Carrier frequency tracking (FLL) thermal noise as range-rate, 1 sigma [m/s].
 

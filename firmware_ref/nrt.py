@@ -10,7 +10,7 @@ import numpy as np
 from . import solver as kern
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _drive_cold(ws, st, n):
     s = 0
     for _ in range(n):
@@ -18,7 +18,7 @@ def _drive_cold(ws, st, n):
     return s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _drive_from(ws, st, n, x0, y0, z0):
     s = 0
     for _ in range(n):

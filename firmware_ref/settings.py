@@ -42,6 +42,8 @@ SETTINGS_DTYPE = np.dtype([
     ("fde_k", np.float64),            # exclude |res / sigma| above fde_k times the robust scale
     ("fde_max_rounds", np.int64),     # exclusion rounds at most (each re-solves from the estimate)
     ("fde_max_fraction", np.float64),  # never exclude more than this share of the observations
+    ("reweight", np.int64),           # per-pass variance scaling after convergence (0 / 1)
+    ("reweight_ratio", np.float64),   # scale a pass's sigmas when its robust scale exceeds this
 ], align=True)
 
 DEFAULTS = {
@@ -66,6 +68,8 @@ DEFAULTS = {
     "fde_k": 6.0,
     "fde_max_rounds": 5,
     "fde_max_fraction": 0.2,
+    "reweight": 1,
+    "reweight_ratio": 2.0,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -91,6 +95,8 @@ RANGES = {
     "fde_k": (2.0, 1e6),
     "fde_max_rounds": (0, 20),
     "fde_max_fraction": (0.0, 0.5),
+    "reweight": (0, 1),
+    "reweight_ratio": (1.0, 1e6),
 }
 
 

@@ -2,7 +2,8 @@
 Levenberg-Marquardt, covariance and cold start.
 
 Every function takes the workspace record ``ws`` (workspace.py) and the settings record ``st``
-(settings.py), returns an integer status (status.py) and never allocates or raises. State layout
+(settings.py), returns an integer status (status.py) and never allocates or raises (the kernels
+use numba's "numpy" error model: a division by zero gives inf or nan, as in C, never an exception). State layout
 (sizes.py): x[0:3] receiver ECEF position [m], then per pass p: x[3 + 2p] clock bias [m] and
 x[4 + 2p] clock drift [m/s]. Only the leading ``ws.n_state`` entries are active.
 
@@ -49,7 +50,7 @@ CN0_MAX_DBHZ = 80.0
 # measurement buffer
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def buffer_reset(ws):
     """Empty the measurement buffer and the pass table."""
     ws.n_meas = 0
@@ -58,15 +59,17 @@ def buffer_reset(ws):
         ws.pass_t0_s[p] = 0.0
         ws.pass_n_pr[p] = 0
         ws.pass_n_rr[p] = 0
+        ws.pass_scale_pr[p] = 1.0
+        ws.pass_scale_rr[p] = 1.0
     return st_codes.CONVERGED
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _finite(v):
     return not (math.isnan(v) or math.isinf(v))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
                 pr_m, has_pr, dopp_hz, has_dopp, cn0_dbhz, has_cn0, freq_hz):
     """Append one measurement row; returns 0 or an input-error status (row not stored)."""
@@ -126,7 +129,7 @@ def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
 # settings and preparation
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def settings_check(st, max_iter_slots):
     """Mirror of settings.RANGES for the fields the kernels depend on."""
     if st.solver != SOLVER_GN and st.solver != SOLVER_LM:
@@ -144,7 +147,7 @@ def settings_check(st, max_iter_slots):
     return st_codes.CONVERGED
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def prepare(ws, st):
     """Sigmas per row, the pass table's pinned flags, the active state size; checks counts."""
     s = settings_check(st, ws.iter_cost.shape[0])
@@ -160,6 +163,8 @@ def prepare(ws, st):
         else:
             ws.meas_sigma_pr_m[i] = st.sigma_pr_m
             ws.meas_sigma_rr_mps[i] = st.sigma_rr_mps
+        ws.meas_sigma_pr_m[i] *= ws.pass_scale_pr[ws.meas_pass[i]]
+        ws.meas_sigma_rr_mps[i] *= ws.pass_scale_rr[ws.meas_pass[i]]
         n_obs += ws.meas_has_pr[i] * (1 - ws.meas_excl_pr[i]) + ws.meas_has_dopp[i] * (1 - ws.meas_excl_rr[i])
     ws.n_state = 3 + 2 * ws.n_pass
     n_unknown = 3
@@ -176,7 +181,7 @@ def prepare(ws, st):
 # residuals and normal equations
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
     """Upper triangle of nmat += w h h^T, rhs += w h res (and aux += w_aux h h^T) over the row's
     five entries: position (0, 1, 2) and its pass's bias and drift (b, b + 1). The lower triangle
@@ -197,14 +202,14 @@ def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
                 aux[ia, idx[c]] += wx * h[c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _symmetrize(mat, n):
     for a in range(n):
         for c in range(a + 1, n):
             mat[c, a] = mat[a, c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def accumulate(ws, st, x, mode, nmat, rhs, aux):
     """Residuals at state x into ws.meas_res_*, and (by mode) the normal equations.
 
@@ -284,7 +289,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     return chi2, 0.5 * chi2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _pin_one(nmat, rhs, aux, k, ns, with_aux):
     for a in range(ns):
         nmat[k, a] = 0.0
@@ -296,7 +301,7 @@ def _pin_one(nmat, rhs, aux, k, ns, with_aux):
     rhs[k] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _pin_unobservable(ws, nmat, rhs, aux, with_aux):
     """A Doppler-only pass has no bias information, an empty pass none at all: hold those states
     (identity rows, zero right-hand side) so the factorisation stays regular and says nothing
@@ -313,7 +318,7 @@ def _pin_unobservable(ws, nmat, rhs, aux, with_aux):
 # linear algebra (fixed size, pivot-checked)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def cholesky(a, lower, n, pivot_rel_tol):
     """Lower Cholesky factor of the leading n x n block of a into ``lower``.
 
@@ -338,7 +343,7 @@ def cholesky(a, lower, n, pivot_rel_tol):
     return st_codes.CONVERGED
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def cholesky_solve(lower, b, out, n):
     """Solve L L^T out = b (leading n entries); out may alias b."""
     for i in range(n):
@@ -353,7 +358,7 @@ def cholesky_solve(lower, b, out, n):
         out[i] = s / lower[i, i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def cholesky_inverse(lower, inv, col, n):
     """inv = (L L^T)^-1, one unit column at a time through the scratch vector col."""
     for j in range(n):
@@ -368,7 +373,7 @@ def cholesky_inverse(lower, inv, col, n):
 # iteration
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def init_clocks(ws, st):
     """Clock states from the data at the current position: drift = mean range-rate residual,
     bias = mean pseudorange residual after the drift, per pass. Linear, so one pass over the data
@@ -391,7 +396,7 @@ def init_clocks(ws, st):
         ws.x[4 + 2 * p] = drift
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _step_size(ws, dx):
     """Largest step component, position and bias in m, drift in m/s (times 1 s)."""
     m = 0.0
@@ -400,12 +405,12 @@ def _step_size(ws, dx):
     return m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _radius(x):
     return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _record(ws, k, cost, step, mu, accepted):
     ws.iter_cost[k] = cost
     ws.iter_step_norm[k] = step
@@ -413,7 +418,7 @@ def _record(ws, k, cost, step, mu, accepted):
     ws.iter_accepted[k] = 1 if accepted else 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _gauss_newton(ws, st):
     """Unweighted Gauss-Newton (paper eq. 9): x += (J^T J)^-1 J^T r until the step is small."""
     ns = ws.n_state
@@ -439,7 +444,7 @@ def _gauss_newton(ws, st):
     return st_codes.ITERATION_CAP
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _levenberg_marquardt(ws, st):
     """Weighted LM (paper eq. 10) with Marquardt's diagonal scaling, (N + mu diag(N)) h = g, and
     Nielsen's gain-ratio damping update: a rejected step multiplies mu by nu (doubling nu), an
@@ -513,7 +518,7 @@ def _levenberg_marquardt(ws, st):
     return st_codes.ITERATION_CAP
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _covariance(ws, st):
     """Formal covariance at ws.x into ws.cov, residual statistics, horizontal/vertical sigma.
 
@@ -580,7 +585,7 @@ def _covariance(ws, st):
     return st_codes.CONVERGED
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _quad(cov, a0, a1, a2):
     """a^T C a over the position block."""
     a = (a0, a1, a2)
@@ -591,7 +596,7 @@ def _quad(cov, a0, a1, a2):
     return acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _select(a, n, k):
     """k-th smallest of a[0:n], in place (Hoare's selection; O(n) on average, no allocation)."""
     lo, hi = 0, n - 1
@@ -616,11 +621,14 @@ def _select(a, n, k):
     return a[k]
 
 
-@numba.njit(cache=True)
-def _robust_scale(ws, use_pr):
-    """1.4826 * median |res / sigma| over the included observations of one type (>= 1)."""
+@numba.njit(cache=True, error_model="numpy")
+def _robust_scale(ws, use_pr, pass_idx=-1):
+    """1.4826 * median |res / sigma| over the included observations of one type (>= 1), of one
+    pass or (pass_idx = -1) of all."""
     m = 0
     for i in range(ws.n_meas):
+        if pass_idx >= 0 and ws.meas_pass[i] != pass_idx:
+            continue
         if use_pr and ws.meas_has_pr[i] and not ws.meas_excl_pr[i]:
             ws.meas_scratch[m] = abs(ws.meas_res_pr_m[i] / ws.meas_sigma_pr_m[i])
             m += 1
@@ -632,22 +640,56 @@ def _robust_scale(ws, use_pr):
     return max(1.0, 1.4826 * _select(ws.meas_scratch, m, m // 2))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _clear_exclusions(ws):
+    """No exclusions and unit pass scales: every solve starts from the data as given."""
     for i in range(ws.n_meas):
         ws.meas_excl_pr[i] = 0
         ws.meas_excl_rr[i] = 0
     ws.n_excluded = 0
+    for p in range(ws.pass_scale_pr.shape[0]):
+        ws.pass_scale_pr[p] = 1.0
+        ws.pass_scale_rr[p] = 1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
+def _reweight_passes(ws, st, s):
+    """Per-pass variance scaling (the paper's multi-pass caveat: one noisy pass spoils the rest):
+    a pass whose robust residual scale (of one type) exceeds reweight_ratio gets its sigmas of that
+    type multiplied by that scale, and the solve resumes from the estimate. One round: the scale of
+    a pass is measured once, against sigmas it has not yet had changed."""
+    if ws.n_pass < 2:
+        return s
+    accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+    changed = False
+    for p in range(ws.n_pass):
+        k_pr = _robust_scale(ws, True, p)
+        k_rr = _robust_scale(ws, False, p)
+        if k_pr > st.reweight_ratio:
+            ws.pass_scale_pr[p] = k_pr
+            changed = True
+        if k_rr > st.reweight_ratio:
+            ws.pass_scale_rr[p] = k_rr
+            changed = True
+    if not changed:
+        return s
+    p_status = prepare(ws, st)
+    if p_status != st_codes.CONVERGED:
+        return p_status
+    before = ws.iterations
+    s = _iterate(ws, st)
+    ws.iterations += before
+    return s
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _iterate(ws, st):
     if st.solver == SOLVER_GN:
         return _gauss_newton(ws, st)
     return _levenberg_marquardt(ws, st)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _fault_exclusion(ws, st, s):
     """After convergence: exclude observations whose |res / sigma| exceeds fde_k times the robust
     scale of their type (1.4826 * median, at least 1, so white noise at its stated sigma loses
@@ -700,7 +742,7 @@ def _fault_exclusion(ws, st, s):
     return s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def solve_from(ws, st):
     """Solve from the position in ws.x[0:3] (clocks initialised from the data).
 
@@ -719,6 +761,8 @@ def solve_from(ws, st):
         ws.x[a] = 0.0
     init_clocks(ws, st)
     s = _iterate(ws, st)
+    if s >= 0 and st.reweight:
+        s = _reweight_passes(ws, st, s)
     if s >= 0 and st.fde:
         s = _fault_exclusion(ws, st, s)
     if s >= 0:
@@ -733,7 +777,7 @@ def solve_from(ws, st):
 # cold start
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _add_candidate(ws, n, px, py, pz):
     if n < ws.cand_pos_m.shape[0]:
         ws.cand_pos_m[n, 0] = px
@@ -743,7 +787,7 @@ def _add_candidate(ws, n, px, py, pz):
     return n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _sv_seen_before(ws, i):
     for j in range(i):
         if ws.meas_sv[j] == ws.meas_sv[i]:
@@ -751,7 +795,7 @@ def _sv_seen_before(ws, i):
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def cold_start_candidates(ws, st):
     """Fill ws.cand_pos_m with start positions that need no prior; returns how many.
 
@@ -856,12 +900,13 @@ def cold_start_candidates(ws, st):
     return n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def solve_cold(ws, st):
     """Solve without a prior: every cold-start candidate is solved, and the one with the lowest
     chi-square among those that converged (else among those with an estimate) is solved again so
     the workspace holds its full result. Iterations over all candidates are in
     ws.total_iterations; bounded by (MAX_CANDIDATES + 1) * max_iter."""
+    _clear_exclusions(ws)
     s = prepare(ws, st)
     if s != st_codes.CONVERGED:
         ws.status = s
@@ -908,7 +953,7 @@ def solve_cold(ws, st):
     return s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _ambiguity(ws, st, best, nc):
     """AMBIGUOUS when a candidate converged to a distinct fit (farther than max(5 sigma_h, the
     minimum separation)) whose chi-square is within ambiguity_dchi2 of the best's; that fit is

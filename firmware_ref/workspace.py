@@ -57,6 +57,8 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
         ("meas_scratch", f8, (n_max,)),     # normalised residuals for the robust scale
         # -- per pass
         ("pass_t0_s", f8, (p_max,)),       # clock epoch: first measurement of the pass
+        ("pass_scale_pr", f8, (p_max,)),   # per-pass sigma scale found by reweighting (1 = as given)
+        ("pass_scale_rr", f8, (p_max,)),
         ("pass_n_pr", i8, (p_max,)),
         ("pass_n_rr", i8, (p_max,)),
         ("pass_bias_pinned", u1, (p_max,)),   # no pseudorange: bias unobservable, held at 0
@@ -97,8 +99,12 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
 
 
 def allocate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.record:
-    """Allocate a zeroed workspace. Do this once; the solve path never allocates again."""
-    return np.zeros(1, dtype=workspace_dtype(n_max, k_max)).view(np.recarray)[0]
+    """Allocate a zeroed workspace (pass sigma scales 1). Do this once; the solve path never
+    allocates again."""
+    ws = np.zeros(1, dtype=workspace_dtype(n_max, k_max)).view(np.recarray)[0]
+    ws.pass_scale_pr[:] = 1.0
+    ws.pass_scale_rr[:] = 1.0
+    return ws
 
 
 def footprint(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> list[tuple[str, int, int]]:
@@ -120,7 +126,7 @@ def footprint_bytes(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> int:
 BYTES_PER_ROW = 16 * 8 + 2 * 4 + 5 * 1          # 16 doubles, 2 int32, 5 flags
 BYTES_PER_STATE = 6 * 8                          # state-sized vectors
 BYTES_PER_STATE2 = 5 * 8                         # state x state matrices
-BYTES_PER_PASS = 3 * 8 + 2 * 1
+BYTES_PER_PASS = 5 * 8 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 8
 BYTES_FIXED = 10 * 8 + 6 * 8 + 4 * 8              # counters, scalar outputs, the alternative fit

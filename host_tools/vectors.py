@@ -261,8 +261,9 @@ def build_set(small: bool = False) -> dict:
     two_sat = _two_satellites()
     groups = []
     for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
-        g = _group(f"{sname}-default", f"{sname.upper()}, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4",
-                   {"solver": solver})
+        g = _group(f"{sname}-default", f"{sname.upper()}, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4; "
+                   "the robust stages (exclusion, per-pass weighting) off so every iteration is traced",
+                   {"solver": solver, "fde": 0, "reweight": 0})
         g["cases"].append(_case(f"{sname}-iov-mid", "a 61 deg Pulsar-0 pass, pseudorange + Doppler",
                                 _rows_from_session(iov, step), near, ["nominal", "k0", "one-satellite"], g))
         if not small:
@@ -287,8 +288,19 @@ def build_set(small: bool = False) -> dict:
         g["cases"].append(_case("lm-two-satellites", "two satellites at once sharing one clock, exact geometry",
                                 _rows_from_session(two_sat, 10), None, ["two-satellites", "cold", "exact"], g))
         groups.append(g)
-    # failure cases, each a perturbation of the nominal one
+    # the robust stages, outputs only (their re-solves are not single iterations)
     nominal = _rows_from_session(iov, step)
+    g = _group("lm-robust", "LM with fault exclusion and per-pass weighting (the defaults)", {"solver": SOLVER_LM})
+    rows = [dict(r) for r in nominal]
+    for k in range(2, len(rows), 9):
+        rows[k]["pr_m"] += 100.0          # gross errors: excluded
+    g["cases"].append(_case("lm-robust-outliers", "every ninth pseudorange 100 m off", rows, near,
+                            ["outliers", "fde"], g, trace=False))
+    if not small:
+        g["cases"].append(_case("lm-robust-k2", "three passes with exclusion and reweighting on",
+                                _rows_from_session(three, 4), near, ["k2", "reweight"], g, trace=False))
+    groups.append(g)
+    # failure cases, each a perturbation of the nominal one
     g = _group("failures", "failure statuses built by perturbing the nominal LM case", {"solver": SOLVER_LM})
     pert = []
     rows = [dict(r) for r in nominal]

@@ -131,3 +131,36 @@ def test_gross_errors_are_excluded_and_reported():
     off = SspSolver(use_tropo=0, fde=0)
     off.load(m)
     assert np.linalg.norm(off.solve().ecef_m - clean.ecef_m) > 10.0 * clean.sigma_h_m   # what it saves
+
+
+def test_one_noisy_pass_of_three_is_reweighted():
+    """One of three passes with ten times the noise its C/N0 claims: per-pass weighting finds the
+    factor and recovers the two-pass accuracy (and an honest sigma); without it the fix is worse
+    and over-confident. RMS over 8 seeds."""
+    from firmware_ref.api import Measurements
+    from firmware_ref.constants import C_MPS
+
+    out = {"two": [], "noisy": [], "reweighted": []}
+    for seed in range(8):
+        ses = emulate(replace(scenario("iov-outdoor-3pass", "none"), oscillator="ideal"), seed)
+        m = ses.meas
+        rng = np.random.default_rng(seed)
+        k = np.where(m.pass_id == 2, 10.0, 1.0)
+        m.pr_m = m.pr_m + rng.standard_normal(len(m)) * ses.sigma_pr_m * k
+        m.dopp_hz = m.dopp_hz - rng.standard_normal(len(m)) * ses.sigma_rr_mps * k * m.freq_hz / C_MPS
+        keep = m.pass_id != 2
+        two = Measurements.from_columns(m.t_rx_s[keep], m.sv[keep], m.sat_pos_m[keep], m.sat_vel_mps[keep],
+                                        m.pr_m[keep], m.dopp_hz[keep], m.pass_id[keep], m.cn0_dbhz[keep],
+                                        m.freq_hz[keep])
+        for name, meas, kw in (("two", two, {}), ("noisy", m, {"reweight": 0}), ("reweighted", m, {})):
+            s = SspSolver(use_tropo=0, **kw)
+            s.load(meas)
+            sol = s.solve(ses.user_ecef + 500.0)
+            e = enu_error(sol.ecef_m, ses.user_ecef)
+            out[name].append((np.hypot(e[0], e[1]), sol.sigma_h_m, s.ws.pass_scale_pr[2]))
+    rms = {k: float(np.sqrt(np.mean(np.array(v)[:, 0] ** 2))) for k, v in out.items()}
+    sig = {k: float(np.mean(np.array(v)[:, 1])) for k, v in out.items()}
+    print(rms, sig)
+    assert rms["reweighted"] < 1.3 * rms["two"] and rms["noisy"] > 1.5 * rms["reweighted"]
+    assert 7.0 < np.mean(np.array(out["reweighted"])[:, 2]) < 13.0        # the factor of ten, found
+    assert sig["reweighted"] == pytest.approx(sig["two"], rel=0.25)       # an honest sigma again

@@ -30,6 +30,8 @@
 #define SSP_VEC_BUFFER_FULL_FDE_K 6.0
 #define SSP_VEC_BUFFER_FULL_FDE_MAX_ROUNDS 5
 #define SSP_VEC_BUFFER_FULL_FDE_MAX_FRACTION 0.2
+#define SSP_VEC_BUFFER_FULL_REWEIGHT 1
+#define SSP_VEC_BUFFER_FULL_REWEIGHT_RATIO 2.0
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

@@ -30,6 +30,8 @@
 #define SSP_VEC_FAILURES_FDE_K 6.0
 #define SSP_VEC_FAILURES_FDE_MAX_ROUNDS 5
 #define SSP_VEC_FAILURES_FDE_MAX_FRACTION 0.2
+#define SSP_VEC_FAILURES_REWEIGHT 1
+#define SSP_VEC_FAILURES_REWEIGHT_RATIO 2.0
 
 /* case fail-singular: every row from one motionless satellite position; expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

@@ -5,7 +5,7 @@
 #define SSP_VECTORS_GN_DEFAULT_H
 #include <stdint.h>
 
-/* group gn-default: GN, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4 */
+/* group gn-default: GN, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4; the robust stages (exclusion, per-pass weighting) off so every iteration is traced */
 #define SSP_VEC_GN_DEFAULT_N_MAX 2048
 #define SSP_VEC_GN_DEFAULT_K_MAX 4
 
@@ -26,10 +26,12 @@
 #define SSP_VEC_GN_DEFAULT_FLL_BW_HZ 1.0
 #define SSP_VEC_GN_DEFAULT_AMBIGUITY_DCHI2 25.0
 #define SSP_VEC_GN_DEFAULT_AMBIGUITY_MIN_SEP_M 50.0
-#define SSP_VEC_GN_DEFAULT_FDE 1
+#define SSP_VEC_GN_DEFAULT_FDE 0
 #define SSP_VEC_GN_DEFAULT_FDE_K 6.0
 #define SSP_VEC_GN_DEFAULT_FDE_MAX_ROUNDS 5
 #define SSP_VEC_GN_DEFAULT_FDE_MAX_FRACTION 0.2
+#define SSP_VEC_GN_DEFAULT_REWEIGHT 0
+#define SSP_VEC_GN_DEFAULT_REWEIGHT_RATIO 2.0
 
 /* case gn-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_gn_iov_mid_n_rows = 23;

@@ -47,6 +47,8 @@ typedef struct {
     uint8_t meas_excl_rr[2048];
     double meas_scratch[2048];
     double pass_t0_s[5];
+    double pass_scale_pr[5];
+    double pass_scale_rr[5];
     int64_t pass_n_pr[5];
     int64_t pass_n_rr[5];
     uint8_t pass_bias_pinned[5];
@@ -80,6 +82,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 298216 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 298296 on an LP64 target */
 
 #endif
