@@ -249,7 +249,8 @@ class SspSolver:
                 drift_mps=float(ws.x[sizes.drift_index(p)]) if ok else None,
                 bias_pinned=pinned, t0_s=float(ws.pass_t0_s[p])))
         ns = sizes.n_state(n_pass)
-        n_obs = int(ws.meas_has_pr[:ws.n_meas].sum() + ws.meas_has_dopp[:ws.n_meas].sum()) - int(ws.n_excluded)
+        n_obs = (int(ws.meas_has_pr[:ws.n_meas].sum() + ws.meas_has_dopp[:ws.n_meas].sum())
+                 - int(ws.n_excluded) + int(self.st.use_height_aid))
         n_unknown = 3 + sum(2 - int(ws.pass_bias_pinned[p]) - int(ws.pass_drift_pinned[p])
                             for p in range(n_pass))
         record = [{"cost": float(ws.iter_cost[k]), "step": float(ws.iter_step_norm[k]),

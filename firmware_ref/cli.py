@@ -24,6 +24,7 @@ examples:
   ssp-solve firmware_ref/examples/iov-outdoor.csv
   ssp-solve LOG.csv --json --solver gn --no-tropo
   ssp-solve LOG.csv --init 45.50,-73.57,40 --sigma-pr 2 --sigma-rr 0.02
+  ssp-solve LOG.csv --height-aid 40,5
   ssp-solve --footprint
 
 Without --init the solver needs no prior: it tries the Earth's centre (when four or more
@@ -68,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"fixed range-rate sigma for every row (default: from C/N0, else "
                         f"{DEFAULTS['sigma_rr_mps']} m/s)")
     p.add_argument("--no-tropo", action="store_true", help="no troposphere model (pre-corrected data)")
+    p.add_argument("--height-aid", metavar="H,SIGMA",
+                   help="add a height pseudo-measurement: ellipsoidal height H [m] with sigma SIGMA [m] "
+                        "(a user on the ground or on a known floor); off unless given")
     p.add_argument("--max-iter", type=int, default=DEFAULTS["max_iter"],
                    help=f"iteration cap per start (1..{sizes.MAX_ITER}, default {DEFAULTS['max_iter']})")
     p.add_argument("--footprint", action="store_true",
@@ -78,6 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _settings_from(args) -> dict:
     s = {"solver": SOLVER_GN if args.solver == "gn" else SOLVER_LM, "max_iter": args.max_iter,
          "use_tropo": 0 if args.no_tropo else 1}
+    if args.height_aid:
+        parts = args.height_aid.split(",")
+        try:
+            h, sig = (float(v) for v in parts)
+        except ValueError:
+            raise InputError(f"--height-aid wants H,SIGMA (metres), got {args.height_aid!r}") from None
+        s.update(use_height_aid=1, height_aid_m=h, height_aid_sigma_m=sig)
     if args.sigma_pr is not None or args.sigma_rr is not None:
         s["weight_mode"] = WEIGHT_FIXED
         if args.sigma_pr is not None:
@@ -135,15 +146,21 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         init = _parse_init(args.init) if args.init else None
-        solver = SspSolver(**_settings_from(args))
+        settings = _settings_from(args)
+        solver = SspSolver(**settings)
         meas = read_log(args.log)
         solver.load(meas)
         sol = solver.solve(init)
     except (LogError, InputError, SettingsError) as exc:
         print(f"ssp-solve: error: {exc}", file=sys.stderr)
         return 2
+    if settings.get("use_height_aid") and not args.json:
+        print(f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)")
     if args.json:
-        print(json.dumps(sol.to_json_dict(), indent=1))
+        out = sol.to_json_dict()
+        out["height_aid"] = ({"h_m": settings["height_aid_m"], "sigma_m": settings["height_aid_sigma_m"]}
+                             if settings.get("use_height_aid") else None)
+        print(json.dumps(out, indent=1))
     else:
         print(_report(args.log, sol, _truth_for(args.log)))
     return 0

@@ -44,6 +44,9 @@ SETTINGS_DTYPE = np.dtype([
     ("fde_max_fraction", np.float64),  # never exclude more than this share of the observations
     ("reweight", np.int64),           # per-pass variance scaling after convergence (0 / 1)
     ("reweight_ratio", np.float64),   # scale a pass's sigmas when its robust scale exceeds this
+    ("use_height_aid", np.int64),     # add a height pseudo-measurement (0 / 1; off unless asked)
+    ("height_aid_m", np.float64),     # ellipsoidal height of the user
+    ("height_aid_sigma_m", np.float64),
 ], align=True)
 
 DEFAULTS = {
@@ -70,6 +73,9 @@ DEFAULTS = {
     "fde_max_fraction": 0.2,
     "reweight": 1,
     "reweight_ratio": 2.0,
+    "use_height_aid": 0,
+    "height_aid_m": 0.0,
+    "height_aid_sigma_m": 10.0,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -97,6 +103,9 @@ RANGES = {
     "fde_max_fraction": (0.0, 0.5),
     "reweight": (0, 1),
     "reweight_ratio": (1.0, 1e6),
+    "use_height_aid": (0, 1),
+    "height_aid_m": (-1e4, 1e5),
+    "height_aid_sigma_m": (1e-3, 1e6),
 }
 
 

@@ -172,6 +172,7 @@ def prepare(ws, st):
         ws.pass_bias_pinned[p] = 1 if ws.pass_n_pr[p] == 0 else 0
         ws.pass_drift_pinned[p] = 1 if ws.pass_n_pr[p] + ws.pass_n_rr[p] == 0 else 0
         n_unknown += 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
+    n_obs += 1 if st.use_height_aid else 0
     if ws.n_meas == 0 or n_obs < n_unknown:
         return st_codes.TOO_FEW_MEASUREMENTS
     return st_codes.CONVERGED
@@ -279,6 +280,15 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             if build:
                 w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
                 _add_row(nmat, rhs, aux, bi, hx, hy, hz, 0.0, 1.0, w, res, sig * sig, with_aux)
+    if st.use_height_aid:
+        # height pseudo-measurement: d h / d r is the local up vector (position entries only)
+        res = st.height_aid_m - h
+        sig = st.height_aid_sigma_m
+        chi2 += (res / sig) ** 2
+        cost_unw += res * res
+        if build:
+            w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
+            _add_row(nmat, rhs, aux, 3, upx, upy, upz, 0.0, 0.0, w, res, sig * sig, with_aux)
     if build:
         _symmetrize(nmat, ns)
         if with_aux:

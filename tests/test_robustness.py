@@ -164,3 +164,33 @@ def test_one_noisy_pass_of_three_is_reweighted():
     assert rms["reweighted"] < 1.3 * rms["two"] and rms["noisy"] > 1.5 * rms["reweighted"]
     assert 7.0 < np.mean(np.array(out["reweighted"])[:, 2]) < 13.0        # the factor of ten, found
     assert sig["reweighted"] == pytest.approx(sig["two"], rel=0.25)       # an honest sigma again
+
+
+def test_height_aiding_tightens_a_single_pass_and_is_off_by_default(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from firmware_ref.measlog import write_log
+
+    ses = emulate(replace(scenario("iov-outdoor"), errors=WHITE), 8)
+    h_true = scenario("iov-outdoor").user_lla[2]
+    plain = SspSolver(use_tropo=0)
+    plain.load(ses.meas)
+    a = plain.solve()
+    assert plain.st.use_height_aid == 0
+    aided = SspSolver(use_tropo=0, use_height_aid=1, height_aid_m=h_true, height_aid_sigma_m=1.0)
+    aided.load(ses.meas)
+    b = aided.solve()
+    assert b.status == Status.CONVERGED and b.dof == a.dof + 1
+    assert b.sigma_h_m < 0.8 * a.sigma_h_m and b.sigma_v_m < 1.0
+    assert np.linalg.norm(b.ecef_m - ses.user_ecef) < 5 * b.sigma_h_m
+    log = tmp_path / "p.csv"
+    write_log(log, ses.meas)
+    p = subprocess.run([sys.executable, "-m", "firmware_ref.cli", str(log), "--no-tropo", "--json",
+                        "--height-aid", f"{h_true},1"], capture_output=True, text=True)
+    out = json.loads(p.stdout)
+    assert out["height_aid"] == {"h_m": h_true, "sigma_m": 1.0} and out["sigma_h_m"] < 0.8 * a.sigma_h_m
+    p = subprocess.run([sys.executable, "-m", "firmware_ref.cli", str(log), "--height-aid", "40"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "--height-aid wants H,SIGMA" in p.stderr

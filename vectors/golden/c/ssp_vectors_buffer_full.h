@@ -32,6 +32,9 @@
 #define SSP_VEC_BUFFER_FULL_FDE_MAX_FRACTION 0.2
 #define SSP_VEC_BUFFER_FULL_REWEIGHT 1
 #define SSP_VEC_BUFFER_FULL_REWEIGHT_RATIO 2.0
+#define SSP_VEC_BUFFER_FULL_USE_HEIGHT_AID 0
+#define SSP_VEC_BUFFER_FULL_HEIGHT_AID_M 0.0
+#define SSP_VEC_BUFFER_FULL_HEIGHT_AID_SIGMA_M 10.0
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

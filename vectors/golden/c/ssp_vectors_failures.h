@@ -32,6 +32,9 @@
 #define SSP_VEC_FAILURES_FDE_MAX_FRACTION 0.2
 #define SSP_VEC_FAILURES_REWEIGHT 1
 #define SSP_VEC_FAILURES_REWEIGHT_RATIO 2.0
+#define SSP_VEC_FAILURES_USE_HEIGHT_AID 0
+#define SSP_VEC_FAILURES_HEIGHT_AID_M 0.0
+#define SSP_VEC_FAILURES_HEIGHT_AID_SIGMA_M 10.0
 
 /* case fail-singular: every row from one motionless satellite position; expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

@@ -32,6 +32,9 @@
 #define SSP_VEC_ITERATION_CAP_FDE_MAX_FRACTION 0.2
 #define SSP_VEC_ITERATION_CAP_REWEIGHT 1
 #define SSP_VEC_ITERATION_CAP_REWEIGHT_RATIO 2.0
+#define SSP_VEC_ITERATION_CAP_USE_HEIGHT_AID 0
+#define SSP_VEC_ITERATION_CAP_HEIGHT_AID_M 0.0
+#define SSP_VEC_ITERATION_CAP_HEIGHT_AID_SIGMA_M 10.0
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;

@@ -32,6 +32,9 @@
 #define SSP_VEC_LM_DEFAULT_FDE_MAX_FRACTION 0.2
 #define SSP_VEC_LM_DEFAULT_REWEIGHT 0
 #define SSP_VEC_LM_DEFAULT_REWEIGHT_RATIO 2.0
+#define SSP_VEC_LM_DEFAULT_USE_HEIGHT_AID 0
+#define SSP_VEC_LM_DEFAULT_HEIGHT_AID_M 0.0
+#define SSP_VEC_LM_DEFAULT_HEIGHT_AID_SIGMA_M 10.0
 
 /* case lm-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_lm_iov_mid_n_rows = 23;

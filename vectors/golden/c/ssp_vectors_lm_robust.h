@@ -32,6 +32,9 @@
 #define SSP_VEC_LM_ROBUST_FDE_MAX_FRACTION 0.2
 #define SSP_VEC_LM_ROBUST_REWEIGHT 1
 #define SSP_VEC_LM_ROBUST_REWEIGHT_RATIO 2.0
+#define SSP_VEC_LM_ROBUST_USE_HEIGHT_AID 0
+#define SSP_VEC_LM_ROBUST_HEIGHT_AID_M 0.0
+#define SSP_VEC_LM_ROBUST_HEIGHT_AID_SIGMA_M 10.0
 
 /* case lm-robust-outliers: every ninth pseudorange 100 m off; expected status converged */
 static const int ssp_vec_lm_robust_outliers_n_rows = 23;
