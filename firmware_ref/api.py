@@ -103,6 +103,10 @@ class Solution:
     iteration_record: list[dict] = field(default_factory=list)
     alternative_ecef_m: np.ndarray | None = None   # AMBIGUOUS: the other fit
     alternative_chi2: float | None = None
+    chi2_threshold: float | None = None        # the chi-square test (false alarm 1e-3)
+    chi2_test_passed: bool | None = None
+    horizontal_error_bound_m: float | None = None
+    weak_geometry: bool | None = None          # the formal sigma is unreliable (thin error ellipse)
     excluded_pr_rows: list[int] = field(default_factory=list)   # fault detection's exclusions
     excluded_rr_rows: list[int] = field(default_factory=list)
 
@@ -136,6 +140,10 @@ class Solution:
             "alternative_ecef_m": (None if self.alternative_ecef_m is None
                                    else [float(v) for v in self.alternative_ecef_m]),
             "alternative_chi2": f(self.alternative_chi2),
+            "integrity": {"chi2_threshold": f(self.chi2_threshold), "chi2_test_passed": self.chi2_test_passed,
+                          "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
+                          "weak_geometry": self.weak_geometry,
+                          "excluded_pr_rows": self.excluded_pr_rows, "excluded_rr_rows": self.excluded_rr_rows},
         }
 
 
@@ -278,6 +286,10 @@ class SspSolver:
             iteration_record=record,
             alternative_ecef_m=ws.alt_pos_m.copy() if status == Status.AMBIGUOUS else None,
             alternative_chi2=float(ws.alt_chi2) if status == Status.AMBIGUOUS else None,
+            chi2_threshold=float(ws.chi2_threshold) if ok else None,
+            chi2_test_passed=not (int(ws.integrity_flags) & 1) if ok else None,
+            horizontal_error_bound_m=float(ws.hor_error_bound_m) if ok else None,
+            weak_geometry=bool(int(ws.integrity_flags) & 2) if ok else None,
             excluded_pr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_pr[:ws.n_meas])],
             excluded_rr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_rr[:ws.n_meas])],
         )

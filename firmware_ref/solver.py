@@ -37,6 +37,11 @@ ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
 EARTH_RADIUS_M = 6371.0e3   # mean radius, for cold-start candidates only
 COST_REL_EPS = 1e-12        # LM: a predicted gain below this fraction of the cost is rounding
 SCAN_STEP_RAD = 0.2 * math.pi / 180.0   # cold start: cross-track scan step (~22 km on the ground)
+CHI2_Z = 3.0902           # one-sided normal quantile of the 1e-3 false-alarm probability
+K_MD = 5.33               # horizontal error bound multiplier (missed detection 1e-7, Gaussian)
+WEAK_AXIS_RATIO = 20.0    # sigma_major / sigma_minor above this: the formal sigma is unreliable
+FLAG_CHI2_FAILED = 1
+FLAG_WEAK_GEOMETRY = 2
 REINCLUDE_FRACTION = 0.8    # fault exclusion: an excluded observation returns below 0.8 x threshold
 SCAN_STEPS = 110                          # per side: out to 22 deg (~2450 km), LEO's horizon at 1080 km
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
@@ -173,6 +178,7 @@ def prepare(ws, st):
         ws.pass_drift_pinned[p] = 1 if ws.pass_n_pr[p] + ws.pass_n_rr[p] == 0 else 0
         n_unknown += 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
     n_obs += 1 if st.use_height_aid else 0
+    ws.dof = n_obs - n_unknown
     if ws.n_meas == 0 or n_obs < n_unknown:
         return st_codes.TOO_FEW_MEASUREMENTS
     return st_codes.CONVERGED
@@ -592,7 +598,48 @@ def _covariance(ws, st):
     var_u = _quad(ws.cov, e[6], e[7], e[8])
     ws.sigma_h_m = math.sqrt(max(var_e + var_n, 0.0))
     ws.sigma_v_m = math.sqrt(max(var_u, 0.0))
+    _integrity(ws, e, var_e, var_n)
     return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _integrity(ws, e, var_e, var_n):
+    """Chi-square test (Wilson-Hilferty threshold at false-alarm 1e-3), a horizontal error bound
+    K_MD * sigma_major (inflated by sqrt(chi2 / dof) when the residuals say the sigmas are too
+    small), and the weak-geometry flag (the error ellipse's axis ratio above WEAK_AXIS_RATIO, e.g.
+    a near-singular cross-track direction)."""
+    cov_en = _bilinear(ws.cov, e[0], e[1], e[2], e[3], e[4], e[5])
+    half_tr = 0.5 * (var_e + var_n)
+    disc = math.sqrt(max(0.25 * (var_e - var_n) ** 2 + cov_en * cov_en, 0.0))
+    major = math.sqrt(max(half_tr + disc, 0.0))
+    minor = math.sqrt(max(half_tr - disc, 0.0))
+    flags = 0
+    if ws.dof > 0:
+        d = float(ws.dof)
+        a = 2.0 / (9.0 * d)
+        ws.chi2_threshold = d * (1.0 - a + CHI2_Z * math.sqrt(a)) ** 3
+        if ws.chi2 > ws.chi2_threshold:
+            flags |= FLAG_CHI2_FAILED
+        inflate = max(1.0, math.sqrt(ws.chi2 / d))
+    else:
+        ws.chi2_threshold = math.inf
+        inflate = 1.0
+    if minor <= 0.0 or major > WEAK_AXIS_RATIO * minor:
+        flags |= FLAG_WEAK_GEOMETRY
+    ws.integrity_flags = flags
+    ws.hor_error_bound_m = K_MD * major * inflate
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _bilinear(cov, a0, a1, a2, b0, b1, b2):
+    """a^T C b over the position block."""
+    a = (a0, a1, a2)
+    b = (b0, b1, b2)
+    acc = 0.0
+    for i in range(3):
+        for j in range(3):
+            acc += a[i] * cov[i, j] * b[j]
+    return acc
 
 
 @numba.njit(cache=True, error_model="numpy")

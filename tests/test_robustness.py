@@ -194,3 +194,24 @@ def test_height_aiding_tightens_a_single_pass_and_is_off_by_default(tmp_path):
     p = subprocess.run([sys.executable, "-m", "firmware_ref.cli", str(log), "--height-aid", "40"],
                        capture_output=True, text=True)
     assert p.returncode == 2 and "--height-aid wants H,SIGMA" in p.stderr
+
+
+def test_integrity_outputs():
+    """White noise at its stated sigma: the chi-square test passes and the bound holds. With the
+    default emulator errors (ionosphere, troposphere, clock wander the model lacks) the test fails
+    and the bound is inflated by sqrt(chi2 / dof); it is still no guarantee against unmodelled
+    systematic errors (seed 9: 34 m of error against a 28 m bound)."""
+    white = emulate(replace(scenario("iov-outdoor"), errors=WHITE), 9)
+    s = SspSolver(use_tropo=0)
+    s.load(white.meas)
+    a = s.solve()
+    assert a.chi2_test_passed and a.chi2 < a.chi2_threshold
+    assert np.linalg.norm(enu_error(a.ecef_m, white.user_ecef)[:2]) < a.horizontal_error_bound_m
+    full = emulate(scenario("iov-outdoor"), 9)
+    s.st.use_tropo = 1
+    s.load(full.meas)
+    b = s.solve()
+    assert not b.chi2_test_passed
+    # sigma_major >= sigma_h / sqrt(2), so the inflated bound is at least this
+    assert b.horizontal_error_bound_m >= 0.99 * 5.33 * b.sigma_h_m / np.sqrt(2.0) * np.sqrt(b.chi2 / b.dof)
+    assert b.to_json_dict()["integrity"]["chi2_test_passed"] is False

@@ -70,6 +70,10 @@ typedef struct {
     double rms_rr_mps;
     double sigma_h_m;
     double sigma_v_m;
+    int64_t dof;
+    double chi2_threshold;
+    int64_t integrity_flags;
+    double hor_error_bound_m;
     double iter_cost[50];
     double iter_step_norm[50];
     double iter_mu[50];
@@ -82,6 +86,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 298296 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 298328 on an LP64 target */
 
 #endif
