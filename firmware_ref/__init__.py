@@ -15,7 +15,8 @@ __version__ = "0.1.0"
 
 
 # what the jitted kernels are compiled from: their own modules and those whose globals they read
-KERNEL_SOURCES = ("constants.py", "sizes.py", "settings.py", "status.py", "geometry.py", "models.py", "solver.py")
+KERNEL_SOURCES = ("constants.py", "sizes.py", "settings.py", "status.py", "geometry.py", "models.py", "solver.py",
+                  "nrt.py")
 
 
 def _kernel_cache_dir() -> str:

@@ -11,7 +11,8 @@ from . import solver as kern
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _drive_cold(ws, st, n):
+def drive_cold(ws, st, n):
+    """n cold-start solves in one compiled loop (the tests' allocation probe uses these too)."""
     s = 0
     for _ in range(n):
         s += kern.solve_cold(ws, st)
@@ -19,7 +20,7 @@ def _drive_cold(ws, st, n):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _drive_from(ws, st, n, x0, y0, z0):
+def drive_from(ws, st, n, x0, y0, z0):
     s = 0
     for _ in range(n):
         ws.x[0], ws.x[1], ws.x[2] = x0, y0, z0
@@ -45,13 +46,13 @@ def allocations_per_solve(ws, st, init_ecef=None, n: int = 5) -> float | None:
     from numba.core.runtime import rtsys
 
     if init_ecef is None:
-        _drive_cold(ws, st, 1)
+        drive_cold(ws, st, 1)
         a = rtsys.get_allocation_stats()
-        _drive_cold(ws, st, n)
+        drive_cold(ws, st, n)
     else:
         x0, y0, z0 = map(float, np.asarray(init_ecef))
-        _drive_from(ws, st, 1, x0, y0, z0)
+        drive_from(ws, st, 1, x0, y0, z0)
         a = rtsys.get_allocation_stats()
-        _drive_from(ws, st, n, x0, y0, z0)
+        drive_from(ws, st, n, x0, y0, z0)
     b = rtsys.get_allocation_stats()
     return (b.alloc - a.alloc) / n

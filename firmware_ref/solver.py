@@ -747,6 +747,21 @@ def _iterate(ws, st):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _review(ws, excl, i, z, thr, limit):
+    """Exclude observation i (flag array excl) above thr, re-include it below REINCLUDE_FRACTION
+    of thr; returns 1 when its flag changed. Exclusions stop at limit."""
+    if excl[i] and z < REINCLUDE_FRACTION * thr:
+        excl[i] = 0
+        ws.n_excluded -= 1
+        return 1
+    if not excl[i] and z > thr and ws.n_excluded + 1 <= limit:
+        excl[i] = 1
+        ws.n_excluded += 1
+        return 1
+    return 0
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _fault_exclusion(ws, st, s):
     """After convergence: exclude observations whose |res / sigma| exceeds fde_k times the robust
     scale of their type (1.4826 * median, at least 1, so white noise at its stated sigma loses
@@ -763,28 +778,15 @@ def _fault_exclusion(ws, st, s):
         thr_rr = st.fde_k * _robust_scale(ws, False)
         # exclusions made while outliers still pulled the estimate are undone once they fit
         # (REINCLUDE_FRACTION of the threshold: a hysteresis, so the rounds settle)
+        limit = st.fde_max_fraction * n_obs
         changed = 0
         for i in range(ws.n_meas):
             if ws.meas_has_pr[i]:
-                z = abs(ws.meas_res_pr_m[i] / ws.meas_sigma_pr_m[i])
-                if ws.meas_excl_pr[i] and z < REINCLUDE_FRACTION * thr_pr:
-                    ws.meas_excl_pr[i] = 0
-                    ws.n_excluded -= 1
-                    changed += 1
-                elif not ws.meas_excl_pr[i] and z > thr_pr and ws.n_excluded + 1 <= st.fde_max_fraction * n_obs:
-                    ws.meas_excl_pr[i] = 1
-                    ws.n_excluded += 1
-                    changed += 1
+                changed += _review(ws, ws.meas_excl_pr, i, abs(ws.meas_res_pr_m[i] / ws.meas_sigma_pr_m[i]),
+                                   thr_pr, limit)
             if ws.meas_has_dopp[i]:
-                z = abs(ws.meas_res_rr_mps[i] / ws.meas_sigma_rr_mps[i])
-                if ws.meas_excl_rr[i] and z < REINCLUDE_FRACTION * thr_rr:
-                    ws.meas_excl_rr[i] = 0
-                    ws.n_excluded -= 1
-                    changed += 1
-                elif not ws.meas_excl_rr[i] and z > thr_rr and ws.n_excluded + 1 <= st.fde_max_fraction * n_obs:
-                    ws.meas_excl_rr[i] = 1
-                    ws.n_excluded += 1
-                    changed += 1
+                changed += _review(ws, ws.meas_excl_rr, i, abs(ws.meas_res_rr_mps[i] / ws.meas_sigma_rr_mps[i]),
+                                   thr_rr, limit)
         if changed == 0:
             break
         p = prepare(ws, st)

@@ -12,25 +12,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from numba.core.runtime import rtsys  # noqa: E402
 from scenarios import USER_ECEF, exact_rows, iov_orbit, stack  # noqa: E402
 
-from firmware_ref import solver as kern  # noqa: E402
 from firmware_ref.api import SspSolver  # noqa: E402
-
-
-@numba.njit
-def drive_cold(ws, st, n):
-    s = 0
-    for _ in range(n):
-        s += kern.solve_cold(ws, st)
-    return s
-
-
-@numba.njit
-def drive_warm(ws, st, n, x0, y0, z0):
-    s = 0
-    for _ in range(n):
-        ws.x[0], ws.x[1], ws.x[2] = x0, y0, z0
-        s += kern.solve_from(ws, st)
-    return s
+from firmware_ref.nrt import drive_cold, drive_from  # noqa: E402
 
 
 @numba.njit
@@ -57,9 +40,9 @@ for solver in (0, 1):
     s.load(stack(*parts))
     drive_cold(s.ws, s.st, 1)               # compile + warm up
     x0, y0, z0 = USER_ECEF + 3000.0
-    drive_warm(s.ws, s.st, 1, x0, y0, z0)
+    drive_from(s.ws, s.st, 1, x0, y0, z0)
     one = count(drive_cold, s.ws, s.st, 1)
     many = count(drive_cold, s.ws, s.st, 20)
-    warm = count(drive_warm, s.ws, s.st, 20, x0, y0, z0)
+    warm = count(drive_from, s.ws, s.st, 20, x0, y0, z0)
     out[str(solver)] = {"one": one, "twenty": many, "warm_twenty": warm, "status": int(s.ws.status)}
 print(json.dumps(out))
