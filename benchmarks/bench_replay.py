@@ -17,8 +17,9 @@ from dataclasses import replace
 
 import can
 
+from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
-from host_tools.canbus import SolutionCollector, group_frames, open_bus, send_control, stream
+from host_tools.canbus import SolutionCollector, group_frames, send_control, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario
 

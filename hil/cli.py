@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd != "run":
         parser.print_help()
         return 2
-    from host_tools.canbus import StreamError
+    from firmware_ref.can.bus import BusError
     from host_tools.emulator import ScenarioError
     from host_tools.scenarios import scenario
 
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
            "external": lambda: ExternalDut(args.interface, args.channel, args.fd)}[args.dut]()
     try:
         report = run(dut, budgets, scenario=args.scenario, log=args.log, seed=args.seed, faults=faults, fd=args.fd)
-    except (DutError, StreamError) as exc:
+    except (DutError, BusError) as exc:
         return _fail(str(exc))
     except Exception as exc:  # a log that does not parse, and the like: one line, exit 2
         from firmware_ref.measlog import LogError

@@ -17,8 +17,8 @@ import time
 
 import can
 
+from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
-from host_tools.canbus import open_bus
 
 _channels = itertools.count()
 

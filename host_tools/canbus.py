@@ -16,25 +16,13 @@ import can
 
 from firmware_ref.api import Measurements
 from firmware_ref.can import codec
+from firmware_ref.can.bus import BusError
 
 LOG_SUFFIXES = (".blf", ".asc", ".log")   # python-can writers that keep every frame on stop
 
 
-class StreamError(ValueError):
-    """Unusable stream input (the message says what)."""
-
-
-def open_bus(interface: str = "virtual", channel: str = "ssp", fd: bool = False, **kwargs) -> can.BusABC:
-    """A python-can bus; ``remote`` channels are ws://127.0.0.1:PORT/ addresses."""
-    if interface == "udp_multicast":
-        raise StreamError("the udp_multicast interface leaves this machine: use virtual, remote or socketcan")
-    if interface == "remote" and not str(channel).startswith(("ws://127.0.0.1", "ws://localhost")):
-        raise StreamError(f"remote channel {channel!r}: only servers on 127.0.0.1 are used here "
-                          "(ws://127.0.0.1:PORT/)")
-    try:
-        return can.Bus(interface=interface, channel=channel, fd=fd, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise StreamError(f"cannot open {interface} bus on {channel!r}: {exc}") from None
+class StreamError(BusError):
+    """Unusable stream input (the message says what); a BusError, so one except serves both."""
 
 
 def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[float, list[tuple[int, bytes]]]]:

@@ -154,9 +154,10 @@ def cmd_budget(args) -> int:
 def cmd_stream(args) -> int:
     import can
 
+    from firmware_ref.can.bus import BusError, open_bus
     from firmware_ref.measlog import LogError, read_log
 
-    from .canbus import SolutionCollector, StreamError, open_bus, record_to, replay, send_control, stream
+    from .canbus import SolutionCollector, record_to, replay, send_control, stream
     from .emulator import ScenarioError, emulate
     from .scenarios import scenario
 
@@ -166,12 +167,12 @@ def cmd_stream(args) -> int:
                 return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
             meas = read_log(args.log) if args.log else emulate(scenario(args.name, args.errors), args.seed).meas
         bus = open_bus(args.interface, args.channel, fd=args.fd)
-    except (LogError, ScenarioError, StreamError) as exc:
+    except (LogError, ScenarioError, BusError) as exc:
         return _fail(str(exc))
     collector = SolutionCollector()
     try:
         recorder = record_to(args.record) if args.record else None
-    except StreamError as exc:
+    except BusError as exc:
         bus.shutdown()
         return _fail(str(exc))
     notifier = can.Notifier(bus, [collector])
@@ -204,7 +205,7 @@ def cmd_stream(args) -> int:
                 print(json.dumps(collector.solutions[-1].__dict__))
             else:
                 print(f"ssp-emu: no solution frames within {args.wait} s (is a node on the bus?)", file=sys.stderr)
-    except (StreamError, can.CanError) as exc:
+    except (BusError, can.CanError) as exc:
         return _fail(str(exc))
     finally:
         notifier.stop()

@@ -18,8 +18,9 @@ from hypothesis import strategies as st
 
 from firmware_ref.api import SspSolver
 from firmware_ref.can import codec
+from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
-from host_tools.canbus import SolutionCollector, bus_load, group_frames, open_bus, record_to, replay, send_control
+from host_tools.canbus import SolutionCollector, bus_load, group_frames, record_to, replay, send_control
 from host_tools.canbus import stream as stream_rows
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario

@@ -45,16 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from ..settings import SOLVER_GN, SOLVER_LM
+    from .bus import BusError, open_bus
     from .node import ReferenceNode
 
-    if args.interface == "udp_multicast":
-        print("ssp-node: error: udp_multicast leaves this machine; use virtual, remote or socketcan",
-              file=sys.stderr)
-        return 2
     try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, fd=args.fd)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        print(f"ssp-node: error: cannot open {args.interface} bus on {args.channel!r}: {exc}", file=sys.stderr)
+        bus = open_bus(args.interface, args.channel, fd=args.fd)
+    except BusError as exc:
+        print(f"ssp-node: error: {exc}", file=sys.stderr)
         return 2
     node = ReferenceNode(bus, fd=args.fd, idle_solve_s=args.idle_solve,
                          solver=SOLVER_GN if args.solver == "gn" else SOLVER_LM, use_tropo=0 if args.no_tropo else 1)
