@@ -100,7 +100,7 @@ class Solution:
     rms_rr_mps: float | None
     chi2: float | None
     dof: int
-    iteration_record: list[dict] = field(default_factory=list)
+    iteration_record: list[dict] = field(default_factory=list)   # the last round's iterations
     alternative_ecef_m: np.ndarray | None = None   # AMBIGUOUS: the other fit
     alternative_chi2: float | None = None
     chi2_threshold: float | None = None        # the chi-square test (false alarm 1e-3)
@@ -263,7 +263,7 @@ class SspSolver:
                             for p in range(n_pass))
         record = [{"cost": float(ws.iter_cost[k]), "step": float(ws.iter_step_norm[k]),
                    "mu": float(ws.iter_mu[k]), "accepted": bool(ws.iter_accepted[k])}
-                  for k in range(int(ws.iterations))]
+                  for k in range(int(ws.record_len))]
         return Solution(
             status=status,
             iterations=int(ws.iterations),

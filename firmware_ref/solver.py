@@ -16,7 +16,7 @@ import math
 import numba
 
 from . import status as st_codes
-from .constants import C_MPS
+from .constants import C_MPS, WGS84_A_M, WGS84_E2
 from .geometry import enu_basis, geodetic_from_ecef
 from .models import (
     chip_rate_for,
@@ -43,6 +43,9 @@ WEAK_AXIS_RATIO = 20.0    # sigma_major / sigma_minor above this: the formal sig
 FLAG_CHI2_FAILED = 1
 FLAG_WEAK_GEOMETRY = 2
 REINCLUDE_FRACTION = 0.8    # fault exclusion: an excluded observation returns below 0.8 x threshold
+SCAN_LINES = 1                            # parallel scan lines along track (odd; 3 measured no better
+                                          # once the scan points sit on the ellipsoid)
+SCAN_LINE_RAD = 0.15 * math.pi / 180.0    # ~17 km apart on the ground (2-3 s of flight)
 SCAN_STEPS = 110                          # per side: out to 22 deg (~2450 km), LEO's horizon at 1080 km
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
 SAT_RADIUS_MAX_M = 1.0e8
@@ -428,6 +431,7 @@ def _radius(x):
 
 @numba.njit(cache=True, error_model="numpy")
 def _record(ws, k, cost, step, mu, accepted):
+    ws.record_len = k + 1
     ws.iter_cost[k] = cost
     ws.iter_step_norm[k] = step
     ws.iter_mu[k] = mu
@@ -816,6 +820,7 @@ def solve_from(ws, st):
         return s
     for k in range(ws.iter_cost.shape[0]):
         _record(ws, k, 0.0, 0.0, 0.0, False)
+    ws.record_len = 0
     for a in range(ws.n_state, ws.x.shape[0]):
         ws.x[a] = 0.0
     init_clocks(ws, st)
@@ -834,6 +839,15 @@ def solve_from(ws, st):
 
 # ---------------------------------------------------------------------------------------------
 # cold start
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _ellipsoid_radius(sin_geocentric_lat):
+    """WGS-84 radius at a geocentric latitude: a b / sqrt((b cos)^2 + (a sin)^2)."""
+    b = WGS84_A_M * math.sqrt(1.0 - WGS84_E2)
+    s = sin_geocentric_lat
+    c2 = max(1.0 - s * s, 0.0)
+    return WGS84_A_M * b / math.sqrt(b * b * c2 + WGS84_A_M * WGS84_A_M * s * s)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -934,23 +948,33 @@ def cold_start_candidates(ws, st):
         nx, ny, nz = nx / nn, ny / nn, nz / nn
         # scan the cross-track great circle through the closest-approach sub-satellite point; the
         # lowest chi-square on each side of the ground track is a candidate
+        # along-track unit vector (in the orbit plane, ahead of the satellite)
+        ax_, ay_, az_ = ny * sz / rs - nz * sy / rs, nz * sx / rs - nx * sz / rs, nx * sy / rs - ny * sx / rs
         for side in (1.0, -1.0):
             best_chi2 = math.inf
-            best_theta = 0.0
-            for j in range(SCAN_STEPS):
-                theta = side * (j + 0.5) * SCAN_STEP_RAD
-                ws.x[0] = EARTH_RADIUS_M * (math.cos(theta) * sx / rs + math.sin(theta) * nx)
-                ws.x[1] = EARTH_RADIUS_M * (math.cos(theta) * sy / rs + math.sin(theta) * ny)
-                ws.x[2] = EARTH_RADIUS_M * (math.cos(theta) * sz / rs + math.sin(theta) * nz)
-                init_clocks(ws, st)
-                chi2, _cost = accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
-                if chi2 < best_chi2:
-                    best_chi2 = chi2
-                    best_theta = theta
-            c_t, s_t = math.cos(best_theta), math.sin(best_theta)
-            n = _add_candidate(ws, n, EARTH_RADIUS_M * (c_t * sx / rs + s_t * nx),
-                               EARTH_RADIUS_M * (c_t * sy / rs + s_t * ny),
-                               EARTH_RADIUS_M * (c_t * sz / rs + s_t * nz))
+            best_x, best_y, best_z = 0.0, 0.0, 0.0
+            for line in range(SCAN_LINES):
+                # parallel lines a few seconds of flight apart: the closest-approach time read off
+                # the Doppler is off by drift / slope, and a wrong line can miss the true minimum
+                phi = (line - (SCAN_LINES - 1) // 2) * SCAN_LINE_RAD
+                cx = math.cos(phi) * sx / rs + math.sin(phi) * ax_
+                cy = math.cos(phi) * sy / rs + math.sin(phi) * ay_
+                cz = math.cos(phi) * sz / rs + math.sin(phi) * az_
+                for j in range(SCAN_STEPS):
+                    theta = side * (j + 0.5) * SCAN_STEP_RAD
+                    dx_ = math.cos(theta) * cx + math.sin(theta) * nx
+                    dy_ = math.cos(theta) * cy + math.sin(theta) * ny
+                    dz_ = math.cos(theta) * cz + math.sin(theta) * nz
+                    # on the ellipsoid, not a sphere: 20 km of radius between equator and pole
+                    # would otherwise outweigh the cross-track signal being scanned for
+                    r_e = _ellipsoid_radius(dz_)
+                    ws.x[0], ws.x[1], ws.x[2] = r_e * dx_, r_e * dy_, r_e * dz_
+                    init_clocks(ws, st)
+                    chi2, _cost = accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+                    if chi2 < best_chi2:
+                        best_chi2 = chi2
+                        best_x, best_y, best_z = ws.x[0], ws.x[1], ws.x[2]
+            n = _add_candidate(ws, n, best_x, best_y, best_z)
     if n == 0 and ws.n_meas > 0:
         sx, sy, sz = ws.meas_sat_pos_m[0, 0], ws.meas_sat_pos_m[0, 1], ws.meas_sat_pos_m[0, 2]
         rs = math.sqrt(sx * sx + sy * sy + sz * sz)

@@ -29,7 +29,8 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
         ("n_pass", i8),            # clock segments in use (highest pass index + 1)
         ("n_state", i8),           # active state size 3 + 2 * n_pass
         ("status", i8),            # last solve's status code (status.py)
-        ("iterations", i8),        # iterations of the last solve
+        ("iterations", i8),        # iterations of the last solve (all its rounds)
+        ("record_len", i8),        # valid slots of the iteration record (its last round)
         ("total_iterations", i8),  # iterations summed over cold-start candidates
         ("n_candidates", i8),      # cold-start candidates tried
         ("n_pr", i8),              # pseudoranges used
@@ -133,7 +134,7 @@ BYTES_PER_STATE2 = 5 * 8                         # state x state matrices
 BYTES_PER_PASS = 5 * 8 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 8
-BYTES_FIXED = 10 * 8 + 10 * 8 + 4 * 8              # counters, scalar outputs, the alternative fit
+BYTES_FIXED = 11 * 8 + 10 * 8 + 4 * 8              # counters, scalar outputs, the alternative fit
 
 
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> int:

@@ -62,10 +62,11 @@ def test_cold_start_over_forty_passes():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured: 236 of 238 right, 1 ambiguous, 1 converged 25 km off at a "
-                                       "local minimum of an 85 deg pass (issue 8 stays open)")
 def test_cold_start_issue_criterion_over_two_hundred_passes():
+    """Issue 8's criterion: at least 99 % right, none of the rest converged on the wrong side
+    (measured: 220 of 220; about 80 s, hence slow)."""
     results = [outcome(ses)[0] for ses in random_passes(220, seed=0)]
+    print({k: results.count(k) for k in set(results)})
     assert results.count("right") >= 0.99 * len(results) and results.count("wrong") == 0
 
 
@@ -215,3 +216,17 @@ def test_integrity_outputs():
     # sigma_major >= sigma_h / sqrt(2), so the inflated bound is at least this
     assert b.horizontal_error_bound_m >= 0.99 * 5.33 * b.sigma_h_m / np.sqrt(2.0) * np.sqrt(b.chi2 / b.dof)
     assert b.to_json_dict()["integrity"]["chi2_test_passed"] is False
+
+
+def test_many_robust_rounds_keep_the_iteration_record_bounded():
+    """Indoors (a minute of attenuated, multipath-hit data) exclusion runs several rounds: the total
+    iteration count may pass MAX_ITER while the record holds the last round only."""
+    from firmware_ref.sizes import MAX_ITER
+
+    for seed in range(4):
+        ses = emulate(scenario("iov-indoor"), seed)
+        s = SspSolver()
+        s.load(ses.meas)
+        sol = s.solve()
+        assert sol.status.has_estimate
+        assert len(sol.iteration_record) <= MAX_ITER and len(sol.iteration_record) <= sol.iterations

@@ -22,6 +22,7 @@ typedef struct {
     int64_t n_state;
     int64_t status;
     int64_t iterations;
+    int64_t record_len;
     int64_t total_iterations;
     int64_t n_candidates;
     int64_t n_pr;
@@ -86,6 +87,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 298328 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 298336 on an LP64 target */
 
 #endif
