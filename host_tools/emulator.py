@@ -252,9 +252,7 @@ def emulate(sc: Scenario, seed: int) -> Session:
     osc = oscillator(sc.oscillator)
     chosen = choose_passes(sc, user)
 
-    tropo_scale = 1.0 + (streams["atmo"].normal(0.0, err.tropo_scale_sigma) if err.troposphere else 0.0)
-    if not err.troposphere:
-        tropo_scale = 0.0
+    tropo_scale = 1.0 + streams["atmo"].normal(0.0, err.tropo_scale_sigma) if err.troposphere else 0.0
     budget = {
         "oscillator": {"name": osc.name, "h0": osc.h0, "h_2": osc.h_2, "wander": err.clock_wander,
                        "description": osc.description},
@@ -286,9 +284,10 @@ def emulate(sc: Scenario, seed: int) -> Session:
                             "bias", "drift")}
     passes = []
     for k, sv, orbit, p, t in per_pass:
+        altitude = _altitude_m(orbit)
         atm = Atmosphere(tropo_scale=tropo_scale,
                          vtec_tecu=err.vtec_tecu if err.ionosphere else 0.0,
-                         sat_altitude_m=_altitude_m(orbit), freq_hz=freq)
+                         sat_altitude_m=altitude, freq_hz=freq)
         ob = exact_observables(orbit, user, t, atm)
         idx = np.searchsorted(t_all, t)
         # the receiver keeps its clock within a millisecond by whole-millisecond jumps when it
@@ -297,7 +296,7 @@ def emulate(sc: Scenario, seed: int) -> Session:
         bias, drift = bias_all[idx] - jump_m, drift_all[idx]
         # 2. C/N0 and the tracking threshold
         fade = fading_db(env, t, streams["fade"] if err.fading else None)
-        cn0 = cn0_dbhz(ob.elevation_rad, _altitude_m(orbit), rx, env, fade, sc.signal)
+        cn0 = cn0_dbhz(ob.elevation_rad, altitude, rx, env, fade, sc.signal)
         keep = cn0 >= rx.tracking_threshold_dbhz
         # 3. tracking noise from C/N0, the same formulas the solver weights with
         spr = np.array([dll_sigma_m(c, chip_rate_for(freq), SOLVER_DEFAULTS["dll_bw_hz"],
