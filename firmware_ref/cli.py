@@ -142,8 +142,11 @@ def _report(log: Path, sol, truth: dict | None) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.footprint:
-        print(wsp.footprint_table())
-        print(wsp.footprint_formula())
+        try:
+            print(wsp.footprint_table())
+            print(wsp.footprint_formula())
+        except BrokenPipeError:   # `ssp-solve --footprint | head`
+            sys.stderr.close()
         return 0
     if args.log is None:
         print("ssp-solve: error: a measurement log is required (see --help)", file=sys.stderr)

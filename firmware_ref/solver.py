@@ -875,14 +875,14 @@ def cold_start_candidates(ws, st):
     1. Pseudoranges from 4 or more satellites: the Earth's centre (the classic GNSS start).
     2. For each satellite with Doppler (in order of appearance), the closest-approach geometry of
        a straight fly-by, read off the row with the smallest |range-rate| and the local slope of
-       the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho, so the range
-       at closest approach is rho cos(a), reached (rho sin(a) / v) later. The central angle
-       the sub-satellite point at closest approach follows. Along the cross-track great circle
-       through it, chi-square (clocks fitted at each point by init_clocks) is scanned out to 22 deg
-       on each side in 0.2 deg steps; the best point of each side is a candidate (a single pass
-       cannot tell the two sides apart by geometry alone, and the cross-track distance implied by
-       the Doppler slope is too rough near an overhead pass). Bounded: 2 * SCAN_STEPS cost
-       evaluations per satellite.
+       the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho, so closest
+       approach comes (rho sin(a) / v) later, and the sub-satellite point then follows. Along the
+       cross-track great circle through it, on the WGS-84 ellipsoid, chi-square (clocks fitted at
+       each point by init_clocks) is scanned out to 22 deg on each side in 0.2 deg steps; the best
+       point of each side is a candidate (a single pass cannot tell the two sides apart by
+       geometry alone, and the cross-track distance the Doppler slope implies is too rough near an
+       overhead pass). Works without a zero crossing (a < 90 deg). Bounded: 2 * SCAN_LINES *
+       SCAN_STEPS cost evaluations per satellite.
     3. Nothing usable: the sub-satellite point of the first row.
     The receiver clock drift shifts the zero crossing by drift / slope (seconds for a TCXO), and
     the fly-by is not straight: candidates are starts, not fixes. Needs prepare() first (sigmas).
