@@ -597,9 +597,9 @@ def _covariance(ws, st):
     # horizontal / vertical sigma from the ENU rotation of the position block
     lat, lon, h = geodetic_from_ecef(ws.x[0], ws.x[1], ws.x[2])
     e = enu_basis(lat, lon)
-    var_e = _quad(ws.cov, e[0], e[1], e[2])
-    var_n = _quad(ws.cov, e[3], e[4], e[5])
-    var_u = _quad(ws.cov, e[6], e[7], e[8])
+    var_e = _bilinear(ws.cov, e[0], e[1], e[2], e[0], e[1], e[2])
+    var_n = _bilinear(ws.cov, e[3], e[4], e[5], e[3], e[4], e[5])
+    var_u = _bilinear(ws.cov, e[6], e[7], e[8], e[6], e[7], e[8])
     ws.sigma_h_m = math.sqrt(max(var_e + var_n, 0.0))
     ws.sigma_v_m = math.sqrt(max(var_u, 0.0))
     _integrity(ws, e, var_e, var_n)
@@ -643,17 +643,6 @@ def _bilinear(cov, a0, a1, a2, b0, b1, b2):
     for i in range(3):
         for j in range(3):
             acc += a[i] * cov[i, j] * b[j]
-    return acc
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _quad(cov, a0, a1, a2):
-    """a^T C a over the position block."""
-    a = (a0, a1, a2)
-    acc = 0.0
-    for i in range(3):
-        for j in range(3):
-            acc += a[i] * cov[i, j] * a[j]
     return acc
 
 

@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     from firmware_ref.can.bus import BusError
+    from firmware_ref.measlog import LogError
     from host_tools.emulator import ScenarioError
     from host_tools.scenarios import scenario
 
@@ -84,14 +85,8 @@ def main(argv: list[str] | None = None) -> int:
            "external": lambda: ExternalDut(args.interface, args.channel, args.fd)}[args.dut]()
     try:
         report = run(dut, budgets, scenario=args.scenario, log=args.log, seed=args.seed, faults=faults, fd=args.fd)
-    except (DutError, BusError) as exc:
+    except (DutError, BusError, LogError) as exc:
         return _fail(str(exc))
-    except Exception as exc:  # a log that does not parse, and the like: one line, exit 2
-        from firmware_ref.measlog import LogError
-
-        if isinstance(exc, LogError):
-            return _fail(str(exc))
-        raise
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(report.as_dict(), indent=1) + "\n")

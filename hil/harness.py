@@ -9,6 +9,7 @@ and every corrupted group was rejected (detected corrupt == injected corrupt).
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -19,7 +20,9 @@ import numpy as np
 
 from firmware_ref.api import enu_error
 from firmware_ref.can import codec
+from firmware_ref.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.measlog import read_log
+from firmware_ref.nrt import allocations_per_solve
 from firmware_ref.status import Status
 from host_tools.canbus import SolutionCollector, send_control, stream
 from host_tools.emulator import emulate
@@ -63,8 +66,6 @@ class Report:
 
 def _load_input(scenario_name: str | None, log: Path | None, seed: int):
     if log is not None:
-        import json
-
         meas = read_log(log)
         truth_path = log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
         truth = json.loads(truth_path.read_text()) if truth_path and truth_path.exists() else None
@@ -122,13 +123,9 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
         node = getattr(dut, "node", None)
         if node is not None and got:
             ws_sol = node.solver
-            from firmware_ref.nrt import allocations_per_solve
-
             stats["nrt_allocations_per_solve"] = allocations_per_solve(ws_sol.ws, ws_sol.st, node.init_ecef)
             if node.solutions and node.solutions[-1].ecef_m is not None and truth_ecef is not None:
                 cov = ws_sol.ws.cov[:3, :3]
-                from firmware_ref.geometry import enu_basis, geodetic_from_ecef
-
                 lat, lon, _ = geodetic_from_ecef(*truth_ecef)
                 rot = np.array(enu_basis(lat, lon)).reshape(3, 3)
                 report.cov_en_m2 = (rot @ cov @ rot.T)[:2, :2].tolist()
