@@ -45,6 +45,14 @@ class Measurements:
     def __len__(self) -> int:
         return int(np.asarray(self.t_rx_s).shape[0])
 
+    def select(self, rows) -> Measurements:
+        """The rows a boolean mask or an index array picks, in their order, as new Measurements."""
+        idx = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, dtype=np.int64)
+        labels = [self.row_labels[i] for i in idx] if self.row_labels else None
+        return Measurements(self.t_rx_s[idx], self.sv[idx], self.pass_id[idx], self.sat_pos_m[idx],
+                            self.sat_vel_mps[idx], self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
+                            self.freq_hz[idx], labels)
+
     @classmethod
     def from_columns(cls, t_rx_s, sv, sat_pos_m, sat_vel_mps, pr_m=None, dopp_hz=None,
                      pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None) -> Measurements:
@@ -221,13 +229,20 @@ class SspSolver:
             raise InputError(f"{n_pass} passes need K = {n_pass - 1} extra passes, more than "
                              f"K_MAX = {self.k_max}")
         self.reset()
-        for i in range(n):
-            code = self.push(meas.t_rx_s[i], int(meas.sv[i]), int(meas.pass_id[i]), meas.sat_pos_m[i],
-                             meas.sat_vel_mps[i], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
-                             float(meas.cn0_dbhz[i]), meas.freq_hz[i])
-            if code != 0:
-                where = meas.row_labels[i] if meas.row_labels else f"row {i}"
-                raise InputError(f"{where}: {MESSAGES[code]}")
+        ids = np.asarray(meas.pass_id, dtype=np.int64)
+        # state slots in order of first appearance, as push() gives them
+        uniq, first = np.unique(ids, return_index=True)
+        self._pass_ids = [int(p) for p in uniq[np.argsort(first)]]
+        slot = np.empty(n, np.int64)
+        for k, p in enumerate(self._pass_ids):
+            slot[ids == p] = k
+        f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in
+               (meas.t_rx_s, meas.sat_pos_m, meas.sat_vel_mps, meas.pr_m, meas.dopp_hz, meas.cn0_dbhz, meas.freq_hz)]
+        bad, code = solver.buffer_push_rows(self.ws, f64[0], np.ascontiguousarray(meas.sv, dtype=np.int64), slot,
+                                            *f64[1:])
+        if bad >= 0:
+            where = meas.row_labels[bad] if meas.row_labels else f"row {bad}"
+            raise InputError(f"{where}: {MESSAGES[code]}")
 
     def solve(self, init_ecef=None) -> Solution:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""

@@ -21,7 +21,7 @@ from .settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsErro
 
 EPILOG = """\
 examples:
-  ssp-solve firmware_ref/examples/iov-outdoor.csv
+  ssp-solve examples/iov-outdoor.csv
   ssp-solve LOG.csv --json --solver gn --no-tropo
   ssp-solve LOG.csv --init 45.50,-73.57,40 --sigma-pr 2 --sigma-rr 0.02
   ssp-solve LOG.csv --height-aid 40,5

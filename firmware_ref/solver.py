@@ -133,6 +133,22 @@ def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
     return st_codes.CONVERGED
 
 
+@numba.njit(cache=True, error_model="numpy")
+def buffer_push_rows(ws, t_s, sv, pass_idx, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz):
+    """Append rows in order, NaN marking a missing observable (``buffer_push`` row by row, for a
+    host that holds whole arrays); returns (-1, 0) when every row was stored, else the index of the
+    first refused row and its status (the rows before it stay stored)."""
+    for i in range(t_s.shape[0]):
+        has_pr, has_dopp, has_cn0 = not math.isnan(pr_m[i]), not math.isnan(dopp_hz[i]), not math.isnan(cn0_dbhz[i])
+        code = buffer_push(ws, t_s[i], sv[i], pass_idx[i], sat_pos_m[i, 0], sat_pos_m[i, 1], sat_pos_m[i, 2],
+                           sat_vel_mps[i, 0], sat_vel_mps[i, 1], sat_vel_mps[i, 2],
+                           pr_m[i] if has_pr else 0.0, has_pr, dopp_hz[i] if has_dopp else 0.0, has_dopp,
+                           cn0_dbhz[i] if has_cn0 else 0.0, has_cn0, freq_hz[i])
+        if code != 0:
+            return i, code
+    return -1, 0
+
+
 # ---------------------------------------------------------------------------------------------
 # settings and preparation
 

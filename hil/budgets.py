@@ -3,7 +3,12 @@
     [iov-outdoor]
     horizontal_error_m = 80.0      # measured h95 56 m over 20 seeds: 40 % margin
 
-Every limit is a maximum; ``availability_s`` is the time a solution may take to arrive.
+Every limit is a maximum; ``availability_s`` is the time a solution may take to arrive. A table
+may start from another and change some limits (a slower CPU, the same accuracy):
+
+    [iov-outdoor-vm]
+    based_on = "iov-outdoor"
+    solve_latency_ms = 2000
 """
 
 from __future__ import annotations
@@ -43,13 +48,26 @@ def load_budgets(path: str | Path, scenario: str) -> dict[str, float]:
         raise BudgetError(f"{path}: no such budget file") from None
     except tomllib.TOMLDecodeError as exc:
         raise BudgetError(f"{path}: not valid TOML: {exc}") from None
+    return _table(path, data, scenario, ())
+
+
+def _table(path: Path, data: dict, scenario: str, seen: tuple[str, ...]) -> dict[str, float]:
     if scenario not in data:
         raise BudgetError(f"{path}: no [{scenario}] table (tables: {', '.join(data) or 'none'})")
     table = data[scenario]
     if not isinstance(table, dict) or not table:
         raise BudgetError(f"{path}: [{scenario}] must be a table of limits")
     out = {}
+    if "based_on" in table:
+        base = table["based_on"]
+        if not isinstance(base, str):
+            raise BudgetError(f"{path}: [{scenario}] based_on = {base!r} must name a table")
+        if base in seen + (scenario,):
+            raise BudgetError(f"{path}: [{scenario}] based_on makes a cycle: {' -> '.join(seen + (scenario, base))}")
+        out.update(_table(path, data, base, seen + (scenario,)))
     for key, value in table.items():
+        if key == "based_on":
+            continue
         if key not in LIMITS:
             raise BudgetError(f"{path}: [{scenario}] unknown budget key {key!r}; known: {', '.join(LIMITS)}")
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

@@ -16,6 +16,7 @@ examples:
   ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --dut process --fd
   ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --faults drop=0.02,dup=0.02,corrupt=0.02
   ssp-hil run --log out/iov.csv --budgets my.toml --dut external --interface socketcan --channel can0 --fd
+  ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --dut process --interface socketcan --channel vcan0
   ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --report out/r.json --junit out/r.xml --plot out/r.png
 
 --faults takes drop=P,dup=P,reorder=P,corrupt=P,delay=MS,burst=N (P per measurement group).
@@ -38,8 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--budgets", type=Path, required=True, help="budget file (TOML), e.g. hil/budgets.toml")
     r.add_argument("--budget-table", help="table to use (default: the scenario name or the log's stem)")
     r.add_argument("--dut", choices=("reference", "process", "external"), default="reference")
-    r.add_argument("--interface", default="virtual", help="external device: python-can interface")
-    r.add_argument("--channel", default="ssp", help="external device: python-can channel")
+    r.add_argument("--interface", help="python-can interface of an external device (default virtual) or of a "
+                                       "process device (default: a python-can-remote server on 127.0.0.1)")
+    r.add_argument("--channel", help="python-can channel (external default ssp; socketcan: vcan0, can0)")
     r.add_argument("--fd", action="store_true", help="CAN FD measurement frames")
     r.add_argument("--faults", help="fault injection spec (see below)")
     r.add_argument("--seed", type=int, default=1, help="scenario and fault seed (default 1)")
@@ -81,8 +83,15 @@ def main(argv: list[str] | None = None) -> int:
         budgets = load_budgets(args.budgets, table)
     except (FaultSpecError, BudgetError, ScenarioError) as exc:
         return _fail(str(exc))
-    dut = {"reference": lambda: ReferenceDut(args.fd), "process": lambda: ProcessDut(args.fd),
-           "external": lambda: ExternalDut(args.interface, args.channel, args.fd)}[args.dut]()
+    if args.dut == "reference" and (args.interface or args.channel):
+        return _fail("--interface/--channel name the bus of a process or external device, not of the "
+                     "in-process reference (use --dut process)")
+    try:
+        dut = {"reference": lambda: ReferenceDut(args.fd),
+               "process": lambda: ProcessDut(args.fd, args.interface, args.channel),
+               "external": lambda: ExternalDut(args.interface or "virtual", args.channel or "ssp", args.fd)}[args.dut]()
+    except DutError as exc:
+        return _fail(str(exc))
     try:
         report = run(dut, budgets, scenario=args.scenario, log=args.log, seed=args.seed, faults=faults, fd=args.fd)
     except (DutError, BusError, LogError) as exc:

@@ -65,21 +65,65 @@ def _wait_port(port: int, timeout_s: float) -> bool:
     return False
 
 
+def start_node_process(interface: str, channel: str, fd: bool, timeout_s: float, extra_args: tuple = (),
+                       stdout=subprocess.DEVNULL) -> subprocess.Popen:
+    """``ssp-node`` in its own process, returned once it listens (its stderr says so); DutError,
+    with what it printed, when it exits or stays silent for ``timeout_s``."""
+    cmd = [sys.executable, "-m", "firmware_ref.can.cli", "--interface", interface, "--channel", channel,
+           *(["--fd"] if fd else []), *extra_args]
+    proc = subprocess.Popen(cmd, stdout=stdout, stderr=subprocess.PIPE, text=True)
+    ready, said = threading.Event(), []
+
+    def watch():
+        for line in proc.stderr:
+            if len(said) < 50:
+                said.append(line)
+            if "listening on" in line:
+                ready.set()
+        ready.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+    if not ready.wait(timeout_s) or proc.poll() is not None:
+        end_process(proc)
+        raise DutError(f"ssp-node did not come up on {interface} {channel} within {timeout_s:.0f} s: "
+                       + ("".join(said).strip() or "(nothing on stderr)"))
+    return proc
+
+
+def end_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL after ``grace_s``: for processes this code started, by their handle."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
 class ProcessDut:
-    """ssp-node as a separate process; the bus is a python-can-remote server on 127.0.0.1 that the
-    harness starts and stops too."""
+    """ssp-node as a separate process. Without an interface the bus is a python-can-remote server
+    on 127.0.0.1 that the harness starts and stops too; with one (``socketcan`` on ``vcan0``, say)
+    node and harness both open that bus, which must be shared between processes."""
 
     kind = "process"
 
-    def __init__(self, fd: bool = False, start_timeout_s: float = 60.0):
+    def __init__(self, fd: bool = False, interface: str | None = None, channel: str | None = None,
+                 start_timeout_s: float = 120.0):
+        if (interface is None) != (channel is None):
+            raise DutError("a process device takes both an interface and a channel, or neither")
+        if interface == "virtual":
+            raise DutError("the virtual interface does not cross processes: give no interface (a "
+                           "python-can-remote server is started) or a shared one such as socketcan")
         self.fd = fd
+        self.interface, self.channel = interface, channel
         self.start_timeout_s = start_timeout_s
         self.procs: list[subprocess.Popen] = []
         self.node_proc: subprocess.Popen | None = None
 
-    def start(self) -> can.BusABC:
+    def _start_remote_server(self) -> tuple[str, str]:
         port = _free_port()
-        self.url = f"ws://127.0.0.1:{port}/"
+        url = f"ws://127.0.0.1:{port}/"
         server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"hil-{port}",
                                    "-H", "127.0.0.1", "-p", str(port)] + (["--fd"] if self.fd else []),
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -87,24 +131,17 @@ class ProcessDut:
         if not _wait_port(port, 20.0):
             self.stop()
             raise DutError(f"python-can-remote server did not listen on 127.0.0.1:{port} within 20 s")
-        cmd = [sys.executable, "-m", "firmware_ref.can.cli", "--interface", "remote", "--channel", self.url]
-        if self.fd:
-            cmd.append("--fd")
-        self.node_proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        self.procs.append(self.node_proc)
-        ready = threading.Event()
+        return "remote", url
 
-        def watch():
-            for line in self.node_proc.stderr:
-                if "listening on" in line:
-                    ready.set()
-            ready.set()
-
-        threading.Thread(target=watch, daemon=True).start()
-        if not ready.wait(self.start_timeout_s) or self.node_proc.poll() is not None:
+    def start(self) -> can.BusABC:
+        interface, channel = (self.interface, self.channel) if self.interface else self._start_remote_server()
+        try:
+            self.node_proc = start_node_process(interface, channel, self.fd, self.start_timeout_s)
+        except DutError:
             self.stop()
-            raise DutError(f"ssp-node did not come up on {self.url} within {self.start_timeout_s:.0f} s")
-        return open_bus("remote", self.url, fd=self.fd)
+            raise
+        self.procs.append(self.node_proc)
+        return open_bus(interface, channel, fd=self.fd)
 
     def kill_node(self) -> None:
         """For tests: the device dies mid-run."""
@@ -113,13 +150,7 @@ class ProcessDut:
 
     def stop(self) -> None:
         for p in reversed(self.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(5)
+            end_process(p)
         self.procs.clear()
 
 

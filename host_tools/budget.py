@@ -10,37 +10,24 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 
-import numpy as np
-
-from firmware_ref.api import SspSolver, enu_error
-
-from .emulator import ERROR_SOURCES, Errors, Scenario, emulate
+from .emulator import ERROR_SOURCES, Errors, Scenario
 
 
-def error_budget(sc: Scenario, seeds: range, progress=None) -> list[dict]:
-    """Rows {source, h50_m, h68_m, h95_m, up68_m, sigma_h_m, n} for each source alone and 'all'."""
+def error_budget(sc: Scenario, seeds, progress=None) -> list[dict]:
+    """Rows {source, h50_m, h68_m, h95_m, up68_m, sigma_h_m, n} for each source alone and 'all'.
+    A solve without an estimate counts as an infinite error (the percentiles see it; null in JSON)."""
+    from .campaign.cases import solve_seeds
+    from .campaign.definitions import json_safe, pct
+
     rows = []
     variants = [(src, replace(Errors.none(), **{src: True})) for src in ERROR_SOURCES]
     variants.append(("all", sc.errors))
     for k, (src, err) in enumerate(variants):
-        h, up, sig = [], [], []
-        for seed in seeds:
-            ses = emulate(replace(sc, errors=err), seed)
-            s = SspSolver(use_tropo=1 if err.troposphere else 0)
-            s.load(ses.meas)
-            sol = s.solve()
-            if sol.ecef_m is None:
-                continue
-            e = enu_error(sol.ecef_m, ses.user_ecef)
-            h.append(float(np.hypot(e[0], e[1])))
-            up.append(abs(float(e[2])))
-            sig.append(sol.sigma_h_m)
-        rows.append({"source": src, "n": len(h),
-                     "h50_m": float(np.median(h)) if h else None,
-                     "h68_m": float(np.percentile(h, 68)) if h else None,
-                     "h95_m": float(np.percentile(h, 95)) if h else None,
-                     "up68_m": float(np.percentile(up, 68)) if up else None,
-                     "sigma_h_m": float(np.median(sig)) if sig else None})
+        recs = solve_seeds(replace(sc, errors=err), seeds)
+        h = [r["h_m"] for r in recs]
+        rows.append(json_safe({"source": src, "n": len(recs), "h50_m": pct(h, 50), "h68_m": pct(h, 68),
+                               "h95_m": pct(h, 95), "up68_m": pct([abs(r["up_m"]) for r in recs], 68),
+                               "sigma_h_m": pct([r["sigma_h_m"] for r in recs], 50)}))
         if progress:
             progress(k + 1, len(variants))
     return rows

@@ -14,7 +14,7 @@ metres and m/s are c x and c y.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,6 +30,12 @@ class Oscillator:
     h_2: float         # random-walk FM [1/s]
     freq_offset_sigma: float  # 1-sigma initial fractional frequency offset (drift = c * offset)
     description: str
+
+    def scaled(self, factor: float) -> Oscillator:
+        """The same shape with its Allan deviation times ``factor`` (h0 and h-2 times factor^2)."""
+        if factor == 1.0:
+            return self
+        return replace(self, name=f"{self.name}x{factor:g}", h0=self.h0 * factor**2, h_2=self.h_2 * factor**2)
 
     def allan_deviation(self, tau_s) -> np.ndarray:
         tau = np.asarray(tau_s, dtype=float)

@@ -62,6 +62,9 @@ class Errors:
     # 15 TECU day, half removed by a Klobuchar-class model); the solver has no model of its own
     vtec_tecu: float = 7.5
     eph_pos_sigma_m: float = 0.5        # per axis: constant + once-per-revolution terms
+    # per axis, a constant broadcast velocity error beyond the position error's own rate (0: none;
+    # campaigns sweep it: the Doppler sees the velocity, not the position)
+    eph_vel_sigma_mps: float = 0.0
     sat_clock_sigma_m: float = 0.3
     sat_clock_drift_sigma_mps: float = 2e-4
     nlos_mean_m: float = 15.0           # NLOS pseudorange excess, exponential
@@ -93,6 +96,8 @@ class Scenario:
     iov_node_offset_deg: float = 5.0    # pulsar-iov geometry relative to the user's meridian
     iov_arg_lat_deg: float = 25.0
     tle: tuple[str, str] | None = None
+    oscillator_scale: float = 1.0      # multiplies the oscillator's Allan deviation (campaign sweeps)
+    fll_bw_hz: float = SOLVER_DEFAULTS["fll_bw_hz"]   # the receiver's FLL: Doppler noise ~ sqrt(bandwidth)
 
     def validate(self) -> None:
         lat, lon, h = self.user_lla
@@ -108,6 +113,9 @@ class Scenario:
             (self.signal in SIGNALS, f"unknown signal {self.signal!r}; known: X1, X5"),
             (self.constellation in ("pulsar-iov", "pulsar-foc", "gps", "tle"),
              f"unknown constellation {self.constellation!r}"),
+            (0.0 < self.oscillator_scale <= 1e4, f"oscillator_scale {self.oscillator_scale} is outside (0, 1e4]"),
+            (1e-3 <= self.fll_bw_hz <= 1e3, f"fll_bw_hz {self.fll_bw_hz} is outside [1e-3, 1e3]"),
+            (self.errors.eph_vel_sigma_mps >= 0.0, f"eph_vel_sigma_mps {self.errors.eph_vel_sigma_mps} < 0"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -242,6 +250,14 @@ def _ephemeris_error(rng, sigma_m, orbit, t):
 def emulate(sc: Scenario, seed: int) -> Session:
     """Run the scenario with this seed."""
     sc.validate()
+    return emulate_passes(sc, seed, choose_passes(sc, lla_to_ecef(*sc.user_lla)))
+
+
+def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, object]]) -> Session:
+    """The receiver's rows for the given (sv, orbit, Pass) list, in the scenario's settings and with
+    one receiver clock running through all of them (campaigns hand in every pass of a satellite
+    over days; ``emulate`` hands in the scenario's own choice). Pass ids are the list's indices."""
+    sc.validate()
     err = sc.errors
     streams = dict(zip(("clock", "noise", "atmo", "eph", "satclk", "mp", "fade", "init"),
                        (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8))))
@@ -249,8 +265,7 @@ def emulate(sc: Scenario, seed: int) -> Session:
     freq = SIGNALS[sc.signal]
     env = ENVIRONMENTS[sc.environment]
     rx = Receiver()
-    osc = oscillator(sc.oscillator)
-    chosen = choose_passes(sc, user)
+    osc = oscillator(sc.oscillator).scaled(sc.oscillator_scale)
 
     tropo_scale = 1.0 + streams["atmo"].normal(0.0, err.tropo_scale_sigma) if err.troposphere else 0.0
     budget = {
@@ -258,10 +273,11 @@ def emulate(sc: Scenario, seed: int) -> Session:
                        "description": osc.description},
         "tracking_noise": {"on": err.tracking_noise, "dll_bw_hz": SOLVER_DEFAULTS["dll_bw_hz"],
                            "dll_spacing_chip": SOLVER_DEFAULTS["dll_spacing_chip"],
-                           "fll_bw_hz": SOLVER_DEFAULTS["fll_bw_hz"], "t_coh_s": SOLVER_DEFAULTS["t_coh_s"]},
+                           "fll_bw_hz": sc.fll_bw_hz, "t_coh_s": SOLVER_DEFAULTS["t_coh_s"]},
         "troposphere": {"on": err.troposphere, "truth_scale_of_standard": tropo_scale},
         "ionosphere": {"on": err.ionosphere, "vtec_tecu": err.vtec_tecu if err.ionosphere else 0.0},
-        "ephemeris": {"on": err.ephemeris, "pos_sigma_m_per_axis": err.eph_pos_sigma_m},
+        "ephemeris": {"on": err.ephemeris, "pos_sigma_m_per_axis": err.eph_pos_sigma_m,
+                      "extra_vel_sigma_mps_per_axis": err.eph_vel_sigma_mps},
         "sat_clock": {"on": err.sat_clock, "sigma_m": err.sat_clock_sigma_m,
                       "drift_sigma_mps": err.sat_clock_drift_sigma_mps},
         "multipath": {"on": err.multipath, "probability": env.outlier_prob},
@@ -302,8 +318,7 @@ def emulate(sc: Scenario, seed: int) -> Session:
         spr = np.array([dll_sigma_m(c, chip_rate_for(freq), SOLVER_DEFAULTS["dll_bw_hz"],
                                     SOLVER_DEFAULTS["dll_spacing_chip"], SOLVER_DEFAULTS["t_coh_s"])
                         for c in cn0])
-        srr = np.array([fll_sigma_mps(c, freq, SOLVER_DEFAULTS["fll_bw_hz"], SOLVER_DEFAULTS["t_coh_s"])
-                        for c in cn0])
+        srr = np.array([fll_sigma_mps(c, freq, sc.fll_bw_hz, SOLVER_DEFAULTS["t_coh_s"]) for c in cn0])
         noise = streams["noise"]
         n_pr = noise.standard_normal(t.size) * spr if err.tracking_noise else 0.0
         n_rr = noise.standard_normal(t.size) * srr if err.tracking_noise else 0.0
@@ -316,6 +331,8 @@ def emulate(sc: Scenario, seed: int) -> Session:
             sat_clk, sat_clk_rate = 0.0, 0.0
         if err.ephemeris:
             de, dv = _ephemeris_error(streams["eph"], err.eph_pos_sigma_m, orbit, t)
+            if err.eph_vel_sigma_mps > 0.0:
+                dv = dv + streams["eph"].normal(0.0, err.eph_vel_sigma_mps, 3)[None, :]
         else:
             de, dv = 0.0, 0.0
         # 5. multipath / NLOS outliers

@@ -249,3 +249,30 @@ def test_budget_cli_names_every_source():
     # a constant satellite clock residual is absorbed by the receiver clock states exactly
     assert rows["sat_clock"]["h50_m"] < 0.01
     assert emu_cli("budget", "iov-outdoor", "--seeds", 0).returncode == 2
+
+
+def test_campaign_knobs_do_what_they_say():
+    """oscillator_scale scales the Allan deviation, fll_bw_hz the Doppler noise as its square root,
+    eph_vel_sigma_mps adds a broadcast velocity error; the default draws do not move."""
+    base = scenario("iov-outdoor")
+    osc = oscillator(base.oscillator)
+    assert osc.scaled(10.0).allan_deviation(100.0) == pytest.approx(10.0 * osc.allan_deviation(100.0))
+    ref = emulate(base, 5)
+    wide = emulate(replace(base, fll_bw_hz=4.0 * base.fll_bw_hz), 5)
+    assert np.median(wide.sigma_rr_mps / ref.sigma_rr_mps) == pytest.approx(2.0, rel=1e-9)
+    assert np.array_equal(wide.meas.pr_m, ref.meas.pr_m)          # only the Doppler noise changed
+    vel = emulate(replace(base, errors=replace(base.errors, eph_vel_sigma_mps=0.05)), 5)
+    dv = vel.meas.sat_vel_mps - ref.meas.sat_vel_mps
+    assert np.allclose(dv, dv[0]) and 0 < np.linalg.norm(dv[0]) < 1.0   # a constant per pass
+    assert np.array_equal(vel.meas.sat_pos_m, ref.meas.sat_pos_m)
+
+
+@pytest.mark.parametrize("override, msg", [
+    ({"oscillator_scale": 0.0}, "oscillator_scale 0.0 is outside"),
+    ({"fll_bw_hz": 1e4}, "fll_bw_hz 10000.0 is outside"),
+])
+def test_campaign_knobs_are_validated(override, msg):
+    from host_tools.emulator import ScenarioError
+
+    with pytest.raises(ScenarioError, match=msg):
+        replace(scenario("iov-outdoor"), **override).validate()

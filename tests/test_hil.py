@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from hil_checks import ALL_FAULTS, assert_fault_accounting
 
 from firmware_ref.can import codec
 from hil.budgets import LIMITS, BudgetError, load_budgets
@@ -21,7 +22,6 @@ from hil.harness import evaluate, run
 ROOT = Path(__file__).resolve().parents[1]
 BUDGETS = ROOT / "hil" / "budgets.toml"
 SHIPPED = load_budgets(BUDGETS, "iov-outdoor")
-ALL_FAULTS = "drop=0.04,dup=0.04,reorder=0.04,corrupt=0.04,delay=0.2,burst=8"
 
 
 def hil_cli(*args, timeout=300):
@@ -98,16 +98,7 @@ def test_fault_accounting(kind, seed):
     fd = seed % 2 == 0
     r = run(ReferenceDut(fd), {"availability_s": 30}, scenario="iov-outdoor", seed=seed, fd=fd,
             faults=FaultSpec.parse(spec))
-    s = r.stats
-    inj, det = s["faults_injected"], s["faults_detected"]
-    assert sum(inj.values()) > 0
-    assert s["measurements_sent"] == s["measurements_accepted"] + s["measurements_rejected"] + s["measurements_dropped"]
-    assert det["corrupt"] == inj.get("corrupt", 0)
-    assert det["dup"] == inj.get("dup", 0)
-    if kind in ("drop", "burst"):
-        assert s["measurements_dropped"] == inj.get(kind, 0)
-    if kind == "reorder":
-        assert 0 < det["reorder"] <= inj["reorder"]
+    assert_fault_accounting(r.stats, kind)
     # enough good data remains for the accuracy budget
     assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
 
@@ -169,6 +160,9 @@ def test_a_device_that_dies_mid_run_fails_with_a_reason():
     ("[iov-outdoor]\navailability_s = 0\n", "must be positive"),
     ("[other]\niterations = 3\n", "no [iov-outdoor] table"),
     ("[iov-outdoor\n", "not valid TOML"),
+    ("[iov-outdoor]\nbased_on = 'a'\n[a]\nbased_on = 'iov-outdoor'\n", "cycle: iov-outdoor -> a -> iov-outdoor"),
+    ("[iov-outdoor]\nbased_on = 3\n", "based_on = 3 must name a table"),
+    ("[iov-outdoor]\nbased_on = 'nope'\n", "no [nope] table"),
 ])
 def test_bad_budget_files(tmp_path, text, msg):
     b = tmp_path / "b.toml"
@@ -192,6 +186,13 @@ def test_bad_fault_specs(spec, msg):
         FaultSpec.parse(spec)
     p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--faults", spec)
     assert p.returncode == 2 and msg in p.stderr
+
+
+def test_a_table_based_on_another_changes_only_what_it_names():
+    vm = load_budgets(BUDGETS, "iov-outdoor-vm")
+    assert vm["solve_latency_ms"] > SHIPPED["solve_latency_ms"]
+    assert {k: v for k, v in vm.items() if k != "solve_latency_ms"} == \
+        {k: v for k, v in SHIPPED.items() if k != "solve_latency_ms"}
 
 
 def test_unknown_scenario_and_missing_log_exit_2(tmp_path):

@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from ..settings import SOLVER_GN, SOLVER_LM
-    from .bus import BusError, open_bus
+    from .bus import BusError, open_bus, receive_queue_bytes
     from .node import ReferenceNode
 
     try:
@@ -60,8 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     notifier = can.Notifier(bus, [node])
+    rx_queue = receive_queue_bytes(bus)
     print(f"ssp-node: listening on {args.interface} {args.channel} ({'FD' if args.fd else 'classic'}), "
-          f"workspace {node.solver.workspace_bytes} bytes", file=sys.stderr, flush=True)
+          f"workspace {node.solver.workspace_bytes} bytes"
+          + (f", kernel receive queue {rx_queue} bytes" if rx_queue else ""), file=sys.stderr, flush=True)
     printed = 0
     try:
         while not stop.is_set():

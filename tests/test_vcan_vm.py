@@ -1,0 +1,67 @@
+"""Issue 7: the SocketCAN tests (tests/vcan) on a real kernel vcan0, in one QEMU boot (hil.vcan_vm).
+
+Skipped, with what is missing, where the VM cannot run; ``SSP_REQUIRE_VCAN_VM=1`` (set by
+.ci/run) turns that skip into a failure, so CI cannot pass without having run them. Skipped too
+where this host has vcan0 itself: tests/vcan then run directly in the same session.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil import vcan_vm
+
+ROOT = Path(__file__).resolve().parents[1]
+VM_TIMEOUT_S = 1500
+
+
+def test_socketcan_tests_pass_in_a_vm_with_vcan0(tmp_path):
+    if Path("/sys/class/net/vcan0").exists():
+        pytest.skip("this host has vcan0: tests/vcan ran directly")
+    missing = vcan_vm.missing_prerequisites()
+    if missing:
+        reason = "vcan VM cannot run here: missing " + "; ".join(missing)
+        if os.environ.get("SSP_REQUIRE_VCAN_VM") == "1":
+            pytest.fail(reason + " (SSP_REQUIRE_VCAN_VM=1)")
+        pytest.skip(reason)
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR") or tmp_path / "numba") / "generic"
+    vcan_vm.warm_cache(cache)
+    figures = tmp_path / "figures.jsonl"
+    junit = tmp_path / "vcan.xml"
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", "tests/vcan",
+               f"--junitxml={junit}"]
+    r = vcan_vm.run_in_vm(command, timeout_s=VM_TIMEOUT_S, cwd=ROOT, out_dir=tmp_path, cache_dir=cache,
+                          env={"SSP_VCAN_FIGURES": str(figures), "SSP_BUDGET_TABLE": "iov-outdoor-vm",
+                               "CI": os.environ.get("CI", "")})
+    tail = (r.stdout + r.stderr)[-6000:]
+    assert r.returncode == 0, f"tests/vcan failed inside the VM ({r.kernel}, {r.seconds:.0f} s):\n{tail}"
+    xml = junit.read_text()
+    assert 'skipped="0"' in xml and 'failures="0"' in xml and 'errors="0"' in xml, xml[:2000]
+    lines = [json.loads(x) for x in figures.read_text().splitlines()]
+    assert {f["test"] for f in lines} >= {"stream_vs_offline", "hil_classic", "hil_fd", "faults"}
+    # pytest -s shows what the VM measured (CI time, solution difference against the virtual bus)
+    print(f"\nvcan VM: {r.kernel}, {r.seconds:.0f} s boot to exit")
+    for f in lines:
+        print("  " + json.dumps(f))
+
+
+def test_runner_reports_what_is_missing(monkeypatch):
+    monkeypatch.setattr(vcan_vm.shutil, "which", lambda name: None)
+    monkeypatch.setattr(vcan_vm, "_vng", lambda: None)
+    missing = vcan_vm.missing_prerequisites()
+    assert any("qemu-system-x86_64" in m for m in missing) and any("virtme-ng" in m for m in missing)
+    with pytest.raises(vcan_vm.VmUnavailable, match="apt-get install qemu-system-x86"):
+        vcan_vm.check_available()
+    p = subprocess.run([sys.executable, "-m", "hil.vcan_vm", "--help"], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0 and "vcan0" in p.stdout
+
+
+def test_guest_script_brings_up_vcan_then_runs_the_command_in_the_project():
+    s = vcan_vm.guest_script(["python", "-m", "pytest", "a b"], {"X": "1 2"}, "/work/x y")
+    lines = s.splitlines()
+    assert lines[0] == "set -e" and "ip link set vcan0 mtu 72" in lines[1] and lines[2] == "set +e"
+    assert "cd '/work/x y'" in s and "export X='1 2'" in s and lines[-1] == "python -m pytest 'a b'"
