@@ -183,7 +183,8 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
         "errors exceed it by is the systematic part of the budget below.",
         "Single-pass error against the pass's maximum elevation (all latitudes):\n\n"
         + md_table(["max elevation", "passes", "h50 [m]", "h68 [m]", "h95 [m]"], el_rows),
-        budget_md(sc, "cold start (no prior): Earth-centre and mirror-point candidates, best fit kept"),
+        budget_md(sc, "cold start (no prior): the two mirror-point candidates across the ground track from the "
+                  "Doppler curve, best fit kept"),
         "![Figure 1](figure1_cdf.png)"])
 
 
@@ -377,7 +378,8 @@ def _osc_report(records: list[dict], o: dict, out: Path) -> str:
             for n in (1, 2, 3):
                 sweep[n].append((ad, h68[n]))
         if scale == 1.0:
-            classes.append([osc, f"{ad:.1e}" if ad else "0"] + [fmt_m(h68[n]) for n in (1, 2, 3)])
+            classes.append((ad, [osc, f"{ad:.1e}" if ad else "0"] + [fmt_m(h68[n]) for n in (1, 2, 3)]))
+    classes = [row for _ad, row in sorted(classes, key=lambda c: c[0])]
     req_rows = []
     for n in (1, 2, 3):
         pts = np.array(sorted(sweep[n]))
@@ -524,5 +526,5 @@ CAMPAIGNS = {c.name: c for c in (
              "the oscillator a 10/50/100 m fix needs", _osc_chunks, _osc_report, OSC_OPTIONS),
     Campaign("sensitivity", "one factor at a time around iov-outdoor: elevation, rate, window, initial error, "
              "Doppler noise, satellite velocity error, X1/X5", _sens_chunks, _sens_report,
-             {"seeds": (20, "seeds per point"), "scenario": ("iov-outdoor", "base scenario")}),
+             {"seeds": (50, "seeds per point"), "scenario": ("iov-outdoor", "base scenario")}),
 )}
