@@ -1,7 +1,7 @@
 """Issue 7: host emulation over a kernel SocketCAN bus. The emulator, the node and the harness run as
 separate processes on ``vcan0`` through python-can's ``socketcan`` interface.
 
-These run wherever ``vcan0`` exists: directly on a Linux host that has set it up (README, "CAN on a
+These run wherever ``vcan0`` exists: directly on a Linux host that has set it up (README, "SocketCAN: vcan0 on a
 Linux host"), or anywhere through the VM, ``python -m hil.vcan_vm -- python -m pytest -q tests/vcan``,
 which ``tests/test_vcan_vm.py`` does in the default run. ``SSP_VCAN_CHANNEL`` picks another
 interface (``can0`` on a board's bus); ``SSP_BUDGET_TABLE`` the budget table (the VM uses
