@@ -130,3 +130,25 @@ def test_edge_names_the_bad_row(nominal):
 
 def test_every_status_has_a_message():
     assert set(MESSAGES) == set(Status)
+
+
+def test_bulk_load_equals_row_by_row_push():
+    """SspSolver.load (one jitted loop) stores exactly what push() does row by row, pass slots in
+    order of first appearance included, so the solves are bit-identical."""
+    from host_tools.emulator import emulate
+    from host_tools.scenarios import scenario
+
+    meas = emulate(scenario("iov-outdoor-3pass"), 2).meas
+    meas.pass_id = np.array([7, 3, 9])[meas.pass_id]          # any integers, not in sorted order
+    bulk, rows = SspSolver(), SspSolver()
+    bulk.load(meas)
+    for i in range(len(meas)):
+        assert rows.push(meas.t_rx_s[i], int(meas.sv[i]), int(meas.pass_id[i]), meas.sat_pos_m[i],
+                         meas.sat_vel_mps[i], meas.pr_m[i], meas.dopp_hz[i], meas.cn0_dbhz[i],
+                         meas.freq_hz[i]) == 0
+    assert bulk._pass_ids == rows._pass_ids == [7, 3, 9]
+    for name in ("meas_t_s", "meas_pass", "meas_sat_pos_m", "meas_pr_m", "meas_dopp_hz", "meas_has_pr",
+                 "pass_t0_s", "pass_n_pr", "pass_n_rr"):
+        assert np.array_equal(getattr(bulk.ws, name), getattr(rows.ws, name)), name
+    a, b = bulk.solve(), rows.solve()
+    assert a.status == b.status and np.array_equal(a.ecef_m, b.ecef_m)
