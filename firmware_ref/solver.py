@@ -36,7 +36,6 @@ ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
 
 EARTH_RADIUS_M = 6371.0e3   # mean radius, for cold-start candidates only
 COST_REL_EPS = 1e-12        # LM: a predicted gain below this fraction of the cost is rounding
-SCAN_STEP_RAD = 0.2 * math.pi / 180.0   # cold start: cross-track scan step (~22 km on the ground)
 CHI2_Z = 3.0902           # one-sided normal quantile of the 1e-3 false-alarm probability
 K_MD = 5.33               # horizontal error bound multiplier (missed detection 1e-7, Gaussian)
 WEAK_AXIS_RATIO = 20.0    # sigma_major / sigma_minor above this: the formal sigma is unreliable
@@ -46,7 +45,9 @@ REINCLUDE_FRACTION = 0.8    # fault exclusion: an excluded observation returns b
 SCAN_LINES = 1                            # parallel scan lines along track (odd; 3 measured no better
                                           # once the scan points sit on the ellipsoid)
 SCAN_LINE_RAD = 0.15 * math.pi / 180.0    # ~17 km apart on the ground (2-3 s of flight)
-SCAN_STEPS = 110                          # per side: out to 22 deg (~2450 km), LEO's horizon at 1080 km
+SCAN_HORIZON_MARGIN_RAD = 0.5 * math.pi / 180.0   # a negative mask, refraction, the ellipsoid
+SCAN_STEPS = 110                          # per side, out to the satellite's horizon: steps of 0.2 deg
+                                          # (~22 km) at Pulsar-0's 520 km, 0.3 deg at the FOC's 1200 km
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
 SAT_RADIUS_MAX_M = 1.0e8
 SAT_SPEED_MAX_MPS = 2.0e4
@@ -874,16 +875,33 @@ def _sv_seen_before(ws, i):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _longest_doppler_pass(ws, sv):
+    """The pass (clock segment) in which satellite ``sv`` has the most Doppler rows: its fly-by
+    geometry is read there. Passes have their own clock drift, and a short pass near the horizon
+    has a flat, misleading range-rate curve; mixing passes found the wrong closest approach."""
+    best_p, best_count = 0, -1
+    for p in range(ws.n_pass):
+        count = 0
+        for j in range(ws.n_meas):
+            if ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_has_dopp[j]:
+                count += 1
+        if count > best_count:
+            best_p, best_count = p, count
+    return best_p
+
+
+@numba.njit(cache=True, error_model="numpy")
 def cold_start_candidates(ws, st):
     """Fill ws.cand_pos_m with start positions that need no prior; returns how many.
 
     1. Pseudoranges from 4 or more satellites: the Earth's centre (the classic GNSS start).
     2. For each satellite with Doppler (in order of appearance), the closest-approach geometry of
-       a straight fly-by, read off the row with the smallest |range-rate| and the local slope of
+       a straight fly-by, read off its longest pass: the row with the smallest |range-rate| and the local slope of
        the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho, so closest
        approach comes (rho sin(a) / v) later, and the sub-satellite point then follows. Along the
        cross-track great circle through it, on the WGS-84 ellipsoid, chi-square (clocks fitted at
-       each point by init_clocks) is scanned out to 22 deg on each side in 0.2 deg steps; the best
+       each point by init_clocks) is scanned on each side out to the satellite's horizon (its
+       central angle plus 0.5 deg: 23 deg at 520 km, 34 deg at 1200 km) in SCAN_STEPS steps; the best
        point of each side is a candidate (a single pass cannot tell the two sides apart by
        geometry alone, and the cross-track distance the Doppler slope implies is too rough near an
        overhead pass). Works without a zero crossing (a < 90 deg). Bounded: 2 * SCAN_LINES *
@@ -905,11 +923,12 @@ def cold_start_candidates(ws, st):
         if _sv_seen_before(ws, i):
             continue
         sv = ws.meas_sv[i]
-        # row of this satellite with the smallest |range-rate|
+        p = _longest_doppler_pass(ws, sv)
+        # row of this satellite in that pass with the smallest |range-rate|
         best = -1
         best_rr = math.inf
         for j in range(i, ws.n_meas):
-            if ws.meas_sv[j] == sv and ws.meas_has_dopp[j]:
+            if ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_has_dopp[j]:
                 rr = -C_MPS / ws.meas_freq_hz[j] * ws.meas_dopp_hz[j]
                 if abs(rr) < best_rr:
                     best_rr = abs(rr)
@@ -918,11 +937,13 @@ def cold_start_candidates(ws, st):
             continue
         prev, nxt = -1, -1
         for j in range(best - 1, -1, -1):
-            if ws.meas_sv[j] == sv and ws.meas_has_dopp[j] and ws.meas_t_s[j] < ws.meas_t_s[best]:
+            if (ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_has_dopp[j]
+                    and ws.meas_t_s[j] < ws.meas_t_s[best]):
                 prev = j
                 break
         for j in range(best + 1, ws.n_meas):
-            if ws.meas_sv[j] == sv and ws.meas_has_dopp[j] and ws.meas_t_s[j] > ws.meas_t_s[best]:
+            if (ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_has_dopp[j]
+                    and ws.meas_t_s[j] > ws.meas_t_s[best]):
                 nxt = j
                 break
         a = prev if prev >= 0 else best
@@ -955,6 +976,8 @@ def cold_start_candidates(ws, st):
         # lowest chi-square on each side of the ground track is a candidate
         # along-track unit vector (in the orbit plane, ahead of the satellite)
         ax_, ay_, az_ = ny * sz / rs - nz * sy / rs, nz * sx / rs - nx * sz / rs, nx * sy / rs - ny * sx / rs
+        # the user sees the satellite, so it lies within the horizon's central angle of the track
+        step_rad = (math.acos(min(1.0, EARTH_RADIUS_M / rs)) + SCAN_HORIZON_MARGIN_RAD) / SCAN_STEPS
         for side in (1.0, -1.0):
             best_chi2 = math.inf
             best_x, best_y, best_z = 0.0, 0.0, 0.0
@@ -966,7 +989,7 @@ def cold_start_candidates(ws, st):
                 cy = math.cos(phi) * sy / rs + math.sin(phi) * ay_
                 cz = math.cos(phi) * sz / rs + math.sin(phi) * az_
                 for j in range(SCAN_STEPS):
-                    theta = side * (j + 0.5) * SCAN_STEP_RAD
+                    theta = side * (j + 0.5) * step_rad
                     dx_ = math.cos(theta) * cx + math.sin(theta) * nx
                     dy_ = math.cos(theta) * cy + math.sin(theta) * ny
                     dz_ = math.cos(theta) * cz + math.sin(theta) * nz

@@ -164,3 +164,17 @@ def test_every_campaign_runs_small(name, tmp_path):
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "table.md").read_text().startswith("###")
     assert list(tmp_path.glob("*.png")) or name == "table5"
+
+
+def test_exact_data_through_the_campaign_path_gives_millimetres():
+    """The Table 3 chunk on exact data (no noise, constant clock, no atmosphere): every multi-pass
+    solve and every single pass culminating above 1 deg lands within a millimetre of the truth from
+    a cold start, so the campaign's own plumbing (truth, pass grouping, seeds) adds nothing."""
+    from host_tools.campaign.cases import satellite_passes_chunk
+
+    recs = satellite_passes_chunk(30.0, [1, 2, 101], 1.0, 1, 0.2, "ocxo", errors="none")
+    assert {r["n_passes"] for r in recs} == {1, 2, 3}
+    checked = [r for r in recs if r["n_passes"] > 1 or r["max_el_deg"] > 1.0]
+    assert len(checked) >= len(recs) - 2
+    worst = max(r["h_m"] for r in checked)
+    assert worst < 1e-3, [(r["sv"], r["first_pass"], r["n_passes"], r["h_m"]) for r in checked if r["h_m"] >= 1e-3]

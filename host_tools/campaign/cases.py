@@ -51,16 +51,18 @@ def offset_init(truth_ecef, offset_m: float, rng: np.random.Generator) -> np.nda
 
 def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: int, rate_hz: float,
                            oscillator: str, oscillator_scale: float = 1.0, mask_deg: float = 0.0,
-                           max_passes: int = 3, label: str = "") -> list[dict]:
+                           max_passes: int = 3, label: str = "", errors: str = "default") -> list[dict]:
     """Table 3's unit of work: every whole pass of each satellite over a user at (lat, 0, 0) in
     ``days``, solved alone and with the next one and two passes (per-pass clock states), from a
-    cold start. One receiver clock runs through each satellite's passes."""
+    cold start. One receiver clock runs through each satellite's passes. ``errors="none"``: exact
+    data (a constant clock, no atmosphere, no noise), for checking the campaign itself."""
     orbits = dict(constellation("pulsar-foc"))
     user_lla = (float(lat_deg), 0.0, 0.0)
     user = lla_to_ecef(*user_lla)
     sc = Scenario(f"table3-lat{lat_deg:g}", "campaign", "pulsar-foc", user_lla, rate_hz=rate_hz,
-                  mask_deg=mask_deg, oscillator=oscillator, oscillator_scale=oscillator_scale)
-    solver = SspSolver()
+                  mask_deg=mask_deg, oscillator=oscillator, oscillator_scale=oscillator_scale,
+                  errors=Errors() if errors == "default" else Errors.none())
+    solver = SspSolver(use_tropo=1 if sc.errors.troposphere else 0)
     out = []
     for sv in svs:
         orbit = orbits[sv]
