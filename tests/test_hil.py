@@ -199,3 +199,13 @@ def test_unknown_scenario_and_missing_log_exit_2(tmp_path):
     assert hil_cli("run", "--scenario", "nope", "--budgets", BUDGETS).returncode == 2
     p = hil_cli("run", "--log", tmp_path / "x.csv", "--budgets", BUDGETS)
     assert p.returncode == 2 and "no such file" in p.stderr
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--interface", "socketcan"], "not of the in-process reference"),
+    (["--dut", "process", "--interface", "socketcan"], "both an interface and a channel"),
+    (["--dut", "process", "--interface", "virtual", "--channel", "x"], "does not cross processes"),
+])
+def test_bus_options_that_cannot_work_exit_2(args, msg):
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, *args)
+    assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
