@@ -28,16 +28,21 @@ def solve_record(solver: SspSolver, meas, truth_ecef, init_ecef=None) -> dict:
     """Solve the rows and measure the fix against the truth."""
     solver.load(meas)
     sol = solver.solve(init_ecef)
+    if sol.ecef_m is None:
+        return no_estimate(sol.status.name.lower(), len(meas), sol.iterations, sol.total_iterations)
     rec = {"status": sol.status.name.lower(), "rows": len(meas), "iterations": sol.iterations,
            "total_iterations": sol.total_iterations}
-    if sol.ecef_m is None:
-        rec.update(east_m=INF, north_m=INF, up_m=INF, h_m=INF, err3d_m=INF, sigma_h_m=INF)
-        return rec
     e = enu_error(sol.ecef_m, truth_ecef)
     rec.update(east_m=float(e[0]), north_m=float(e[1]), up_m=float(e[2]), h_m=float(math.hypot(e[0], e[1])),
                err3d_m=float(np.linalg.norm(e)),
                sigma_h_m=float(sol.sigma_h_m) if sol.sigma_h_m is not None else INF)
     return rec
+
+
+def no_estimate(status: str, rows: int, iterations: int = 0, total_iterations: int = 0) -> dict:
+    """The record of a solve that gave no position: infinite errors, the worst case."""
+    return {"status": status, "rows": rows, "iterations": iterations, "total_iterations": total_iterations,
+            "east_m": INF, "north_m": INF, "up_m": INF, "h_m": INF, "err3d_m": INF, "sigma_h_m": INF}
 
 
 def offset_init(truth_ecef, offset_m: float, rng: np.random.Generator) -> np.ndarray:
@@ -82,9 +87,7 @@ def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: in
                         "max_el_deg": float(p.max_elevation_deg), "duration_s": float(p.duration_s),
                         "gap_h": float((passes[j + n - 1].t_rise_s - p.t_set_s) / 3600.0) if n > 1 else 0.0}
                 if rows.sum() < 8:
-                    out.append({**base, "status": "too_few_measurements", "rows": int(rows.sum()),
-                                "iterations": 0, "total_iterations": 0, "east_m": INF, "north_m": INF,
-                                "up_m": INF, "h_m": INF, "err3d_m": INF, "sigma_h_m": INF})
+                    out.append({**base, **no_estimate("too_few_measurements", int(rows.sum()))})
                     continue
                 out.append({**base, **solve_record(solver, ses.meas.select(rows), user)})
     return out
