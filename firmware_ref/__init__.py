@@ -29,8 +29,12 @@ def _kernel_cache_dir() -> str:
     digest = hashlib.sha1(numba.__version__.encode())
     for name in KERNEL_SOURCES:
         digest.update((Path(__file__).parent / name).read_bytes())
-    base = os.environ.get("NUMBA_CACHE_DIR") or str(Path.home() / ".cache" / "pulsar-ssp-numba")
-    return str(Path(base) / f"firmware_ref-{digest.hexdigest()[:16]}")
+    return str(cache_base() / f"firmware_ref-{digest.hexdigest()[:16]}")
+
+
+def cache_base() -> Path:
+    """Where numba's caches for this project live: $NUMBA_CACHE_DIR, else ~/.cache/pulsar-ssp-numba."""
+    return Path(os.environ.get("NUMBA_CACHE_DIR") or Path.home() / ".cache" / "pulsar-ssp-numba")
 
 
 numba.config.CACHE_DIR = _kernel_cache_dir()

@@ -103,6 +103,13 @@ def check_available() -> None:
         raise VmUnavailable("the vcan VM cannot run here: missing " + "; ".join(missing) + f" ({INSTALL_HINT})")
 
 
+def generic_cache_dir() -> Path:
+    """The generic-CPU cache beside the project's own numba cache (``firmware_ref.cache_base``)."""
+    from firmware_ref import cache_base
+
+    return cache_base() / "generic"
+
+
 def warm_cache(cache_dir: str | Path, timeout_s: float = 600.0) -> float:
     """Compile the solver kernels on the host for numba's generic CPU into ``cache_dir``; returns
     the seconds it took (well under one when the cache is already warm)."""
@@ -199,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_UNAVAILABLE
     cache_dir = None
     if not args.no_warm:
-        cache_dir = Path(os.environ.get("NUMBA_CACHE_DIR") or Path.home() / ".cache" / "pulsar-ssp-numba") / "generic"
+        cache_dir = generic_cache_dir()
         print(f"vcan_vm: generic numba cache in {cache_dir} ...", file=sys.stderr, flush=True)
         print(f"vcan_vm: warmed in {warm_cache(cache_dir):.1f} s; booting {find_kernel()} under QEMU (TCG)",
               file=sys.stderr, flush=True)

@@ -28,7 +28,7 @@ def test_socketcan_tests_pass_in_a_vm_with_vcan0(tmp_path):
         if os.environ.get("SSP_REQUIRE_VCAN_VM") == "1":
             pytest.fail(reason + " (SSP_REQUIRE_VCAN_VM=1)")
         pytest.skip(reason)
-    cache = Path(os.environ.get("NUMBA_CACHE_DIR") or tmp_path / "numba") / "generic"
+    cache = vcan_vm.generic_cache_dir()
     vcan_vm.warm_cache(cache)
     figures = tmp_path / "figures.jsonl"
     junit = tmp_path / "vcan.xml"
