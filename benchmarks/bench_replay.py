@@ -39,9 +39,9 @@ def once(meas, fd: bool, channel: str) -> tuple[float, float, float]:
     stream(host_bus, meas, fd=fd, speed=0.0)
     t_sent = time.perf_counter()
     send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
-    while not col.solutions:
-        time.sleep(0.0005)
+    answer = col.expect(1, 60.0)
     t_end = time.perf_counter()
+    assert answer is not None, "no solution within 60 s"
     for n in nts:
         n.stop()
     node_bus.shutdown()

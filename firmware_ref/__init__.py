@@ -19,6 +19,21 @@ KERNEL_SOURCES = ("constants.py", "sizes.py", "settings.py", "status.py", "geome
                   "nrt.py")
 
 
+def source_digest(paths, seed: bytes = b"") -> str:
+    """SHA-1 over ``seed`` and the bytes of ``paths`` in the order given (16 hex digits)."""
+    digest = hashlib.sha1(seed)
+    for path in paths:
+        digest.update(Path(path).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def kernel_digest() -> str:
+    """The code version of the compiled kernels: numba's version and every kernel source. The numba
+    cache folder is named by it, and the campaign cache keys its chunks with it."""
+    here = Path(__file__).parent
+    return source_digest([here / name for name in KERNEL_SOURCES], numba.__version__.encode())
+
+
 def _kernel_cache_dir() -> str:
     """numba's on-disk cache, keyed by a hash of every kernel source in this package.
 
@@ -26,10 +41,7 @@ def _kernel_cache_dir() -> str:
     calls in another module does (a stale ``solver`` would keep an old ``models.predict``
     inlined). Keying the folder by the kernel sources makes any kernel edit a clean recompile.
     """
-    digest = hashlib.sha1(numba.__version__.encode())
-    for name in KERNEL_SOURCES:
-        digest.update((Path(__file__).parent / name).read_bytes())
-    return str(cache_base() / f"firmware_ref-{digest.hexdigest()[:16]}")
+    return str(cache_base() / f"firmware_ref-{kernel_digest()}")
 
 
 def cache_base() -> Path:

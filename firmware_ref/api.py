@@ -115,6 +115,7 @@ class Solution:
     chi2_test_passed: bool | None = None
     horizontal_error_bound_m: float | None = None
     weak_geometry: bool | None = None          # the formal sigma is unreliable (thin error ellipse)
+    init_rejected: bool = False                # the given start's fit failed; this is the cold start's
     excluded_pr_rows: list[int] = field(default_factory=list)   # fault detection's exclusions
     excluded_rr_rows: list[int] = field(default_factory=list)
 
@@ -150,7 +151,7 @@ class Solution:
             "alternative_chi2": f(self.alternative_chi2),
             "integrity": {"chi2_threshold": f(self.chi2_threshold), "chi2_test_passed": self.chi2_test_passed,
                           "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
-                          "weak_geometry": self.weak_geometry,
+                          "weak_geometry": self.weak_geometry, "init_rejected": self.init_rejected,
                           "excluded_pr_rows": self.excluded_pr_rows, "excluded_rr_rows": self.excluded_rr_rows},
         }
 
@@ -187,6 +188,7 @@ class SspSolver:
         self.ws = wsp.allocate(n_max, k_max)
         self.st = make_settings(**settings)
         self._pass_ids: list[int] = []
+        self.last_refusal = ""    # why push() refused its last row ("" when it did not)
 
     @property
     def workspace_bytes(self) -> int:
@@ -199,50 +201,80 @@ class SspSolver:
 
     def push(self, t_rx_s: float, sv: int, pass_id: int, sat_pos_m, sat_vel_mps, pr_m: float,
              dopp_hz: float, cn0_dbhz: float, freq_hz: float) -> Status:
-        """Append one row (NaN for a missing observable); returns the buffer's status, never raises.
+        """Append one row (NaN for a missing observable); returns the buffer's status, never raises:
+        a value of the wrong type or shape is INVALID_INPUT, and ``last_refusal`` says which.
 
         Pass ids (any integers) get state slots in order of first appearance; one more than
-        K_MAX + 1 distinct ids is PASS_OUT_OF_RANGE.
+        K_MAX + 1 distinct ids is PASS_OUT_OF_RANGE. A refused row changes nothing.
         """
-        new_pass = pass_id not in self._pass_ids
-        if new_pass:
-            if len(self._pass_ids) >= self.k_max + 1:
-                return Status.PASS_OUT_OF_RANGE
-            self._pass_ids.append(pass_id)
-        has_pr, has_dopp, has_cn0 = not math.isnan(pr_m), not math.isnan(dopp_hz), not math.isnan(cn0_dbhz)
+        self.last_refusal = ""
+        try:
+            row = _row_values(t_rx_s, sv, pass_id, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz)
+        except _RowError as exc:
+            self.last_refusal = str(exc)
+            return Status.INVALID_INPUT
+        new_pass = row["pass_id"] not in self._pass_ids
+        if new_pass and len(self._pass_ids) >= self.k_max + 1:
+            self.last_refusal = f"pass {row['pass_id']}: more than K_MAX + 1 = {self.k_max + 1} passes"
+            return Status.PASS_OUT_OF_RANGE
+        slot = len(self._pass_ids) if new_pass else self._pass_ids.index(row["pass_id"])
+        pr, dopp, cn0 = row["pr_m"], row["dopp_hz"], row["cn0_dbhz"]
+        has_pr, has_dopp, has_cn0 = not math.isnan(pr), not math.isnan(dopp), not math.isnan(cn0)
         code = solver.buffer_push(
-            self.ws, float(t_rx_s), int(sv), self._pass_ids.index(pass_id),
-            *map(float, sat_pos_m), *map(float, sat_vel_mps),
-            pr_m if has_pr else 0.0, has_pr, dopp_hz if has_dopp else 0.0, has_dopp,
-            cn0_dbhz if has_cn0 else 0.0, has_cn0, float(freq_hz))
-        if code != 0 and new_pass:
-            self._pass_ids.pop()   # a refused first row does not open a pass
+            self.ws, self.st, row["t_rx_s"], row["sv"], slot, *row["sat_pos_m"], *row["sat_vel_mps"],
+            pr if has_pr else 0.0, has_pr, dopp if has_dopp else 0.0, has_dopp,
+            cn0 if has_cn0 else 0.0, has_cn0, row["freq_hz"])
+        if code != 0:
+            self.last_refusal = self._refusal(code, row)
+        elif new_pass:
+            self._pass_ids.append(row["pass_id"])   # a refused first row does not open a pass
         return Status(code)
 
+    def _refusal(self, code: int, row: dict) -> str:
+        """What the kernel refused, named by field (the kernel's checks, in the same order)."""
+        if code == Status.INVALID_INPUT:
+            return row_problem(row, self.st) or MESSAGES[Status(code)]
+        if code == Status.TIME_NOT_MONOTONIC:
+            n = int(self.ws.n_meas)
+            return (f"t_rx_s {row['t_rx_s']!r} is earlier than the previous row's "
+                    f"{float(self.ws.meas_t_s[n - 1])!r}")
+        if code == Status.DUPLICATE_ROW:
+            return f"sv {row['sv']} at t_rx_s {row['t_rx_s']!r} is already in the buffer"
+        if code == Status.BUFFER_FULL:
+            return f"the buffer holds N_MAX = {self.n_max} rows"
+        return MESSAGES[Status(code)]
+
     def load(self, meas: Measurements) -> None:
-        """Put every row into the workspace buffer, or raise InputError naming the first bad row."""
-        n = len(meas)
+        """Put every row into the workspace buffer, or raise InputError naming the first bad row
+        and field. Every column is checked (length, shape, type, finiteness) before a kernel sees
+        it; a failed load leaves the solver empty, so a later solve() has nothing stale to solve."""
+        self.reset()
+        n = _check_columns(meas)
         if n > self.n_max:
             raise InputError(f"{n} measurement rows exceed the buffer (N_MAX = {self.n_max})")
-        n_pass = len(set(int(p) for p in meas.pass_id))
-        if n_pass > self.k_max + 1:
-            raise InputError(f"{n_pass} passes need K = {n_pass - 1} extra passes, more than "
-                             f"K_MAX = {self.k_max}")
-        self.reset()
         ids = np.asarray(meas.pass_id, dtype=np.int64)
         # state slots in order of first appearance, as push() gives them
         uniq, first = np.unique(ids, return_index=True)
-        self._pass_ids = [int(p) for p in uniq[np.argsort(first)]]
+        pass_ids = [int(p) for p in uniq[np.argsort(first)]]
+        if len(pass_ids) > self.k_max + 1:
+            raise InputError(f"{len(pass_ids)} passes need K = {len(pass_ids) - 1} extra passes, more than "
+                             f"K_MAX = {self.k_max}")
         slot = np.empty(n, np.int64)
-        for k, p in enumerate(self._pass_ids):
+        for k, p in enumerate(pass_ids):
             slot[ids == p] = k
         f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in
                (meas.t_rx_s, meas.sat_pos_m, meas.sat_vel_mps, meas.pr_m, meas.dopp_hz, meas.cn0_dbhz, meas.freq_hz)]
-        bad, code = solver.buffer_push_rows(self.ws, f64[0], np.ascontiguousarray(meas.sv, dtype=np.int64), slot,
-                                            *f64[1:])
+        bad, code = solver.buffer_push_rows(self.ws, self.st, f64[0], np.ascontiguousarray(meas.sv, dtype=np.int64),
+                                            slot, *f64[1:])
         if bad >= 0:
             where = meas.row_labels[bad] if meas.row_labels else f"row {bad}"
-            raise InputError(f"{where}: {MESSAGES[code]}")
+            row = {"t_rx_s": float(f64[0][bad]), "sv": int(meas.sv[bad]), "pass_id": int(ids[bad]),
+                   "sat_pos_m": tuple(f64[1][bad]), "sat_vel_mps": tuple(f64[2][bad]), "pr_m": float(f64[3][bad]),
+                   "dopp_hz": float(f64[4][bad]), "cn0_dbhz": float(f64[5][bad]), "freq_hz": float(f64[6][bad])}
+            reason = self._refusal(code, row) if code != Status.TIME_NOT_MONOTONIC else MESSAGES[Status(code)]
+            self.reset()
+            raise InputError(f"{where}: {reason}")
+        self._pass_ids = pass_ids
 
     def solve(self, init_ecef=None) -> Solution:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""
@@ -254,9 +286,7 @@ class SspSolver:
             if init.shape != (3,) or not np.all(np.isfinite(init)):
                 raise InputError(f"initial position must be 3 finite ECEF metres, got {init_ecef!r}")
             ws.x[0], ws.x[1], ws.x[2] = init
-            code = solver.solve_from(ws, self.st)
-            ws.total_iterations = ws.iterations
-            ws.n_candidates = 0
+            code = solver.solve_init(ws, self.st)
         return self._solution(Status(code))
 
     def _solution(self, status: Status) -> Solution:
@@ -307,7 +337,133 @@ class SspSolver:
             weak_geometry=bool(int(ws.integrity_flags) & 2) if ok else None,
             excluded_pr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_pr[:ws.n_meas])],
             excluded_rr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_rr[:ws.n_meas])],
+            init_rejected=bool(ws.init_rejected),
         )
+
+
+class _RowError(ValueError):
+    pass
+
+
+INT64_MAX = 2**63 - 1
+
+
+def _row_values(t_rx_s, sv, pass_id, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz) -> dict:
+    """One row's values as Python floats and ints, or _RowError naming the field that is not a
+    number of the right kind (the kernels take only int64 and float64)."""
+    def num(name, v):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise _RowError(f"{name} must be a number, got {v!r}")
+        return float(v)
+
+    def integer(name, v):
+        f = num(name, v)
+        if not (math.isfinite(f) and f == int(f) and abs(int(v)) <= INT64_MAX):
+            raise _RowError(f"{name} must be an integer within int64, got {v!r}")
+        return int(v)
+
+    def vec3(name, v):
+        try:
+            a = np.asarray(v)
+        except Exception:   # noqa: BLE001 - whatever a caller hands in
+            raise _RowError(f"{name} must be 3 numbers, got {v!r}") from None
+        if a.shape != (3,) or a.dtype.kind not in "iuf":
+            raise _RowError(f"{name} must be 3 numbers, got {v!r}")
+        return tuple(float(x) for x in a)
+
+    return {"t_rx_s": num("t_rx_s", t_rx_s), "sv": integer("sv", sv), "pass_id": integer("pass", pass_id),
+            "sat_pos_m": vec3("sat_pos_m", sat_pos_m), "sat_vel_mps": vec3("sat_vel_mps", sat_vel_mps),
+            "pr_m": num("pr_m", pr_m), "dopp_hz": num("dopp_hz", dopp_hz), "cn0_dbhz": num("cn0_dbhz", cn0_dbhz),
+            "freq_hz": num("freq_hz", freq_hz)}
+
+
+def row_problem(row: dict, st) -> str:
+    """The first field of a row that the kernel's buffer_push refuses, in words ('' if none):
+    the same checks as the kernel, in its order, so an InputError names the field."""
+    def bad(v):
+        return not math.isfinite(v)
+
+    pr, dopp, cn0 = row["pr_m"], row["dopp_hz"], row["cn0_dbhz"]
+    if math.isnan(pr) and math.isnan(dopp):
+        return "pr_m and dopp_hz are both missing: nothing to use"
+    for name in ("t_rx_s", "freq_hz"):
+        if bad(row[name]):
+            return f"{name} is not finite ({row[name]!r})"
+    for name in ("sat_pos_m", "sat_vel_mps"):
+        if any(bad(v) for v in row[name]):
+            return f"{name} is not finite ({row[name]!r})"
+    for name, v in (("pr_m", pr), ("dopp_hz", dopp)):
+        if math.isinf(v):
+            return f"{name} is not finite ({v!r})"
+    if not math.isnan(cn0) and not (0.0 <= cn0 <= solver.CN0_MAX_DBHZ):
+        return f"cn0_dbhz {cn0!r} outside [0, {solver.CN0_MAX_DBHZ:g}] dB-Hz"
+    r = math.sqrt(sum(v * v for v in row["sat_pos_m"]))
+    if not solver.SAT_RADIUS_MIN_M <= r <= solver.SAT_RADIUS_MAX_M:
+        return (f"sat_pos_m radius {r:.6g} m outside [{solver.SAT_RADIUS_MIN_M:g}, {solver.SAT_RADIUS_MAX_M:g}] m: "
+                "not a satellite")
+    v = math.sqrt(sum(c * c for c in row["sat_vel_mps"]))
+    if v > solver.SAT_SPEED_MAX_MPS:
+        return f"sat_vel_mps speed {v:.6g} m/s above {solver.SAT_SPEED_MAX_MPS:g} m/s: not a satellite"
+    f = row["freq_hz"]
+    if not float(st.freq_min_hz) <= f <= float(st.freq_max_hz):
+        return (f"freq_hz {f!r} outside the navigation band [{float(st.freq_min_hz):g}, "
+                f"{float(st.freq_max_hz):g}] Hz (settings freq_min_hz, freq_max_hz)")
+    if not math.isnan(pr) and pr <= 0.0:
+        return f"pr_m {pr!r} is not positive"
+    if not 0 <= row["sv"] <= solver.SV_MAX:
+        return f"sv {row['sv']!r} outside [0, {solver.SV_MAX}]"
+    return ""
+
+
+def _check_columns(meas: Measurements) -> int:
+    """Every column's length, shape, type and finiteness, before any kernel reads it (a short
+    column would be read past its end by compiled code); returns the row count."""
+    def arr(name, v):
+        try:
+            a = np.asarray(v)
+        except Exception:   # noqa: BLE001
+            raise InputError(f"column {name!r}: not an array") from None
+        if a.dtype.kind not in "iuf":
+            raise InputError(f"column {name!r}: must be numbers, got dtype {a.dtype}")
+        return a
+
+    t = arr("t_rx_s", meas.t_rx_s)
+    if t.ndim != 1:
+        raise InputError(f"column 't_rx_s': must be one-dimensional, got shape {t.shape}")
+    n = t.shape[0]
+    shapes = {"sv": (n,), "pass_id": (n,), "sat_pos_m": (n, 3), "sat_vel_mps": (n, 3), "pr_m": (n,),
+              "dopp_hz": (n,), "cn0_dbhz": (n,), "freq_hz": (n,)}
+    cols = {"t_rx_s": t}
+    for name, shape in shapes.items():
+        a = arr(name, getattr(meas, name))
+        if a.shape != shape:
+            raise InputError(f"column {name!r}: shape {a.shape}, expected {shape} (t_rx_s has {n} rows)")
+        cols[name] = a
+    if meas.row_labels is not None and len(meas.row_labels) != n:
+        raise InputError(f"row_labels: {len(meas.row_labels)} labels for {n} rows")
+
+    def where(i):
+        return meas.row_labels[i] if meas.row_labels else f"row {i}"
+
+    for name in ("t_rx_s", "sat_pos_m", "sat_vel_mps", "freq_hz"):
+        bad = ~np.isfinite(cols[name].astype(float))
+        if bad.any():
+            i = int(np.flatnonzero(bad.reshape(n, -1).any(axis=1))[0])
+            raise InputError(f"{where(i)}: column {name!r}: not finite")
+    for name in ("pr_m", "dopp_hz", "cn0_dbhz"):
+        bad = np.isinf(cols[name].astype(float))
+        if bad.any():
+            raise InputError(f"{where(int(np.flatnonzero(bad)[0]))}: column {name!r}: infinite (NaN marks a "
+                             "missing value)")
+    for name in ("sv", "pass_id"):
+        a = cols[name]
+        if a.dtype.kind == "f":
+            ok = np.isfinite(a) & (np.abs(a) < 2.0**63)
+            ok[ok] = a[ok] == np.round(a[ok])
+            if not ok.all():
+                raise InputError(f"{where(int(np.flatnonzero(~ok)[0]))}: column {name!r}: not an integer "
+                                 "within int64")
+    return n
 
 
 def solve_measurements(meas: Measurements, init_ecef=None, **settings) -> Solution:

@@ -1,13 +1,16 @@
 """``ssp-solve``: solve a measurement log offline with the reference solver.
 
-Contract: ``../shared/spec/cli.md`` and ``measurement-log-v1.md``. Exit 0 whenever a solution
-object was printed (whatever its status), 2 with a one-line error for unusable input.
+Contract: ``../shared/spec/cli.md`` and ``measurement-log-v1.md``. Exit status (EXIT_STATUS below):
+0 a converged estimate that passes its chi-square test, 1 the report or solution object is printed
+but there is no usable estimate (no estimate, not converged, ambiguous, or the test failed), 2 a
+one-line error for unusable input.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -16,8 +19,10 @@ import numpy as np
 from . import sizes
 from . import workspace as wsp
 from .api import InputError, SspSolver, enu_error, lla_to_ecef
+from .cli_args import parse_args
 from .measlog import LogError, read_log
 from .settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
+from .status import Status
 
 EPILOG = """\
 examples:
@@ -33,6 +38,16 @@ implied by the Doppler curve, and keeps the best fit. A single pass whose two mi
 nearly equal can pick the wrong side; --init near the user avoids that.
 
 If LOG.truth.json exists beside LOG.csv (emulator output), the text report adds the error.
+A start given with --init whose fit fails the chi-square test is checked against the cold start;
+when the cold start's fit is a different and better one it is kept, and the report says
+"init rejected".
+Coordinates south or west are typed as they are: --init -33.92,18.42,10  --height-aid -20,5
+
+exit status:
+  0  converged, and the chi-square test passed
+  1  the report is printed, but the estimate is not usable: no estimate, iteration cap, damping
+     limit, ambiguous, or a failed chi-square test (a CI can tell a good fix from a bad one)
+  2  unusable input (a one-line error naming the file, line and column, or the option)
 """
 
 
@@ -115,6 +130,9 @@ def _report(log: Path, sol, truth: dict | None) -> str:
               if sol.n_candidates else "")
     out.append(f"status      {sol.status.name.lower()} ({sol.iterations} iterations{starts}): "
                f"{sol.status.message}")
+    if sol.init_rejected:
+        out.append("init        rejected: its fit failed the chi-square test and the cold start found a "
+                   "better one (this is the cold start's)")
     if not sol.status.has_estimate:
         return "\n".join(out)
     lat, lon, h = sol.lla
@@ -139,14 +157,24 @@ def _report(log: Path, sol, truth: dict | None) -> str:
     return "\n".join(out)
 
 
+def _usable(sol) -> bool:
+    return sol.status == Status.CONVERGED and bool(sol.chi2_test_passed)
+
+
+def _print(text: str) -> None:
+    """stdout, quietly stopping when the reader went away (``ssp-solve LOG | head -1``)."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        # the reader is gone: point stdout at nothing so the interpreter's final flush is silent
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(build_parser(), argv)
     if args.footprint:
-        try:
-            print(wsp.footprint_table())
-            print(wsp.footprint_formula())
-        except BrokenPipeError:   # `ssp-solve --footprint | head`
-            sys.stderr.close()
+        _print(wsp.footprint_table() + "\n" + wsp.footprint_formula())
         return 0
     if args.log is None:
         print("ssp-solve: error: a measurement log is required (see --help)", file=sys.stderr)
@@ -155,22 +183,22 @@ def main(argv: list[str] | None = None) -> int:
         init = _parse_init(args.init) if args.init else None
         settings = _settings_from(args)
         solver = SspSolver(**settings)
-        meas = read_log(args.log)
+        meas = read_log(args.log, max_rows=solver.n_max, max_passes=solver.k_max + 1)
         solver.load(meas)
         sol = solver.solve(init)
     except (LogError, InputError, SettingsError) as exc:
         print(f"ssp-solve: error: {exc}", file=sys.stderr)
         return 2
-    if settings.get("use_height_aid") and not args.json:
-        print(f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)")
     if args.json:
         out = sol.to_json_dict()
         out["height_aid"] = ({"h_m": settings["height_aid_m"], "sigma_m": settings["height_aid_sigma_m"]}
                              if settings.get("use_height_aid") else None)
-        print(json.dumps(out, indent=1))
+        _print(json.dumps(out, indent=1))
     else:
-        print(_report(args.log, sol, _truth_for(args.log)))
-    return 0
+        aid = (f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)\n"
+               if settings.get("use_height_aid") else "")
+        _print(aid + _report(args.log, sol, _truth_for(args.log)))
+    return 0 if _usable(sol) else 1
 
 
 if __name__ == "__main__":

@@ -25,6 +25,14 @@ PASS_GAP_S = 300.0  # without a pass column, a gap longer than this starts a new
 EMPTY_ALLOWED = ("pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass")
 
 
+# plausible magnitudes per column: anything beyond is a defect of the file, not a measurement (the
+# solver's push checks what is physically impossible; these bound what could overflow on the way)
+LIMITS = {"t_rx_s": 1e10, "sat_x_m": 1e9, "sat_y_m": 1e9, "sat_z_m": 1e9, "sat_vx_mps": 1e6, "sat_vy_mps": 1e6,
+          "sat_vz_mps": 1e6, "pr_m": 1e10, "dopp_hz": 1e8, "cn0_dbhz": 1e3, "freq_hz": 1e12}
+SV_MAX = 65535           # the CAN frames' SV field is 16 bits
+PASS_ID_MAX = 2**31 - 1  # any integer a 32-bit receiver can count
+
+
 class LogError(ValueError):
     """A defect in a measurement log; str() is 'FILE:LINE: column NAME: what'."""
 
@@ -36,48 +44,83 @@ def _parse_float(text: str, where: str, name: str) -> float:
         raise LogError(f"{where}: column {name!r}: cannot parse {text!r} as a number") from None
     if not math.isfinite(v):
         raise LogError(f"{where}: column {name!r}: non-finite value {text!r}")
+    limit = LIMITS.get(name)
+    if limit is not None and abs(v) > limit:
+        raise LogError(f"{where}: column {name!r}: {text!r} is beyond any plausible value (|v| <= {limit:g})")
     return v
 
 
-def _parse_int(text: str, where: str, name: str) -> int:
+def _parse_int(text: str, where: str, name: str, low: int, high: int) -> int:
     v = _parse_float(text, where, name)
     if v != int(v):
         raise LogError(f"{where}: column {name!r}: {text!r} is not an integer")
+    if not low <= v <= high:
+        raise LogError(f"{where}: column {name!r}: {text!r} outside [{low}, {high}]")
     return int(v)
 
 
-def read_log(path: str | Path) -> Measurements:
-    """Read a v1 log into ``Measurements`` (row labels 'FILE:LINE')."""
-    path = Path(path)
+def _fields(line: str, where: str) -> list[str]:
+    """One CSV line's fields. A quote left open at the end of the line is an error: log rows are
+    single lines (a newline inside quotes would hide the rows after it)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        return next(csv.reader([line], strict=True))
+    except csv.Error as exc:
+        head = line[: line.find('"')] if '"' in line else line
+        raise LogError(f"{where}: column {head.count(',') + 1}: malformed CSV ({exc}; a quoted field may "
+                       "not span lines)") from None
+
+
+def _lines(path: Path):
+    """(line number, text) of the file, read lazily (a huge log is refused at its N_MAX + 1st row,
+    not after it is all in memory); a UTF-8 byte-order mark is dropped."""
+    try:
+        fh = path.open("r", encoding="utf-8-sig", newline="")
     except FileNotFoundError:
         raise LogError(f"{path}: no such file") from None
-    except UnicodeDecodeError as exc:
-        raise LogError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except IsADirectoryError:
+        raise LogError(f"{path}: is a directory, not a log") from None
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror}") from None
-    lines = [(k + 1, line) for k, line in enumerate(text.splitlines())
-             if line.strip() and not line.lstrip().startswith("#")]
-    if not lines:
-        raise LogError(f"{path}:1: empty log: no header row")
-    header_line, header_text = lines[0]
-    header = [h.strip() for h in next(csv.reader([header_text]))]
-    missing = [c for c in REQUIRED if c not in header]
-    if missing:
-        raise LogError(f"{path}:{header_line}: missing required column(s) {', '.join(missing)}")
-    dup = sorted({h for h in header if header.count(h) > 1 and h in COLUMNS})
-    if dup:
-        raise LogError(f"{path}:{header_line}: column(s) {', '.join(dup)} appear more than once")
-    col = {name: header.index(name) for name in COLUMNS if name in header}
-    if len(lines) == 1:
-        raise LogError(f"{path}:{header_line}: empty log: a header but no measurement rows")
+    lineno = 0
+    with fh:
+        try:
+            for lineno, line in enumerate(fh, 1):
+                yield lineno, line.rstrip("\r\n")
+        except UnicodeDecodeError as exc:
+            raise LogError(f"{path}:{lineno + 1}: not UTF-8 text ({exc.reason})") from None
+        except OSError as exc:
+            raise LogError(f"{path}: cannot read: {exc.strerror}") from None
 
+
+def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | None = None) -> Measurements:
+    """Read a v1 log into ``Measurements`` (row labels 'FILE:LINE'). With ``max_rows`` (the
+    solver's N_MAX) or ``max_passes`` (K_MAX + 1), a log beyond either is refused at the row that
+    goes beyond, naming the file."""
+    path = Path(path)
+    header = None
     rows: dict[str, list] = {name: [] for name in COLUMNS}
     labels: list[str] = []
+    passes: set[int] = set()
     prev_t = -math.inf
-    for (lineno, _text), fields in zip(lines[1:], csv.reader(text for _, text in lines[1:]), strict=True):
+    for lineno, line in _lines(path):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
         where = f"{path}:{lineno}"
+        if header is None:
+            header = [h.strip() for h in _fields(line, where)]
+            missing = [c for c in REQUIRED if c not in header]
+            if missing:
+                raise LogError(f"{where}: missing required column(s) {', '.join(missing)}")
+            dup = sorted({h for h in header if header.count(h) > 1 and h in COLUMNS})
+            if dup:
+                raise LogError(f"{where}: column(s) {', '.join(dup)} appear more than once")
+            col = {name: header.index(name) for name in COLUMNS if name in header}
+            header_where = where
+            continue
+        if max_rows is not None and len(labels) >= max_rows:
+            raise LogError(f"{where}: more than {max_rows} measurement rows, the solver's buffer (N_MAX); "
+                           "split the log or build with a larger N_MAX")
+        fields = _fields(line, where)
         if len(fields) != len(header):
             raise LogError(f"{where}: {len(fields)} fields, the header has {len(header)}")
         values = {}
@@ -87,8 +130,10 @@ def read_log(path: str | Path) -> Measurements:
                 if name not in EMPTY_ALLOWED:
                     raise LogError(f"{where}: column {name!r}: empty value")
                 values[name] = math.nan
-            elif name in ("sv", "pass"):
-                values[name] = _parse_int(raw, where, name)
+            elif name == "sv":
+                values[name] = _parse_int(raw, where, name, 0, SV_MAX)
+            elif name == "pass":
+                values[name] = _parse_int(raw, where, name, -PASS_ID_MAX, PASS_ID_MAX)
             else:
                 values[name] = _parse_float(raw, where, name)
         if math.isnan(values["pr_m"]) and math.isnan(values["dopp_hz"]):
@@ -99,19 +144,31 @@ def read_log(path: str | Path) -> Measurements:
         freq = values.get("freq_hz", math.nan)
         if not math.isnan(freq) and freq <= 0.0:
             raise LogError(f"{where}: column 'freq_hz': carrier frequency must be positive")
+        if "pass" in col:
+            if math.isnan(values["pass"]):
+                raise LogError(f"{where}: column 'pass': empty value (the column is present)")
+            passes.add(values["pass"])
+            if max_passes is not None and len(passes) > max_passes:
+                raise LogError(f"{where}: column 'pass': pass {values['pass']} is pass number {len(passes)}, "
+                               f"more than the solver's {max_passes} (K_MAX + 1)")
         prev_t = values["t_rx_s"]
         for name in COLUMNS:
             rows[name].append(values.get(name, math.nan))
         labels.append(where)
+    if header is None:
+        raise LogError(f"{path}:1: empty log: no header row")
+    if not labels:
+        raise LogError(f"{header_where}: empty log: a header but no measurement rows")
 
     t = np.array(rows["t_rx_s"])
     if "pass" in col:
-        if any(math.isnan(p) for p in rows["pass"]):
-            k = next(i for i, p in enumerate(rows["pass"]) if math.isnan(p))
-            raise LogError(f"{labels[k]}: column 'pass': empty value (the column is present)")
         pass_id = np.array(rows["pass"], dtype=np.int64)
     else:
         pass_id = np.concatenate([[0], np.cumsum(np.diff(t) > PASS_GAP_S)]).astype(np.int64)
+        if max_passes is not None and pass_id[-1] + 1 > max_passes:
+            k = int(np.flatnonzero(pass_id == max_passes)[0])
+            raise LogError(f"{labels[k]}: a gap over {PASS_GAP_S:g} s starts pass number {max_passes + 1}, "
+                           f"more than the solver's {max_passes} (K_MAX + 1)")
     freq = np.array(rows["freq_hz"])
     freq[np.isnan(freq)] = FREQ_X1_HZ
     return Measurements(

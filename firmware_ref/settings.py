@@ -8,6 +8,7 @@ names the first field outside its range (the kernels check the same ranges and r
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -18,6 +19,12 @@ SOLVER_LM = 1   # weighted Levenberg-Marquardt with adaptive damping (paper eq. 
 
 WEIGHT_FIXED = 0  # every row uses sigma_pr_m / sigma_rr_mps
 WEIGHT_CN0 = 1    # rows with C/N0 use the DLL/FLL tracking-noise formulas, others the fixed sigmas
+
+# A pass is clock-determinable when its observations exceed its own clock unknowns (bias if it has
+# pseudoranges, drift) by at least PASS_MIN_EXTRA_OBS (3, the position's unknowns) and, when one
+# satellite made all its rows, it spans at least pass_min_span_s (solver.prepare). Otherwise:
+SHORT_PASS_REFUSE = 0     # the solve returns PASS_UNDETERMINED
+SHORT_PASS_PIN_DRIFT = 1  # the pass's drift is held at 0 (its bias, if any, is still estimated)
 
 SETTINGS_DTYPE = np.dtype([
     ("solver", np.int64),
@@ -47,6 +54,15 @@ SETTINGS_DTYPE = np.dtype([
     ("use_height_aid", np.int64),     # add a height pseudo-measurement (0 / 1; off unless asked)
     ("height_aid_m", np.float64),     # ellipsoidal height of the user
     ("height_aid_sigma_m", np.float64),
+    ("freq_min_hz", np.float64),      # carriers outside [freq_min_hz, freq_max_hz] are refused at push
+    ("freq_max_hz", np.float64),      # time (the navigation band: 1-2 GHz by default)
+    ("pass_min_span_s", np.float64),  # a one-satellite pass shorter than this cannot separate its clock
+                                      # from the position
+    ("short_pass", np.int64),         # a pass that cannot determine its clock: 0 refuse, 1 pin its drift
+    ("height_min_m", np.float64),     # an estimate outside [height_min_m, height_max_m] is no estimate:
+    ("height_max_m", np.float64),     # nobody can be there (status DIVERGED)
+    ("init_fallback", np.int64),      # a given start whose fit fails the chi-square test: try the cold
+                                      # start too and keep the better fit (0 / 1)
 ], align=True)
 
 DEFAULTS = {
@@ -76,6 +92,13 @@ DEFAULTS = {
     "use_height_aid": 0,
     "height_aid_m": 0.0,
     "height_aid_sigma_m": 10.0,
+    "freq_min_hz": 1.0e9,
+    "freq_max_hz": 2.0e9,
+    "pass_min_span_s": 10.0,
+    "short_pass": SHORT_PASS_REFUSE,
+    "height_min_m": -1000.0,
+    "height_max_m": 1.0e5,
+    "init_fallback": 1,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -106,7 +129,20 @@ RANGES = {
     "use_height_aid": (0, 1),
     "height_aid_m": (-1e4, 1e5),
     "height_aid_sigma_m": (1e-3, 1e6),
+    "freq_min_hz": (1.0e6, 1.0e11),
+    "freq_max_hz": (1.0e6, 1.0e11),
+    "pass_min_span_s": (0.0, 1.0e5),
+    "short_pass": (SHORT_PASS_REFUSE, SHORT_PASS_PIN_DRIFT),
+    "height_min_m": (-1.0e6, 1.0e7),
+    "height_max_m": (-1.0e6, 1.0e7),
+    "init_fallback": (0, 1),
 }
+# pairs that must be ordered: (low key, high key)
+ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))
+
+# The ranges as a named tuple of (low, high) pairs: the kernels' settings check reads them from here
+# (numba freezes a global tuple into the compiled code), so the ranges are written down once.
+BOUNDS = namedtuple("Bounds", list(RANGES))(**RANGES)
 
 
 class SettingsError(ValueError):
@@ -114,7 +150,8 @@ class SettingsError(ValueError):
 
 
 def validate(values: dict) -> None:
-    """Raise ``SettingsError`` naming the first unknown key or out-of-range value."""
+    """Raise ``SettingsError`` naming the first unknown key, out-of-range value or misordered pair
+    (the pair check needs both keys, as in a full settings record)."""
     for key, value in values.items():
         if key not in RANGES:
             raise SettingsError(f"unknown solver setting {key!r}; known: {', '.join(RANGES)}")
@@ -125,6 +162,10 @@ def validate(values: dict) -> None:
             raise SettingsError(f"setting {key!r} = {value!r} is outside [{low}, {high}]")
         if SETTINGS_DTYPE[key].kind == "i" and float(value) != int(value):
             raise SettingsError(f"setting {key!r} must be an integer, got {value!r}")
+    for lo_key, hi_key in ORDERED:
+        if lo_key in values and hi_key in values and not values[lo_key] < values[hi_key]:
+            raise SettingsError(f"setting {lo_key!r} = {values[lo_key]!r} must be below "
+                                f"{hi_key!r} = {values[hi_key]!r}")
 
 
 def make_settings(**overrides) -> np.record:

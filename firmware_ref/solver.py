@@ -26,7 +26,7 @@ from .models import (
     tropo_delay_and_rate,
     tropo_zenith_m,
 )
-from .settings import SOLVER_GN, SOLVER_LM, WEIGHT_CN0
+from .settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -51,8 +51,13 @@ SCAN_STEPS = 110                          # per side, out to the satellite's hor
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite position below this is impossible input
 SAT_RADIUS_MAX_M = 1.0e8
 SAT_SPEED_MAX_MPS = 2.0e4
-FREQ_MIN_HZ = 1.0e6
 CN0_MAX_DBHZ = 80.0
+SV_MAX = 65535              # satellite ids fit the CAN SV field (16 bits)
+PASS_MIN_EXTRA_OBS = 3      # a pass must carry this many observations beyond its own clock unknowns:
+                            # as many as the position has, so that it says something about the position
+                            # and cannot fit itself exactly (one row in a pass of its own fits exactly
+                            # whatever the position, and freed the rest to move 433 km in a test); and
+                            # a one-satellite pass must span settings.pass_min_span_s
 
 
 # ---------------------------------------------------------------------------------------------
@@ -79,9 +84,11 @@ def _finite(v):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
+def buffer_push(ws, st, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
                 pr_m, has_pr, dopp_hz, has_dopp, cn0_dbhz, has_cn0, freq_hz):
-    """Append one measurement row; returns 0 or an input-error status (row not stored)."""
+    """Append one measurement row; returns 0 or an input-error status (row not stored). The
+    carrier must lie in the settings' band [freq_min_hz, freq_max_hz]: a wrong frequency scales the
+    range-rate (-c / f * Doppler) and would pass as a measurement of something else."""
     n = ws.n_meas
     if n >= ws.meas_t_s.shape[0]:
         return st_codes.BUFFER_FULL
@@ -100,10 +107,19 @@ def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
     v_sat = math.sqrt(vx * vx + vy * vy + vz * vz)
     if r_sat < SAT_RADIUS_MIN_M or r_sat > SAT_RADIUS_MAX_M or v_sat > SAT_SPEED_MAX_MPS:
         return st_codes.INVALID_INPUT
-    if freq_hz < FREQ_MIN_HZ or (has_pr and pr_m <= 0.0):
+    if not (st.freq_min_hz <= freq_hz <= st.freq_max_hz) or (has_pr and pr_m <= 0.0):
+        return st_codes.INVALID_INPUT
+    if sv < 0 or sv > SV_MAX:
         return st_codes.INVALID_INPUT
     if n > 0 and t_s < ws.meas_t_s[n - 1]:
         return st_codes.TIME_NOT_MONOTONIC
+    # rows of one epoch are adjacent (time order): one satellite measured twice at once is a
+    # repeat (a re-sent stream), and would count its information twice
+    j = n - 1
+    while j >= 0 and ws.meas_t_s[j] == t_s:
+        if ws.meas_sv[j] == sv:
+            return st_codes.DUPLICATE_ROW
+        j -= 1
     if ws.pass_n_pr[pass_idx] + ws.pass_n_rr[pass_idx] == 0:
         ws.pass_t0_s[pass_idx] = t_s
     ws.meas_t_s[n] = t_s
@@ -135,13 +151,13 @@ def buffer_push(ws, t_s, sv, pass_idx, sx, sy, sz, vx, vy, vz,
 
 
 @numba.njit(cache=True, error_model="numpy")
-def buffer_push_rows(ws, t_s, sv, pass_idx, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz):
+def buffer_push_rows(ws, st, t_s, sv, pass_idx, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz):
     """Append rows in order, NaN marking a missing observable (``buffer_push`` row by row, for a
     host that holds whole arrays); returns (-1, 0) when every row was stored, else the index of the
     first refused row and its status (the rows before it stay stored)."""
     for i in range(t_s.shape[0]):
         has_pr, has_dopp, has_cn0 = not math.isnan(pr_m[i]), not math.isnan(dopp_hz[i]), not math.isnan(cn0_dbhz[i])
-        code = buffer_push(ws, t_s[i], sv[i], pass_idx[i], sat_pos_m[i, 0], sat_pos_m[i, 1], sat_pos_m[i, 2],
+        code = buffer_push(ws, st, t_s[i], sv[i], pass_idx[i], sat_pos_m[i, 0], sat_pos_m[i, 1], sat_pos_m[i, 2],
                            sat_vel_mps[i, 0], sat_vel_mps[i, 1], sat_vel_mps[i, 2],
                            pr_m[i] if has_pr else 0.0, has_pr, dopp_hz[i] if has_dopp else 0.0, has_dopp,
                            cn0_dbhz[i] if has_cn0 else 0.0, has_cn0, freq_hz[i])
@@ -155,21 +171,36 @@ def buffer_push_rows(ws, t_s, sv, pass_idx, sat_pos_m, sat_vel_mps, pr_m, dopp_h
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _in(v, bounds):
+    """low <= v <= high (False for NaN)."""
+    return bounds[0] <= v <= bounds[1]
+
+
+@numba.njit(cache=True, error_model="numpy")
 def settings_check(st, max_iter_slots):
-    """Mirror of settings.RANGES for the fields the kernels depend on."""
-    if st.solver != SOLVER_GN and st.solver != SOLVER_LM:
-        return st_codes.INVALID_SETTINGS
-    if st.max_iter < 1 or st.max_iter > max_iter_slots:
-        return st_codes.INVALID_SETTINGS
-    if not (st.step_tol_m > 0.0 and st.sigma_pr_m > 0.0 and st.sigma_rr_mps > 0.0):
-        return st_codes.INVALID_SETTINGS
-    if not (st.lm_mu_init > 0.0 and st.lm_mu_max >= 1.0 and st.pivot_rel_tol > 0.0):
-        return st_codes.INVALID_SETTINGS
-    if not (st.max_radius_m > 0.0 and st.dll_bw_hz > 0.0 and st.fll_bw_hz > 0.0):
-        return st_codes.INVALID_SETTINGS
-    if not (0.0 < st.dll_spacing_chip <= 1.0 and st.t_coh_s > 0.0):
-        return st_codes.INVALID_SETTINGS
-    return st_codes.CONVERGED
+    """Every field of the settings record inside settings.RANGES (read from settings.BOUNDS, so
+    the ranges are written once; a test sets each field out of range in turn), and the ordered
+    pairs in order. A record built by hand or received over CAN gets the same check."""
+    b = BOUNDS
+    ok = (_in(st.solver, b.solver) and _in(st.max_iter, b.max_iter) and st.max_iter <= max_iter_slots
+          and _in(st.use_tropo, b.use_tropo) and _in(st.weight_mode, b.weight_mode)
+          and _in(st.step_tol_m, b.step_tol_m) and _in(st.sigma_pr_m, b.sigma_pr_m)
+          and _in(st.sigma_rr_mps, b.sigma_rr_mps) and _in(st.lm_mu_init, b.lm_mu_init)
+          and _in(st.lm_mu_max, b.lm_mu_max) and _in(st.pivot_rel_tol, b.pivot_rel_tol)
+          and _in(st.max_radius_m, b.max_radius_m) and _in(st.dll_bw_hz, b.dll_bw_hz)
+          and _in(st.dll_spacing_chip, b.dll_spacing_chip) and _in(st.t_coh_s, b.t_coh_s)
+          and _in(st.fll_bw_hz, b.fll_bw_hz) and _in(st.ambiguity_dchi2, b.ambiguity_dchi2)
+          and _in(st.ambiguity_min_sep_m, b.ambiguity_min_sep_m) and _in(st.fde, b.fde)
+          and _in(st.fde_k, b.fde_k) and _in(st.fde_max_rounds, b.fde_max_rounds)
+          and _in(st.fde_max_fraction, b.fde_max_fraction) and _in(st.reweight, b.reweight)
+          and _in(st.reweight_ratio, b.reweight_ratio) and _in(st.use_height_aid, b.use_height_aid)
+          and _in(st.height_aid_m, b.height_aid_m) and _in(st.height_aid_sigma_m, b.height_aid_sigma_m)
+          and _in(st.freq_min_hz, b.freq_min_hz) and _in(st.freq_max_hz, b.freq_max_hz)
+          and _in(st.pass_min_span_s, b.pass_min_span_s) and _in(st.short_pass, b.short_pass)
+          and _in(st.height_min_m, b.height_min_m) and _in(st.height_max_m, b.height_max_m)
+          and _in(st.init_fallback, b.init_fallback)
+          and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m)
+    return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -193,15 +224,43 @@ def prepare(ws, st):
         n_obs += ws.meas_has_pr[i] * (1 - ws.meas_excl_pr[i]) + ws.meas_has_dopp[i] * (1 - ws.meas_excl_rr[i])
     ws.n_state = 3 + 2 * ws.n_pass
     n_unknown = 3
+    undetermined = False
     for p in range(ws.n_pass):
+        n_p = ws.pass_n_pr[p] + ws.pass_n_rr[p]
         ws.pass_bias_pinned[p] = 1 if ws.pass_n_pr[p] == 0 else 0
-        ws.pass_drift_pinned[p] = 1 if ws.pass_n_pr[p] + ws.pass_n_rr[p] == 0 else 0
-        n_unknown += 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
+        ws.pass_drift_pinned[p] = 1 if n_p == 0 else 0
+        clock_unknowns = 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
+        if n_p > 0 and (n_p < clock_unknowns + PASS_MIN_EXTRA_OBS
+                        or _single_satellite_span(ws, p) < st.pass_min_span_s):
+            if st.short_pass == SHORT_PASS_PIN_DRIFT:
+                ws.pass_drift_pinned[p] = 1
+                clock_unknowns -= 1
+            else:
+                undetermined = True
+        n_unknown += clock_unknowns
     n_obs += 1 if st.use_height_aid else 0
     ws.dof = n_obs - n_unknown
     if ws.n_meas == 0 or n_obs < n_unknown:
         return st_codes.TOO_FEW_MEASUREMENTS
+    if undetermined:
+        return st_codes.PASS_UNDETERMINED
     return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _single_satellite_span(ws, p):
+    """Seconds from the first to the last row of pass p when one satellite made all its rows; inf
+    when several did (satellites seen at one epoch separate the clock from the position, as every
+    GNSS fix does; one satellite needs time: its geometry changes only as it moves)."""
+    t_last = ws.pass_t0_s[p]
+    sv = -1
+    for i in range(ws.n_meas):
+        if ws.meas_pass[i] == p:
+            if sv >= 0 and ws.meas_sv[i] != sv:
+                return math.inf
+            sv = ws.meas_sv[i]
+            t_last = ws.meas_t_s[i]
+    return t_last - ws.pass_t0_s[p]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -423,7 +482,7 @@ def init_clocks(ws, st):
         for i in range(ws.n_meas):
             if ws.meas_pass[i] == p and ws.meas_has_dopp[i]:
                 s_rr += ws.meas_res_rr_mps[i]
-        drift = s_rr / ws.pass_n_rr[p] if ws.pass_n_rr[p] > 0 else 0.0
+        drift = s_rr / ws.pass_n_rr[p] if ws.pass_n_rr[p] > 0 and not ws.pass_drift_pinned[p] else 0.0
         s_pr = 0.0
         for i in range(ws.n_meas):
             if ws.meas_pass[i] == p and ws.meas_has_pr[i]:
@@ -509,7 +568,10 @@ def _levenberg_marquardt(ws, st):
         if not _finite(step):
             ws.iterations = k
             return st_codes.DIVERGED
-        if step < st.step_tol_m:
+        # Marquardt's scaling shrinks the Gauss-Newton step by about 1 / (1 + mu): a step that is
+        # small only because the damping is large is no convergence (it was reported as such
+        # after ten rejected trials, at the start point)
+        if step * (1.0 + mu) < st.step_tol_m:
             for a in range(ns):
                 ws.x[a] += ws.dx[a]
             _record(ws, k, cost, step, mu, True)
@@ -520,8 +582,9 @@ def _levenberg_marquardt(ws, st):
         for a in range(ns):
             pred += ws.dx[a] * (mu * ws.diag_scale[a] * ws.dx[a] + ws.rhs[a])
         pred *= 0.5
-        if pred <= COST_REL_EPS * cost:
-            # the model promises less than the cost's own rounding: a trial could not be judged
+        if pred <= COST_REL_EPS * cost and mu <= 1.0:
+            # the model promises less than the cost's own rounding: a trial could not be judged (with
+            # heavy damping the promise is small because the step is: the trial decides then)
             for a in range(ns):
                 ws.x[a] += ws.dx[a]
             _record(ws, k, cost, step, mu, True)
@@ -551,7 +614,7 @@ def _levenberg_marquardt(ws, st):
             mu *= nu
             nu *= 2.0
             if mu > st.lm_mu_max:
-                return st_codes.ITERATION_CAP
+                return st_codes.DAMPING_LIMIT
     return st_codes.ITERATION_CAP
 
 
@@ -839,7 +902,56 @@ def solve_from(ws, st):
         c = _covariance(ws, st)
         if c != st_codes.CONVERGED:
             s = c
+    if s >= 0 and not _plausible(ws, st):
+        s = st_codes.DIVERGED
     ws.status = s
+    return s
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _plausible(ws, st):
+    """The estimate is somewhere a receiver can be: its height in [height_min_m, height_max_m]."""
+    _lat, _lon, h = geodetic_from_ecef(ws.x[0], ws.x[1], ws.x[2])
+    return st.height_min_m <= h <= st.height_max_m
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _passes_test(ws):
+    return (ws.integrity_flags & FLAG_CHI2_FAILED) == 0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def solve_init(ws, st):
+    """Solve from the given start in ws.x[0:3]; when that gives no estimate, or one that fails the
+    chi-square test, and st.init_fallback is set, run the cold start as well and keep its fit when
+    the start had none, or when the cold fit is a distinct one (farther than max(5 sigma_h,
+    ambiguity_min_sep_m)) with a lower chi-square: then ws.init_rejected = 1. Otherwise the start's
+    own fit is solved again and kept (a failed test on the start's fit then stands in its flags).
+    Bounded: at most two solves from the start and one cold start."""
+    x0, y0, z0 = ws.x[0], ws.x[1], ws.x[2]
+    ws.init_rejected = 0
+    ws.n_candidates = 0
+    s = solve_from(ws, st)
+    ws.total_iterations = ws.iterations
+    if not st.init_fallback or (s >= 0 and _passes_test(ws)):
+        return s
+    have_init = s >= 0
+    init_chi2 = ws.chi2
+    ix, iy, iz = ws.x[0], ws.x[1], ws.x[2]
+    sep = max(5.0 * ws.sigma_h_m, st.ambiguity_min_sep_m)
+    used = ws.iterations
+    sc = solve_cold(ws, st)
+    used += ws.total_iterations
+    if sc >= 0 or not have_init:
+        d = math.sqrt((ws.x[0] - ix) ** 2 + (ws.x[1] - iy) ** 2 + (ws.x[2] - iz) ** 2)
+        if not have_init or (d > sep and ws.chi2 < init_chi2):
+            ws.init_rejected = 1
+            ws.total_iterations = used
+            return sc
+    ws.x[0], ws.x[1], ws.x[2] = x0, y0, z0
+    s = solve_from(ws, st)
+    ws.n_candidates = 0
+    ws.total_iterations = used + ws.iterations
     return s
 
 

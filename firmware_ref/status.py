@@ -11,6 +11,7 @@ import enum
 CONVERGED = 0
 ITERATION_CAP = 1       # estimate = last accepted iterate; steps had not fallen below tolerance
 AMBIGUOUS = 2           # converged, but a distinct fit (the mirror across the ground track) is about as good
+DAMPING_LIMIT = 3       # estimate = last accepted iterate; LM's damping passed lm_mu_max (no step helps)
 # Solver outcomes: no estimate.
 SINGULAR = -1           # normal matrix not positive definite: geometry leaves the state unobservable
 DIVERGED = -2           # iterate left the plausible region or became non-finite
@@ -21,6 +22,8 @@ PASS_OUT_OF_RANGE = -11  # pass index >= P_MAX (K > K_MAX) or negative
 INVALID_INPUT = -12     # non-finite or impossible measurement field
 INVALID_SETTINGS = -13  # a setting outside its documented range
 TIME_NOT_MONOTONIC = -14  # a time tag earlier than the previous row
+PASS_UNDETERMINED = -15  # a pass's rows cannot determine its own clock (too few, too short a span)
+DUPLICATE_ROW = -16     # the satellite and time tag of a row already in the buffer
 
 
 class Status(enum.IntEnum):
@@ -29,6 +32,7 @@ class Status(enum.IntEnum):
     CONVERGED = CONVERGED
     ITERATION_CAP = ITERATION_CAP
     AMBIGUOUS = AMBIGUOUS
+    DAMPING_LIMIT = DAMPING_LIMIT
     SINGULAR = SINGULAR
     DIVERGED = DIVERGED
     TOO_FEW_MEASUREMENTS = TOO_FEW_MEASUREMENTS
@@ -37,6 +41,8 @@ class Status(enum.IntEnum):
     INVALID_INPUT = INVALID_INPUT
     INVALID_SETTINGS = INVALID_SETTINGS
     TIME_NOT_MONOTONIC = TIME_NOT_MONOTONIC
+    PASS_UNDETERMINED = PASS_UNDETERMINED
+    DUPLICATE_ROW = DUPLICATE_ROW
 
     @property
     def has_estimate(self) -> bool:
@@ -51,12 +57,19 @@ MESSAGES = {
     Status.CONVERGED: "converged: step below tolerance",
     Status.ITERATION_CAP: "iteration cap reached before the step fell below tolerance",
     Status.AMBIGUOUS: "ambiguous: another fit (mirror across the ground track) is almost as good; both reported",
+    Status.DAMPING_LIMIT: "LM damping reached its ceiling (lm_mu_max): no step reduced the cost; last accepted "
+                          "iterate kept",
     Status.SINGULAR: "normal matrix singular: the state is not observable from these measurements",
-    Status.DIVERGED: "diverged: the iterate left the plausible region or became non-finite",
+    Status.DIVERGED: "diverged: the iterate left the plausible region (radius, or a height outside "
+                     "[height_min_m, height_max_m]) or became non-finite",
     Status.TOO_FEW_MEASUREMENTS: "too few measurements for the number of unknowns",
     Status.BUFFER_FULL: "measurement buffer full (N_MAX rows)",
     Status.PASS_OUT_OF_RANGE: "pass index out of range (more than K_MAX extra passes)",
     Status.INVALID_INPUT: "invalid measurement: non-finite or impossible value",
     Status.INVALID_SETTINGS: "invalid solver settings",
     Status.TIME_NOT_MONOTONIC: "time tag earlier than the previous measurement",
+    Status.DUPLICATE_ROW: "a measurement of the same satellite at the same time tag is already in the buffer",
+    Status.PASS_UNDETERMINED: "a pass cannot determine its own clock: fewer than its clock unknowns + 3 "
+                              "observations, or one satellite over less than pass_min_span_s (drop it, "
+                              "merge it, or set short_pass = 1 to pin its drift)",
 }

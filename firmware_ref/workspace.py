@@ -87,6 +87,7 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> np.dt
         ("chi2_threshold", f8),    # chi-square test threshold (false-alarm probability 1e-3)
         ("integrity_flags", i8),   # bit 0: chi-square test failed; bit 1: weak geometry
         ("hor_error_bound_m", f8),  # K_MD * sigma_major * max(1, sqrt(chi2 / dof))
+        ("init_rejected", i8),     # solve_init: the given start's fit was replaced by the cold start's
         # -- iteration record (SymForce-style)
         ("iter_cost", f8, (it,)),
         ("iter_step_norm", f8, (it,)),
@@ -134,7 +135,7 @@ BYTES_PER_STATE2 = 5 * 8                         # state x state matrices
 BYTES_PER_PASS = 5 * 8 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 8
-BYTES_FIXED = 11 * 8 + 10 * 8 + 4 * 8              # counters, scalar outputs, the alternative fit
+BYTES_FIXED = 11 * 8 + 11 * 8 + 4 * 8              # counters, scalar outputs, the alternative fit
 
 
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX) -> int:

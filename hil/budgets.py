@@ -3,8 +3,10 @@
     [iov-outdoor]
     horizontal_error_m = 80.0      # measured h95 56 m over 20 seeds: 40 % margin
 
-Every limit is a maximum; ``availability_s`` is the time a solution may take to arrive. A table
-may start from another and change some limits (a slower CPU, the same accuracy):
+Every limit is a maximum; ``availability_s`` is the time a solution may take to arrive; the flag
+``allow_integrity_fail = true`` lets a run pass whose device reports a failed chi-square test
+(it fails otherwise). A table may start from another and change some limits (a slower CPU, the
+same accuracy):
 
     [iov-outdoor-vm]
     based_on = "iov-outdoor"
@@ -36,6 +38,10 @@ LIMITS = {
 }
 
 
+# key -> what it allows (booleans, not limits)
+FLAGS = {"allow_integrity_fail": "a failed chi-square test reported by the device does not fail the run"}
+
+
 class BudgetError(ValueError):
     """An unusable budget file (the message names the file, table and key)."""
 
@@ -46,6 +52,12 @@ def load_budgets(path: str | Path, scenario: str) -> dict[str, float]:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise BudgetError(f"{path}: no such budget file") from None
+    except IsADirectoryError:
+        raise BudgetError(f"{path}: is a directory, not a budget file") from None
+    except UnicodeDecodeError as exc:
+        raise BudgetError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise BudgetError(f"{path}: cannot read: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise BudgetError(f"{path}: not valid TOML: {exc}") from None
     return _table(path, data, scenario, ())
@@ -68,8 +80,14 @@ def _table(path: Path, data: dict, scenario: str, seen: tuple[str, ...]) -> dict
     for key, value in table.items():
         if key == "based_on":
             continue
+        if key in FLAGS:
+            if not isinstance(value, bool):
+                raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} must be true or false")
+            out[key] = value
+            continue
         if key not in LIMITS:
-            raise BudgetError(f"{path}: [{scenario}] unknown budget key {key!r}; known: {', '.join(LIMITS)}")
+            raise BudgetError(f"{path}: [{scenario}] unknown budget key {key!r}; known: "
+                              f"{', '.join([*LIMITS, *FLAGS])}")
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} is not a finite number")
         if value < 0 or (key == "availability_s" and value == 0):

@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+from firmware_ref.cli_args import parse_args
+
 EPILOG = """\
 examples:
   ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml              # reference node, virtual bus
@@ -59,7 +61,7 @@ def _fail(msg: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
     if args.cmd != "run":
         parser.print_help()
         return 2

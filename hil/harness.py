@@ -1,10 +1,12 @@
 """The harness: a scenario (or a log) goes through the bus, with faults if asked, into a device;
 its answer is checked against the truth and the budgets; the verdict is pass or fail.
 
-Always checked, whatever the budget file says: a solution arrived within ``availability_s``
-(default 30 s), and nothing was lost unaccounted for:
+Always checked, whatever the budget file says: the answer to the harness's own CTRL_SOLVE (the
+solution carrying its SOLVE_ID, not one the device made by itself at the end of a pass) arrived
+within ``availability_s`` (default 30 s), nothing was lost unaccounted for:
     measurements sent = accepted + rejected + dropped by the injector,
-and every corrupted group was rejected (detected corrupt == injected corrupt).
+every corrupted group was rejected (detected corrupt == injected corrupt), and the device's own
+chi-square test passed (unless the budget table says ``allow_integrity_fail = true``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import can
 import numpy as np
 
 from firmware_ref.api import enu_error
-from firmware_ref.can import codec
 from firmware_ref.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.measlog import read_log
 from firmware_ref.nrt import allocations_per_solve
@@ -28,10 +29,11 @@ from host_tools.canbus import SolutionCollector, send_control, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario as named_scenario
 
-from .budgets import LIMITS
+from .budgets import FLAGS, LIMITS
 from .faults import FaultSpec, Injector
 
 DEFAULT_AVAILABILITY_S = 30.0
+SOLVE_REQUEST_ID = 0x5A   # the harness's CTRL_SOLVE id (the device answers with it; 0 is its own solves)
 
 
 @dataclass
@@ -95,10 +97,8 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
     bus = dut.start()
     collector = SolutionCollector()
     notifier = can.Notifier(bus, [collector])
+    answer = None
     try:
-        send_control(bus, "CTRL_RESET", {"MAGIC": codec.RESET_MAGIC})
-        stats["frames_sent"] += 1
-
         def transform(k, frames):
             if dut_hook:
                 dut_hook(k)
@@ -107,21 +107,21 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
                 out = out + injector.flush()
             return out
 
-        s = stream(bus, meas, fd=fd, speed=0.0, transform=transform)
+        s = stream(bus, meas, fd=fd, speed=0.0, transform=transform, reset=True)
         stats["frames_sent"] += s.frames_sent
-        send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
+        send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": SOLVE_REQUEST_ID})
         stats["frames_sent"] += 1
         t_req = time.monotonic()
-        got = collector.wait(1, availability)
-        stats["time_to_solution_s"] = time.monotonic() - t_req if got else None
+        answer = collector.expect(SOLVE_REQUEST_ID, availability)
+        stats["time_to_solution_s"] = time.monotonic() - t_req if answer else None
     except can.CanError as exc:
-        got = False
         report.checks.append(Check("bus", None, None, False, f"bus error: {exc}"))
     finally:
         notifier.stop()
         stats["frames_received"] = collector.frames
+        stats["solutions_unrequested"] = len(collector.received())
         node = getattr(dut, "node", None)
-        if node is not None and got:
+        if node is not None and answer is not None:
             ws_sol = node.solver
             stats["nrt_allocations_per_solve"] = allocations_per_solve(ws_sol.ws, ws_sol.st, node.init_ecef)
             if node.solutions and node.solutions[-1].ecef_m is not None and truth_ecef is not None:
@@ -134,12 +134,13 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
     inj = injector.injected
     stats["faults_injected"] = {k: v for k, v in inj.items() if v}
     stats["measurements_dropped"] = injector.dropped_groups
-    if not got:
+    if answer is None:
         report.checks.append(Check("availability_s", availability, None, False,
-                                   f"no complete solution within {availability:g} s of CTRL_SOLVE "
-                                   f"({collector.frames} solution frames seen)"))
+                                   f"no complete solution answering SOLVE_ID {SOLVE_REQUEST_ID} within "
+                                   f"{availability:g} s of CTRL_SOLVE ({collector.frames} solution frames, "
+                                   f"{stats['solutions_unrequested']} other solutions seen)"))
         return report
-    v = collector.solutions[-1].values
+    v = answer.values
     status = int(v["STATUS"])
     try:
         status_name = Status(status).name.lower()
@@ -150,7 +151,11 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
                  sigma_h_m=float(v["SIGMA_H"]), sigma_v_m=float(v["SIGMA_V"]),
                  workspace_bytes=int(v["WORKSPACE_BYTES"]), solve_latency_ms=float(v["LATENCY"]),
                  measurements_accepted=int(v["GROUPS_ACCEPTED"]),
-                 measurements_rejected=int(v["GROUPS_CORRUPT"]) + int(v["GROUPS_REJECTED"]))
+                 measurements_rejected=int(v["GROUPS_CORRUPT"]) + int(v["GROUPS_REJECTED"]),
+                 chi2_pass=_flag(v, "CHI2_PASS"), weak_geometry=_flag(v, "WEAK_GEOMETRY"),
+                 init_rejected=_flag(v, "INIT_REJECTED"),
+                 n_excluded=None if "N_EXCLUDED" not in v else int(v["N_EXCLUDED"]),
+                 horizontal_error_bound_m=None if "HEB" not in v else float(v["HEB"]))
     stats["faults_detected"] = {"drop": int(v["GROUPS_MISSING"]), "dup": int(v["GROUPS_DUPLICATE"]),
                                 "reorder": int(v["GROUPS_OUT_OF_ORDER"]), "corrupt": int(v["GROUPS_CORRUPT"])}
     if status >= 0 and truth_ecef is not None:
@@ -165,13 +170,30 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
     return report
 
 
-def evaluate(report: Report, budgets: dict[str, float], dut_kind: str, corrupt_injected: int) -> Report:
+def _flag(values: dict, name: str) -> bool | None:
+    return None if name not in values else bool(int(values[name]))
+
+
+def evaluate(report: Report, budgets: dict, dut_kind: str, corrupt_injected: int) -> Report:
     """(Re)build the report's checks from its stats: the always-on checks, then every budget."""
     stats = report.stats
     report.checks = [c for c in report.checks if c.name == "bus"]
     status = stats["status_code"]
     report.checks.append(Check("status", 0, status, status >= 0,
                                "" if status >= 0 else f"device reports {stats['status']}: no estimate"))
+    if status >= 0:
+        chi2_pass = stats.get("chi2_pass")
+        allowed = bool(budgets.get("allow_integrity_fail", False))
+        ok = chi2_pass is True or allowed
+        if chi2_pass is None:
+            why = "the device sent no SOL_INTEGRITY frame"
+        elif not chi2_pass:
+            why = "the device reports a failed chi-square test" + (" (allowed: allow_integrity_fail)"
+                                                                   if allowed else "")
+        else:
+            why = ""
+        report.checks.append(Check("integrity_chi2", None, None if chi2_pass is None else float(chi2_pass), ok,
+                                   why))
     n = stats["measurements_sent"]
     lost = n - stats["measurements_accepted"] - stats["measurements_rejected"] - stats["measurements_dropped"]
     report.checks.append(Check("measurements_unaccounted", 0, lost, lost == 0,
@@ -182,6 +204,8 @@ def evaluate(report: Report, budgets: dict[str, float], dut_kind: str, corrupt_i
     report.checks.append(Check("corrupt_rejected", corrupt_injected, detected, detected == corrupt_injected,
                                "" if detected == corrupt_injected else "a corrupted group was not detected"))
     for key, limit in budgets.items():
+        if key in FLAGS:
+            continue
         stat = LIMITS[key][0]
         measured = stats.get(stat)
         if measured is None:

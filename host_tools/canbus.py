@@ -8,7 +8,9 @@ or any other interface by configuration.
 
 from __future__ import annotations
 
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,23 +54,33 @@ class StreamStats:
 
 
 def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float = 0.0,
-           transform=None, progress=None) -> StreamStats:
-    """Send every row as a measurement group. ``speed`` > 0 paces by the time tags (1 = real time,
-    100 = a hundred times faster), 0 sends as fast as the bus takes them. ``transform`` may alter
-    the frame list of each group (the HIL fault injector); it returns the frames to send."""
+           transform=None, progress=None, reset: bool = True, on_sent=None) -> StreamStats:
+    """Send every row as a measurement group, after a CTRL_RESET unless ``reset`` is False (a
+    node still holding an earlier stream would otherwise refuse this one's earlier time tags and
+    repeated sequence numbers, and answer with the old data). ``speed`` > 0 paces by the time tags
+    (1 = real time, 100 = a hundred times faster), 0 sends as fast as the bus takes them.
+    ``transform(k, frames)`` may alter the frame list of group k (the HIL fault injector) and
+    returns the frames to send; ``on_sent(frames)`` sees every frame sent, the reset included."""
     stats = StreamStats()
     frames = group_frames(meas, fd)
+
+    def send(out):
+        for arb, data in out:
+            bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=len(data) > 8,
+                                 bitrate_switch=len(data) > 8))
+            stats.frames_sent += 1
+        if on_sent:
+            on_sent(out)
+
     t0 = time.perf_counter()
+    if reset:
+        send([reset_frame()])
     for k, (t_rel, group) in enumerate(frames):
         if speed > 0.0:
             wait = t_rel / speed - (time.perf_counter() - t0)
             if wait > 0:
                 time.sleep(wait)
-        to_send = transform(k, group) if transform else group
-        for arb, data in to_send:
-            bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=len(data) > 8,
-                                 bitrate_switch=len(data) > 8))
-            stats.frames_sent += 1
+        send(transform(k, group) if transform else group)
         stats.groups_sent += 1
         if progress and k % 100 == 0:
             progress(k, len(frames))
@@ -76,12 +88,21 @@ def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float =
     return stats
 
 
+def control_frame(name: str, values: dict | None = None) -> tuple[int, bytes]:
+    """A control frame as (id, payload), encoded strictly (a value outside its signal is an error)."""
+    msg = codec.message(name)
+    return msg.frame_id, bytes(msg.encode(values or {}, strict=True))
+
+
+def reset_frame() -> tuple[int, bytes]:
+    return control_frame("CTRL_RESET", {"MAGIC": codec.RESET_MAGIC})
+
+
 def send_control(bus: can.BusABC, name: str, values: dict | None = None) -> tuple[int, bytes]:
     """Send a control frame; returns it as (id, payload)."""
-    msg = codec.message(name)
-    data = bytes(msg.encode(values or {}, strict=True))
-    bus.send(can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False))
-    return msg.frame_id, data
+    arb, data = control_frame(name, values)
+    bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    return arb, data
 
 
 @dataclass
@@ -89,37 +110,94 @@ class CollectedSolution:
     values: dict = field(default_factory=dict)
     clocks: list = field(default_factory=list)
 
+    @property
+    def solve_id(self) -> int | None:
+        v = self.values.get("SOLVE_ID")
+        return None if v is None else int(v)
+
+    def to_json_dict(self) -> dict:
+        """The decoded solution, named as ssp-solve's solution object where the frames carry the
+        same figure, with the frames' own signals under "frames"."""
+        from firmware_ref.status import Status
+
+        v = self.values
+        code = int(v.get("STATUS", Status.TOO_FEW_MEASUREMENTS))
+        try:
+            status = Status(code)
+        except ValueError:
+            return {"solve_id": self.solve_id, "status": f"unknown({code})", "status_code": code, "frames": v}
+        ok = status.has_estimate
+        return {
+            "solve_id": self.solve_id, "status": status.name.lower(), "status_code": code,
+            "iterations": int(v.get("ITERATIONS", 0)), "total_iterations": int(v.get("TOTAL_ITERATIONS", 0)),
+            "ecef_m": [float(v["POS_X"]), float(v["POS_Y"]), float(v["POS_Z"])] if ok else None,
+            "sigma_h_m": float(v["SIGMA_H"]) if ok else None, "sigma_v_m": float(v["SIGMA_V"]) if ok else None,
+            "clock": [{"pass": int(c["CLK_PASS"]), "bias_m": None if c["BIAS_PINNED"] else float(c["BIAS"]),
+                       "drift_mps": float(c["DRIFT"]), "bias_pinned": bool(c["BIAS_PINNED"])}
+                      for c in self.clocks] if ok else [],
+            "integrity": None if "CHI2_PASS" not in v or not ok else {
+                "chi2_test_passed": bool(v["CHI2_PASS"]), "weak_geometry": bool(v["WEAK_GEOMETRY"]),
+                "init_rejected": bool(v["INIT_REJECTED"]), "n_excluded": int(v["N_EXCLUDED"]),
+                "horizontal_error_bound_m": float(v["HEB"])},
+            "frames": v,
+        }
+
 
 class SolutionCollector(can.Listener):
-    """Collects solution frames from a device into complete solutions (SOL_X ... SOL_COUNT_B)."""
+    """Collects solution frames from a device into complete solutions (SOL_X starts one,
+    SOL_COUNT_B completes it) and hands them out by the SOLVE_ID they answer: ``expect(id,
+    timeout)`` returns the first complete solution carrying that id, so a solution the device made
+    by itself (at the end of a pass, id 0) is never taken for the answer to a request."""
 
     def __init__(self):
-        self.solutions: list[CollectedSolution] = []
-        self._current = CollectedSolution()
+        self._done: deque[CollectedSolution] = deque(maxlen=256)
+        self._cond = threading.Condition()
+        self._current: CollectedSolution | None = None
         self.frames = 0
+        self.completed = 0
 
     def on_message_received(self, msg: can.Message) -> None:
-        if not (codec.ID_SOL_X <= msg.arbitration_id <= codec.ID_SOL_COUNT_B):
+        if msg.is_extended_id or not (codec.ID_SOL_FIRST <= msg.arbitration_id <= codec.ID_SOL_LAST):
             return
         try:
             v = codec.decode(msg.arbitration_id, msg.data)
         except codec.FrameError:
             return
-        self.frames += 1
-        if msg.arbitration_id == codec.ID_SOL_X:
-            self._current = CollectedSolution()
-        if msg.arbitration_id == codec.ID_SOL_CLOCK:
-            self._current.clocks.append(v)
-        else:
-            self._current.values.update(v)
-        if msg.arbitration_id == codec.ID_SOL_COUNT_B:
-            self.solutions.append(self._current)
+        with self._cond:
+            self.frames += 1
+            if msg.arbitration_id == codec.ID_SOL_X:
+                self._current = CollectedSolution()
+            if self._current is None:
+                return   # the tail of a solution whose SOL_X came before we listened
+            if msg.arbitration_id == codec.ID_SOL_CLOCK:
+                self._current.clocks.append(v)
+            else:
+                self._current.values.update(v)
+            if msg.arbitration_id == codec.ID_SOL_COUNT_B:
+                self._done.append(self._current)
+                self._current = None
+                self.completed += 1
+                self._cond.notify_all()
 
-    def wait(self, n: int, timeout_s: float) -> bool:
+    def expect(self, solve_id: int | None, timeout_s: float) -> CollectedSolution | None:
+        """The first complete solution answering request ``solve_id`` (None: any solution),
+        removed from the queue, or None when none came within ``timeout_s``."""
         end = time.monotonic() + timeout_s
-        while len(self.solutions) < n and time.monotonic() < end:
-            time.sleep(0.01)
-        return len(self.solutions) >= n
+        with self._cond:
+            while True:
+                for sol in self._done:
+                    if solve_id is None or sol.solve_id == solve_id:
+                        self._done.remove(sol)
+                        return sol
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    def received(self) -> list[CollectedSolution]:
+        """The complete solutions not yet taken by expect(), oldest first (a copy)."""
+        with self._cond:
+            return list(self._done)
 
 
 def record_to(path: Path) -> can.Listener:

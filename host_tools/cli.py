@@ -13,6 +13,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from firmware_ref.cli_args import parse_args
+
 EPILOG = """\
 examples:
   ssp-emu list
@@ -29,13 +31,18 @@ Solve such a log with `ssp-solve --no-tropo`, or the solver models a troposphere
 """
 
 
+STREAM_SOLVE_ID = 1   # the CTRL_SOLVE request id this tool sends and waits for
+
 STREAM_EPILOG = """\
 examples:
   ssp-emu stream iov-outdoor --interface socketcan --channel vcan0 --fd --speed 10
   ssp-emu stream --log out/iov.csv --interface remote --channel ws://127.0.0.1:54701/ --speed 0 --wait 5
   ssp-emu stream iov-outdoor --speed 0 --record out/iov.blf --no-solve
   ssp-emu stream --replay out/iov.blf --interface remote --channel ws://127.0.0.1:54701/ --speed 0
-Time tags go on the bus relative to the first row (T_RX is unsigned, 1 us steps).
+Time tags go on the bus relative to the first row (T_RX is unsigned, 1 us steps). A stream starts
+with CTRL_RESET (--no-reset to append to what the node holds) and ends with CTRL_SOLVE; --wait
+prints the node's answer to that request as JSON.
+exit status: 0 sent (and, with --wait, answered), 1 no solution within --wait, 2 unusable input.
 """
 
 
@@ -177,14 +184,13 @@ def cmd_stream(args) -> int:
         return _fail(str(exc))
     notifier = can.Notifier(bus, [collector])
 
-    def tee(_k, frames):
+    def tee(frames):
         """What we send goes into the recording too (from this thread only: writers are not
         thread-safe, so the recorder is not a bus listener)."""
         if recorder is not None:
             for arb, data in frames:
                 recorder.on_message_received(can.Message(arbitration_id=arb, data=data, is_extended_id=False,
                                                          is_fd=len(data) > 8, timestamp=time.time()))
-        return frames
 
     try:
         if args.replay is not None:
@@ -194,17 +200,19 @@ def cmd_stream(args) -> int:
             def progress(k, n):
                 print(f"\r  {k}/{n} groups", end="", file=sys.stderr, flush=True)
 
-            stats = stream(bus, meas, fd=args.fd, speed=args.speed, transform=tee, progress=progress)
+            stats = stream(bus, meas, fd=args.fd, speed=args.speed, progress=progress, reset=not args.no_reset,
+                           on_sent=tee)
             print(f"\rssp-emu: sent {stats.groups_sent} groups in {stats.frames_sent} frames in "
-                  f"{stats.seconds:.2f} s", file=sys.stderr)
+                  f"{stats.seconds:.2f} s" + ("" if args.no_reset else " (after CTRL_RESET)"), file=sys.stderr)
             if not args.no_solve:
-                tee(0, [send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": 1})])
+                tee([send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": STREAM_SOLVE_ID})])
         if args.wait > 0:
-            got = collector.wait(1, args.wait)
-            if got:
-                print(json.dumps(collector.solutions[-1].__dict__))
-            else:
-                print(f"ssp-emu: no solution frames within {args.wait} s (is a node on the bus?)", file=sys.stderr)
+            # the answer to our CTRL_SOLVE; without one, whatever the node solves by itself
+            sol = collector.expect(None if args.no_solve or args.replay else STREAM_SOLVE_ID, args.wait)
+            if sol is None:
+                print(f"ssp-emu: no solution within {args.wait:g} s (is a node on the bus?)", file=sys.stderr)
+                return 1
+            print(json.dumps(sol.to_json_dict()))
     except (BusError, can.CanError) as exc:
         return _fail(str(exc))
     finally:
@@ -261,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="1 = real time (default), 50 = fifty times faster, 0 = as fast as possible")
     st.add_argument("--record", type=Path, help="also write the frames to a python-can log (.blf/.asc/.log)")
     st.add_argument("--no-solve", action="store_true", help="do not send CTRL_SOLVE at the end")
+    st.add_argument("--no-reset", action="store_true",
+                    help="do not send CTRL_RESET first (append to the data the node holds)")
     st.add_argument("--wait", type=float, default=0.0, metavar="S",
                     help="wait up to S seconds for a solution and print it as JSON")
     pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
@@ -271,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
     if args.cmd is None:
         parser.print_help()
         return 2

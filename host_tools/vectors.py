@@ -91,11 +91,11 @@ def _rows_from_session(meas, step: int = 1, n: int | None = None, drop_pr=False,
     return rows
 
 
-def _push_all(ws, rows: list[dict]) -> tuple[int, int]:
+def _push_all(ws, st, rows: list[dict]) -> tuple[int, int]:
     """Push rows into a workspace; (status, index of the refused row or -1)."""
     kern.buffer_reset(ws)
     for k, r in enumerate(rows):
-        code = kern.buffer_push(ws, r["t_rx_s"], r["sv"], r["pass_index"], r["sat_x_m"], r["sat_y_m"], r["sat_z_m"],
+        code = kern.buffer_push(ws, st, r["t_rx_s"], r["sv"], r["pass_index"], r["sat_x_m"], r["sat_y_m"], r["sat_z_m"],
                                 r["sat_vx_mps"], r["sat_vy_mps"], r["sat_vz_mps"], r["pr_m"], bool(r["has_pr"]),
                                 r["dopp_hz"], bool(r["has_dopp"]), r["cn0_dbhz"], bool(r["has_cn0"]), r["freq_hz"])
         if code != 0:
@@ -148,7 +148,7 @@ def _run(case: dict, group: dict, trace: bool):
     ws = wsp.allocate(group["n_max"], group["k_max"])
     st = _settings_record(group)
     rows = [{k: (from_f64(v) if isinstance(v, dict) else v) for k, v in r.items()} for r in case["inputs"]["rows"]]
-    code, bad_row = _push_all(ws, rows)
+    code, bad_row = _push_all(ws, st, rows)
     if code != 0:
         return {"status": Status(code).name.lower(), "iterations": 0, "state": [], "cov_diag": [],
                 "refused_row": bad_row}, []
@@ -177,7 +177,7 @@ def _trace(case, group, rows, n_iter: int) -> list[dict]:
     for k in range(n_iter):
         ws = wsp.allocate(group["n_max"], group["k_max"])
         st = _settings_record(group)
-        _push_all(ws, rows)
+        _push_all(ws, st, rows)
         ws.x[:3] = [from_f64(v) for v in case["init"]]
         if k == 0:
             kern.prepare(ws, st)
@@ -193,7 +193,7 @@ def _trace(case, group, rows, n_iter: int) -> list[dict]:
         ws2 = wsp.allocate(group["n_max"], group["k_max"])
         st2 = _settings_record(group)
         st2.max_iter = k + 1
-        _push_all(ws2, rows)
+        _push_all(ws2, st2, rows)
         ws2.x[:3] = [from_f64(v) for v in case["init"]]
         kern.solve_from(ws2, st2)
         mu = float(ws2.iter_mu[k])
@@ -337,43 +337,146 @@ def build_set(small: bool = False) -> dict:
 
 
 def reference_results(vectors: dict) -> dict:
-    return {"cases": {c["id"]: solve_case(c, g) for g in vectors["groups"] for c in g["cases"]}}
-
-
-def check_results(vectors: dict, results: dict) -> list[str]:
-    """Mismatches as 'CASE: FIELD: ...' lines (empty when all match)."""
-    tol = vectors["tolerances"]
-    got = results.get("cases", {})
-    bad = []
+    """What a port must write: per case the outputs and, for traced cases, the trace (the same
+    fields as the vectors' ``iterations_trace``)."""
+    out = {}
     for g in vectors["groups"]:
         for c in g["cases"]:
-            cid, exp = c["id"], c["expected"]
-            if cid not in got:
-                bad.append(f"{cid}: missing from the results")
+            res, steps = _run(c, g, trace=bool(c["iterations_trace"]))
+            res["trace"] = steps
+            out[c["id"]] = res
+    return {"cases": out}
+
+
+# trace field -> the declared tolerance that governs it
+TRACE_FIELDS = {"x": "state", "cost": "cost", "chi2": "cost", "normal_upper": "normal", "rhs": "rhs",
+                "mu": "mu", "dx": "dx", "step_norm": "dx", "accepted": "accepted", "rms_pr_m": "rms",
+                "rms_rr_mps": "rms"}
+
+
+class _Malformed(ValueError):
+    pass
+
+
+def _number(v, where: str) -> float:
+    """A result value as a float: a JSON number or the vectors' {"d", "x"} form; _Malformed
+    naming the field otherwise (null, a string, a list, a bool)."""
+    if isinstance(v, dict) and isinstance(v.get("x"), str):
+        try:
+            return float.fromhex(v["x"])
+        except ValueError:
+            raise _Malformed(f"{where}: {v['x']!r} is not a hex float") from None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _Malformed(f"{where}: expected a number, got {json_type(v)}")
+    return float(v)
+
+
+def _numbers(v, where: str, n: int) -> list[float]:
+    if not isinstance(v, list):
+        raise _Malformed(f"{where}: expected a list of {n} numbers, got {json_type(v)}")
+    if len(v) != n:
+        raise _Malformed(f"{where}: {len(v)} values, expected {n}")
+    return [_number(x, f"{where}[{i}]") for i, x in enumerate(v)]
+
+
+def json_type(v) -> str:
+    return {type(None): "null", bool: "a boolean", str: "a string", list: "a list", dict: "an object",
+            int: "a number", float: "a number"}.get(type(v), type(v).__name__)
+
+
+def _close(have: float, want: float, abs_tol: float = 0.0, rel_tol: float = 0.0, scale: float | None = None) -> bool:
+    """|have - want| <= abs_tol + rel_tol * scale (scale defaults to |want|); NaN never matches."""
+    return abs(have - want) <= abs_tol + rel_tol * (abs(want) if scale is None else scale)
+
+
+def _cmp_values(bad: list, where: str, have: list[float], want: list[float], tol: dict, scale=None) -> None:
+    a, r = tol.get("abs", 0.0), tol.get("rel", tol.get("rel_of_max", tol.get("rel_of_max_diag", 0.0)))
+    for i, (h, w) in enumerate(zip(have, want)):
+        if not _close(h, w, a, r, scale):
+            bound = a + r * (abs(w) if scale is None else scale)
+            bad.append(f"{where}[{i}]: {h!r}, expected {w!r} (|diff| {abs(h - w):.3g} > {bound:.3g})")
+
+
+def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
+    if not isinstance(have, list):
+        raise _Malformed(f"{cid}: trace: expected a list of {len(want)} iterations, got {json_type(have)}")
+    if len(have) != len(want):
+        bad.append(f"{cid}: trace: {len(have)} iterations, expected {len(want)}")
+        return
+    for k, (w, h) in enumerate(zip(want, have)):
+        where = f"{cid}: trace[{k}]"
+        if not isinstance(h, dict):
+            raise _Malformed(f"{where}: expected an object, got {json_type(h)}")
+        for name, tol_key in TRACE_FIELDS.items():
+            if name not in h:
+                raise _Malformed(f"{where}.{name}: missing")
+            if name == "accepted":
+                if not isinstance(h[name], bool):
+                    raise _Malformed(f"{where}.accepted: expected true or false, got {json_type(h[name])}")
+                if h[name] != w[name]:
+                    bad.append(f"{where}.accepted: {h[name]}, expected {w[name]}")
                 continue
-            r = got[cid]
-            if r.get("status") != exp["status"]:
-                bad.append(f"{cid}: status: {r.get('status')!r}, expected {exp['status']!r}")
-            if r.get("iterations") != exp["iterations"]:
-                bad.append(f"{cid}: iterations: {r.get('iterations')!r}, expected {exp['iterations']!r}")
-            want = [from_f64(v) for v in exp["state"]]
-            have = [float(v) for v in r.get("state", [])]
-            if len(have) != len(want):
-                bad.append(f"{cid}: state: {len(have)} values, expected {len(want)}")
+            wv = w[name]
+            if isinstance(wv, list):
+                want_v = [from_f64(v) for v in wv]
+                have_v = _numbers(h[name], f"{where}.{name}", len(want_v))
             else:
-                for i, (h, w) in enumerate(zip(have, want)):
-                    if not abs(h - w) <= tol["state"]["abs"]:
-                        bad.append(f"{cid}: state[{i}]: {h!r}, expected {w!r} (|diff| {abs(h - w):.3g} > "
-                                   f"{tol['state']['abs']:g})")
-            want = [from_f64(v) for v in exp["cov_diag"]]
-            have = [float(v) for v in r.get("cov_diag", [])]
-            if len(have) != len(want):
-                bad.append(f"{cid}: cov_diag: {len(have)} values, expected {len(want)}")
-            else:
-                for i, (h, w) in enumerate(zip(have, want)):
-                    if not abs(h - w) <= tol["cov_diag"]["rel"] * abs(w) + 1e-300:
-                        bad.append(f"{cid}: cov_diag[{i}]: {h!r}, expected {w!r} (relative "
-                                   f"{abs(h - w) / max(abs(w), 1e-300):.3g} > {tol['cov_diag']['rel']:g})")
+                want_v, have_v = [from_f64(wv)], [_number(h[name], f"{where}.{name}")]
+            scale = None
+            if tol_key == "normal":
+                ns = len(w["x"])
+                diag = [want_v[i * ns - i * (i - 1) // 2] for i in range(ns)]
+                scale = max(abs(d) for d in diag)
+            elif tol_key == "rhs":
+                scale = max(abs(v) for v in want_v)
+            _cmp_values(bad, f"{where}.{name}", have_v, want_v, tol[tol_key], scale)
+
+
+def check_results(vectors: dict, results) -> list[str]:
+    """Mismatches as 'CASE: FIELD: ...' lines (empty when all match), every declared tolerance
+    checked: status and its expected value, iterations, the refused row, state, covariance
+    diagonal, and per iteration the state, cost, chi2, normal matrix, right-hand side, damping,
+    step, step norm, acceptance and residual RMS. A malformed results file (a top-level list,
+    null where a number belongs, a wrong length) raises ValueError naming the case and field."""
+    tol = vectors["tolerances"]
+    missing_tol = [k for k in ("status", "iterations", "accepted", *{*TRACE_FIELDS.values()}, "cov_diag")
+                   if k not in tol]
+    if missing_tol:
+        raise ValueError(f"vector file: tolerances lack {', '.join(sorted(missing_tol))}")
+    if not isinstance(results, dict) or not isinstance(results.get("cases"), dict):
+        raise ValueError(f"results file: expected an object with a \"cases\" object, got {json_type(results)}"
+                         + ("" if not isinstance(results, dict) else " without one"))
+    got = results["cases"]
+    bad: list[str] = []
+    try:
+        for g in vectors["groups"]:
+            for c in g["cases"]:
+                cid, exp = c["id"], c["expected"]
+                if cid not in got:
+                    bad.append(f"{cid}: missing from the results")
+                    continue
+                r = got[cid]
+                if not isinstance(r, dict):
+                    raise _Malformed(f"{cid}: expected an object, got {json_type(r)}")
+                if r.get("status") != exp["status"] or r.get("status") != c["expected_status"]:
+                    bad.append(f"{cid}: status: {r.get('status')!r}, expected {exp['status']!r}")
+                if r.get("iterations") != exp["iterations"]:
+                    bad.append(f"{cid}: iterations: {r.get('iterations')!r}, expected {exp['iterations']!r}")
+                if "refused_row" in exp and r.get("refused_row") != exp["refused_row"]:
+                    bad.append(f"{cid}: refused_row: {r.get('refused_row')!r}, expected {exp['refused_row']!r}")
+                for name, tol_key in (("state", "state"), ("cov_diag", "cov_diag")):
+                    want = [from_f64(v) for v in exp[name]]
+                    have = r.get(name, [])
+                    if not isinstance(have, list) or len(have) != len(want):
+                        n_have = len(have) if isinstance(have, list) else json_type(have)
+                        bad.append(f"{cid}: {name}: {n_have} values, expected {len(want)}")
+                        continue
+                    _cmp_values(bad, f"{cid}: {name}", _numbers(have, f"{cid}: {name}", len(want)), want,
+                                tol[tol_key])
+                if c["iterations_trace"]:
+                    _check_trace(bad, cid, c["iterations_trace"], r.get("trace"), tol)
+    except _Malformed as exc:
+        raise ValueError(f"results file: {exc}") from None
     return bad
 
 

@@ -13,6 +13,8 @@ import json
 import sys
 from pathlib import Path
 
+from firmware_ref.cli_args import parse_args
+
 GOLDEN = Path(__file__).resolve().parents[1] / "vectors" / "golden"
 
 
@@ -70,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("results", type=Path)
     gd = sub.add_parser("golden", help="regenerate the committed golden set and diff it")
     gd.add_argument("--update", action="store_true", help="rewrite vectors/golden on purpose")
-    args = p.parse_args(argv)
+    args = parse_args(p, argv)
     if args.cmd is None:
         p.print_help()
         return 2

@@ -20,3 +20,22 @@ def shared_dir() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"../shared not found beside the project ({SHARED})")
     return SHARED
+
+
+@pytest.fixture(scope="module")
+def session():
+    """The CAN tests' pass: iov-outdoor, seed 3 (tests/vcan has its own)."""
+    from host_tools.emulator import emulate
+    from host_tools.scenarios import scenario
+
+    return emulate(scenario("iov-outdoor"), 3)
+
+
+@pytest.fixture(scope="module")
+def offline(session):
+    """The offline solve of ``session``: what the node must reproduce."""
+    from firmware_ref.api import SspSolver
+
+    s = SspSolver()
+    s.load(session.meas)
+    return s.solve()

@@ -16,7 +16,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from firmware_ref.api import SspSolver
 from firmware_ref.can import codec
 from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
@@ -30,18 +29,6 @@ STEPS = {"PR": (1e-4, 0.10), "DOPP": (5e-5, None), "SAT_X": (1e-3, 0.01 * math.s
          "SAT_VX": (1e-5, 1e-4 * math.sqrt(12)), "T_RX": (1e-6, None), "CN0": (0.01, None)}
 
 
-@pytest.fixture(scope="module")
-def session():
-    return emulate(scenario("iov-outdoor"), 3)
-
-
-@pytest.fixture(scope="module")
-def offline(session):
-    s = SspSolver()
-    s.load(session.meas)
-    return s.solve()
-
-
 def wait_for(cond, timeout=20.0):
     end = time.monotonic() + timeout
     while not cond() and time.monotonic() < end:
@@ -49,7 +36,9 @@ def wait_for(cond, timeout=20.0):
     return cond()
 
 
-def run_virtual(meas, fd, channel, transform=None, n_solutions=1):
+def run_virtual(meas, fd, channel, transform=None):
+    """Stream meas to a reference node on a virtual bus and ask for a solution; returns the node,
+    the collector, the stream statistics and the answer to the request (SOLVE_ID 1)."""
     node_bus, host_bus = open_bus("virtual", channel, fd=fd), open_bus("virtual", channel, fd=fd)
     node = ReferenceNode(node_bus, fd=fd)
     col = SolutionCollector()
@@ -57,13 +46,14 @@ def run_virtual(meas, fd, channel, transform=None, n_solutions=1):
     try:
         stats = stream_rows(host_bus, meas, fd=fd, speed=0.0, transform=transform)
         send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
-        assert wait_for(lambda: len(col.solutions) >= n_solutions), node.counters.as_dict()
+        answer = col.expect(1, 20.0)
+        assert answer is not None, node.counters.as_dict()
     finally:
         for n in notifiers:
             n.stop()
         node_bus.shutdown()
         host_bus.shutdown()
-    return node, col, stats
+    return node, col, stats, answer
 
 
 def test_dbc_is_the_single_source_and_fits():
@@ -100,9 +90,9 @@ def test_quantisation_budget_and_ranges():
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
 def test_scenario_over_virtual_bus_arrives_whole(session, offline, fd):
-    node, col, stats = run_virtual(session.meas, fd, f"whole-{fd}")
+    node, col, stats, answer = run_virtual(session.meas, fd, f"whole-{fd}")
     n = len(session.meas)
-    assert stats.groups_sent == n and stats.frames_sent == n * (1 if fd else 10)
+    assert stats.groups_sent == n and stats.frames_sent == n * (1 if fd else 10) + 1   # and CTRL_RESET
     c = node.counters
     assert c.groups_accepted == n and c.groups_corrupt == c.groups_missing == c.groups_rejected == 0
     ws = node.solver.ws
@@ -116,18 +106,21 @@ def test_scenario_over_virtual_bus_arrives_whole(session, offline, fd):
     sol = node.solutions[-1]
     assert sol.status == offline.status
     assert np.linalg.norm(np.array(sol.ecef_m) - offline.ecef_m) < 0.01
-    got = col.solutions[-1].values
+    got = answer.values
     assert abs(got["POS_X"] - offline.ecef_m[0]) < 0.01 and got["STATUS"] == 0
     assert got["GROUPS_ACCEPTED"] == n and got["WORKSPACE_BYTES"] == node.solver.workspace_bytes
 
 
 def test_node_solves_at_pass_end_with_per_pass_clocks():
     ses = emulate(scenario("iov-outdoor-3pass", "none"), 2)
-    node, col, _ = run_virtual(ses.meas, True, "passes", n_solutions=3)
-    # a solve when pass 1 began, one when pass 2 began, and the final CTRL_SOLVE
+    node, col, _, answer = run_virtual(ses.meas, True, "passes")
+    # a solve when pass 1 began, one when pass 2 began (SOLVE_ID 0, the node's own), and the
+    # answer to CTRL_SOLVE, which the collector picks by its id
     assert len(node.solutions) == 3
     assert [len(s.clocks) for s in node.solutions] == [1, 2, 3]
-    assert len(col.solutions[-1].clocks) == 3
+    assert [s.solve_id for s in node.solutions] == [0, 0, 1]
+    assert len(answer.clocks) == 3 and answer.solve_id == 1
+    assert [s.solve_id for s in col.received()] == [0, 0]
 
 
 def free_port() -> int:
@@ -174,7 +167,7 @@ def test_two_processes_over_remote(tmp_path, remote_server, offline, session):
         assert proc.returncode == 0, proc.stderr
         import json
 
-        got = json.loads(proc.stdout.strip().splitlines()[-1])["values"]
+        got = json.loads(proc.stdout.strip().splitlines()[-1])["frames"]
         out, err = node.communicate(timeout=60)
     finally:
         if node.poll() is None:
@@ -196,7 +189,7 @@ def test_record_then_replay_gives_the_same_solution(tmp_path, session):
                                                 is_fd=len(data) > 8, timestamp=time.time()))
         return frames
 
-    live, _, _ = run_virtual(session.meas, True, "rec", transform=tee)
+    live, _, _, _ = run_virtual(session.meas, True, "rec", transform=tee)
     rec.stop()
     node_bus, host_bus = open_bus("virtual", "replay", fd=True), open_bus("virtual", "replay", fd=True)
     node = ReferenceNode(node_bus, fd=True)
@@ -219,7 +212,8 @@ def test_bad_frames_are_counted_not_fatal(session):
     frames = [(0x101, good[:40]), (0x7FF, bytes(8)), (0x100, bytes(3)), (0x101, good),
               (0x100, bytes([0x0F] + [0] * 7))]   # MUX 15: no such classic frame
     for arb, data in frames:
-        node.on_message_received(can.Message(arbitration_id=arb, data=data, is_fd=len(data) > 8))
+        node.on_message_received(can.Message(arbitration_id=arb, data=data, is_fd=len(data) > 8,
+                                             is_extended_id=False))
     c = node.counters
     assert c.frames_received == 5 and c.frames_bad_length == 2 and c.frames_unknown_id == 1
     assert c.frames_undecodable == 1 and c.frames_measurement == 1
@@ -235,13 +229,15 @@ FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCh
 def test_fuzz_random_frames_never_crash_and_are_counted(frames):
     node = ReferenceNode(None)
     for arb, data in frames:
-        node.on_message_received(can.Message(arbitration_id=arb, data=data, is_fd=len(data) > 8))
+        node.on_message_received(can.Message(arbitration_id=arb, data=data, is_fd=len(data) > 8,
+                                             is_extended_id=False))
     node._flush(all_of_it=True)
     c = node.counters
-    assert c.frames_received == len(frames)
+    resets = [k for k, (arb, data) in enumerate(frames) if arb == codec.ID_CTRL_RESET and data == b"\xa5"]
+    # counted since the last reset (the reset frame itself included)
+    assert c.frames_received == (len(frames) - resets[-1] if resets else len(frames))
     # every frame lands in exactly one bin
-    assert c.frames_received == (c.frames_bad_length + c.frames_unknown_id + c.frames_undecodable
-                                 + c.frames_ignored + c.frames_measurement + c.frames_control)
+    assert c.frames_received == c.frames_accounted
     assert c.groups_accepted <= c.frames_measurement
 
 
@@ -268,7 +264,7 @@ def test_fuzz_corrupted_group_is_never_used(good_groups, data):
             for bit in bits:
                 b[bit // 8] ^= 1 << (bit % 8)
             payload = bytes(b)
-        node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True))
+        node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True, is_extended_id=False))
     node._flush(all_of_it=True)
     ws = node.solver.ws
     accepted = {(float(ws.meas_t_s[i]), float(ws.meas_pr_m[i]), float(ws.meas_sat_pos_m[i, 0]),
@@ -287,7 +283,7 @@ def test_duplicates_reorders_and_gaps_are_detected(session):
     node = ReferenceNode(None)
     for i in order:
         arb, payload = groups[i][0]
-        node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True))
+        node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True, is_extended_id=False))
     node._flush(all_of_it=True)
     c = node.counters
     assert (c.groups_accepted, c.groups_duplicate, c.groups_out_of_order, c.groups_missing) == (39, 1, 1, 1)

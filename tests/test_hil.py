@@ -14,7 +14,7 @@ import pytest
 from hil_checks import ALL_FAULTS, assert_fault_accounting
 
 from firmware_ref.can import codec
-from hil.budgets import LIMITS, BudgetError, load_budgets
+from hil.budgets import FLAGS, LIMITS, BudgetError, load_budgets
 from hil.dut import ExternalDut, ProcessDut, ReferenceDut
 from hil.faults import KINDS, FaultSpec, FaultSpecError
 from hil.harness import evaluate, run
@@ -38,7 +38,8 @@ def test_reference_device_meets_the_shipped_budgets(reference_report):
     r = reference_report
     assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
     names = {c.name for c in r.checks}
-    assert set(SHIPPED) <= names                      # every budget was checked
+    assert set(SHIPPED) - set(FLAGS) <= names         # every budget was checked
+    assert "integrity_chi2" in names
     assert r.stats["nrt_allocations_per_solve"] == 0.0
     for key in ("status", "iterations", "horizontal_error_m", "vertical_error_m", "sigma_h_m", "workspace_bytes",
                 "nrt_allocations_per_solve", "solve_latency_ms", "frames_sent", "frames_received",
@@ -77,7 +78,7 @@ def test_each_budget_kind_can_fail(reference_report, key):
         tight = {key: 0.0}
     else:
         tight = {key: measured * 0.5}
-    evaluate(r, tight, "reference", 0)
+    evaluate(r, {**tight, "allow_integrity_fail": True}, "reference", 0)
     failed = [c for c in r.checks if not c.passed]
     assert r.verdict == "fail" and [c.name for c in failed] == [key]
 
@@ -96,7 +97,8 @@ def test_fault_accounting(kind, seed):
                                               "corrupt": "corrupt=0.08", "delay": "delay=0.3",
                                               "burst": "burst=25"}[kind]
     fd = seed % 2 == 0
-    r = run(ReferenceDut(fd), {"availability_s": 30}, scenario="iov-outdoor", seed=seed, fd=fd,
+    r = run(ReferenceDut(fd), {"availability_s": 30, "allow_integrity_fail": True}, scenario="iov-outdoor",
+            seed=seed, fd=fd,
             faults=FaultSpec.parse(spec))
     assert_fault_accounting(r.stats, kind)
     # enough good data remains for the accuracy budget
@@ -106,11 +108,12 @@ def test_fault_accounting(kind, seed):
 def test_a_device_that_answers_nothing_fails_with_a_reason():
     r = run(ExternalDut("virtual", "nobody-listens"), {"availability_s": 1.0}, scenario="iov-outdoor", seed=1)
     assert r.verdict == "fail"
-    assert "no complete solution within 1 s" in r.checks[-1].reason
+    assert "no complete solution answering SOLVE_ID 90 within 1 s" in r.checks[-1].reason
 
 
 class GarbageDevice(can.Listener):
-    """Answers CTRL_SOLVE with random payloads on the solution ids."""
+    """Answers CTRL_SOLVE with random payloads on the solution ids (but the request's SOLVE_ID in
+    SOL_Z, so the harness takes the garbage for its answer)."""
 
     def __init__(self, bus):
         self.bus = bus
@@ -118,9 +121,11 @@ class GarbageDevice(can.Listener):
 
     def on_message_received(self, msg):
         if msg.arbitration_id == codec.ID_CTRL_SOLVE:
-            for arb in range(codec.ID_SOL_X, codec.ID_SOL_COUNT_B + 1):
-                self.bus.send(can.Message(arbitration_id=arb, data=bytes(self.rng.integers(0, 256, 8).tolist()),
-                                          is_extended_id=False))
+            for arb in range(codec.ID_SOL_FIRST, codec.ID_SOL_LAST + 1):
+                data = bytearray(self.rng.integers(0, 256, 8).tolist())
+                if arb == codec.ID_SOL_Z:
+                    data[5] = msg.data[0]
+                self.bus.send(can.Message(arbitration_id=arb, data=bytes(data), is_extended_id=False))
 
 
 def test_a_device_that_answers_garbage_fails_with_a_reason():
@@ -147,7 +152,7 @@ def test_a_device_that_dies_mid_run_fails_with_a_reason():
 
     r = run(dut, {"availability_s": 3.0}, scenario="iov-outdoor", seed=1, fd=True, dut_hook=hook)
     assert killed.is_set() and r.verdict == "fail"
-    assert "no complete solution within 3 s" in r.checks[-1].reason
+    assert "no complete solution answering SOLVE_ID 90 within 3 s" in r.checks[-1].reason
     assert not dut.procs   # the harness ended what it started
 
 

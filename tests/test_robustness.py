@@ -86,7 +86,8 @@ def test_overhead_pass_from_30_km_and_from_no_start():
 
 def test_ambiguous_status_reports_the_other_fit():
     ses = random_passes(1, seed=3)[0]
-    loose = SspSolver(use_tropo=0, ambiguity_dchi2=1e15, ambiguity_min_sep_m=0.0)
+    # this pass's mirror fit is 116 km up, which the default height limit (100 km) refuses: allow it
+    loose = SspSolver(use_tropo=0, ambiguity_dchi2=1e15, ambiguity_min_sep_m=0.0, height_max_m=1e7)
     loose.load(ses.meas)
     sol = loose.solve()
     # any distinct second fit is 'about as good' under this threshold

@@ -38,7 +38,7 @@ def push_row(s, cols, i=0, **over):
              pr=cols["pr_m"][i], has_pr=True, dopp=cols["dopp_hz"][i], has_dopp=True, cn0=45.0,
              has_cn0=True, f=cols["freq_hz"][i])
     r.update(over)
-    return kern.buffer_push(s.ws, r["t"], r["sv"], r["p"], *r["pos"], *r["vel"], r["pr"], r["has_pr"],
+    return kern.buffer_push(s.ws, s.st, r["t"], r["sv"], r["p"], *r["pos"], *r["vel"], r["pr"], r["has_pr"],
                             r["dopp"], r["has_dopp"], r["cn0"], r["has_cn0"], r["f"])
 
 
@@ -63,10 +63,15 @@ def test_diverged_when_ranges_are_absurd(nominal):
     # pseudoranges fifty times too long, no Doppler to hold the fit: Gauss-Newton flies off
     meas = meas_of(nominal, pr_m=nominal["pr_m"] * 50.0, dopp_hz=np.full(T.size, np.nan))
     assert solver_for(meas, solver=0).solve(USER_ECEF).status == Status.DIVERGED
-    # LM accepts only steps that lower the cost, so on the same data it stalls instead
-    sol = solver_for(meas, solver=1).solve(USER_ECEF)
+    # LM accepts only steps that lower the cost, so on the same data it stalls instead (given room:
+    # where it stalls is no place for a receiver, which the default height limits call DIVERGED,
+    # and the cold start the default fallback tries finds nothing better)
+    roomy = {"init_fallback": 0, "height_min_m": -1e6, "height_max_m": 1e7}
+    sol = solver_for(meas, solver=1, **roomy).solve(USER_ECEF)
     assert sol.status == Status.ITERATION_CAP
     assert all(np.diff([r["cost"] for r in sol.iteration_record]) <= 0.0)
+    sol = solver_for(meas, solver=1).solve(USER_ECEF)
+    assert sol.status == Status.DIVERGED and sol.init_rejected and sol.ecef_m is None
 
 
 def test_too_few_measurements(nominal):
@@ -124,7 +129,7 @@ def test_edge_names_the_bad_row(nominal):
     pr[7] = np.inf
     m = meas_of(nominal, pr_m=pr)
     m.row_labels = [f"log.csv:{i + 2}" for i in range(len(m))]
-    with pytest.raises(InputError, match="log.csv:9: invalid measurement"):
+    with pytest.raises(InputError, match="log.csv:9: column 'pr_m': infinite"):
         SspSolver().load(m)
 
 

@@ -1,7 +1,8 @@
 """``ssp-node``: the reference device on a CAN bus, until SIGINT / SIGTERM.
 
 It consumes measurement frames, solves at the end of each pass, on CTRL_SOLVE, and when the bus
-falls idle, and answers with solution frames; each solution is also printed as one JSON line.
+falls idle, and answers with solution frames (SOLVE_ID: the request's, 0 for its own solves);
+each solution is also printed as one JSON line.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import sys
 import threading
 
 import can
+
+from ..cli_args import parse_args
 
 EPILOG = """\
 examples:
@@ -43,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(build_parser(), argv)
     from ..settings import SOLVER_GN, SOLVER_LM
     from .bus import BusError, open_bus, receive_queue_bytes
     from .node import ReferenceNode
@@ -73,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps({"solve_id": s.solve_id, "status": s.status.name.lower(), "ecef_m": s.ecef_m,
                                   "lla": s.lla, "sigma_h_m": s.sigma_h_m, "iterations": s.iterations,
                                   "latency_ms": s.latency_ms, "rows": s.n_rows,
+                                  "integrity": {"chi2_test_passed": s.chi2_pass, "weak_geometry": s.weak_geometry,
+                                                "init_rejected": s.init_rejected, "n_excluded": s.n_excluded,
+                                                "horizontal_error_bound_m": s.hor_error_bound_m},
                                   "counters": node.counters.as_dict()}), flush=True)
                 printed += 1
             if args.stop_after and printed >= args.stop_after:

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import can
 
 from ..api import SspSolver, ecef_to_lla, lla_to_ecef
-from ..settings import SOLVER_GN, SOLVER_LM, WEIGHT_CN0, WEIGHT_FIXED
+from ..settings import SOLVER_GN, SOLVER_LM, WEIGHT_CN0, WEIGHT_FIXED, SettingsError, as_dict, validate
 from ..status import Status
 from . import codec
 
@@ -32,15 +32,27 @@ REORDER_DEPTH = 16       # complete groups held back to restore time order
 SEQ_MOD = 256
 
 
+AUTONOMOUS_SOLVE_ID = 0   # SOLVE_ID of a solve the node made by itself; requests use 1-255
+
+# every received frame lands in exactly one of these (Counters.frames_received is their sum)
+FRAME_CATEGORIES = ("frames_bad_length", "frames_unknown_id", "frames_undecodable", "frames_ignored",
+                    "frames_measurement", "frames_control", "frames_control_rejected")
+
+
 @dataclass
 class Counters:
+    """Since the last CTRL_RESET (which is itself counted, as the first control frame)."""
+
     frames_received: int = 0
     frames_bad_length: int = 0
-    frames_unknown_id: int = 0
+    frames_unknown_id: int = 0    # ids outside the message set, extended ids, error and remote frames
     frames_undecodable: int = 0
     frames_ignored: int = 0       # valid frames of the message set that a node does not consume
     frames_measurement: int = 0   # decoded MEAS_C / MEAS_FD frames
-    frames_control: int = 0       # decoded CTRL_* frames
+    frames_control: int = 0       # CTRL_* frames applied
+    frames_control_rejected: int = 0  # CTRL_* frames refused: bad reset magic, init or settings out of range
+    frames_repeated: int = 0      # classic frames repeating part of a group already complete (of
+                                  # frames_measurement; harmless, and never counted as an incomplete group)
     groups_accepted: int = 0      # into the workspace
     groups_duplicate: int = 0
     groups_out_of_order: int = 0  # arrived after a later group (still used if in the reorder window)
@@ -50,6 +62,11 @@ class Counters:
     seq_highest: int | None = None
     seq_first: int | None = None
     seq_unique: int = 0
+
+    @property
+    def frames_accounted(self) -> int:
+        """The sum of the categories: equals frames_received, or a frame went uncounted."""
+        return sum(getattr(self, k) for k in FRAME_CATEGORIES)
 
     @property
     def groups_missing(self) -> int:
@@ -79,6 +96,15 @@ class NodeSolution:
     latency_ms: float = 0.0
     workspace_bytes: int = 0
     n_rows: int = 0
+    chi2_pass: bool = False         # the integrity outputs (False / 0 when there is no estimate)
+    weak_geometry: bool = False
+    init_rejected: bool = False
+    n_excluded: int = 0
+    hor_error_bound_m: float | None = None
+
+
+class ControlRejected(ValueError):
+    """A control frame refused (the message says why); counted, never applied."""
 
 
 class ReferenceNode(can.Listener):
@@ -106,7 +132,6 @@ class ReferenceNode(can.Listener):
         self.last_flushed_t = -math.inf
         self.dirty = False
         self.last_frame_time = time.monotonic()
-        self.solve_id = 0
         self.solver.reset()
 
     def warm_up(self) -> None:
@@ -133,6 +158,9 @@ class ReferenceNode(can.Listener):
                 else:
                     self.counters.frames_undecodable += 1
                 log.debug("rejected frame: %s", text)
+            except ControlRejected as exc:
+                self.counters.frames_control_rejected += 1
+                log.info("refused control frame: %s", exc)
 
     def on_error(self, exc: Exception) -> None:
         log.warning("bus error: %s", exc)
@@ -140,6 +168,9 @@ class ReferenceNode(can.Listener):
     def _handle(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame:
             raise codec.FrameError("unknown frame id (error or remote frame)")
+        if msg.is_extended_id:
+            # the message set is 11-bit: 0x100 as a 29-bit id is another device's frame
+            raise codec.FrameError(f"unknown frame id 0x{msg.arbitration_id:08X} (extended)")
         fid = msg.arbitration_id
         if fid == codec.ID_MEAS_FD:
             values = codec.decode(fid, msg.data)
@@ -154,40 +185,65 @@ class ReferenceNode(can.Listener):
             self._classic(int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
             return
         if codec.ID_CTRL_RESET <= fid <= codec.ID_CTRL_SETTINGS:
-            self._control(fid, codec.decode(fid, msg.data))
+            self._control(fid, codec.decode(fid, msg.data))   # ControlRejected when refused
             self.counters.frames_control += 1
             return
         # solution frames (another device's, or ours echoed) are valid but not for us
         codec.decode(fid, msg.data)
-        if not (codec.ID_SOL_X <= fid <= codec.ID_SOL_COUNT_B):
+        if not (codec.ID_SOL_FIRST <= fid <= codec.ID_SOL_LAST):
             raise codec.FrameError(f"unknown frame id 0x{fid:03X}")
         self.counters.frames_ignored += 1
 
     def _control(self, fid: int, v: dict) -> None:
+        """Apply a control frame, or raise ControlRejected saying why (nothing is applied then)."""
         if fid == codec.ID_CTRL_SOLVE:
             # the sender is done: classic groups still missing frames will not complete
-            self.counters.groups_incomplete += len(self.slots)
-            self.slots.clear()
+            self._evict_all()
             self._flush(all_of_it=True)
-            self._solve()
+            self._solve(int(v["SOLVE_ID"]), answer_empty=True)
         elif fid == codec.ID_CTRL_RESET:
-            if v["MAGIC"] == codec.RESET_MAGIC:
-                received = self.counters.frames_received
-                self._reset_state()
-                self.counters.frames_received = received   # the reset frame itself was received
+            if v["MAGIC"] != codec.RESET_MAGIC:
+                raise ControlRejected(f"CTRL_RESET magic 0x{int(v['MAGIC']):02X}, expected 0x{codec.RESET_MAGIC:02X}")
+            # the measurement buffer, reassembly, reorder window and counters start again (settings
+            # and the initial position are configuration and stay); the reset frame is the first
+            # frame of the new count
+            self._reset_state()
+            self.counters.frames_received = 1
         elif fid == codec.ID_CTRL_SET_INIT:
-            self.init_ecef = lla_to_ecef(v["INIT_LAT"], v["INIT_LON"], v["INIT_H"])
+            lat, lon, h = float(v["INIT_LAT"]), float(v["INIT_LON"]), float(v["INIT_H"])
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise ControlRejected(f"CTRL_SET_INIT latitude {lat:g} / longitude {lon:g} outside "
+                                      "[-90, 90] / [-180, 180] deg")
+            self.init_ecef = lla_to_ecef(lat, lon, h)
         elif fid == codec.ID_CTRL_SETTINGS:
             self._settings(v)
 
     # -- groups --------------------------------------------------------------------------------
+    def _evict(self, seq: int) -> None:
+        """A classic group that will not complete: incomplete, unless its group already arrived
+        whole (then these frames only repeated part of it)."""
+        frames = self.slots.pop(seq)
+        useq = self._unwrap(seq)
+        c = self.counters
+        if useq in self.recent or any(p[1] == useq for p in self.pending):
+            c.frames_repeated += len(frames)
+            return
+        c.groups_incomplete += 1
+        # its sequence number was seen: widen the span, so groups_missing does not count it twice
+        if c.seq_first is None:
+            c.seq_first = c.seq_highest = useq
+        else:
+            c.seq_first, c.seq_highest = min(c.seq_first, useq), max(c.seq_highest, useq)
+
+    def _evict_all(self) -> None:
+        for seq in list(self.slots):
+            self._evict(seq)
+
     def _classic(self, mux: int, seq: int, data: bytes) -> None:
         slot = self.slots.get(seq)
         if slot is None:
             if len(self.slots) >= REASSEMBLY_SLOTS:
-                oldest = next(iter(self.slots))
-                del self.slots[oldest]
-                self.counters.groups_incomplete += 1
+                self._evict(next(iter(self.slots)))
             slot = self.slots[seq] = {}
         if mux in slot:
             if slot[mux] == data:
@@ -241,13 +297,13 @@ class ReferenceNode(can.Listener):
         pid = int(values["PASS"])
         if self.solve_at_pass_end and self.last_pass is not None and pid != self.last_pass and self.dirty:
             self._flush(all_of_it=True)
-            self._solve()
+            self._solve(AUTONOMOUS_SOLVE_ID)
         self.last_pass = pid
         self.pending.append((values["T_RX"], useq, values))
         self.pending.sort(key=lambda p: (p[0], p[1]))
         self._flush(all_of_it=False)
         if self.solve_every and c.groups_accepted and c.groups_accepted % self.solve_every == 0:
-            self._solve()
+            self._solve(AUTONOMOUS_SOLVE_ID)
 
     def _flush(self, all_of_it: bool) -> None:
         """Move groups from the reorder window into the workspace, oldest first."""
@@ -273,13 +329,17 @@ class ReferenceNode(can.Listener):
         self.dirty = True
 
     def _settings(self, v: dict) -> None:
-        st = self.solver.st
-        st.solver = SOLVER_LM if v["SOLVER"] else SOLVER_GN
-        st.use_tropo = int(v["USE_TROPO"])
-        st.weight_mode = WEIGHT_CN0 if v["WEIGHT_MODE"] else WEIGHT_FIXED
-        st.max_iter = max(1, min(int(v["MAX_ITER"]), 50))
-        st.sigma_pr_m = max(float(v["SIGMA_PR"]), 0.01)
-        st.sigma_rr_mps = max(float(v["SIGMA_RR"]), 1e-4)
+        """CTRL_SETTINGS through the same validation as every other settings source: a value
+        outside settings.RANGES refuses the whole frame (nothing is clamped, nothing half-applied)."""
+        new = {"solver": SOLVER_LM if v["SOLVER"] else SOLVER_GN, "use_tropo": int(v["USE_TROPO"]),
+               "weight_mode": WEIGHT_CN0 if v["WEIGHT_MODE"] else WEIGHT_FIXED, "max_iter": int(v["MAX_ITER"]),
+               "sigma_pr_m": float(v["SIGMA_PR"]), "sigma_rr_mps": float(v["SIGMA_RR"])}
+        try:
+            validate({**as_dict(self.solver.st), **new})
+        except SettingsError as exc:
+            raise ControlRejected(f"CTRL_SETTINGS: {exc}") from None
+        for key, value in new.items():
+            self.solver.st[key] = value
         self.solve_at_pass_end = bool(v["SOLVE_AT_PASS_END"])
         self.solve_every = int(v["SOLVE_EVERY"])
 
@@ -289,22 +349,26 @@ class ReferenceNode(can.Listener):
         with self.lock:
             if self.dirty and time.monotonic() - self.last_frame_time > self.idle_solve_s:
                 self._flush(all_of_it=True)
-                self._solve()
+                self._solve(AUTONOMOUS_SOLVE_ID)
 
-    def _solve(self) -> None:
+    def _solve(self, solve_id: int, answer_empty: bool = False) -> None:
+        """Solve what the buffer holds (only data since the last reset) and answer with solve_id.
+        An empty buffer is answered only when asked (CTRL_SOLVE): TOO_FEW_MEASUREMENTS, no estimate."""
         ws = self.solver.ws
-        if ws.n_meas == 0:
+        if ws.n_meas == 0 and not answer_empty:
             return
         t0 = time.perf_counter()
         sol = self.solver.solve(self.init_ecef)
         latency = (time.perf_counter() - t0) * 1e3
         self.dirty = False
-        self.solve_id = (self.solve_id + 1) % 256
-        ns = NodeSolution(self.solve_id, sol.status, sol.iterations, sol.total_iterations,
+        ok = sol.status.has_estimate
+        ns = NodeSolution(solve_id, sol.status, sol.iterations, sol.total_iterations,
                           None if sol.ecef_m is None else [float(v) for v in sol.ecef_m],
                           None if sol.ecef_m is None else ecef_to_lla(sol.ecef_m),
                           sol.sigma_h_m, sol.sigma_v_m, sol.clocks, latency, self.solver.workspace_bytes,
-                          int(ws.n_meas))
+                          int(ws.n_meas), chi2_pass=bool(ok and sol.chi2_test_passed),
+                          weak_geometry=bool(ok and sol.weak_geometry), init_rejected=sol.init_rejected,
+                          n_excluded=sol.n_rejected, hor_error_bound_m=sol.horizontal_error_bound_m)
         self.solutions.append(ns)
         if self.bus is not None:
             for arb, data in self.solution_frames(ns):
@@ -336,6 +400,12 @@ class ReferenceNode(can.Listener):
         frames.append(enc("SOL_INFO", {"WORKSPACE_BYTES": min(ns.workspace_bytes, 16777215),
                                        "LATENCY": min(ns.latency_ms, 16777.0),
                                        "TOTAL_ITERATIONS": min(ns.total_iterations, 65535)}))
+        frames.append(enc("SOL_INTEGRITY", {"SOLVE_ID": ns.solve_id, "CHI2_PASS": int(ns.chi2_pass),
+                                            "WEAK_GEOMETRY": int(ns.weak_geometry),
+                                            "INIT_REJECTED": int(ns.init_rejected),
+                                            "N_EXCLUDED": min(ns.n_excluded, 65535),
+                                            "HEB": min(ns.hor_error_bound_m or 0.0, 1677721.5),
+                                            "FRAMES_CTRL_REJECTED": min(c.frames_control_rejected, 255)}))
         cap = 65535
         frames.append(enc("SOL_COUNT_A", {"GROUPS_ACCEPTED": min(c.groups_accepted, cap),
                                           "GROUPS_MISSING": min(c.groups_missing, cap),

@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from firmware_ref.cli_args import parse_args
+
 EPILOG = """\
 campaigns:
 {campaigns}
@@ -96,7 +98,7 @@ def parse_options(campaign, pairs: list[str], seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(build_parser(), argv)
     from .definitions import CAMPAIGNS, write_records
     from .engine import CampaignError, executor_kind, run_chunks
 

@@ -3,14 +3,17 @@
 A campaign is a list of chunks; a chunk is a module-level function and its keyword arguments
 (plain JSON values), so any worker (a local process, a Dask worker on another machine) can import
 and run it. A chunk returns a list of records (flat dicts). Each finished chunk is written to the
-cache folder at once, under its key, with its arguments: a rerun skips every chunk whose cached
-arguments match, so an interrupted campaign resumes where it stopped and a changed setting
-recomputes only what it changes. Results come back in chunk order whatever the executor, so the
+cache folder at once, under its key, with its arguments, the code version that computed it and a
+checksum of its records: a rerun skips every chunk whose cached arguments and code version match
+and whose records still have their checksum, so an interrupted campaign resumes where it stopped,
+a changed setting recomputes only what it changes, and a file edited by hand or written by other
+code is recomputed (and said so on stderr). Results come back in chunk order whatever the executor, so the
 outputs of a serial, a process-pool and a Dask run are the same.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 import os
@@ -21,7 +24,21 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
+
+
+def code_version() -> str:
+    """What a cached chunk's records depend on: the kernels' digest (the numba cache's key) and
+    every source of host_tools (emulator, cases, definitions)."""
+    import firmware_ref
+
+    host = Path(__file__).resolve().parents[1]
+    return firmware_ref.source_digest(sorted(host.rglob("*.py")), firmware_ref.kernel_digest().encode())
+
+
+def records_checksum(records: list[dict]) -> str:
+    """SHA-256 of the records' canonical JSON (keys sorted; NaN and inf as JSON spells them)."""
+    return hashlib.sha256(json.dumps(records, sort_keys=True, allow_nan=True).encode()).hexdigest()
 
 
 class CampaignError(RuntimeError):
@@ -45,12 +62,16 @@ def call_chunk(func: str, kwargs: dict) -> list[dict]:
 
 
 class ChunkCache:
-    """One JSON file per finished chunk: {"format", "func", "kwargs", "records"}."""
+    """One JSON file per finished chunk: {"format", "code_version", "func", "kwargs", "checksum",
+    "records"}. ``stale`` lists the chunks found but not trusted, with the reason."""
 
-    def __init__(self, folder: str | Path | None):
+    def __init__(self, folder: str | Path | None, log=None):
         self.folder = Path(folder) if folder is not None else None
         if self.folder is not None:
             self.folder.mkdir(parents=True, exist_ok=True)
+        self.version = code_version()
+        self.stale: list[tuple[str, str]] = []
+        self.log = log if log is not None else (lambda text: print(text, file=sys.stderr))
 
     def _path(self, chunk: Chunk) -> Path:
         return self.folder / f"{chunk.key}.json"
@@ -64,17 +85,33 @@ class ChunkCache:
         except FileNotFoundError:
             return None
         except (OSError, ValueError):
-            return None            # a torn or foreign file: recompute (the write below replaces it)
-        same = (data.get("format") == CACHE_FORMAT and data.get("func") == chunk.func
-                and data.get("kwargs") == json.loads(json.dumps(chunk.kwargs)))
-        return data["records"] if same else None
+            return self._distrust(chunk, "not readable JSON (a torn or foreign file)")
+        if not isinstance(data, dict):
+            return self._distrust(chunk, "not a cache record")
+        if data.get("format") != CACHE_FORMAT:
+            return self._distrust(chunk, f"cache format {data.get('format')!r}, not {CACHE_FORMAT}")
+        if data.get("func") != chunk.func or data.get("kwargs") != json.loads(json.dumps(chunk.kwargs)):
+            return None            # another setting: an ordinary miss
+        if data.get("code_version") != self.version:
+            return self._distrust(chunk, f"computed by other code (version {data.get('code_version')}, "
+                                         f"this is {self.version})")
+        records = data.get("records")
+        if not isinstance(records, list) or data.get("checksum") != records_checksum(records):
+            return self._distrust(chunk, "its records do not match their checksum (edited or damaged)")
+        return records
+
+    def _distrust(self, chunk: Chunk, why: str) -> None:
+        self.stale.append((chunk.key, why))
+        self.log(f"campaign cache: {self._path(chunk)}: {why}; recomputing")
+        return None
 
     def put(self, chunk: Chunk, records: list[dict]) -> None:
         if self.folder is None:
             return
         path = self._path(chunk)
         tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps({"format": CACHE_FORMAT, "func": chunk.func, "kwargs": chunk.kwargs,
+        tmp.write_text(json.dumps({"format": CACHE_FORMAT, "code_version": self.version, "func": chunk.func,
+                                   "kwargs": chunk.kwargs, "checksum": records_checksum(records),
                                    "records": records}, allow_nan=True))
         os.replace(tmp, path)      # atomic: a killed run leaves whole files or none
 
@@ -186,4 +223,4 @@ def run_chunks(name: str, chunks: list[Chunk], cache_dir: str | Path | None, exe
             bar.step()
     records = [r for c in chunks for r in results[c.key]]
     return records, {"chunks": len(chunks), "cached": len(chunks) - len(todo), "computed": len(todo),
-                     "seconds": time.monotonic() - t0, "executor": kind}
+                     "stale": len(cache.stale), "seconds": time.monotonic() - t0, "executor": kind}

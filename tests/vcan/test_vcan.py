@@ -70,7 +70,8 @@ def offline(session, tmp_path_factory):
     with open(out, "w") as f:
         stdout, sys.stdout = sys.stdout, f
         try:
-            assert ssp_solve.main([str(log), "--json"]) == 0
+            # exit 1: a fix, but its chi-square test fails (thermal-noise weights on nominal data)
+            assert ssp_solve.main([str(log), "--json"]) == 1
         finally:
             sys.stdout = stdout
     return np.array(json.loads(out.read_text())["ecef_m"])
@@ -84,13 +85,14 @@ def virtual_bus_solution(meas, fd: bool) -> np.ndarray:
     try:
         stream(host_bus, meas, fd=fd, speed=0.0)
         send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
-        assert collector.wait(1, 120.0), node.counters.as_dict()
+        answer = collector.expect(1, 120.0)
+        assert answer is not None, node.counters.as_dict()
     finally:
         for n in notifiers:
             n.stop()
         node_bus.shutdown()
         host_bus.shutdown()
-    v = collector.solutions[-1].values
+    v = answer.values
     return np.array([v["POS_X"], v["POS_Y"], v["POS_Z"]])
 
 
@@ -120,7 +122,7 @@ def test_stream_to_a_node_process_matches_offline_ssp_solve(session, offline):
                                    str(SEED), "--interface", "socketcan", "--channel", CHANNEL, "--speed", "0",
                                    "--wait", "120"], capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
         assert streamer.returncode == 0, streamer.stderr
-        got = json.loads(streamer.stdout.strip().splitlines()[-1])["values"]
+        got = json.loads(streamer.stdout.strip().splitlines()[-1])["frames"]
         node_out, _ = node.communicate(timeout=120)
     finally:
         end_process(node, grace_s=20.0)

@@ -35,6 +35,13 @@
 #define SSP_VEC_FAILURES_USE_HEIGHT_AID 0
 #define SSP_VEC_FAILURES_HEIGHT_AID_M 0.0
 #define SSP_VEC_FAILURES_HEIGHT_AID_SIGMA_M 10.0
+#define SSP_VEC_FAILURES_FREQ_MIN_HZ 1000000000.0
+#define SSP_VEC_FAILURES_FREQ_MAX_HZ 2000000000.0
+#define SSP_VEC_FAILURES_PASS_MIN_SPAN_S 10.0
+#define SSP_VEC_FAILURES_SHORT_PASS 0
+#define SSP_VEC_FAILURES_HEIGHT_MIN_M -1000.0
+#define SSP_VEC_FAILURES_HEIGHT_MAX_M 100000.0
+#define SSP_VEC_FAILURES_INIT_FALLBACK 1
 
 /* case fail-singular: every row from one motionless satellite position; expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

@@ -35,6 +35,13 @@
 #define SSP_VEC_GN_DEFAULT_USE_HEIGHT_AID 0
 #define SSP_VEC_GN_DEFAULT_HEIGHT_AID_M 0.0
 #define SSP_VEC_GN_DEFAULT_HEIGHT_AID_SIGMA_M 10.0
+#define SSP_VEC_GN_DEFAULT_FREQ_MIN_HZ 1000000000.0
+#define SSP_VEC_GN_DEFAULT_FREQ_MAX_HZ 2000000000.0
+#define SSP_VEC_GN_DEFAULT_PASS_MIN_SPAN_S 10.0
+#define SSP_VEC_GN_DEFAULT_SHORT_PASS 0
+#define SSP_VEC_GN_DEFAULT_HEIGHT_MIN_M -1000.0
+#define SSP_VEC_GN_DEFAULT_HEIGHT_MAX_M 100000.0
+#define SSP_VEC_GN_DEFAULT_INIT_FALLBACK 1
 
 /* case gn-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_gn_iov_mid_n_rows = 23;

@@ -35,6 +35,13 @@
 #define SSP_VEC_ITERATION_CAP_USE_HEIGHT_AID 0
 #define SSP_VEC_ITERATION_CAP_HEIGHT_AID_M 0.0
 #define SSP_VEC_ITERATION_CAP_HEIGHT_AID_SIGMA_M 10.0
+#define SSP_VEC_ITERATION_CAP_FREQ_MIN_HZ 1000000000.0
+#define SSP_VEC_ITERATION_CAP_FREQ_MAX_HZ 2000000000.0
+#define SSP_VEC_ITERATION_CAP_PASS_MIN_SPAN_S 10.0
+#define SSP_VEC_ITERATION_CAP_SHORT_PASS 0
+#define SSP_VEC_ITERATION_CAP_HEIGHT_MIN_M -1000.0
+#define SSP_VEC_ITERATION_CAP_HEIGHT_MAX_M 100000.0
+#define SSP_VEC_ITERATION_CAP_INIT_FALLBACK 1
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;

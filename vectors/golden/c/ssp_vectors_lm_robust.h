@@ -35,6 +35,13 @@
 #define SSP_VEC_LM_ROBUST_USE_HEIGHT_AID 0
 #define SSP_VEC_LM_ROBUST_HEIGHT_AID_M 0.0
 #define SSP_VEC_LM_ROBUST_HEIGHT_AID_SIGMA_M 10.0
+#define SSP_VEC_LM_ROBUST_FREQ_MIN_HZ 1000000000.0
+#define SSP_VEC_LM_ROBUST_FREQ_MAX_HZ 2000000000.0
+#define SSP_VEC_LM_ROBUST_PASS_MIN_SPAN_S 10.0
+#define SSP_VEC_LM_ROBUST_SHORT_PASS 0
+#define SSP_VEC_LM_ROBUST_HEIGHT_MIN_M -1000.0
+#define SSP_VEC_LM_ROBUST_HEIGHT_MAX_M 100000.0
+#define SSP_VEC_LM_ROBUST_INIT_FALLBACK 1
 
 /* case lm-robust-outliers: every ninth pseudorange 100 m off; expected status converged */
 static const int ssp_vec_lm_robust_outliers_n_rows = 23;

@@ -75,6 +75,7 @@ typedef struct {
     double chi2_threshold;
     int64_t integrity_flags;
     double hor_error_bound_m;
+    int64_t init_rejected;
     double iter_cost[50];
     double iter_step_norm[50];
     double iter_mu[50];
@@ -87,6 +88,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 298336 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 298344 on an LP64 target */
 
 #endif
