@@ -134,10 +134,13 @@ def test_a_directory_or_binary_file_is_one_line_not_a_traceback(tmp_path):
         load_budgets(tmp_path, "iov-outdoor")
 
 
-def test_a_closed_pipe_ends_quietly():
-    p = subprocess.run(f"{sys.executable} -m firmware_ref.cli {EXAMPLE} | head -1", shell=True, capture_output=True,
-                       text=True, cwd=ROOT, timeout=300)
-    assert p.stdout.startswith("ssp-solve:") and p.stderr == ""
+@pytest.mark.parametrize("reader", ["head -1", "true"])
+def test_a_closed_pipe_ends_quietly(reader):
+    """A reader that stops early (head) or never reads (true): no BrokenPipeError traceback, which
+    the commit before the fix printed under '| true'."""
+    p = subprocess.run(f"{sys.executable} -m firmware_ref.cli {EXAMPLE} | {reader}", shell=True,
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.stderr == "" and (reader == "true" or p.stdout.startswith("ssp-solve:"))
 
 
 # -- item 16: a log beyond N_MAX is refused at the row that goes beyond ---------------------------
