@@ -96,7 +96,9 @@ DEFAULTS = {
     "freq_max_hz": 2.0e9,
     "pass_min_span_s": 10.0,
     "short_pass": SHORT_PASS_REFUSE,
-    "height_min_m": -1000.0,
+    "height_min_m": -1.0e4,   # a single pass fixes height poorly: fixes within 1 km horizontally
+                              # reach 1.6 km below the ground (Table 3, 30 deg); the fit one
+                              # relabelled row bought sat 43 km below
     "height_max_m": 1.0e5,
     "init_fallback": 1,
 }
@@ -113,7 +115,7 @@ RANGES = {
     "lm_mu_init": (1e-12, 1e6),
     "lm_mu_max": (1.0, 1e300),
     "pivot_rel_tol": (1e-16, 1e-3),
-    "max_radius_m": (1e6, 1e12),
+    "max_radius_m": (1e7, 1e12),    # above the Earth: a smaller limit refuses every receiver
     "dll_bw_hz": (1e-3, 1e3),
     "dll_spacing_chip": (1e-3, 1.0),
     "t_coh_s": (1e-4, 1.0),

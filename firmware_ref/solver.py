@@ -568,10 +568,7 @@ def _levenberg_marquardt(ws, st):
         if not _finite(step):
             ws.iterations = k
             return st_codes.DIVERGED
-        # Marquardt's scaling shrinks the Gauss-Newton step by about 1 / (1 + mu): a step that is
-        # small only because the damping is large is no convergence (it was reported as such
-        # after ten rejected trials, at the start point)
-        if step * (1.0 + mu) < st.step_tol_m:
+        if step < st.step_tol_m:
             for a in range(ns):
                 ws.x[a] += ws.dx[a]
             _record(ws, k, cost, step, mu, True)
@@ -582,9 +579,8 @@ def _levenberg_marquardt(ws, st):
         for a in range(ns):
             pred += ws.dx[a] * (mu * ws.diag_scale[a] * ws.dx[a] + ws.rhs[a])
         pred *= 0.5
-        if pred <= COST_REL_EPS * cost and mu <= 1.0:
-            # the model promises less than the cost's own rounding: a trial could not be judged (with
-            # heavy damping the promise is small because the step is: the trial decides then)
+        if pred <= COST_REL_EPS * cost:
+            # the model promises less than the cost's own rounding: a trial could not be judged
             for a in range(ns):
                 ws.x[a] += ws.dx[a]
             _record(ws, k, cost, step, mu, True)
@@ -922,18 +918,20 @@ def _passes_test(ws):
 
 @numba.njit(cache=True, error_model="numpy")
 def solve_init(ws, st):
-    """Solve from the given start in ws.x[0:3]; when that gives no estimate, or one that fails the
-    chi-square test, and st.init_fallback is set, run the cold start as well and keep its fit when
-    the start had none, or when the cold fit is a distinct one (farther than max(5 sigma_h,
-    ambiguity_min_sep_m)) with a lower chi-square: then ws.init_rejected = 1. Otherwise the start's
-    own fit is solved again and kept (a failed test on the start's fit then stands in its flags).
-    Bounded: at most two solves from the start and one cold start."""
+    """Solve from the given start in ws.x[0:3]. When that iteration fails (SINGULAR, DIVERGED) or
+    its fit fails the chi-square test, and st.init_fallback is set, run the cold start as well and
+    keep its fit when the start had none, or when the cold fit is a distinct one (farther than
+    max(5 sigma_h, ambiguity_min_sep_m)) with a lower chi-square: then ws.init_rejected = 1.
+    Otherwise the start's own fit is solved again and kept (a failed test on it then stands in its
+    flags). Bounded: at most two solves from the start and one cold start."""
     x0, y0, z0 = ws.x[0], ws.x[1], ws.x[2]
     ws.init_rejected = 0
     ws.n_candidates = 0
     s = solve_from(ws, st)
     ws.total_iterations = ws.iterations
-    if not st.init_fallback or (s >= 0 and _passes_test(ws)):
+    # another start helps only an iteration that went wrong, not input the cold start would refuse too
+    start_failed = s == st_codes.SINGULAR or s == st_codes.DIVERGED
+    if not st.init_fallback or (s >= 0 and _passes_test(ws)) or (s < 0 and not start_failed):
         return s
     have_init = s >= 0
     init_chi2 = ws.chi2

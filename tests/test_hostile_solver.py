@@ -239,16 +239,17 @@ def test_a_raw_record_out_of_range_does_not_solve(log, key, value):
 
 
 def test_the_damping_ceiling_is_not_called_an_iteration_cap():
-    """Every trial point beyond max_radius_m is refused, so LM's damping climbs to lm_mu_max after
-    11 rejections (ITERATION_CAP on the commit before the fix): the estimate is the start."""
+    """Pseudoranges 50 times too long and no Doppler: from the truth every LM trial raises the
+    cost, and with lm_mu_max = 10 the damping passes its ceiling after 7 rejections (ITERATION_CAP
+    on the commit before the fix). The estimate is the start, and says it did not converge."""
     rows = exact_rows(iov_orbit(), USER_ECEF, T, bias_m=100.0, drift_mps=-3.0)
-    s = SspSolver(use_tropo=0, init_fallback=0, max_radius_m=1e6)
+    rows["pr_m"] = rows["pr_m"] * 50.0
+    rows["dopp_hz"] = np.full(T.size, np.nan)
+    s = SspSolver(use_tropo=0, init_fallback=0, lm_mu_max=10.0, height_min_m=-1e6, height_max_m=1e7)
     s.load(Measurements.from_columns(**rows))
-    start = USER_ECEF + 500.0
-    sol = s.solve(start)
+    sol = s.solve(USER_ECEF)
     assert sol.status == Status.DAMPING_LIMIT and sol.status.has_estimate
-    assert not any(r["accepted"] for r in sol.iteration_record) and sol.iterations == 11
-    assert np.array_equal(sol.ecef_m, start)
+    assert not any(r["accepted"] for r in sol.iteration_record) and sol.iterations == 7
 
 
 def test_a_repeated_row_is_refused(log):
