@@ -205,7 +205,9 @@ def settings_check(st, max_iter_slots):
 
 @numba.njit(cache=True, error_model="numpy")
 def prepare(ws, st):
-    """Sigmas per row, the pass table's pinned flags, the active state size; checks counts."""
+    """Sigmas per row, the pass table's pinned flags, the active state size; checks counts: too
+    few observations for the unknowns, and the pass rule (PASS_UNDETERMINED, or with short_pass = 1
+    the pass's drift pinned; see PASS_MIN_EXTRA_OBS)."""
     s = settings_check(st, ws.iter_cost.shape[0])
     if s != st_codes.CONVERGED:
         return s
