@@ -271,7 +271,7 @@ class SspSolver:
             row = {"t_rx_s": float(f64[0][bad]), "sv": int(meas.sv[bad]), "pass_id": int(ids[bad]),
                    "sat_pos_m": tuple(f64[1][bad]), "sat_vel_mps": tuple(f64[2][bad]), "pr_m": float(f64[3][bad]),
                    "dopp_hz": float(f64[4][bad]), "cn0_dbhz": float(f64[5][bad]), "freq_hz": float(f64[6][bad])}
-            reason = self._refusal(code, row) if code != Status.TIME_NOT_MONOTONIC else MESSAGES[Status(code)]
+            reason = self._refusal(code, row)   # before the reset: it reads the row before the bad one
             self.reset()
             raise InputError(f"{where}: {reason}")
         self._pass_ids = pass_ids
