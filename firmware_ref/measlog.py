@@ -15,6 +15,7 @@ import numpy as np
 
 from .api import Measurements
 from .constants import FREQ_X1_HZ
+from .solver import SV_MAX
 
 REQUIRED = ("t_rx_s", "sv", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
             "sat_vz_mps", "pr_m", "dopp_hz")
@@ -29,7 +30,6 @@ EMPTY_ALLOWED = ("pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass")
 # solver's push checks what is physically impossible; these bound what could overflow on the way)
 LIMITS = {"t_rx_s": 1e10, "sat_x_m": 1e9, "sat_y_m": 1e9, "sat_z_m": 1e9, "sat_vx_mps": 1e6, "sat_vy_mps": 1e6,
           "sat_vz_mps": 1e6, "pr_m": 1e10, "dopp_hz": 1e8, "cn0_dbhz": 1e3, "freq_hz": 1e12}
-SV_MAX = 65535           # the CAN frames' SV field is 16 bits
 PASS_ID_MAX = 2**31 - 1  # any integer a 32-bit receiver can count
 
 
