@@ -1,6 +1,6 @@
 """``ssp-solve``: solve a measurement log offline with the reference solver.
 
-Contract: ``../shared/spec/cli.md`` and ``measurement-log-v1.md``. Exit status (EXIT_STATUS below):
+Input: a measurement log v1 (``measlog``). Exit status (the --help epilog says the same):
 0 a converged estimate that passes its chi-square test, 1 the report or solution object is printed
 but there is no usable estimate (no estimate, not converged, ambiguous, or the test failed), 2 a
 one-line error for unusable input.

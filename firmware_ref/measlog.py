@@ -1,4 +1,4 @@
-"""Measurement log v1 (``../shared/spec/measurement-log-v1.md``): reader and writer.
+"""Measurement log v1 (CSV, one row per satellite and epoch, columns in ``COLUMNS``): reader and writer.
 
 The log is the offline form of what a receiver's measurement engine hands the solver, so its
 reader sits at the firmware reference's edge (``ssp-solve`` reads it); the emulator writes it with

@@ -1,6 +1,6 @@
 """``ssp-emu``: the Pulsar constellation and receiver emulator.
 
-Contract: ``../shared/spec/cli.md``. Every command prints a one-line error and exits 2 on
+Every command prints a one-line error and exits 2 on
 unusable input; ``--json`` output goes to standard output alone.
 """
 

@@ -12,14 +12,15 @@ if os.environ.get("CI"):
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-
-
 @pytest.fixture(scope="session")
-def shared_dir() -> Path:
-    if not SHARED.is_dir():
-        pytest.skip(f"../shared not found beside the project ({SHARED})")
-    return SHARED
+def real_data_dir() -> Path:
+    """Real receiver logs with truth, licensed separately and not shipped: $SSP_REAL_DATA_DIR."""
+    folder = os.environ.get("SSP_REAL_DATA_DIR")
+    if not folder:
+        pytest.skip("SSP_REAL_DATA_DIR is not set (the real receiver logs are not shipped)")
+    if not Path(folder).is_dir():
+        pytest.fail(f"SSP_REAL_DATA_DIR={folder} is not a folder")
+    return Path(folder)
 
 
 @pytest.fixture(scope="module")

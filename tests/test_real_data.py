@@ -1,4 +1,4 @@
-"""Issue 2, test 7: real receiver data nobody here made (../shared/data/real), solved cold.
+"""Issue 2, test 7: real receiver data nobody here made ($SSP_REAL_DATA_DIR), solved cold.
 
 Pinned figures (seen when written): Pixel 7 Pro GPS L1, 5 epochs: 0.99 m horizontal (the phone's
 own WLS: 4.8 m); Iridium Doppler only, 35 s: 118.4 m horizontal (a plain GN over position and
@@ -22,9 +22,9 @@ CASES = {
 
 
 @pytest.mark.parametrize("stem", CASES)
-def test_real_log_solves_without_prior(shared_dir, stem):
+def test_real_log_solves_without_prior(real_data_dir, stem):
     expected, margin, settings = CASES[stem]
-    log = shared_dir / "data" / "real" / f"{stem}.csv"
+    log = real_data_dir / f"{stem}.csv"
     truth = json.loads(log.with_name(f"{stem}.truth.json").read_text())
     s = SspSolver(**settings)
     s.load(read_log(log))
