@@ -154,7 +154,6 @@ class SolutionCollector(can.Listener):
         self._cond = threading.Condition()
         self._current: CollectedSolution | None = None
         self.frames = 0
-        self.completed = 0
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_extended_id or not (codec.ID_SOL_FIRST <= msg.arbitration_id <= codec.ID_SOL_LAST):
@@ -176,7 +175,6 @@ class SolutionCollector(can.Listener):
             if msg.arbitration_id == codec.ID_SOL_COUNT_B:
                 self._done.append(self._current)
                 self._current = None
-                self.completed += 1
                 self._cond.notify_all()
 
     def expect(self, solve_id: int | None, timeout_s: float) -> CollectedSolution | None:

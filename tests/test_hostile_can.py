@@ -19,18 +19,11 @@ from firmware_ref.status import Status
 from hil.budgets import load_budgets
 from hil.dut import ReferenceDut
 from hil.harness import evaluate, run
-from host_tools.canbus import SolutionCollector, group_frames, send_control, stream
+from host_tools.canbus import SolutionCollector, control_frame, group_frames, send_control, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario
 
 BUDGETS = Path(__file__).resolve().parents[1] / "hil" / "budgets.toml"
-
-
-def control_frame(name, values):
-    """A control frame as (id, payload) (built here, not imported: the suite also runs against the
-    code before the fixes, to show each test failing there)."""
-    msg = codec.message(name)
-    return msg.frame_id, bytes(msg.encode(values, strict=True))
 
 
 def frame(arb, data, extended=False):

@@ -14,6 +14,7 @@ import pytest
 from scenarios import USER_ECEF, exact_rows, iov_orbit
 
 from firmware_ref.cli import main as solve_main
+from firmware_ref.cli_args import join_negative_lists
 from firmware_ref.measlog import LogError, read_log, write_log
 from hil.budgets import BudgetError, load_budgets
 from host_tools.campaign.definitions import CAMPAIGNS
@@ -55,8 +56,6 @@ def write(tmp_path, lines, name="bad.csv"):
 
 
 def test_negative_lists_are_joined_to_their_option():
-    from firmware_ref.cli_args import join_negative_lists
-
     assert join_negative_lists(["LOG", "--init", "-33.9,18.4,10", "--height-aid", "-20,5", "--json"]) == \
         ["LOG", "--init=-33.9,18.4,10", "--height-aid=-20,5", "--json"]
     assert join_negative_lists(["--lat", "-33.9"]) == ["--lat", "-33.9"]        # argparse's own case

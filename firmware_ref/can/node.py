@@ -219,13 +219,17 @@ class ReferenceNode(can.Listener):
             self._settings(v)
 
     # -- groups --------------------------------------------------------------------------------
+    def _arrived(self, useq: int) -> bool:
+        """A group with this unwrapped SEQ already arrived whole (accepted, or waiting to be)."""
+        return useq in self.recent or any(p[1] == useq for p in self.pending)
+
     def _evict(self, seq: int) -> None:
         """A classic group that will not complete: incomplete, unless its group already arrived
         whole (then these frames only repeated part of it)."""
         frames = self.slots.pop(seq)
         useq = self._unwrap(seq)
         c = self.counters
-        if useq in self.recent or any(p[1] == useq for p in self.pending):
+        if self._arrived(useq):
             c.frames_repeated += len(frames)
             return
         c.groups_incomplete += 1
@@ -278,7 +282,7 @@ class ReferenceNode(can.Listener):
             c.groups_corrupt += 1
             return
         useq = self._unwrap(int(values["SEQ"]))
-        if useq in self.recent or any(p[1] == useq for p in self.pending):
+        if self._arrived(useq):
             c.groups_duplicate += 1
             return
         if c.seq_highest is None:
