@@ -29,8 +29,8 @@ from firmware_ref import solver as kern  # noqa: E402
 from firmware_ref import workspace as wsp  # noqa: E402
 from firmware_ref.api import SspSolver  # noqa: E402
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ, OMEGA_E_RADPS  # noqa: E402
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef  # noqa: E402
-from firmware_ref.models import tropo_zenith_m  # noqa: E402
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef  # noqa: E402
+from firmware_ref.kernels.models import tropo_zenith_m  # noqa: E402
 
 START_OFFSET_M = np.array([2000.0, -1500.0, 800.0])
 
@@ -79,16 +79,17 @@ def time_ours(s: SspSolver, repeat: int):
     return dt, code, ws.x[: ws.n_state].copy(), int(ws.iterations)
 
 
-def numpy_residuals(ws, st):
-    """The measurement model of DESIGN.md in vectorised numpy, over the loaded rows: the baseline
-    a Python user would write (it agrees with the kernel to ~1e-9 m)."""
+def numpy_residuals(ws, st, meas):
+    """The measurement model of DESIGN.md in vectorised numpy, over the loaded rows, with the
+    rows' own satellite states at transmit time (a log v1 file's): the baseline a Python user
+    would write (it agrees with the kernel to ~1e-9 m)."""
     n = int(ws.n_meas)
-    s_pos, s_vel = ws.meas_sat_pos_m[:n].copy(), ws.meas_sat_vel_mps[:n].copy()
-    has_pr = ws.meas_has_pr[:n].astype(bool)
-    has_rr = ws.meas_has_dopp[:n].astype(bool)
-    pr, sig_pr = ws.meas_pr_m[:n][has_pr], ws.meas_sigma_pr_m[:n][has_pr]
-    rr_obs = (-C_MPS / ws.meas_freq_hz[:n] * ws.meas_dopp_hz[:n])[has_rr]
-    sig_rr = ws.meas_sigma_rr_mps[:n][has_rr]
+    s_pos, s_vel = meas.sat_pos_m.copy(), meas.sat_vel_mps.copy()
+    has_pr = (ws.meas_flags[:n] & wsp.HAS_PR) != 0
+    has_rr = (ws.meas_flags[:n] & wsp.HAS_DOPP) != 0
+    pr, sig_pr = ws.meas_pr_m[:n][has_pr], ws.meas_sigma_pr_m[:n][has_pr].astype(float)
+    rr_obs = ws.meas_rr_mps[:n][has_rr]
+    sig_rr = ws.meas_sigma_rr_mps[:n][has_rr].astype(float)
     p = ws.meas_pass[:n]
     dt = ws.meas_t_s[:n] - ws.pass_t0_s[p]
     w = OMEGA_E_RADPS
@@ -127,23 +128,24 @@ def numpy_residuals(ws, st):
     return residuals
 
 
-def kernel_residuals(ws, st):
-    """scipy driving the solver's own residual kernel (ACC_COST mode)."""
+def kernel_residuals(ws, st, _meas):
+    """scipy driving the solver's own residual kernel (ACC_COST mode; its residuals are stored in
+    single precision, so scipy's finite differences use steps well above their rounding)."""
     n = int(ws.n_meas)
-    has_pr = ws.meas_has_pr[:n].astype(bool)
-    has_rr = ws.meas_has_dopp[:n].astype(bool)
+    has_pr = (ws.meas_flags[:n] & wsp.HAS_PR) != 0
+    has_rr = (ws.meas_flags[:n] & wsp.HAS_DOPP) != 0
     full = np.zeros(ws.x.shape[0])
 
     def residuals(x):
         full[: x.size] = x
-        kern.accumulate(ws, st, full, kern.ACC_COST, ws.normal, ws.rhs, ws.normal_aux)
+        kern.accumulate(ws, st, full, kern.ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
         return np.concatenate([ws.meas_res_pr_m[:n][has_pr] / ws.meas_sigma_pr_m[:n][has_pr],
-                               ws.meas_res_rr_mps[:n][has_rr] / ws.meas_sigma_rr_mps[:n][has_rr]])
+                               ws.meas_res_rr_mps[:n][has_rr] / ws.meas_sigma_rr_mps[:n][has_rr]]).astype(float)
 
     return residuals
 
 
-def time_scipy(s: SspSolver, make_residuals, repeat: int):
+def time_scipy(s: SspSolver, make_residuals, repeat: int, meas):
     ws, st = s.ws, s.st
     ns = int(ws.n_state)
     # the same start: position offset, clocks initialised the way the solver does it
@@ -151,7 +153,7 @@ def time_scipy(s: SspSolver, make_residuals, repeat: int):
     kern.prepare(ws, st)
     kern.init_clocks(ws, st)
     x0 = ws.x[:ns].copy()
-    fun = make_residuals(ws, st)
+    fun = make_residuals(ws, st, meas)
     def once():
         return least_squares(fun, x0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
 
@@ -164,7 +166,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=20, help="solves timed per case (default 20)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(5)
-    print(f"workspace: {wsp.footprint_bytes()} bytes (N_MAX 2048, K_MAX 4)")
+    print(f"workspace: {wsp.footprint_bytes()} bytes (N_MAX 2048, K_MAX 4); "
+          f"{wsp.footprint_bytes(1024, 4)} at N_MAX 1024")
     print(f"{'case':26s} {'ours':>9s} {'it':>3s} | {'scipy+numpy':>11s} {'ratio':>6s} {'|dpos|':>8s} "
           f"| {'scipy+kernel':>12s} {'ratio':>6s} {'|dpos|':>8s}   (times per solve, ms; |dpos| in m)")
     for name, meas in cases(rng).items():
@@ -174,7 +177,7 @@ def main(argv=None) -> int:
         t_ours, code, x_ours, iters = time_ours(s, args.repeat)
         row = f"{name:26s} {t_ours * 1e3:9.3f} {iters:3d}"
         for make in (numpy_residuals, kernel_residuals):
-            t_sp, res = time_scipy(s, make, max(1, args.repeat // 4))
+            t_sp, res = time_scipy(s, make, max(1, args.repeat // 4), meas)
             dpos = np.linalg.norm(x_ours[:3] - res.x[:3])
             row += f" | {t_sp * 1e3:12.2f} {t_sp / t_ours:5.0f}x {dpos:8.1e}"
         print(row + f"   (status {code})")

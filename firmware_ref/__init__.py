@@ -1,12 +1,14 @@
 """Pulsar SSP firmware reference: what a receiver runs.
 
-Kernels (numba, allocation-free, status codes): ``geometry``, ``models``, ``solver``.
+Kernels (numba, allocation-free, status codes): ``kernels/`` (one module per C file of a port),
+called through ``solver`` (the kernel entry points a host uses).
 Sizes and layout: ``sizes``, ``workspace``, ``settings``, ``status``.
 Python edge: ``api`` (SspSolver, Measurements, Solution), ``measlog`` (log v1), ``cli`` (ssp-solve).
 """
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numba
@@ -14,9 +16,19 @@ import numba
 __version__ = "0.1.0"
 
 
-# what the jitted kernels are compiled from: their own modules and those whose globals they read
-KERNEL_SOURCES = ("constants.py", "sizes.py", "settings.py", "status.py", "geometry.py", "models.py", "solver.py",
-                  "nrt.py")
+_IMPORT = re.compile(r"^from \.\.(\w+) import|^from \.\. import (\w+)", re.M)
+
+
+def kernel_sources() -> list[Path]:
+    """What the jitted kernels are compiled from: every module of ``kernels/`` (a glob) and every
+    package module a kernel imports (read off their ``from ..x import`` lines), sorted by name."""
+    here = Path(__file__).parent
+    kernels = sorted((here / "kernels").glob("*.py"))
+    deps = set()
+    for path in kernels:
+        for one, single in _IMPORT.findall(path.read_text()):
+            deps.add(one or single)
+    return kernels + sorted(here / f"{name}.py" for name in deps)
 
 
 def source_digest(paths, seed: bytes = b"") -> str:
@@ -30,8 +42,7 @@ def source_digest(paths, seed: bytes = b"") -> str:
 def kernel_digest() -> str:
     """The code version of the compiled kernels: numba's version and every kernel source. The numba
     cache folder is named by it, and the campaign cache keys its chunks with it."""
-    here = Path(__file__).parent
-    return source_digest([here / name for name in KERNEL_SOURCES], numba.__version__.encode())
+    return source_digest(kernel_sources(), numba.__version__.encode())
 
 
 def _kernel_cache_dir() -> str:

@@ -13,7 +13,8 @@ import numpy as np
 from . import sizes, solver
 from . import workspace as wsp
 from .constants import FREQ_X1_HZ
-from .geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
+from .ephemeris import Ephemeris, EphemerisError, fit_rows
+from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
 from .settings import make_settings
 from .status import MESSAGES, Status
 
@@ -24,38 +25,46 @@ class InputError(ValueError):
 
 @dataclass
 class Measurements:
-    """Measurement rows (one satellite at one epoch), in time order.
+    """Measurement rows (one satellite at one epoch), in time order, and where the satellites are.
 
     Missing observables are NaN (``pr_m``, ``dopp_hz``, ``cn0_dbhz``); ``pass_id`` are the log's
     clock segment ids (any integers); ``row_labels`` name each row in error messages
-    (for example ``"log.csv:12"``).
+    (for example ``"log.csv:12"``). The satellites' states come from ``ephemeris`` (the table a
+    receiver holds) or, when it is None, from the per-row ``sat_pos_m`` / ``sat_vel_mps`` of a log
+    v1 file (ECEF at transmit time, frame of transmit time), from which the solver fits the table.
     """
 
     t_rx_s: np.ndarray
     sv: np.ndarray
     pass_id: np.ndarray
-    sat_pos_m: np.ndarray
-    sat_vel_mps: np.ndarray
+    sat_pos_m: np.ndarray | None
+    sat_vel_mps: np.ndarray | None
     pr_m: np.ndarray
     dopp_hz: np.ndarray
     cn0_dbhz: np.ndarray
     freq_hz: np.ndarray
     row_labels: list[str] | None = None
+    ephemeris: Ephemeris | None = None
 
     def __len__(self) -> int:
         return int(np.asarray(self.t_rx_s).shape[0])
 
     def select(self, rows) -> Measurements:
-        """The rows a boolean mask or an index array picks, in their order, as new Measurements."""
+        """The rows a boolean mask or an index array picks, in their order, as new Measurements
+        (with the same ephemeris table)."""
         idx = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, dtype=np.int64)
         labels = [self.row_labels[i] for i in idx] if self.row_labels else None
-        return Measurements(self.t_rx_s[idx], self.sv[idx], self.pass_id[idx], self.sat_pos_m[idx],
-                            self.sat_vel_mps[idx], self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
-                            self.freq_hz[idx], labels)
+
+        def pick(a):
+            return None if a is None else a[idx]
+
+        return Measurements(self.t_rx_s[idx], self.sv[idx], self.pass_id[idx], pick(self.sat_pos_m),
+                            pick(self.sat_vel_mps), self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
+                            self.freq_hz[idx], labels, self.ephemeris)
 
     @classmethod
-    def from_columns(cls, t_rx_s, sv, sat_pos_m, sat_vel_mps, pr_m=None, dopp_hz=None,
-                     pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None) -> Measurements:
+    def from_columns(cls, t_rx_s, sv, sat_pos_m=None, sat_vel_mps=None, pr_m=None, dopp_hz=None,
+                     pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None, ephemeris=None) -> Measurements:
         """Build from array-likes; absent optional columns become NaN / pass 0 / X1."""
         t = np.asarray(t_rx_s, dtype=float)
         n = t.shape[0]
@@ -63,17 +72,21 @@ class Measurements:
         def col(v, fill):
             return np.full(n, fill, dtype=float) if v is None else np.asarray(v, dtype=float)
 
+        def states(v):
+            return None if v is None else np.asarray(v, dtype=float).reshape(n, 3)
+
         return cls(
             t_rx_s=t,
             sv=np.asarray(sv, dtype=np.int64),
             pass_id=np.zeros(n, np.int64) if pass_id is None else np.asarray(pass_id, np.int64),
-            sat_pos_m=np.asarray(sat_pos_m, dtype=float).reshape(n, 3),
-            sat_vel_mps=np.asarray(sat_vel_mps, dtype=float).reshape(n, 3),
+            sat_pos_m=states(sat_pos_m),
+            sat_vel_mps=states(sat_vel_mps),
             pr_m=col(pr_m, np.nan),
             dopp_hz=col(dopp_hz, np.nan),
             cn0_dbhz=col(cn0_dbhz, np.nan),
             freq_hz=col(freq_hz, FREQ_X1_HZ),
             row_labels=row_labels,
+            ephemeris=ephemeris,
         )
 
 
@@ -178,38 +191,85 @@ class SspSolver:
     """Owns one workspace (allocated here, once) and one settings record.
 
     >>> solver = SspSolver(solver=SOLVER_LM)       # settings by keyword, see settings.DEFAULTS
-    >>> solver.load(measurements)                  # raises InputError naming a bad row
+    >>> solver.load(measurements)                  # raises InputError naming a bad row or segment
     >>> solution = solver.solve(init_ecef=None)    # cold start without a prior
+
+    A receiver's host pushes the ephemeris segments (``push_segment``) and then its rows
+    (``push``); ``load`` does both for a whole ``Measurements``. Rows with per-row satellite states
+    and no ephemeris (a log v1 file) get a table fitted from those states
+    (``ephemeris.fit_rows``); ``solve`` then refits it from its own fix (ROW_FIT_ROUNDS times),
+    since the rows' transmit times follow from the receiver position.
     """
 
-    def __init__(self, n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, **settings):
+    ROW_FIT_ROUNDS = 2   # measured: the fix moves by < 1e-6 m on a third round (tests/test_exact.py)
+
+    def __init__(self, n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None,
+                 **settings):
         self.n_max = n_max
         self.k_max = k_max
-        self.ws = wsp.allocate(n_max, k_max)
+        self.ws = wsp.allocate(n_max, k_max, max_segments)
         self.st = make_settings(**settings)
         self._pass_ids: list[int] = []
+        self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
+        self.ephemeris: Ephemeris | None = None     # the table load() put into the workspace
         self.last_refusal = ""    # why push() refused its last row ("" when it did not)
 
     @property
     def workspace_bytes(self) -> int:
         return self.ws.dtype.itemsize
 
+    @property
+    def max_segments(self) -> int:
+        return int(self.ws.eph_t0_s.shape[0])
+
     def reset(self) -> None:
-        """Empty the measurement buffer and forget the pass ids."""
+        """Empty the measurement buffer and the ephemeris table, and forget the pass ids."""
         solver.buffer_reset(self.ws)
         self._pass_ids = []
+        self._row_fit = None
+        self.ephemeris = None
 
-    def push(self, t_rx_s: float, sv: int, pass_id: int, sat_pos_m, sat_vel_mps, pr_m: float,
-             dopp_hz: float, cn0_dbhz: float, freq_hz: float) -> Status:
+    def push_segment(self, sv: int, t0_s: float, t1_s: float, coef) -> Status:
+        """Add one ephemeris segment (coef: 3 x EPH_NCOEF); returns the table's status, never raises
+        (``last_refusal`` says why it refused)."""
+        self.last_refusal = ""
+        c = np.asarray(coef, dtype=float)
+        if c.shape != (3, sizes.EPH_NCOEF):
+            self.last_refusal = f"coef must be 3 x {sizes.EPH_NCOEF}, got shape {c.shape}"
+            return Status.INVALID_INPUT
+        code = solver.eph_push(self.ws, int(sv), float(t0_s), float(t1_s), np.ascontiguousarray(c))
+        if code != 0:
+            self.last_refusal = self._segment_refusal(code, int(sv), float(t0_s), float(t1_s))
+        return Status(code)
+
+    def _segment_refusal(self, code: int, sv: int, t0: float, t1: float) -> str:
+        where = f"segment of sv {sv} over [{t0!r}, {t1!r}] s"
+        if code == Status.EPHEMERIS_FULL:
+            return f"{where}: the table holds MAX_SEGMENTS = {self.max_segments} segments"
+        if code == Status.EPHEMERIS_OVERLAP:
+            return f"{where}: overlaps a segment of sv {sv} already held"
+        if code == Status.INVALID_INPUT:
+            if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 < t1 - t0 <= sizes.EPH_MAX_SPAN_S * (1 + 1e-9)):
+                return f"{where}: span must be finite, positive and at most EPH_MAX_SPAN_S = {sizes.EPH_MAX_SPAN_S:g} s"
+            if not 0 <= sv <= solver.SV_MAX:
+                return f"{where}: sv outside [0, {solver.SV_MAX}]"
+            return (f"{where}: coefficients non-finite, or the series leaves the radius "
+                    f"[{solver.SAT_RADIUS_MIN_M:g}, {solver.SAT_RADIUS_MAX_M:g}] m or exceeds "
+                    f"{solver.SAT_SPEED_MAX_MPS:g} m/s: not a satellite")
+        return f"{where}: {MESSAGES[Status(code)]}"
+
+    def push(self, t_rx_s: float, sv: int, pass_id: int, pr_m: float, dopp_hz: float, cn0_dbhz: float,
+             freq_hz: float) -> Status:
         """Append one row (NaN for a missing observable); returns the buffer's status, never raises:
-        a value of the wrong type or shape is INVALID_INPUT, and ``last_refusal`` says which.
+        a value of the wrong type is INVALID_INPUT, and ``last_refusal`` says which. A segment of
+        the satellite must cover the time tag (NO_EPHEMERIS otherwise).
 
         Pass ids (any integers) get state slots in order of first appearance; one more than
         K_MAX + 1 distinct ids is PASS_OUT_OF_RANGE. A refused row changes nothing.
         """
         self.last_refusal = ""
         try:
-            row = _row_values(t_rx_s, sv, pass_id, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz)
+            row = _row_values(t_rx_s, sv, pass_id, pr_m, dopp_hz, cn0_dbhz, freq_hz)
         except _RowError as exc:
             self.last_refusal = str(exc)
             return Status.INVALID_INPUT
@@ -221,9 +281,8 @@ class SspSolver:
         pr, dopp, cn0 = row["pr_m"], row["dopp_hz"], row["cn0_dbhz"]
         has_pr, has_dopp, has_cn0 = not math.isnan(pr), not math.isnan(dopp), not math.isnan(cn0)
         code = solver.buffer_push(
-            self.ws, self.st, row["t_rx_s"], row["sv"], slot, *row["sat_pos_m"], *row["sat_vel_mps"],
-            pr if has_pr else 0.0, has_pr, dopp if has_dopp else 0.0, has_dopp,
-            cn0 if has_cn0 else 0.0, has_cn0, row["freq_hz"])
+            self.ws, self.st, row["t_rx_s"], row["sv"], slot, pr if has_pr else 0.0, has_pr,
+            dopp if has_dopp else 0.0, has_dopp, cn0 if has_cn0 else 0.0, has_cn0, row["freq_hz"])
         if code != 0:
             self.last_refusal = self._refusal(code, row)
         elif new_pass:
@@ -240,54 +299,97 @@ class SspSolver:
                     f"{float(self.ws.meas_t_s[n - 1])!r}")
         if code == Status.DUPLICATE_ROW:
             return f"sv {row['sv']} at t_rx_s {row['t_rx_s']!r} is already in the buffer"
+        if code == Status.NO_EPHEMERIS:
+            return f"no ephemeris segment of sv {row['sv']} covers t_rx_s {row['t_rx_s']!r}"
         if code == Status.BUFFER_FULL:
             return f"the buffer holds N_MAX = {self.n_max} rows"
         return MESSAGES[Status(code)]
 
-    def load(self, meas: Measurements) -> None:
-        """Put every row into the workspace buffer, or raise InputError naming the first bad row
-        and field. Every column is checked (length, shape, type, finiteness) before a kernel sees
-        it; a failed load leaves the solver empty, so a later solve() has nothing stale to solve."""
+    def load(self, meas: Measurements, receiver_ecef=None) -> None:
+        """Put the ephemeris and every row into the workspace, or raise InputError naming the first
+        bad segment or row and field. Every column is checked (length, shape, type, finiteness)
+        before a kernel sees it; a failed load leaves the solver empty, so a later solve() has
+        nothing stale to solve. Without ``meas.ephemeris`` the table is fitted from the rows'
+        satellite states, their transmit times from ``receiver_ecef`` (or a rough light time)."""
         self.reset()
         n = _check_columns(meas)
         if n > self.n_max:
             raise InputError(f"{n} measurement rows exceed the buffer (N_MAX = {self.n_max})")
+        eph = meas.ephemeris
+        if eph is None:
+            if meas.sat_pos_m is None or meas.sat_vel_mps is None:
+                raise InputError("no ephemeris and no per-row satellite states: the solver cannot know where "
+                                 "the satellites are")
+            try:
+                eph = fit_rows(meas, receiver_ecef)
+            except EphemerisError as exc:
+                raise InputError(f"cannot fit an ephemeris to the rows' satellite states: {exc}") from None
+        self._load_ephemeris(eph)
         ids = np.asarray(meas.pass_id, dtype=np.int64)
         # state slots in order of first appearance, as push() gives them
         uniq, first = np.unique(ids, return_index=True)
         pass_ids = [int(p) for p in uniq[np.argsort(first)]]
         if len(pass_ids) > self.k_max + 1:
+            self.reset()
             raise InputError(f"{len(pass_ids)} passes need K = {len(pass_ids) - 1} extra passes, more than "
                              f"K_MAX = {self.k_max}")
         slot = np.empty(n, np.int64)
         for k, p in enumerate(pass_ids):
             slot[ids == p] = k
         f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in
-               (meas.t_rx_s, meas.sat_pos_m, meas.sat_vel_mps, meas.pr_m, meas.dopp_hz, meas.cn0_dbhz, meas.freq_hz)]
+               (meas.t_rx_s, meas.pr_m, meas.dopp_hz, meas.cn0_dbhz, meas.freq_hz)]
         bad, code = solver.buffer_push_rows(self.ws, self.st, f64[0], np.ascontiguousarray(meas.sv, dtype=np.int64),
                                             slot, *f64[1:])
         if bad >= 0:
             where = meas.row_labels[bad] if meas.row_labels else f"row {bad}"
             row = {"t_rx_s": float(f64[0][bad]), "sv": int(meas.sv[bad]), "pass_id": int(ids[bad]),
-                   "sat_pos_m": tuple(f64[1][bad]), "sat_vel_mps": tuple(f64[2][bad]), "pr_m": float(f64[3][bad]),
-                   "dopp_hz": float(f64[4][bad]), "cn0_dbhz": float(f64[5][bad]), "freq_hz": float(f64[6][bad])}
+                   "pr_m": float(f64[1][bad]), "dopp_hz": float(f64[2][bad]), "cn0_dbhz": float(f64[3][bad]),
+                   "freq_hz": float(f64[4][bad])}
             reason = self._refusal(code, row)   # before the reset: it reads the row before the bad one
             self.reset()
             raise InputError(f"{where}: {reason}")
         self._pass_ids = pass_ids
+        self._row_fit = meas if meas.ephemeris is None else None
+        self.ephemeris = eph
+
+    def _load_ephemeris(self, eph: Ephemeris) -> None:
+        if len(eph) > self.max_segments:
+            raise InputError(f"{len(eph)} ephemeris segments exceed the table (MAX_SEGMENTS = {self.max_segments})")
+        bad, code = solver.eph_push_table(self.ws, np.ascontiguousarray(eph.sv, np.int64),
+                                          np.ascontiguousarray(eph.t0_s, float), np.ascontiguousarray(eph.t1_s, float),
+                                          np.ascontiguousarray(eph.coef, float))
+        if bad >= 0:
+            reason = self._segment_refusal(code, int(eph.sv[bad]), float(eph.t0_s[bad]), float(eph.t1_s[bad]))
+            self.reset()
+            raise InputError(f"ephemeris segment {bad}: {reason}")
 
     def solve(self, init_ecef=None) -> Solution:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""
         ws = self.ws
-        if init_ecef is None:
-            code = solver.solve_cold(ws, self.st)
-        else:
+        if init_ecef is not None:
             init = np.asarray(init_ecef, dtype=float)
             if init.shape != (3,) or not np.all(np.isfinite(init)):
                 raise InputError(f"initial position must be 3 finite ECEF metres, got {init_ecef!r}")
-            ws.x[0], ws.x[1], ws.x[2] = init
-            code = solver.solve_init(ws, self.st)
+        code = self._solve_once(init_ecef)
+        rows = self._row_fit
+        # the caller's start was judged in the first round; the refits start from its fix
+        rejected, used, candidates = int(ws.init_rejected), int(ws.total_iterations), int(ws.n_candidates)
+        for _ in range(self.ROW_FIT_ROUNDS if rows is not None else 0):
+            if code < 0:
+                break
+            fix = ws.x[:3].copy()
+            self.load(rows, receiver_ecef=fix)   # transmit times from the fix, the same rows
+            code = self._solve_once(fix)
+            used += int(ws.total_iterations)
+        ws.init_rejected, ws.total_iterations, ws.n_candidates = rejected, used, candidates
         return self._solution(Status(code))
+
+    def _solve_once(self, init_ecef) -> int:
+        ws = self.ws
+        if init_ecef is None:
+            return solver.solve_cold(ws, self.st)
+        ws.x[0], ws.x[1], ws.x[2] = (float(v) for v in init_ecef)
+        return solver.solve_init(ws, self.st)
 
     def _solution(self, status: Status) -> Solution:
         ws = self.ws
@@ -302,7 +404,8 @@ class SspSolver:
                 drift_mps=float(ws.x[sizes.drift_index(p)]) if ok else None,
                 bias_pinned=pinned, t0_s=float(ws.pass_t0_s[p])))
         ns = sizes.n_state(n_pass)
-        n_obs = (int(ws.meas_has_pr[:ws.n_meas].sum() + ws.meas_has_dopp[:ws.n_meas].sum())
+        flags = ws.meas_flags[:ws.n_meas]
+        n_obs = (int(np.count_nonzero(flags & wsp.HAS_PR) + np.count_nonzero(flags & wsp.HAS_DOPP))
                  - int(ws.n_excluded) + int(self.st.use_height_aid))
         n_unknown = 3 + sum(2 - int(ws.pass_bias_pinned[p]) - int(ws.pass_drift_pinned[p])
                             for p in range(n_pass))
@@ -335,8 +438,8 @@ class SspSolver:
             chi2_test_passed=not (int(ws.integrity_flags) & 1) if ok else None,
             horizontal_error_bound_m=float(ws.hor_error_bound_m) if ok else None,
             weak_geometry=bool(int(ws.integrity_flags) & 2) if ok else None,
-            excluded_pr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_pr[:ws.n_meas])],
-            excluded_rr_rows=[int(i) for i in np.flatnonzero(ws.meas_excl_rr[:ws.n_meas])],
+            excluded_pr_rows=[int(i) for i in np.flatnonzero(flags & wsp.EXCL_PR)],
+            excluded_rr_rows=[int(i) for i in np.flatnonzero(flags & wsp.EXCL_RR)],
             init_rejected=bool(ws.init_rejected),
         )
 
@@ -348,7 +451,7 @@ class _RowError(ValueError):
 INT64_MAX = 2**63 - 1
 
 
-def _row_values(t_rx_s, sv, pass_id, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_dbhz, freq_hz) -> dict:
+def _row_values(t_rx_s, sv, pass_id, pr_m, dopp_hz, cn0_dbhz, freq_hz) -> dict:
     """One row's values as Python floats and ints, or _RowError naming the field that is not a
     number of the right kind (the kernels take only int64 and float64)."""
     def num(name, v):
@@ -362,17 +465,7 @@ def _row_values(t_rx_s, sv, pass_id, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_
             raise _RowError(f"{name} must be an integer within int64, got {v!r}")
         return int(v)
 
-    def vec3(name, v):
-        try:
-            a = np.asarray(v)
-        except Exception:   # noqa: BLE001 - whatever a caller hands in
-            raise _RowError(f"{name} must be 3 numbers, got {v!r}") from None
-        if a.shape != (3,) or a.dtype.kind not in "iuf":
-            raise _RowError(f"{name} must be 3 numbers, got {v!r}")
-        return tuple(float(x) for x in a)
-
     return {"t_rx_s": num("t_rx_s", t_rx_s), "sv": integer("sv", sv), "pass_id": integer("pass", pass_id),
-            "sat_pos_m": vec3("sat_pos_m", sat_pos_m), "sat_vel_mps": vec3("sat_vel_mps", sat_vel_mps),
             "pr_m": num("pr_m", pr_m), "dopp_hz": num("dopp_hz", dopp_hz), "cn0_dbhz": num("cn0_dbhz", cn0_dbhz),
             "freq_hz": num("freq_hz", freq_hz)}
 
@@ -380,30 +473,17 @@ def _row_values(t_rx_s, sv, pass_id, sat_pos_m, sat_vel_mps, pr_m, dopp_hz, cn0_
 def row_problem(row: dict, st) -> str:
     """The first field of a row that the kernel's buffer_push refuses, in words ('' if none):
     the same checks as the kernel, in its order, so an InputError names the field."""
-    def bad(v):
-        return not math.isfinite(v)
-
     pr, dopp, cn0 = row["pr_m"], row["dopp_hz"], row["cn0_dbhz"]
     if math.isnan(pr) and math.isnan(dopp):
         return "pr_m and dopp_hz are both missing: nothing to use"
     for name in ("t_rx_s", "freq_hz"):
-        if bad(row[name]):
-            return f"{name} is not finite ({row[name]!r})"
-    for name in ("sat_pos_m", "sat_vel_mps"):
-        if any(bad(v) for v in row[name]):
+        if not math.isfinite(row[name]):
             return f"{name} is not finite ({row[name]!r})"
     for name, v in (("pr_m", pr), ("dopp_hz", dopp)):
         if math.isinf(v):
             return f"{name} is not finite ({v!r})"
     if not math.isnan(cn0) and not (0.0 <= cn0 <= solver.CN0_MAX_DBHZ):
         return f"cn0_dbhz {cn0!r} outside [0, {solver.CN0_MAX_DBHZ:g}] dB-Hz"
-    r = math.sqrt(sum(v * v for v in row["sat_pos_m"]))
-    if not solver.SAT_RADIUS_MIN_M <= r <= solver.SAT_RADIUS_MAX_M:
-        return (f"sat_pos_m radius {r:.6g} m outside [{solver.SAT_RADIUS_MIN_M:g}, {solver.SAT_RADIUS_MAX_M:g}] m: "
-                "not a satellite")
-    v = math.sqrt(sum(c * c for c in row["sat_vel_mps"]))
-    if v > solver.SAT_SPEED_MAX_MPS:
-        return f"sat_vel_mps speed {v:.6g} m/s above {solver.SAT_SPEED_MAX_MPS:g} m/s: not a satellite"
     f = row["freq_hz"]
     if not float(st.freq_min_hz) <= f <= float(st.freq_max_hz):
         return (f"freq_hz {f!r} outside the navigation band [{float(st.freq_min_hz):g}, "
@@ -433,6 +513,8 @@ def _check_columns(meas: Measurements) -> int:
     n = t.shape[0]
     shapes = {"sv": (n,), "pass_id": (n,), "sat_pos_m": (n, 3), "sat_vel_mps": (n, 3), "pr_m": (n,),
               "dopp_hz": (n,), "cn0_dbhz": (n,), "freq_hz": (n,)}
+    if meas.sat_pos_m is None or meas.sat_vel_mps is None:
+        shapes = {k: v for k, v in shapes.items() if not k.startswith("sat_")}
     cols = {"t_rx_s": t}
     for name, shape in shapes.items():
         a = arr(name, getattr(meas, name))
@@ -445,7 +527,7 @@ def _check_columns(meas: Measurements) -> int:
     def where(i):
         return meas.row_labels[i] if meas.row_labels else f"row {i}"
 
-    for name in ("t_rx_s", "sat_pos_m", "sat_vel_mps", "freq_hz"):
+    for name in [k for k in ("t_rx_s", "sat_pos_m", "sat_vel_mps", "freq_hz") if k in cols]:
         bad = ~np.isfinite(cols[name].astype(float))
         if bad.any():
             i = int(np.flatnonzero(bad.reshape(n, -1).any(axis=1))[0])
@@ -455,6 +537,8 @@ def _check_columns(meas: Measurements) -> int:
         if bad.any():
             raise InputError(f"{where(int(np.flatnonzero(bad)[0]))}: column {name!r}: infinite (NaN marks a "
                              "missing value)")
+    if "sat_pos_m" in cols:
+        _check_states(cols["sat_pos_m"].astype(float), cols["sat_vel_mps"].astype(float), where)
     for name in ("sv", "pass_id"):
         a = cols[name]
         if a.dtype.kind == "f":
@@ -464,6 +548,22 @@ def _check_columns(meas: Measurements) -> int:
                 raise InputError(f"{where(int(np.flatnonzero(~ok)[0]))}: column {name!r}: not an integer "
                                  "within int64")
     return n
+
+
+def _check_states(pos, vel, where) -> None:
+    """Per-row satellite states a satellite can have (they become the fitted ephemeris)."""
+    r = np.linalg.norm(pos, axis=1)
+    bad = np.flatnonzero((r < solver.SAT_RADIUS_MIN_M) | (r > solver.SAT_RADIUS_MAX_M))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(f"{where(i)}: sat_pos_m radius {r[i]:.6g} m outside [{solver.SAT_RADIUS_MIN_M:g}, "
+                         f"{solver.SAT_RADIUS_MAX_M:g}] m: not a satellite")
+    v = np.linalg.norm(vel, axis=1)
+    bad = np.flatnonzero(v > solver.SAT_SPEED_MAX_MPS)
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(f"{where(i)}: sat_vel_mps speed {v[i]:.6g} m/s above {solver.SAT_SPEED_MAX_MPS:g} m/s: "
+                         "not a satellite")
 
 
 def solve_measurements(meas: Measurements, init_ecef=None, **settings) -> Solution:

@@ -90,7 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iter", type=int, default=DEFAULTS["max_iter"],
                    help=f"iteration cap per start (1..{sizes.MAX_ITER}, default {DEFAULTS['max_iter']})")
     p.add_argument("--footprint", action="store_true",
-                   help="print the workspace footprint for the default N_MAX, K_MAX and exit")
+                   help="print the workspace footprint (every buffer, and the formula in bytes per row and "
+                        "per segment) for --n-max, --k-max and exit")
+    p.add_argument("--n-max", type=int, default=sizes.N_MAX, metavar="N",
+                   help=f"measurement rows the workspace holds (default N_MAX = {sizes.N_MAX})")
+    p.add_argument("--k-max", type=int, default=sizes.K_MAX, metavar="K",
+                   help=f"extra passes the state has room for (default K_MAX = {sizes.K_MAX})")
+    p.add_argument("--max-segments", type=int, default=None, metavar="S",
+                   help="ephemeris segments the table holds (default 2 (K + 1): two satellites a pass; a "
+                        "log of many satellites, such as a GNSS one, needs one per satellite and 20 minutes)")
     return p
 
 
@@ -123,9 +131,12 @@ def _truth_for(log: Path) -> dict | None:
         return None
 
 
-def _report(log: Path, sol, truth: dict | None) -> str:
+def _report(log: Path, sol, truth: dict | None, ephemeris) -> str:
     out = [f"ssp-solve: {log}: {sol.n_used} rows ({sol.n_pr} pseudoranges, {sol.n_rr} Dopplers), "
            f"{len(sol.clocks)} pass(es)"]
+    if ephemeris is not None:
+        fitted = ephemeris.summary()[len("ephemeris: "):]
+        out.append(f"ephemeris   fitted to the log's satellite states: {fitted}")
     starts = (f"; {sol.total_iterations} over {sol.n_candidates} cold-start candidates"
               if sol.n_candidates else "")
     out.append(f"status      {sol.status.name.lower()} ({sol.iterations} iterations{starts}): "
@@ -173,8 +184,13 @@ def _print(text: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
+    try:
+        wsp.workspace_dtype(args.n_max, args.k_max, args.max_segments)
+    except ValueError as exc:
+        print(f"ssp-solve: error: {exc}", file=sys.stderr)
+        return 2
     if args.footprint:
-        _print(wsp.footprint_table() + "\n" + wsp.footprint_formula())
+        _print(wsp.footprint_table(args.n_max, args.k_max, args.max_segments) + "\n" + wsp.footprint_formula())
         return 0
     if args.log is None:
         print("ssp-solve: error: a measurement log is required (see --help)", file=sys.stderr)
@@ -182,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         init = _parse_init(args.init) if args.init else None
         settings = _settings_from(args)
-        solver = SspSolver(**settings)
+        solver = SspSolver(args.n_max, args.k_max, args.max_segments, **settings)
         meas = read_log(args.log, max_rows=solver.n_max, max_passes=solver.k_max + 1)
         solver.load(meas)
         sol = solver.solve(init)
@@ -197,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         aid = (f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)\n"
                if settings.get("use_height_aid") else "")
-        _print(aid + _report(args.log, sol, _truth_for(args.log)))
+        _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris))
     return 0 if _usable(sol) else 1
 
 

@@ -188,6 +188,10 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
 def write_log(path: str | Path, meas: Measurements, comments: list[str] | None = None) -> None:
     """Write a v1 log with every column, floats as repr (exact round trip)."""
 
+    if meas.sat_pos_m is None or meas.sat_vel_mps is None:
+        raise ValueError("a log v1 file carries per-row satellite states, and these rows have none (only an "
+                         "ephemeris table)")
+
     def fmt(v: float) -> str:
         return "" if math.isnan(v) else repr(float(v))
 

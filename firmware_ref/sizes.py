@@ -11,10 +11,26 @@ P_MAX = K_MAX + 1     # clock segments (passes)
 N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
-# Fixed light-time iterations before the final evaluation. The first guess (no rotation) is off by
-# ~5e-9 s; each iteration shrinks that by ~omega_E |s| / c ~ 2e-6, and the range depends on the light
-# time only through the rotation (~500 m/s * error): after one iteration the range is exact to 1e-11 m.
-LIGHT_TIME_ITER = 1
+# Light time: the ephemeris gives position and three derivatives at t_rx (one Clenshaw sweep), and
+# tau follows from the satellite moving along that cubic. The first guess |s(t_rx) - r| / c is off
+# by |rho_dot| tau / c (~3e-7 s); each fixed-point iteration contracts the error by |rho_dot| / c
+# ~ 3e-5, so after LIGHT_TIME_ITER + 1 = 3 iterations it is ~1e-20 s: the range is exact.
+LIGHT_TIME_ITER = 2
+# Ephemeris: per axis a Chebyshev series of degree EPH_DEGREE over a segment of at most
+# EPH_MAX_SPAN_S (measured on Kepler+J2 at 520 km and 1200 km: under 3 micrometres and 0.4 um/s;
+# on SGP4 the fit sits on SGP4's own ~0.25 mm floor; see docs/ephemeris.md). A pass longer than a
+# segment takes two. The table holds two satellites for every pass the state has room for.
+EPH_DEGREE = 10
+EPH_NCOEF = EPH_DEGREE + 1
+EPH_MAX_SPAN_S = 1200.0
+
+
+def max_segments(k_max: int) -> int:
+    """Ephemeris segments the workspace holds for ``k_max`` extra passes: 2 (K_MAX + 1)."""
+    return 2 * (k_max + 1)
+
+
+MAX_SEGMENTS = max_segments(K_MAX)
 
 # State layout table: (name, first index, size). The C header generator and the Python indices
 # are both derived from it; pass p's clock states sit at CLOCK0 + 2p (bias) and CLOCK0 + 2p + 1.

@@ -24,6 +24,9 @@ INVALID_SETTINGS = -13  # a setting outside its documented range
 TIME_NOT_MONOTONIC = -14  # a time tag earlier than the previous row
 PASS_UNDETERMINED = -15  # a pass's rows cannot determine its own clock (too few, too short a span)
 DUPLICATE_ROW = -16     # the satellite and time tag of a row already in the buffer
+NO_EPHEMERIS = -17      # no ephemeris segment of the row's satellite covers its time tag
+EPHEMERIS_OVERLAP = -18  # a segment overlapping one of the same satellite already in the table
+EPHEMERIS_FULL = -19    # a segment beyond the table's MAX_SEGMENTS
 
 
 class Status(enum.IntEnum):
@@ -43,6 +46,9 @@ class Status(enum.IntEnum):
     TIME_NOT_MONOTONIC = TIME_NOT_MONOTONIC
     PASS_UNDETERMINED = PASS_UNDETERMINED
     DUPLICATE_ROW = DUPLICATE_ROW
+    NO_EPHEMERIS = NO_EPHEMERIS
+    EPHEMERIS_OVERLAP = EPHEMERIS_OVERLAP
+    EPHEMERIS_FULL = EPHEMERIS_FULL
 
     @property
     def has_estimate(self) -> bool:
@@ -69,6 +75,10 @@ MESSAGES = {
     Status.INVALID_SETTINGS: "invalid solver settings",
     Status.TIME_NOT_MONOTONIC: "time tag earlier than the previous measurement",
     Status.DUPLICATE_ROW: "a measurement of the same satellite at the same time tag is already in the buffer",
+    Status.NO_EPHEMERIS: "no ephemeris segment of the row's satellite covers its time tag (send the segment "
+                         "before the measurements)",
+    Status.EPHEMERIS_OVERLAP: "an ephemeris segment overlaps one of the same satellite already held",
+    Status.EPHEMERIS_FULL: "ephemeris table full (MAX_SEGMENTS segments)",
     Status.PASS_UNDETERMINED: "a pass cannot determine its own clock: fewer than its clock unknowns + 3 "
                               "observations, or one satellite over less than pass_min_span_s (drop it, "
                               "merge it, or set short_pass = 1 to pin its drift)",

@@ -31,7 +31,7 @@ def _signal_bits(arb: int, data: bytes) -> np.ndarray:
 
     msg = codec.message(arb)
     if arb == codec.ID_MEAS_C:
-        mux = data[0] & 0x0F
+        mux = int(codec.decode(arb, data)["MUX"])
         sigs = [sg for sg in msg.signals if sg.multiplexer_ids and mux in sg.multiplexer_ids]
     else:
         sigs = msg.signals

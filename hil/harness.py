@@ -21,11 +21,11 @@ import can
 import numpy as np
 
 from firmware_ref.api import enu_error
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.measlog import read_log
 from firmware_ref.nrt import allocations_per_solve
 from firmware_ref.status import Status
-from host_tools.canbus import SolutionCollector, send_control, stream
+from host_tools.canbus import SolutionCollector, log_ephemeris, send_control, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario as named_scenario
 
@@ -68,7 +68,7 @@ class Report:
 
 def _load_input(scenario_name: str | None, log: Path | None, seed: int):
     if log is not None:
-        meas = read_log(log)
+        meas = log_ephemeris(read_log(log))   # the table a receiver would hold for these rows
         truth_path = log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
         truth = json.loads(truth_path.read_text()) if truth_path and truth_path.exists() else None
         return meas, (np.array(truth["ecef_m"]) if truth else None), log.name

@@ -15,16 +15,47 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+import numpy as np
 
 from firmware_ref.api import Measurements
 from firmware_ref.can import codec
 from firmware_ref.can.bus import BusError
+from firmware_ref.ephemeris import Ephemeris, fit_rows, refit_segment
 
 LOG_SUFFIXES = (".blf", ".asc", ".log")   # python-can writers that keep every frame on stop
 
 
 class StreamError(BusError):
     """Unusable stream input (the message says what); a BusError, so one except serves both."""
+
+
+def segment_frames(eph: Ephemeris, t_origin_s: float, fd: bool, seq0: int = 0) -> list[tuple[float, list]]:
+    """(t0 relative to ``t_origin_s``, frames) per ephemeris segment, as the bus carries them: each
+    segment refitted onto its bounds on the bus's 10 ns grid (relative to the stream's first row,
+    as the time tags are) and its coefficients rounded to 0.1 mm (codec.quantise_*)."""
+    out = []
+    for j in range(len(eph)):
+        t0 = codec.quantise_time(eph.t0_s[j] - t_origin_s)
+        t1 = codec.quantise_time(eph.t1_s[j] - t_origin_s)
+        coef = codec.quantise_coef(refit_segment(eph, j, t_origin_s + t0, t_origin_s + t1))
+        v = codec.segment_values(int(eph.sv[j]), t0, t1, coef, seq0 + j)
+        out.append((t0, codec.encode_segment(v, fd)))
+    return out
+
+
+def log_ephemeris(meas: Measurements) -> Measurements:
+    """A log v1 file's rows with the table a receiver would hold: fitted from their satellite
+    states at the transmit times an offline solve of the same rows gives (the log does not carry
+    them; see firmware_ref.ephemeris.fit_rows). The rows themselves are unchanged."""
+    from dataclasses import replace
+
+    from firmware_ref.api import SspSolver
+
+    solver = SspSolver(len(meas), max(int(np.unique(meas.pass_id).size) - 1, 0), max_segments=4 * len(meas))
+    solver.load(meas)
+    sol = solver.solve(None)
+    eph = fit_rows(meas, sol.ecef_m if sol.ecef_m is not None else None)
+    return replace(meas, ephemeris=eph)
 
 
 def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[float, list[tuple[int, bytes]]]]:
@@ -40,8 +71,7 @@ def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[floa
             pass_map[pid] = len(pass_map)
         t = float(meas.t_rx_s[i]) - t_first
         v = codec.group_values(t, meas.sv[i], pass_map[pid], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
-                               float(meas.cn0_dbhz[i]), float(meas.freq_hz[i]), meas.sat_pos_m[i],
-                               meas.sat_vel_mps[i], seq0 + i)
+                               float(meas.cn0_dbhz[i]), float(meas.freq_hz[i]), seq0 + i)
         out.append((t, codec.encode_group(v, fd)))
     return out
 
@@ -49,20 +79,28 @@ def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[floa
 @dataclass
 class StreamStats:
     groups_sent: int = 0
+    segments_sent: int = 0
     frames_sent: int = 0
     seconds: float = 0.0
 
 
 def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float = 0.0,
            transform=None, progress=None, reset: bool = True, on_sent=None) -> StreamStats:
-    """Send every row as a measurement group, after a CTRL_RESET unless ``reset`` is False (a
-    node still holding an earlier stream would otherwise refuse this one's earlier time tags and
-    repeated sequence numbers, and answer with the old data). ``speed`` > 0 paces by the time tags
-    (1 = real time, 100 = a hundred times faster), 0 sends as fast as the bus takes them.
+    """Send every row as a measurement group, each ephemeris segment before the first group at or
+    after its start (so before the pass it serves), after a CTRL_RESET unless ``reset`` is False
+    (a node still holding an earlier stream would otherwise refuse this one's earlier time tags and
+    repeated sequence numbers, and answer with the old data). Rows need their table
+    (``meas.ephemeris``; ``log_ephemeris`` fits one for a log v1 file's rows). ``speed`` > 0 paces
+    by the time tags (1 = real time, 100 = a hundred times faster), 0 sends as fast as the bus
+    takes them.
     ``transform(k, frames)`` may alter the frame list of group k (the HIL fault injector) and
     returns the frames to send; ``on_sent(frames)`` sees every frame sent, the reset included."""
     stats = StreamStats()
     frames = group_frames(meas, fd)
+    if meas.ephemeris is None:
+        raise StreamError("these rows have no ephemeris table to send before them (log_ephemeris fits one "
+                          "from a log's satellite states)")
+    segments = segment_frames(meas.ephemeris, float(meas.t_rx_s[0]), fd)
 
     def send(out):
         for arb, data in out:
@@ -75,7 +113,11 @@ def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float =
     t0 = time.perf_counter()
     if reset:
         send([reset_frame()])
+    pending = list(segments)
     for k, (t_rel, group) in enumerate(frames):
+        while pending and pending[0][0] <= t_rel:
+            send(pending.pop(0)[1])
+            stats.segments_sent += 1
         if speed > 0.0:
             wait = t_rel / speed - (time.perf_counter() - t0)
             if wait > 0:
@@ -84,6 +126,9 @@ def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float =
         stats.groups_sent += 1
         if progress and k % 100 == 0:
             progress(k, len(frames))
+    for _t, seg in pending:    # segments after the last row serve nothing, but are the table
+        send(seg)
+        stats.segments_sent += 1
     stats.seconds = time.perf_counter() - t0
     return stats
 
@@ -207,14 +252,14 @@ def record_to(path: Path) -> can.Listener:
 
 
 def replay(bus: can.BusABC, path: Path, speed: float = 0.0) -> StreamStats:
-    """Send the measurement and control frames of a python-can log file again."""
+    """Send the ephemeris, measurement and control frames of a python-can log file again."""
     if not path.exists():
         raise StreamError(f"{path}: no such file")
     stats = StreamStats()
     t0 = time.perf_counter()
     first = None
     for msg in can.LogReader(str(path)):
-        if msg.arbitration_id not in (codec.ID_MEAS_C, codec.ID_MEAS_FD) and \
+        if msg.arbitration_id not in (codec.ID_MEAS_C, codec.ID_MEAS_FD, codec.ID_EPH_C, codec.ID_EPH_FD) and \
                 not (codec.ID_CTRL_RESET <= msg.arbitration_id <= codec.ID_CTRL_SETTINGS):
             continue
         if speed > 0.0:

@@ -164,7 +164,7 @@ def cmd_stream(args) -> int:
     from firmware_ref.can.bus import BusError, open_bus
     from firmware_ref.measlog import LogError, read_log
 
-    from .canbus import SolutionCollector, record_to, replay, send_control, stream
+    from .canbus import SolutionCollector, log_ephemeris, record_to, replay, send_control, stream
     from .emulator import ScenarioError, emulate
     from .scenarios import scenario
 
@@ -172,7 +172,9 @@ def cmd_stream(args) -> int:
         if args.replay is None:
             if (args.name is None) == (args.log is None):
                 return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
-            meas = read_log(args.log) if args.log else emulate(scenario(args.name, args.errors), args.seed).meas
+            # a log's rows get the table a receiver would hold, fitted from their satellite states
+            meas = (log_ephemeris(read_log(args.log)) if args.log
+                    else emulate(scenario(args.name, args.errors), args.seed).meas)
         bus = open_bus(args.interface, args.channel, fd=args.fd)
     except (LogError, ScenarioError, BusError) as exc:
         return _fail(str(exc))

@@ -4,7 +4,8 @@ Conventions are DESIGN.md's: the time tag is the receive time; the pseudorange i
 range (light time solved in the inertial frame) plus c x(t) of the receiver clock plus the delays
 and noise; the Doppler is minus the carrier range-rate (geometric rate + c y(t) - ionospheric rate
 + tropospheric rate + noise) over the wavelength; the satellite state written is the broadcast one
-(truth + ephemeris error) at transmit time in the ECEF frame of transmit time.
+(truth + ephemeris error) at transmit time in the ECEF frame of transmit time, and the rows carry
+the receiver's ephemeris table, fitted to that same broadcast orbit (host_tools.ephemeris).
 
 Not emulated, and why: the receiver clock's effect on the time tag itself (geometry evaluated at
 the tag rather than at t - x(t): a 1 ms bias moves a LEO satellite 7 m along track, common to
@@ -25,10 +26,12 @@ import numpy as np
 
 from firmware_ref.api import Measurements, lla_to_ecef
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ, FREQ_X5_HZ
-from firmware_ref.models import chip_rate_for, dll_sigma_m, fll_sigma_mps
+from firmware_ref.ephemeris import Ephemeris
+from firmware_ref.kernels.models import chip_rate_for, dll_sigma_m, fll_sigma_mps
 from firmware_ref.settings import DEFAULTS as SOLVER_DEFAULTS
 
 from .clock import bias_drift_m, oscillator, simulate_clock
+from .ephemeris import EphemerisError, fit_orbit
 from .link import ENVIRONMENTS, Receiver, cn0_dbhz, fading_db
 from .observables import Atmosphere, exact_observables
 from .orbits import CircularOrbit, TleOrbit, find_passes
@@ -232,21 +235,6 @@ def _epochs(p, rate_hz: float, max_window_s: float) -> np.ndarray:
     return np.arange(k0, k1 + 1) / rate_hz
 
 
-def _ephemeris_error(rng, sigma_m, orbit, t):
-    """Per-axis error [m] and its rate [m/s]: a constant plus a once-per-revolution term, half of
-    the variance each (sigma_m per axis in all), so the velocity error is the position error's own
-    derivative (~sigma n: 0.5 mm/s for 0.5 m in LEO)."""
-    if isinstance(orbit, CircularOrbit):
-        n = math.sqrt(orbit.mu / orbit.a_m**3)
-    else:
-        n = 2 * math.pi / 5700.0   # a LEO revolution; TLE orbits are Pulsar-0-like
-    b = rng.normal(0.0, sigma_m / math.sqrt(2.0), 3)
-    amp = rng.normal(0.0, sigma_m, 3)      # sin has RMS amp / sqrt(2)
-    ph = rng.uniform(0.0, 2 * math.pi, 3)
-    arg = n * t[:, None] + ph[None, :]
-    return b[None, :] + amp[None, :] * np.sin(arg), amp[None, :] * n * np.cos(arg)
-
-
 def emulate(sc: Scenario, seed: int) -> Session:
     """Run the scenario with this seed."""
     sc.validate()
@@ -299,6 +287,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     cols = {k: [] for k in ("t", "sv", "pass", "pos", "vel", "pr", "dopp", "cn0", "el", "spr", "srr",
                             "bias", "drift")}
     passes = []
+    segments = []
     for k, sv, orbit, p, t in per_pass:
         altitude = _altitude_m(orbit)
         atm = Atmosphere(tropo_scale=tropo_scale,
@@ -329,12 +318,9 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
             sat_clk, sat_clk_rate = sb + sd * (t - t[0]), sd
         else:
             sat_clk, sat_clk_rate = 0.0, 0.0
-        if err.ephemeris:
-            de, dv = _ephemeris_error(streams["eph"], err.eph_pos_sigma_m, orbit, t)
-            if err.eph_vel_sigma_mps > 0.0:
-                dv = dv + streams["eph"].normal(0.0, err.eph_vel_sigma_mps, 3)[None, :]
-        else:
-            de, dv = 0.0, 0.0
+        eph_err = (EphemerisError.draw(streams["eph"], err.eph_pos_sigma_m, err.eph_vel_sigma_mps, orbit,
+                                       float(t[0])) if err.ephemeris else None)
+        de, dv = eph_err(t - ob.range_m / C_MPS) if eph_err else (0.0, 0.0)   # at transmit time
         # 5. multipath / NLOS outliers
         mp_pr = np.zeros(t.size)
         mp_rr = np.zeros(t.size)
@@ -361,6 +347,8 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
         cols["pass"].append(np.full(keep.sum(), k))
         cols["pos"].append((ob.sat_pos_m + de)[keep])
         cols["vel"].append((ob.sat_vel_mps + dv)[keep])
+        if keep.any():
+            segments.append(fit_orbit(sv, orbit, float(t[keep][0]), float(t[keep][-1]), eph_err))
 
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
     if cat["t"].size == 0:
@@ -371,6 +359,6 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     meas = Measurements.from_columns(
         t_rx_s=cat["t"], sv=cat["sv"], pass_id=cat["pass"], sat_pos_m=cat["pos"].reshape(-1, 3),
         sat_vel_mps=cat["vel"].reshape(-1, 3), pr_m=cat["pr"], dopp_hz=cat["dopp"],
-        cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq))
+        cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq), ephemeris=Ephemeris.concat(segments))
     return Session(sc, seed, meas, user, passes, cat["el"], cat["spr"], cat["srr"], cat["bias"],
                    cat["drift"], budget)

@@ -1,13 +1,13 @@
 """Exact observables of a static receiver, computed in the inertial frame.
 
 This is the emulator's geometric core and, for the tests, an independent check of the solver:
-it shares no geometry code with ``firmware_ref.models``. The light time is solved in the inertial
+it shares no geometry code with ``firmware_ref.kernels.models``. The light time is solved in the inertial
 frame (receiver at receive time, satellite at transmit time), rates are numerical time derivatives
 of the solved paths (a seven-point stencil), and the satellite state handed to the receiver is its
 ECEF state at transmit time in the ECEF frame of transmit time.
 
 Propagation delays ride on the same geometry: the troposphere (the Saastamoinen zenith delay of
-``firmware_ref.models`` times a truth scale factor, the same mapping) and the ionosphere above the
+``firmware_ref.kernels.models`` times a truth scale factor, the same mapping) and the ionosphere above the
 satellite's shell (``ionosphere_delay_m``), each with its numerically differentiated rate.
 """
 
@@ -19,15 +19,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef
-from firmware_ref.models import tropo_mapping, tropo_zenith_m
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.models import tropo_mapping, tropo_zenith_m
 
 from .orbits import ecef_to_eci_position, eci_to_ecef
 
 LIGHT_TIME_ITER = 12   # plenty: the fixed point contracts by v/c ~ 3e-5 per iteration
-DERIV_STEP_S = 2.0     # seven-point stencil step: truncation ~4e-8 m/s for LEO at closest approach
-                       # (h^6 / 140 times the range's 7th derivative), and SGP4's ~1e-6 m position
-                       # noise stays ~1e-6 m/s in the rate
+DERIV_STEP_S = 1.0     # seven-point stencil step: truncation h^6 / 140 times the range's 7th
+                       # derivative (2 s left +-9e-6 m/s around an ISS pass's closest approach, a
+                       # systematic that moved the exact-data fix 3.8 cm; 1 s leaves 1e-7), and
+                       # SGP4's ~1e-6 m position noise gives ~7e-6 m/s of white noise in the rate
 EARTH_RADIUS_M = 6371e3
 IONO_SHELL_M = 350e3     # thin-shell height for the obliquity factor, and the F2 peak
 IONO_TOPSIDE_SCALE_M = 100e3  # Chapman scale height of the topside, for the fraction below the orbit

@@ -160,7 +160,7 @@ class TleOrbit:
         days_j2000, r, v = self._teme_consistent(t_s)
         theta = gmst_rad(days_j2000)
         pos_i = np.column_stack([r[:, 0], r[:, 1], r[:, 2]])
-        return _rotate_to_rotating(pos_i, v, theta)
+        return _rotate_to_rotating(pos_i, v, theta, gmst_rate_radps(days_j2000))
 
     def eci(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """State in the frozen-at-t=0 ECEF frame (see class doc), via ECEF at each instant."""
@@ -183,12 +183,23 @@ def gmst_rad(days_since_j2000) -> np.ndarray:
     return np.mod(sec * (2.0 * math.pi / 86400.0), 2.0 * math.pi)
 
 
-def _rotate_to_rotating(pos_i, vel_i, theta):
+def gmst_rate_radps(days_since_j2000) -> np.ndarray:
+    """d GMST / dt [rad/s]: 7.2921158553e-5, the Earth's rate against the mean equinox, which
+    differs from WGS-84's omega_E (against inertial space) by the precession, 7e-12 rad/s."""
+    t = np.asarray(days_since_j2000) / 36525.0
+    dsec_dt = (876600.0 * 3600.0 + 8640184.812866) + 2.0 * 0.093104 * t - 3.0 * 6.2e-6 * t**2   # s per century
+    return dsec_dt / (36525.0 * 86400.0) * (2.0 * math.pi / 86400.0)
+
+
+def _rotate_to_rotating(pos_i, vel_i, theta, theta_dot):
+    """TEME -> ECEF through GMST; the velocity with the rotation's own rate, so that it is the
+    ECEF position's time derivative (omega_E instead would leave 0.05 mm/s between them, which an
+    ephemeris fit of position and velocity cannot honour both of)."""
     c, s = np.cos(theta), np.sin(theta)
     pe = np.column_stack([c * pos_i[:, 0] + s * pos_i[:, 1], -s * pos_i[:, 0] + c * pos_i[:, 1], pos_i[:, 2]])
     ve = np.column_stack([c * vel_i[:, 0] + s * vel_i[:, 1], -s * vel_i[:, 0] + c * vel_i[:, 1], vel_i[:, 2]])
-    ve[:, 0] += OMEGA_E_RADPS * pe[:, 1]
-    ve[:, 1] -= OMEGA_E_RADPS * pe[:, 0]
+    ve[:, 0] += theta_dot * pe[:, 1]
+    ve[:, 1] -= theta_dot * pe[:, 0]
     return pe, ve
 
 
@@ -251,7 +262,7 @@ class Pass:
 
 def elevation_deg(orbit, user_ecef, t_s) -> np.ndarray:
     """Geometric elevation of the satellite (ECEF at t, no light time: for prediction only)."""
-    from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+    from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 
     t = np.atleast_1d(np.asarray(t_s, dtype=float))
     if isinstance(orbit, TleOrbit):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_ref.api import Measurements, SspSolver, ecef_to_lla
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 
 
 def _user_position(meas: Measurements, truth: dict | None) -> tuple[np.ndarray, str]:

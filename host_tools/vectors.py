@@ -51,8 +51,9 @@ TOLERANCES = {
     "rms": {"rel": 1e-9, "abs": 1e-9, "why": "root of a mean of squares"},
 }
 
-ROW_FIELDS = ("t_rx_s", "sv", "pass_index", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
-              "sat_vz_mps", "pr_m", "has_pr", "dopp_hz", "has_dopp", "cn0_dbhz", "has_cn0", "freq_hz")
+ROW_FIELDS = ("t_rx_s", "sv", "pass_index", "pr_m", "has_pr", "dopp_hz", "has_dopp", "cn0_dbhz", "has_cn0",
+              "freq_hz")
+SEGMENT_FIELDS = ("sv", "t0_s", "t1_s", "coef")   # coef: 3 axes x EPH_NCOEF Chebyshev coefficients [m]
 
 
 def f64(v: float) -> dict:
@@ -69,6 +70,17 @@ def from_f64(v) -> float:
 # inputs
 
 
+def _segments(eph) -> list[dict]:
+    """The ephemeris table as the vectors carry it (pushed before the rows, in this order)."""
+    return [{"sv": int(eph.sv[j]), "t0_s": float(eph.t0_s[j]), "t1_s": float(eph.t1_s[j]),
+             "coef": [[float(v) for v in eph.coef[j, a]] for a in range(3)]} for j in range(len(eph))]
+
+
+def _inputs(meas, step: int = 1, n: int | None = None, drop_pr=False, drop_dopp=False) -> tuple[list, list]:
+    """(rows, segments) of a session's measurements."""
+    return _rows_from_session(meas, step, n, drop_pr, drop_dopp), _segments(meas.ephemeris)
+
+
 def _rows_from_session(meas, step: int = 1, n: int | None = None, drop_pr=False, drop_dopp=False) -> list[dict]:
     idx = np.arange(0, len(meas), step)[:n]
     ids: list[int] = []
@@ -81,9 +93,6 @@ def _rows_from_session(meas, step: int = 1, n: int | None = None, drop_pr=False,
         has_pr = not (drop_pr or math.isnan(pr))
         has_dopp = not (drop_dopp or math.isnan(dopp))
         rows.append({"t_rx_s": float(meas.t_rx_s[i]), "sv": int(meas.sv[i]), "pass_index": ids.index(pid),
-                     "sat_x_m": float(meas.sat_pos_m[i, 0]), "sat_y_m": float(meas.sat_pos_m[i, 1]),
-                     "sat_z_m": float(meas.sat_pos_m[i, 2]), "sat_vx_mps": float(meas.sat_vel_mps[i, 0]),
-                     "sat_vy_mps": float(meas.sat_vel_mps[i, 1]), "sat_vz_mps": float(meas.sat_vel_mps[i, 2]),
                      "pr_m": pr if has_pr else 0.0, "has_pr": int(has_pr),
                      "dopp_hz": dopp if has_dopp else 0.0, "has_dopp": int(has_dopp),
                      "cn0_dbhz": cn0 if not math.isnan(cn0) else 0.0, "has_cn0": int(not math.isnan(cn0)),
@@ -91,22 +100,27 @@ def _rows_from_session(meas, step: int = 1, n: int | None = None, drop_pr=False,
     return rows
 
 
-def _push_all(ws, st, rows: list[dict]) -> tuple[int, int]:
-    """Push rows into a workspace; (status, index of the refused row or -1)."""
+def _push_all(ws, st, rows: list[dict], segments: list[dict]) -> tuple[int, str, int]:
+    """Push the segments, then the rows, into a workspace; (status, "segment" or "row" refused,
+    its index; -1 when all were stored)."""
     kern.buffer_reset(ws)
+    for j, g in enumerate(segments):
+        code = kern.eph_push(ws, g["sv"], g["t0_s"], g["t1_s"], np.array(g["coef"], dtype=float))
+        if code != 0:
+            return int(code), "segment", j
     for k, r in enumerate(rows):
-        code = kern.buffer_push(ws, st, r["t_rx_s"], r["sv"], r["pass_index"], r["sat_x_m"], r["sat_y_m"], r["sat_z_m"],
-                                r["sat_vx_mps"], r["sat_vy_mps"], r["sat_vz_mps"], r["pr_m"], bool(r["has_pr"]),
+        code = kern.buffer_push(ws, st, r["t_rx_s"], r["sv"], r["pass_index"], r["pr_m"], bool(r["has_pr"]),
                                 r["dopp_hz"], bool(r["has_dopp"]), r["cn0_dbhz"], bool(r["has_cn0"]), r["freq_hz"])
         if code != 0:
-            return int(code), k
-    return 0, -1
+            return int(code), "row", k
+    return 0, "", -1
 
 
 def _two_satellites():
     """Two Pulsar-0-like satellites seen at once (exact geometry): the second session's
     pseudoranges are moved onto the first one's receiver clock, so both share it."""
     from firmware_ref.api import Measurements
+    from firmware_ref.ephemeris import Ephemeris
 
     a = emulate(scenario("iov-outdoor", "none"), 1)
     b = emulate(replace(scenario("iov-outdoor", "none"), iov_node_offset_deg=-8.0, iov_arg_lat_deg=30.0,
@@ -117,14 +131,17 @@ def _two_satellites():
     clock_b = pb.bias_m + pb.drift_mps * (tb - pb.t0_s)
     keep = (tb >= a.meas.t_rx_s[0]) & (tb <= a.meas.t_rx_s[-1])
     cols = {}
-    for name in ("t_rx_s", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "sat_pos_m", "sat_vel_mps", "pass_id"):
+    for name in ("t_rx_s", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass_id"):
         vb = getattr(b.meas, name)[keep]
         if name == "pr_m":
             vb = vb + (clock_a - clock_b)[keep]
         cols[name] = np.concatenate([getattr(a.meas, name), vb])
     cols["sv"] = np.concatenate([a.meas.sv, np.full(int(keep.sum()), 2)])
     order = np.argsort(cols["t_rx_s"], kind="stable")
-    return Measurements.from_columns(**{k: v[order] for k, v in cols.items()})
+    eph_b = b.meas.ephemeris
+    eph_b = Ephemeris(np.full(len(eph_b), 2), eph_b.t0_s, eph_b.t1_s, eph_b.coef, eph_b.fit_pos_m, eph_b.fit_vel_mps)
+    return Measurements.from_columns(**{k: v[order] for k, v in cols.items()},
+                                     ephemeris=Ephemeris.concat([a.meas.ephemeris, eph_b]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -148,10 +165,12 @@ def _run(case: dict, group: dict, trace: bool):
     ws = wsp.allocate(group["n_max"], group["k_max"])
     st = _settings_record(group)
     rows = [{k: (from_f64(v) if isinstance(v, dict) else v) for k, v in r.items()} for r in case["inputs"]["rows"]]
-    code, bad_row = _push_all(ws, st, rows)
+    segments = [{"sv": g["sv"], "t0_s": from_f64(g["t0_s"]), "t1_s": from_f64(g["t1_s"]),
+                 "coef": [[from_f64(v) for v in axis] for axis in g["coef"]]} for g in case["inputs"]["segments"]]
+    code, kind, bad = _push_all(ws, st, rows, segments)
     if code != 0:
         return {"status": Status(code).name.lower(), "iterations": 0, "state": [], "cov_diag": [],
-                "refused_row": bad_row}, []
+                f"refused_{kind}": bad}, []
     init = case["init"]
     if init == "cold":
         code = kern.solve_cold(ws, st)
@@ -165,11 +184,11 @@ def _run(case: dict, group: dict, trace: bool):
            "cov_diag": [float(ws.cov[i, i]) for i in range(ns)] if ok else []}
     steps = []
     if trace and init != "cold" and int(ws.iterations) > 0:
-        steps = _trace(case, group, rows, int(ws.iterations))
+        steps = _trace(case, group, rows, segments, int(ws.iterations))
     return out, steps
 
 
-def _trace(case, group, rows, n_iter: int) -> list[dict]:
+def _trace(case, group, rows, segments, n_iter: int) -> list[dict]:
     """Per iteration k: solve with max_iter = k for the state before it (k = 0: the clock
     initialisation alone), then the kernels' view at that state."""
     out = []
@@ -177,7 +196,7 @@ def _trace(case, group, rows, n_iter: int) -> list[dict]:
     for k in range(n_iter):
         ws = wsp.allocate(group["n_max"], group["k_max"])
         st = _settings_record(group)
-        _push_all(ws, st, rows)
+        _push_all(ws, st, rows, segments)
         ws.x[:3] = [from_f64(v) for v in case["init"]]
         if k == 0:
             kern.prepare(ws, st)
@@ -193,13 +212,13 @@ def _trace(case, group, rows, n_iter: int) -> list[dict]:
         ws2 = wsp.allocate(group["n_max"], group["k_max"])
         st2 = _settings_record(group)
         st2.max_iter = k + 1
-        _push_all(ws2, st2, rows)
+        _push_all(ws2, st2, rows, segments)
         ws2.x[:3] = [from_f64(v) for v in case["init"]]
         kern.solve_from(ws2, st2)
         mu = float(ws2.iter_mu[k])
         mode = kern.ACC_WEIGHTED if base["solver"] == SOLVER_LM else kern.ACC_UNWEIGHTED
         kern.prepare(ws, st)
-        chi2, cost = kern.accumulate(ws, st, x, mode, ws.normal, ws.rhs, ws.normal_aux)
+        chi2, cost = kern.accumulate(ws, st, x, mode, ws.normal, ws.rhs, ws.normal_trial)
         nmat = ws.normal[:ns, :ns].copy()
         rhs = ws.rhs[:ns].copy()
         damped = nmat.copy()
@@ -210,8 +229,9 @@ def _trace(case, group, rows, n_iter: int) -> list[dict]:
         if kern.cholesky(np.ascontiguousarray(damped), low, ns, st.pivot_rel_tol) == 0:
             kern.cholesky_solve(low, rhs, dx, ns)
         n = int(ws.n_meas)
-        pr = ws.meas_res_pr_m[:n][ws.meas_has_pr[:n] == 1]
-        rr = ws.meas_res_rr_mps[:n][ws.meas_has_dopp[:n] == 1]
+        flags = ws.meas_flags[:n]
+        pr = ws.meas_res_pr_m[:n][(flags & wsp.HAS_PR) != 0].astype(float)
+        rr = ws.meas_res_rr_mps[:n][(flags & wsp.HAS_DOPP) != 0].astype(float)
         out.append({"k": k, "x": [f64(v) for v in x[:ns]], "cost": f64(cost), "chi2": f64(chi2),
                     "normal_upper": [f64(nmat[i, j]) for i in range(ns) for j in range(i, ns)],
                     "rhs": [f64(v) for v in rhs], "mu": f64(mu), "dx": [f64(v) for v in dx],
@@ -225,18 +245,23 @@ def _trace(case, group, rows, n_iter: int) -> list[dict]:
 # the set
 
 
-def _case(cid, comment, rows, init, flags, group, trace=True) -> dict:
+def _case(cid, comment, inputs, init, flags, group, trace=True) -> dict:
+    rows, segments = inputs
     case = {"id": cid, "comment": comment, "flags": flags,
             "inputs": {"n_rows": len(rows), "rows": [{k: (f64(v) if isinstance(v, float) else v)
-                                                      for k, v in r.items()} for r in rows]},
+                                                      for k, v in r.items()} for r in rows],
+                       "n_segments": len(segments),
+                       "segments": [{"sv": g["sv"], "t0_s": f64(g["t0_s"]), "t1_s": f64(g["t1_s"]),
+                                     "coef": [[f64(v) for v in axis] for axis in g["coef"]]} for g in segments]},
             "init": "cold" if init is None else [f64(v) for v in init]}
     expected, steps = _run(case, group, trace)
     case["expected_status"] = expected["status"]
     case["expected"] = {"status": expected["status"], "iterations": expected["iterations"],
                         "state": [f64(v) for v in expected["state"]],
                         "cov_diag": [f64(v) for v in expected["cov_diag"]]}
-    if "refused_row" in expected:
-        case["expected"]["refused_row"] = expected["refused_row"]
+    for key in ("refused_row", "refused_segment"):
+        if key in expected:
+            case["expected"][key] = expected[key]
     case["iterations_trace"] = steps
     return case
 
@@ -265,70 +290,76 @@ def build_set(small: bool = False) -> dict:
                    "the robust stages (exclusion, per-pass weighting) off so every iteration is traced",
                    {"solver": solver, "fde": 0, "reweight": 0})
         g["cases"].append(_case(f"{sname}-iov-mid", "a 61 deg Pulsar-0 pass, pseudorange + Doppler",
-                                _rows_from_session(iov, step), near, ["nominal", "k0", "one-satellite"], g))
+                                _inputs(iov, step), near, ["nominal", "k0", "one-satellite"], g))
         if not small:
             g["cases"].append(_case(f"{sname}-iov-overhead", "a near-overhead pass",
-                                    _rows_from_session(overhead, step), None, ["overhead", "cold"], g))
-            g["cases"].append(_case(f"{sname}-iov-low", "a low pass", _rows_from_session(low, step), None,
+                                    _inputs(overhead, step), None, ["overhead", "cold"], g))
+            g["cases"].append(_case(f"{sname}-iov-low", "a low pass", _inputs(low, step), None,
                                     ["low", "cold"], g))
             g["cases"].append(_case(f"{sname}-doppler-only", "Doppler only: the bias is pinned",
-                                    _rows_from_session(iov, step, drop_pr=True), near, ["doppler-only"], g))
+                                    _inputs(iov, step, drop_pr=True), near, ["doppler-only"], g))
             g["cases"].append(_case(f"{sname}-code-only", "pseudorange only",
-                                    _rows_from_session(iov, step, drop_dopp=True), near, ["code-only"], g))
+                                    _inputs(iov, step, drop_dopp=True), near, ["code-only"], g))
             g["cases"].append(_case(f"{sname}-k2", "three passes, per-pass clocks (k = 2)",
-                                    _rows_from_session(three, 4), near, ["k2", "multi-pass"], g))
-            g["cases"].append(_case(f"{sname}-k4", "five passes (k = K_MAX = 4)", _rows_from_session(five, 1),
+                                    _inputs(three, 4), near, ["k2", "multi-pass"], g))
+            g["cases"].append(_case(f"{sname}-k4", "five passes (k = K_MAX = 4)", _inputs(five, 1),
                                     near, ["k4", "multi-pass"], g))
         groups.append(g)
     if not small:
         g = _group("lm-fixed-sigma", "LM with fixed sigmas (2 m, 2 cm/s), no troposphere",
                    {"solver": SOLVER_LM, "weight_mode": 0, "sigma_pr_m": 2.0, "sigma_rr_mps": 0.02, "use_tropo": 0})
-        g["cases"].append(_case("lm-foc-pass", "an FOC pass at 30 deg N, 0.1 Hz", _rows_from_session(foc, 1), None,
+        g["cases"].append(_case("lm-foc-pass", "an FOC pass at 30 deg N, 0.1 Hz", _inputs(foc, 1), None,
                                 ["cold", "foc"], g))
         g["cases"].append(_case("lm-two-satellites", "two satellites at once sharing one clock, exact geometry",
-                                _rows_from_session(two_sat, 10), None, ["two-satellites", "cold", "exact"], g))
+                                _inputs(two_sat, 10), None, ["two-satellites", "cold", "exact"], g))
         groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
-    nominal = _rows_from_session(iov, step)
+    nominal, segs = _inputs(iov, step)
     g = _group("lm-robust", "LM with fault exclusion and per-pass weighting (the defaults)", {"solver": SOLVER_LM})
     rows = [dict(r) for r in nominal]
     for k in range(2, len(rows), 9):
         rows[k]["pr_m"] += 100.0          # gross errors: excluded
-    g["cases"].append(_case("lm-robust-outliers", "every ninth pseudorange 100 m off", rows, near,
+    g["cases"].append(_case("lm-robust-outliers", "every ninth pseudorange 100 m off", (rows, segs), near,
                             ["outliers", "fde"], g, trace=False))
     if not small:
         g["cases"].append(_case("lm-robust-k2", "three passes with exclusion and reweighting on",
-                                _rows_from_session(three, 4), near, ["k2", "reweight"], g, trace=False))
+                                _inputs(three, 4), near, ["k2", "reweight"], g, trace=False))
     groups.append(g)
     # failure cases, each a perturbation of the nominal one
     g = _group("failures", "failure statuses built by perturbing the nominal LM case", {"solver": SOLVER_LM})
     pert = []
-    rows = [dict(r) for r in nominal]
-    for r in rows:
-        r.update(sat_x_m=nominal[0]["sat_x_m"], sat_y_m=nominal[0]["sat_y_m"], sat_z_m=nominal[0]["sat_z_m"],
-                 sat_vx_mps=0.0, sat_vy_mps=0.0, sat_vz_mps=0.0)
-    pert.append(("fail-singular", "every row from one motionless satellite position", rows, near, ["singular"]))
-    pert.append(("fail-too-few", "two rows for five unknowns", [dict(r) for r in nominal[:2]], near, ["too-few"]))
+    still = [dict(g_, coef=[[axis[0]] + [0.0] * (len(axis) - 1) for axis in g_["coef"]]) for g_ in segs]
+    pert.append(("fail-singular", "every row from a motionless satellite (constant segments)", (nominal, still),
+                 near, ["singular"]))
+    pert.append(("fail-too-few", "two rows for five unknowns", ([dict(r) for r in nominal[:2]], segs), near,
+                 ["too-few"]))
     rows = [dict(r) for r in nominal]
     rows[3]["pr_m"] = float("inf")
-    pert.append(("fail-non-finite", "row 3's pseudorange is infinite", rows, near, ["invalid-input"]))
+    pert.append(("fail-non-finite", "row 3's pseudorange is infinite", (rows, segs), near, ["invalid-input"]))
     rows = [dict(r) for r in nominal]
     rows[4]["t_rx_s"] = rows[2]["t_rx_s"]
     rows[4], rows[5] = rows[5], rows[4]
-    pert.append(("fail-time-order", "row 5's time tag is earlier than row 4's", rows, near, ["time"]))
-    for cid, comment, rows, init, flags in pert:
-        g["cases"].append(_case(cid, comment, rows, init, flags, g, trace=False))
+    pert.append(("fail-time-order", "row 5's time tag is earlier than row 4's", (rows, segs), near, ["time"]))
+    rows = [dict(r) for r in nominal]
+    rows[6]["sv"] = 99
+    pert.append(("fail-no-ephemeris", "row 6 names a satellite without a segment", (rows, segs), near,
+                 ["no-ephemeris"]))
+    pert.append(("fail-segment-overlap", "the same segment twice", (nominal, segs + segs[:1]), near,
+                 ["ephemeris-overlap"]))
+    for cid, comment, inputs, init, flags in pert:
+        g["cases"].append(_case(cid, comment, inputs, init, flags, g, trace=False))
     cap = _group("iteration-cap", "LM capped at 2 iterations", {"solver": SOLVER_LM, "max_iter": 2})
-    cap["cases"].append(_case("fail-iteration-cap", "far start, two iterations allowed", nominal,
+    cap["cases"].append(_case("fail-iteration-cap", "far start, two iterations allowed", (nominal, segs),
                               [near[0] + 3000.0, near[1] - 2000.0, near[2] + 1000.0], ["iteration-cap"], cap))
     groups += [g, cap]
     full = _group("buffer-full", "a 16-row buffer (N_MAX = 16) offered the nominal rows", {"solver": SOLVER_LM},
                   n_max=16)
-    full["cases"].append(_case("fail-buffer-full", "row 16 does not fit", nominal, near, ["buffer-full"], full,
+    full["cases"].append(_case("fail-buffer-full", "row 16 does not fit", (nominal, segs), near, ["buffer-full"], full,
                                trace=False))
     groups.append(full)
     return {"schema_version": SCHEMA_VERSION, "generator": GENERATOR, "generator_version": firmware_ref.__version__,
             "state_layout": [list(t) for t in sizes.STATE_TABLE], "row_fields": list(ROW_FIELDS),
+            "segment_fields": list(SEGMENT_FIELDS), "eph_degree": sizes.EPH_DEGREE,
             "tolerances": TOLERANCES, "groups": groups}
 
 
@@ -434,7 +465,7 @@ def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
 
 def check_results(vectors: dict, results) -> list[str]:
     """Mismatches as 'CASE: FIELD: ...' lines (empty when all match), every declared tolerance
-    checked: status and its expected value, iterations, the refused row, state, covariance
+    checked: status and its expected value, iterations, the refused row or segment, state, covariance
     diagonal, and per iteration the state, cost, chi2, normal matrix, right-hand side, damping,
     step, step norm, acceptance and residual RMS. A malformed results file (a top-level list,
     null where a number belongs, a wrong length) raises ValueError naming the case and field."""
@@ -462,8 +493,9 @@ def check_results(vectors: dict, results) -> list[str]:
                     bad.append(f"{cid}: status: {r.get('status')!r}, expected {exp['status']!r}")
                 if r.get("iterations") != exp["iterations"]:
                     bad.append(f"{cid}: iterations: {r.get('iterations')!r}, expected {exp['iterations']!r}")
-                if "refused_row" in exp and r.get("refused_row") != exp["refused_row"]:
-                    bad.append(f"{cid}: refused_row: {r.get('refused_row')!r}, expected {exp['refused_row']!r}")
+                for key in ("refused_row", "refused_segment"):
+                    if key in exp and r.get(key) != exp[key]:
+                        bad.append(f"{cid}: {key}: {r.get(key)!r}, expected {exp[key]!r}")
                 for name, tol_key in (("state", "state"), ("cov_diag", "cov_diag")):
                     want = [from_f64(v) for v in exp[name]]
                     have = r.get(name, [])
@@ -504,12 +536,13 @@ def workspace_header() -> str:
              "#define SSP_WORKSPACE_H", "#include <stdint.h>", "",
              f"#define SSP_N_MAX {sizes.N_MAX}", f"#define SSP_K_MAX {sizes.K_MAX}",
              f"#define SSP_N_STATE {sizes.N_STATE}", f"#define SSP_MAX_ITER {sizes.MAX_ITER}",
-             f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}", ""]
+             f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}", f"#define SSP_MAX_SEGMENTS {sizes.MAX_SEGMENTS}",
+             f"#define SSP_EPH_NCOEF {sizes.EPH_NCOEF}", ""]
     for name, idx, size in sizes.STATE_TABLE:
         lines.append(f"#define SSP_STATE_{name.upper()} {idx}  /* size {size}; pass p at +2p for clocks */")
     lines += ["", "/* field order, sizes and padding match workspace_dtype() (numpy align=True) */",
               "typedef struct {"]
-    ctype = {"f8": "double", "i8": "int64_t", "i4": "int32_t", "u1": "uint8_t"}
+    ctype = {"f8": "double", "f4": "float", "i8": "int64_t", "i4": "int32_t", "u2": "uint16_t", "u1": "uint8_t"}
     for name in dt.names:
         sub = dt.fields[name][0]
         base = sub.base if sub.subdtype else sub
@@ -542,6 +575,18 @@ def group_header(g: dict) -> str:
             else:
                 body = ", ".join(str(int(v)) for v in vals)
                 lines.append(f"static const int32_t ssp_vec_{cid}_{f}[{len(vals)}] = {{{body}}};")
+        segs = c["inputs"]["segments"]
+        lines.append(f"static const int ssp_vec_{cid}_n_segments = {len(segs)};")
+        if segs:
+            lines.append(f"static const int32_t ssp_vec_{cid}_seg_sv[{len(segs)}] = "
+                         f"{{{', '.join(str(g['sv']) for g in segs)}}};")
+            for f in ("t0_s", "t1_s"):
+                body = ", ".join(_c_double(from_f64(g[f])) for g in segs)
+                lines.append(f"static const double ssp_vec_{cid}_seg_{f}[{len(segs)}] = {{{body}}};")
+            body = ",\n    ".join("{" + ", ".join("{" + ", ".join(_c_double(from_f64(v)) for v in axis) + "}"
+                                                 for axis in g["coef"]) + "}" for g in segs)
+            lines.append(f"static const double ssp_vec_{cid}_seg_coef[{len(segs)}][3][{sizes.EPH_NCOEF}] = {{\n    "
+                         f"{body}}};")
         st = [from_f64(v) for v in c["expected"]["state"]]
         lines.append(f"static const int ssp_vec_{cid}_expected_iterations = {c['expected']['iterations']};")
         lines.append(f"static const int ssp_vec_{cid}_expected_n_state = {len(st)};")

@@ -9,6 +9,8 @@ import numpy as np
 
 from firmware_ref.api import Measurements, lla_to_ecef
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ, WGS84_A_M
+from firmware_ref.ephemeris import Ephemeris
+from host_tools.ephemeris import fit_orbit
 from host_tools.observables import Atmosphere, exact_observables
 from host_tools.orbits import CircularOrbit
 
@@ -38,7 +40,8 @@ def visible_windows(orbit, user_ecef, t_end_s, mask_deg=10.0, step_s=10.0):
 
 def exact_rows(orbit, user_ecef, t, sv=1, pass_id=0, bias_m=0.0, drift_mps=0.0, t0=None,
                with_pr=True, with_dopp=True, with_tropo=False, freq_hz=FREQ_X1_HZ):
-    """Columns of exact measurements with a constant clock (bias + drift (t - t0))."""
+    """Columns of exact measurements with a constant clock (bias + drift (t - t0)), and the
+    ephemeris table fitted to the orbit over the rows' span (key ``ephemeris``)."""
     t = np.asarray(t, dtype=float)
     ob = exact_observables(orbit, user_ecef, t, Atmosphere(tropo_scale=1.0 if with_tropo else 0.0))
     t0 = t[0] if t0 is None else t0
@@ -48,12 +51,12 @@ def exact_rows(orbit, user_ecef, t, sv=1, pass_id=0, bias_m=0.0, drift_mps=0.0, 
     n = t.shape[0]
     return dict(t_rx_s=t, sv=np.full(n, sv), pass_id=np.full(n, pass_id), sat_pos_m=ob.sat_pos_m,
                 sat_vel_mps=ob.sat_vel_mps, pr_m=pr, dopp_hz=dopp, freq_hz=np.full(n, freq_hz),
-                cn0_dbhz=np.full(n, np.nan))
+                cn0_dbhz=np.full(n, np.nan), ephemeris=fit_orbit(sv, orbit, float(t.min()), float(t.max())))
 
 
 def stack(*parts) -> Measurements:
     """Rows of several exact_rows() dicts merged in time order (stable)."""
-    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "ephemeris"}
     order = np.argsort(cols["t_rx_s"], kind="stable")
     cols = {k: v[order] for k, v in cols.items()}
-    return Measurements.from_columns(**cols)
+    return Measurements.from_columns(**cols, ephemeris=Ephemeris.concat([p["ephemeris"] for p in parts]))

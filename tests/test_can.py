@@ -13,20 +13,28 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from canhelp import node_with_ephemeris
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from firmware_ref.can import codec
 from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
-from host_tools.canbus import SolutionCollector, bus_load, group_frames, record_to, replay, send_control
+from host_tools.canbus import (
+    SolutionCollector,
+    bus_load,
+    group_frames,
+    record_to,
+    replay,
+    segment_frames,
+    send_control,
+)
 from host_tools.canbus import stream as stream_rows
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario
 
 # quantisation steps as the DBC defines them, and the smallest noise each must stay 10x under
-STEPS = {"PR": (1e-4, 0.10), "DOPP": (5e-5, None), "SAT_X": (1e-3, 0.01 * math.sqrt(12)),
-         "SAT_VX": (1e-5, 1e-4 * math.sqrt(12)), "T_RX": (1e-6, None), "CN0": (0.01, None)}
+STEPS = {"PR": (1e-4, 0.10), "DOPP": (5e-5, None), "T_RX": (1e-8, None), "CN0": (0.01, None)}
 
 
 def wait_for(cond, timeout=20.0):
@@ -36,7 +44,7 @@ def wait_for(cond, timeout=20.0):
     return cond()
 
 
-def run_virtual(meas, fd, channel, transform=None):
+def run_virtual(meas, fd, channel, transform=None, on_sent=None):
     """Stream meas to a reference node on a virtual bus and ask for a solution; returns the node,
     the collector, the stream statistics and the answer to the request (SOLVE_ID 1)."""
     node_bus, host_bus = open_bus("virtual", channel, fd=fd), open_bus("virtual", channel, fd=fd)
@@ -44,7 +52,7 @@ def run_virtual(meas, fd, channel, transform=None):
     col = SolutionCollector()
     notifiers = [can.Notifier(node_bus, [node]), can.Notifier(host_bus, [col])]
     try:
-        stats = stream_rows(host_bus, meas, fd=fd, speed=0.0, transform=transform)
+        stats = stream_rows(host_bus, meas, fd=fd, speed=0.0, transform=transform, on_sent=on_sent)
         send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
         answer = col.expect(1, 20.0)
         assert answer is not None, node.counters.as_dict()
@@ -57,16 +65,26 @@ def run_virtual(meas, fd, channel, transform=None):
 
 
 def test_dbc_is_the_single_source_and_fits():
+    """A receiver's measurement is small now (the satellite's state comes from the ephemeris): at
+    most 32 bytes on FD and 4 classic frames; a segment is 4 FD or 36 classic frames."""
     db = codec.database()
     fd = db.get_message_by_name("MEAS_FD")
     classic = db.get_message_by_name("MEAS_C")
-    assert fd.is_fd and fd.length == 64 and not classic.is_fd and classic.length == 8
-    last_bit = max(s.start + s.length for s in fd.signals)
-    assert last_bit <= 64 * 8
+    assert fd.is_fd and fd.length == 32 and not classic.is_fd and classic.length == 8
+    assert max(s.start + s.length for s in fd.signals) <= 32 * 8
     # every classic frame's signals fit its 8 bytes and each group signal appears exactly once
     names = [s.name for s in classic.signals if s.multiplexer_ids]
     assert sorted(names) == sorted(codec.GROUP_FIELDS + ("CRC",))
     assert all(s.start + s.length <= 64 for s in classic.signals)
+    assert codec.CLASSIC_FRAMES_PER_GROUP == 1 + max(max(s.multiplexer_ids) for s in classic.signals
+                                                     if s.multiplexer_ids) == 4
+    eph_fd, eph_c = db.get_message_by_name("EPH_FD"), db.get_message_by_name("EPH_C")
+    assert eph_fd.is_fd and eph_fd.length == 64 and max(s.start + s.length for s in eph_fd.signals) <= 512
+    assert all(s.start + s.length <= 64 for s in eph_c.signals)
+    for msg, count in ((eph_fd, codec.FD_FRAMES_PER_SEGMENT), (eph_c, codec.CLASSIC_FRAMES_PER_SEGMENT)):
+        names = [s.name for s in msg.signals if s.multiplexer_ids]
+        assert sorted(names) == sorted(codec.COEF_NAMES + ("SV", "T0", "T1", "CRC"))
+        assert 1 + max(max(s.multiplexer_ids) for s in msg.signals if s.multiplexer_ids) == count
 
 
 def test_quantisation_budget_and_ranges():
@@ -79,36 +97,43 @@ def test_quantisation_budget_and_ranges():
     lam_x1 = 299792458.0 / 1593.3225e6
     assert sig["PR"].scale / math.sqrt(12) < 0.15 / 10
     assert sig["DOPP"].scale * lam_x1 / math.sqrt(12) < 2e-3 / 10
-    assert sig["SAT_X"].scale <= 0.01 and sig["SAT_VX"].scale <= 1e-4 and sig["PR"].scale <= 0.01
+    assert sig["PR"].scale <= 0.01
     assert sig["DOPP"].scale * lam_x1 <= 1e-3
+    # the time tag places the satellite on its ephemeris: 10 ns is 0.08 mm of LEO flight
+    assert sig["T_RX"].scale * 7.6e3 < 1e-4
     # ranges: LEO at 0 deg plus a millisecond of clock, GPS ranges; Doppler 37.7 kHz plus 2 ppm
     assert sig["PR"].minimum <= -3e5 and sig["PR"].maximum >= 2.6e7 + 3e5
     assert sig["DOPP"].maximum >= 37752 + 2e-6 * 1593.3225e6
-    assert sig["SAT_X"].maximum >= 2.66e7 and sig["SAT_VX"].maximum >= 8000.0
     assert sig["T_RX"].maximum >= 7 * 86400
+    # coefficients: 0.1 mm steps, a GPS orbit's constant term in range
+    eph = {s.name: s for s in codec.message("EPH_FD").signals}
+    assert eph["C_X0"].scale == codec.COEF_STEP_M and eph["C_X0"].maximum >= 2.66e7 and eph["T0"].scale == 1e-8
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
 def test_scenario_over_virtual_bus_arrives_whole(session, offline, fd):
     node, col, stats, answer = run_virtual(session.meas, fd, f"whole-{fd}")
     n = len(session.meas)
-    assert stats.groups_sent == n and stats.frames_sent == n * (1 if fd else 10) + 1   # and CTRL_RESET
+    n_seg = len(session.meas.ephemeris)
+    assert stats.groups_sent == n and stats.segments_sent == n_seg
+    assert stats.frames_sent == n * (1 if fd else 4) + n_seg * (4 if fd else 36) + 1   # and CTRL_RESET
     c = node.counters
     assert c.groups_accepted == n and c.groups_corrupt == c.groups_missing == c.groups_rejected == 0
+    assert c.segments_accepted == n_seg == node.solver.ws.n_seg and c.groups_no_ephemeris == 0
     ws = node.solver.ws
     m = session.meas
     t_rel = m.t_rx_s - m.t_rx_s[0]
-    assert np.all(np.abs(ws.meas_t_s[:n] - t_rel) <= 0.5e-6 + 1e-9)
+    assert np.all(np.abs(ws.meas_t_s[:n] - t_rel) <= 0.5e-8 + 1e-9)
     assert np.all(np.abs(ws.meas_pr_m[:n] - m.pr_m) <= 0.5e-4 + 1e-7)
-    assert np.all(np.abs(ws.meas_dopp_hz[:n] - m.dopp_hz) <= 0.5 * 5e-5 + 1e-9)
-    assert np.all(np.abs(ws.meas_sat_pos_m[:n] - m.sat_pos_m) <= 0.5e-3 + 1e-7)
-    assert np.all(np.abs(ws.meas_sat_vel_mps[:n] - m.sat_vel_mps) <= 0.5e-5 + 1e-9)
+    rr = -299792458.0 / m.freq_hz * m.dopp_hz
+    assert np.all(np.abs(ws.meas_rr_mps[:n] - rr) <= 0.5 * 5e-5 * 0.19 + 1e-9)
     sol = node.solutions[-1]
     assert sol.status == offline.status
     assert np.linalg.norm(np.array(sol.ecef_m) - offline.ecef_m) < 0.01
     got = answer.values
     assert abs(got["POS_X"] - offline.ecef_m[0]) < 0.01 and got["STATUS"] == 0
     assert got["GROUPS_ACCEPTED"] == n and got["WORKSPACE_BYTES"] == node.solver.workspace_bytes
+    assert got["SEGMENTS_ACCEPTED"] == got["SEGMENTS_HELD"] == n_seg and got["GROUPS_NO_EPHEMERIS"] == 0
 
 
 def test_node_solves_at_pass_end_with_per_pass_clocks():
@@ -183,13 +208,12 @@ def test_record_then_replay_gives_the_same_solution(tmp_path, session):
     path = tmp_path / "rec.blf"
     rec = record_to(path)
 
-    def tee(_k, frames):
+    def tee(frames):      # everything the host sends: the reset, the segments and the groups
         for arb, data in frames:
             rec.on_message_received(can.Message(arbitration_id=arb, data=data, is_extended_id=False,
                                                 is_fd=len(data) > 8, timestamp=time.time()))
-        return frames
 
-    live, _, _, _ = run_virtual(session.meas, True, "rec", transform=tee)
+    live, _, _, _ = run_virtual(session.meas, True, "rec", on_sent=tee)
     rec.stop()
     node_bus, host_bus = open_bus("virtual", "replay", fd=True), open_bus("virtual", "replay", fd=True)
     node = ReferenceNode(node_bus, fd=True)
@@ -202,15 +226,15 @@ def test_record_then_replay_gives_the_same_solution(tmp_path, session):
         nt.stop()
         node_bus.shutdown()
         host_bus.shutdown()
-    assert st_.frames_sent == len(session.meas)
+    assert st_.frames_sent == 1 + len(session.meas) + 4 * len(session.meas.ephemeris)   # reset, groups, segments
     assert node.solutions[-1].ecef_m == live.solutions[-1].ecef_m
 
 
 def test_bad_frames_are_counted_not_fatal(session):
-    node = ReferenceNode(None)
+    node = node_with_ephemeris(session.meas)
     good = group_frames(session.meas, fd=True)[0][1][0][1]
-    frames = [(0x101, good[:40]), (0x7FF, bytes(8)), (0x100, bytes(3)), (0x101, good),
-              (0x100, bytes([0x0F] + [0] * 7))]   # MUX 15: no such classic frame
+    frames = [(0x101, good[:20]), (0x7FF, bytes(8)), (0x100, bytes(3)), (0x101, good),
+              (0x110, bytes([0x3F] + [0] * 7))]   # EPH_C multiplexer 63: no such frame
     for arb, data in frames:
         node.on_message_received(can.Message(arbitration_id=arb, data=data, is_fd=len(data) > 8,
                                              is_extended_id=False))
@@ -248,13 +272,13 @@ def good_groups(session):
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_corrupted_group_is_never_used(good_groups, data):
+def test_fuzz_corrupted_group_is_never_used(session, good_groups, data):
     """Flip 1-3 bits of one FD group among good ones: it is rejected, or what is accepted equals
     the original (a flip in padding); CRC-16 catches every 1-3 bit error at this length."""
-    node = ReferenceNode(None)
+    node = node_with_ephemeris(session.meas)
     k = data.draw(st.integers(0, len(good_groups) - 1))
     n_bits = data.draw(st.integers(1, 3))
-    bits = data.draw(st.lists(st.integers(0, 64 * 8 - 1), min_size=n_bits, max_size=n_bits, unique=True))
+    bits = data.draw(st.lists(st.integers(0, 32 * 8 - 1), min_size=n_bits, max_size=n_bits, unique=True))
     original = {}
     for i, (_t, frames) in enumerate(good_groups):
         arb, payload = frames[0]
@@ -267,9 +291,9 @@ def test_fuzz_corrupted_group_is_never_used(good_groups, data):
         node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True, is_extended_id=False))
     node._flush(all_of_it=True)
     ws = node.solver.ws
-    accepted = {(float(ws.meas_t_s[i]), float(ws.meas_pr_m[i]), float(ws.meas_sat_pos_m[i, 0]),
-                 float(ws.meas_dopp_hz[i])) for i in range(ws.n_meas)}
-    sent = {(v["T_RX"], v["PR"], v["SAT_X"], v["DOPP"]) for v in original.values()}
+    accepted = {(float(ws.meas_t_s[i]), float(ws.meas_pr_m[i]), int(ws.meas_sv[i]), float(ws.meas_rr_mps[i]))
+                for i in range(ws.n_meas)}
+    sent = {(v["T_RX"], v["PR"], int(v["SV"]), -299792458.0 / v["FREQ"] * v["DOPP"]) for v in original.values()}
     assert accepted <= sent                          # nothing altered ever reaches the solver
     assert ws.n_meas >= len(good_groups) - 1         # and only the damaged group may be missing
 
@@ -280,7 +304,7 @@ def test_duplicates_reorders_and_gaps_are_detected(session):
     order[10], order[11] = order[11], order[10]     # one swap
     del order[20]                                    # one lost
     order.insert(30, 29)                             # one duplicate
-    node = ReferenceNode(None)
+    node = node_with_ephemeris(session.meas)
     for i in order:
         arb, payload = groups[i][0]
         node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True, is_extended_id=False))
@@ -292,9 +316,14 @@ def test_duplicates_reorders_and_gaps_are_detected(session):
 
 
 def test_bus_load_figures():
-    classic = bus_load(3 * 10)        # 1 Hz, 3 satellites, 10 frames per measurement
-    fd = bus_load(0, 3)
-    assert 0.005 < classic < 0.02 and fd < classic
+    """1 Hz, three satellites: 4 classic frames a measurement (10 when the frames carried the
+    satellite's state), one 32-byte FD frame; a segment (36 classic frames) once a pass."""
+    classic = bus_load(3 * codec.CLASSIC_FRAMES_PER_GROUP)
+    before = bus_load(3 * 10)
+    fd = bus_load(0, 3, fd_payload_bytes=32)
+    assert 0.002 < classic < 0.01 and classic < 0.5 * before and fd < classic
+    # a segment per satellite every 10 minutes adds under 2 % of the measurement load
+    assert bus_load(3 * codec.CLASSIC_FRAMES_PER_SEGMENT / 600.0) < 0.02 * classic * 10
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
@@ -302,7 +331,9 @@ def test_generated_c_source_packs_like_python(tmp_path, session):
     subprocess.run([sys.executable, "-m", "cantools", "generate_c_source", "--use-round", str(codec.DBC_PATH),
                     "-o", str(tmp_path)], check=True, capture_output=True)
     cases = []
-    for _t, frames in group_frames(session.meas, fd=True)[:3] + group_frames(session.meas, fd=False)[:1]:
+    eph, t_first = session.meas.ephemeris, float(session.meas.t_rx_s[0])
+    for _t, frames in (group_frames(session.meas, fd=True)[:3] + group_frames(session.meas, fd=False)[:1]
+                       + segment_frames(eph, t_first, True)[:1] + segment_frames(eph, t_first, False)[:1]):
         for arb, payload in frames:
             cases.append((arb, payload, codec.decode(arb, payload)))
     lines = ['#include <stdio.h>', '#include <stdint.h>', '#include "ssp.h"', "",

@@ -149,7 +149,7 @@ def test_tracking_noise_matches_its_formulas():
         assert lo < np.mean(z * z) < hi
         assert abs(z.mean()) < 3.3 / math.sqrt(n)
     # and the sigmas are those of the DLL / FLL formulas at the logged C/N0
-    from firmware_ref.models import dll_sigma_m, fll_sigma_mps
+    from firmware_ref.kernels.models import dll_sigma_m, fll_sigma_mps
 
     i = n // 2
     assert noisy.sigma_pr_m[i] == pytest.approx(dll_sigma_m(noisy.meas.cn0_dbhz[i], 1.023e6, 1.0, 0.5, 0.02),
@@ -253,7 +253,8 @@ def test_budget_cli_names_every_source():
 
 def test_campaign_knobs_do_what_they_say():
     """oscillator_scale scales the Allan deviation, fll_bw_hz the Doppler noise as its square root,
-    eph_vel_sigma_mps adds a broadcast velocity error; the default draws do not move."""
+    eph_vel_sigma_mps adds a broadcast velocity error (and its integral to the position: a broadcast
+    orbit is a trajectory); the default draws do not move."""
     base = scenario("iov-outdoor")
     osc = oscillator(base.oscillator)
     assert osc.scaled(10.0).allan_deviation(100.0) == pytest.approx(10.0 * osc.allan_deviation(100.0))
@@ -264,7 +265,9 @@ def test_campaign_knobs_do_what_they_say():
     vel = emulate(replace(base, errors=replace(base.errors, eph_vel_sigma_mps=0.05)), 5)
     dv = vel.meas.sat_vel_mps - ref.meas.sat_vel_mps
     assert np.allclose(dv, dv[0]) and 0 < np.linalg.norm(dv[0]) < 1.0   # a constant per pass
-    assert np.array_equal(vel.meas.sat_pos_m, ref.meas.sat_pos_m)
+    dp = vel.meas.sat_pos_m - ref.meas.sat_pos_m
+    t = ref.meas.t_rx_s
+    np.testing.assert_allclose(dp - dp[0], dv[0] * (t - t[0])[:, None], atol=1e-3)
 
 
 @pytest.mark.parametrize("override, msg", [

@@ -8,6 +8,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from canhelp import node_with_ephemeris
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -165,7 +166,7 @@ def test_the_harness_fails_a_failed_chi_square_test_unless_allowed():
 def test_a_repeated_last_frame_does_not_hide_a_lost_group(session):
     """On the commit before the fix: missing 0, incomplete 1."""
     groups = [g for _t, g in group_frames(session.meas, fd=False)[:12]]
-    node = ReferenceNode(None)
+    node = node_with_ephemeris(session.meas, fd=False)
     for k, frames in enumerate(groups):
         if k == 4:
             continue                                     # group 4 lost whole
@@ -221,7 +222,7 @@ def test_fuzz_classic_reassembly_counts_what_happened(session, data):
         else:
             sent.append(f)
         k += 1
-    node = ReferenceNode(None)
+    node = node_with_ephemeris(session.meas, fd=False)
     for frames in sent:
         for arb, payload in frames:
             node.on_message_received(frame(arb, payload))
@@ -269,7 +270,7 @@ def test_counters_add_up_across_a_reset(session):
     ("CTRL_RESET", {"MAGIC": 0x5A}, "magic"),
 ])
 def test_out_of_range_control_frames_are_refused_and_counted(session, caplog, name, values, why):
-    node = ReferenceNode(None)
+    node = node_with_ephemeris(session.meas)
     for _t, frames in group_frames(session.meas, fd=True)[:20]:
         node.on_message_received(frame(*frames[0]))
     before = {k: node.solver.st[k].item() for k in node.solver.st.dtype.names}

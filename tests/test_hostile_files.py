@@ -211,7 +211,7 @@ def test_refused_row_and_expected_status_are_compared(small_vectors):
     (lambda r: _set(r, ("lm-iov-mid", "state", 1), None), "lm-iov-mid: state[1]: expected a number, got null"),
     (lambda r: _set(r, ("lm-iov-mid", "trace", 0, "cost"), "1.0"), "trace[0].cost: expected a number, got a string"),
     (lambda r: _set(r, ("lm-iov-mid", "trace", 0, "rhs"), [1.0]), "trace[0].rhs: 1 values, expected 5"),
-    (lambda r: _set(r, ("lm-iov-mid", "trace"), None), "trace: expected a list of 4 iterations, got null"),
+    (lambda r: _set(r, ("lm-iov-mid", "trace"), None), "trace: expected a list of 3 iterations, got null"),
 ])
 def test_malformed_results_are_named_not_a_traceback(tmp_path, small_vectors, mutate, msg):
     vec, ref = small_vectors

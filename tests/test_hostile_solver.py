@@ -69,9 +69,10 @@ def test_pass_rule_counts_observations_and_span():
                         (np.array([300.5, 306.5, 312.5]), True),       # 6 obs over 12 s
                         (np.array([300.5, 320.5]), False)):             # 4 obs < 2 + 3
         extra = exact_rows(iov_orbit(), USER_ECEF, t_extra, pass_id=1, bias_m=50.0)
-        cols = {k: np.concatenate([main[k], extra[k]]) for k in main}
+        cols = {k: np.concatenate([main[k], extra[k]]) for k in main if k != "ephemeris"}
         order = np.argsort(cols["t_rx_s"], kind="stable")
-        meas = Measurements.from_columns(**{k: v[order] for k, v in cols.items()})
+        # one satellite: the main rows' segment covers the extra pass too
+        meas = Measurements.from_columns(**{k: v[order] for k, v in cols.items()}, ephemeris=main["ephemeris"])
         s = SspSolver(use_tropo=0)
         s.load(meas)
         sol = s.solve(USER_ECEF + 100.0)
@@ -180,13 +181,13 @@ def test_a_failed_load_leaves_the_solver_empty(log, spoil):
     assert sol.status == Status.TOO_FEW_MEASUREMENTS and sol.clocks == [] and int(s.ws.n_meas) == 0
 
 
-@pytest.mark.parametrize("field, value", [("pr_m", None), ("sat_pos_m", (7e6, 0.0)), ("sv", 2**70),
-                                          ("pass_id", 2**70), ("t_rx_s", "soon"), ("sat_vel_mps", "fast"),
+@pytest.mark.parametrize("field, value", [("pr_m", None), ("cn0_dbhz", (7e6, 0.0)), ("sv", 2**70),
+                                          ("pass_id", 2**70), ("t_rx_s", "soon"), ("freq_hz", "high"),
                                           ("pass_id", 1.5), ("dopp_hz", True)])
 def test_push_returns_a_status_and_leaves_no_phantom_pass(log, field, value):
     s = SspSolver()
-    row = {"t_rx_s": 1.0, "sv": 1, "pass_id": 3, "sat_pos_m": log.sat_pos_m[0], "sat_vel_mps": log.sat_vel_mps[0],
-           "pr_m": log.pr_m[0], "dopp_hz": log.dopp_hz[0], "cn0_dbhz": 45.0, "freq_hz": log.freq_hz[0]}
+    row = {"t_rx_s": 1.0, "sv": 1, "pass_id": 3, "pr_m": log.pr_m[0], "dopp_hz": log.dopp_hz[0], "cn0_dbhz": 45.0,
+           "freq_hz": log.freq_hz[0]}
     row[field] = value
     assert s.push(**row) == Status.INVALID_INPUT
     assert s.last_refusal and (field.split("_")[0] in s.last_refusal or "pass" in s.last_refusal)
@@ -255,9 +256,14 @@ def test_the_damping_ceiling_is_not_called_an_iteration_cap():
 def test_a_repeated_row_is_refused(log):
     """One satellite measured twice at one time tag (a re-sent stream) would count twice."""
     s = SspSolver()
-    args = dict(t_rx_s=float(log.t_rx_s[0]), sv=1, pass_id=0, sat_pos_m=log.sat_pos_m[0],
-                sat_vel_mps=log.sat_vel_mps[0], pr_m=float(log.pr_m[0]), dopp_hz=float(log.dopp_hz[0]),
-                cn0_dbhz=45.0, freq_hz=float(log.freq_hz[0]))
+    s.load(log.select(np.arange(10)))      # the table fitted to the first rows
+    e = s.ephemeris
+    assert s.push_segment(2, e.t0_s[0], e.t1_s[0], e.coef[0]) == Status.CONVERGED   # a second satellite
+    s.reset()
+    for sv in (1, 2):
+        assert s.push_segment(sv, e.t0_s[0], e.t1_s[0], e.coef[0]) == Status.CONVERGED
+    args = dict(t_rx_s=float(log.t_rx_s[0]), sv=1, pass_id=0, pr_m=float(log.pr_m[0]),
+                dopp_hz=float(log.dopp_hz[0]), cn0_dbhz=45.0, freq_hz=float(log.freq_hz[0]))
     assert s.push(**args) == Status.CONVERGED
     assert s.push(**args) == Status.DUPLICATE_ROW and "already in the buffer" in s.last_refusal
     assert s.push(**{**args, "sv": 2}) == Status.CONVERGED          # another satellite at that epoch

@@ -10,8 +10,8 @@ from scenarios import USER_ECEF, exact_rows, iov_orbit
 from firmware_ref import solver as kern
 from firmware_ref import workspace as wsp
 from firmware_ref.constants import C_MPS
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef
-from firmware_ref.models import dll_sigma_m, fll_sigma_mps, predict, tropo_delay_and_rate, tropo_zenith_m
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.models import dll_sigma_m, fll_sigma_mps, predict, tropo_delay_and_rate, tropo_zenith_m
 from firmware_ref.status import SINGULAR
 
 
@@ -20,19 +20,28 @@ def rows():
     return exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 40.0))
 
 
+def _seg(rows):
+    e = rows["ephemeris"]
+    return e.coef, 0, e.t0_s[0], e.t1_s[0]
+
+
 def test_partials_match_finite_differences(rows):
-    """Range and range-rate partials, the light time's own dependence on r included, agree with
-    central differences of the model to ~1e-8 relative."""
+    """Range and range-rate partials, the light time's own dependence on r included (the satellite
+    moves along its ephemeris as the light time changes), agree with central differences of the
+    model to ~1e-8 of the gradient (the range-rate's through the light time uses point-mass gravity
+    for the satellite's acceleration: J2, or the emulator's precessing orbit, differ by ~1e-3 of a
+    term that is ~4e-6 of the gradient)."""
+    seg = _seg(rows)
     for i in range(len(rows["t_rx_s"])):
-        s, v = rows["sat_pos_m"][i], rows["sat_vel_mps"][i]
-        out = predict(*s, *v, *USER_ECEF)
+        t = rows["t_rx_s"][i]
+        out = predict(*seg, t, *USER_ECEF)
         grad_rho, grad_rr = np.array(out[2:5]), np.array(out[5:8])
         for k in range(3):
             d = np.zeros(3)
             d[k] = 0.5
-            up, dn = predict(*s, *v, *(USER_ECEF + d)), predict(*s, *v, *(USER_ECEF - d))
+            up, dn = predict(*seg, t, *(USER_ECEF + d)), predict(*seg, t, *(USER_ECEF - d))
             assert up[0] - dn[0] == pytest.approx(grad_rho[k], abs=1e-8)
-            assert up[1] - dn[1] == pytest.approx(grad_rr[k], rel=1e-7, abs=1e-12)
+            assert abs((up[1] - dn[1]) - grad_rr[k]) < 1e-7 * np.linalg.norm(grad_rr)
 
 
 def test_troposphere_gradients_match_finite_differences(rows):
@@ -40,21 +49,22 @@ def test_troposphere_gradients_match_finite_differences(rows):
     model with the zenith delay, up vector and geometry all re-evaluated at the moved point."""
     lat, lon, h = geodetic_from_ecef(*USER_ECEF)
 
-    def tropo_at(r, s, v):
+    seg = _seg(rows)
+
+    def tropo_at(r, t):
         la, lo, hh = geodetic_from_ecef(*r)
         zen = tropo_zenith_m(la, hh)
         dzen = 0.5 * (tropo_zenith_m(la, hh + 1.0) - tropo_zenith_m(la, hh - 1.0))
-        o = predict(*s, *v, *r)
+        o = predict(*seg, t, *r)
         return tropo_delay_and_rate(zen, dzen, *enu_basis(la, lo)[6:9], *o[8:11], *o[11:14], o[0],
                                     np.linalg.norm(r))
 
-    for i in range(len(rows["t_rx_s"])):
-        s, v = rows["sat_pos_m"][i], rows["sat_vel_mps"][i]
-        out = tropo_at(USER_ECEF, s, v)
+    for t in rows["t_rx_s"]:
+        out = tropo_at(USER_ECEF, t)
         for k in range(3):
             d = np.zeros(3)
             d[k] = 1.0
-            up, dn = tropo_at(USER_ECEF + d, s, v), tropo_at(USER_ECEF - d, s, v)
+            up, dn = tropo_at(USER_ECEF + d, t), tropo_at(USER_ECEF - d, t)
             assert 0.5 * (up[0] - dn[0]) == pytest.approx(out[2 + k], rel=2e-3, abs=1e-9)
             assert 0.5 * (up[1] - dn[1]) == pytest.approx(out[5 + k], rel=2e-3, abs=1e-11)
 
@@ -71,12 +81,14 @@ def test_tracking_noise_formulas_at_45_dbhz():
 
 
 def test_footprint_formula_and_report():
-    for n_max, k_max in [(1, 0), (64, 1), (2048, 4), (4096, 8)]:
-        exact = wsp.footprint_bytes(n_max, k_max)
-        assert 0 <= exact - wsp.footprint_estimate(n_max, k_max) < 32   # alignment padding only
-        assert sum(b for _n, _o, b in wsp.footprint(n_max, k_max)) <= exact
+    for n_max, k_max, n_seg in [(1, 0, None), (64, 1, None), (2048, 4, None), (4096, 8, 40), (1024, 4, 3)]:
+        exact = wsp.footprint_bytes(n_max, k_max, n_seg)
+        assert 0 <= exact - wsp.footprint_estimate(n_max, k_max, n_seg) < 32   # alignment padding only
+        assert sum(b for _n, _o, b in wsp.footprint(n_max, k_max, n_seg)) <= exact
     table = wsp.footprint_table()
-    assert "meas_sat_pos_m" in table and str(wsp.footprint_bytes()) in table
+    assert "eph_coef" in table and "meas_rr_mps" in table and str(wsp.footprint_bytes()) in table
+    # the low-power target: the whole workspace in 64 KiB at N_MAX 1024, K_MAX 4
+    assert wsp.footprint_bytes(1024, 4) <= 64 * 1024
     with pytest.raises(ValueError):
         wsp.workspace_dtype(0, 4)
 

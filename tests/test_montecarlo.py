@@ -14,7 +14,7 @@ from scipy import stats
 
 from firmware_ref.api import SspSolver
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.settings import SOLVER_GN, SOLVER_LM, WEIGHT_FIXED
 from host_tools.observables import exact_observables
 

@@ -1,33 +1,50 @@
 """Issue 2, test 7: real receiver data nobody here made ($SSP_REAL_DATA_DIR), solved cold.
 
 Pinned figures (seen when written): Pixel 7 Pro GPS L1, 5 epochs: 0.99 m horizontal (the phone's
-own WLS: 4.8 m); Iridium Doppler only, 35 s: 118.4 m horizontal (a plain GN over position and
-drift: 120-135 m). The margins allow small numerical changes, not a different answer.
+own WLS: 4.8 m); Iridium Doppler only: 120.8 m horizontal (a plain GN over position and drift:
+120-135 m). The margins allow small numerical changes, not a different answer.
+
+The Iridium log's time tags are minutes written as seconds: between two rows 1.86e-5 "s" apart its
+satellite moves 8.3 m along its velocity of 7.45 km/s (1.1 ms), and over each satellite's rows the
+states move ~60 times their own speed. A solver that keeps one ephemeris per pass (and evaluates it
+at the time tags) cannot place such states on an orbit: the log as given is refused, naming the
+satellite and the factor; with its tags read as minutes it is consistent (a fit error of 1.2 m, its
+states being coarse) and solves.
 """
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from firmware_ref.api import SspSolver, enu_error
+from firmware_ref.api import InputError, SspSolver, enu_error
 from firmware_ref.measlog import read_log
 from firmware_ref.status import Status
 
 CASES = {
-    # file stem: (expected horizontal error [m], margin [m], solver settings)
-    "gsdc2023-pixel7pro-gpsl1": (0.99, 1.0, {"use_tropo": 0}),
-    "iridium-hongkong-doppler": (118.4, 10.0, {"use_tropo": 0}),
+    # file stem: (expected horizontal error [m], margin [m], solver settings, seconds per time tag unit)
+    "gsdc2023-pixel7pro-gpsl1": (0.99, 1.0, {"use_tropo": 0}, 1.0),
+    "iridium-hongkong-doppler": (120.8, 10.0, {"use_tropo": 0}, 60.0),
 }
+
+
+def test_a_log_whose_time_tags_are_not_seconds_is_refused_by_name(real_data_dir):
+    s = SspSolver(use_tropo=0)
+    with pytest.raises(InputError, match=r"sv \d+: its satellite states move (59|60)\.\d times as fast as their own "
+                                         r"velocities .* are t_rx_s in seconds\?"):
+        s.load(read_log(real_data_dir / "iridium-hongkong-doppler.csv"))
+    assert s.ws.n_meas == 0
 
 
 @pytest.mark.parametrize("stem", CASES)
 def test_real_log_solves_without_prior(real_data_dir, stem):
-    expected, margin, settings = CASES[stem]
+    expected, margin, settings, unit_s = CASES[stem]
     log = real_data_dir / f"{stem}.csv"
     truth = json.loads(log.with_name(f"{stem}.truth.json").read_text())
     s = SspSolver(**settings)
-    s.load(read_log(log))
+    meas = read_log(log)
+    s.load(replace(meas, t_rx_s=meas.t_rx_s * unit_s))
     sol = s.solve()
     assert sol.status == Status.CONVERGED
     e, n, u = enu_error(sol.ecef_m, truth["ecef_m"])

@@ -139,7 +139,6 @@ def test_one_noisy_pass_of_three_is_reweighted():
     """One of three passes with ten times the noise its C/N0 claims: per-pass weighting finds the
     factor and recovers the two-pass accuracy (and an honest sigma); without it the fix is worse
     and over-confident. RMS over 8 seeds."""
-    from firmware_ref.api import Measurements
     from firmware_ref.constants import C_MPS
 
     out = {"two": [], "noisy": [], "reweighted": []}
@@ -151,9 +150,7 @@ def test_one_noisy_pass_of_three_is_reweighted():
         m.pr_m = m.pr_m + rng.standard_normal(len(m)) * ses.sigma_pr_m * k
         m.dopp_hz = m.dopp_hz - rng.standard_normal(len(m)) * ses.sigma_rr_mps * k * m.freq_hz / C_MPS
         keep = m.pass_id != 2
-        two = Measurements.from_columns(m.t_rx_s[keep], m.sv[keep], m.sat_pos_m[keep], m.sat_vel_mps[keep],
-                                        m.pr_m[keep], m.dopp_hz[keep], m.pass_id[keep], m.cn0_dbhz[keep],
-                                        m.freq_hz[keep])
+        two = m.select(keep)
         for name, meas, kw in (("two", two, {}), ("noisy", m, {"reweight": 0}), ("reweighted", m, {})):
             s = SspSolver(use_tropo=0, **kw)
             s.load(meas)

@@ -9,6 +9,7 @@ from scenarios import USER_ECEF, exact_rows, iov_orbit
 
 from firmware_ref import solver as kern
 from firmware_ref.api import InputError, Measurements, SspSolver
+from firmware_ref.ephemeris import Ephemeris
 from firmware_ref.settings import SettingsError, make_settings
 from firmware_ref.status import MESSAGES, Status
 
@@ -21,7 +22,7 @@ def nominal():
 
 
 def meas_of(cols, **changes):
-    c = {k: np.array(v, copy=True) for k, v in cols.items()}
+    c = {k: (v if k == "ephemeris" else np.array(v, copy=True)) for k, v in cols.items()}
     c.update(changes)
     return Measurements.from_columns(**c)
 
@@ -33,12 +34,15 @@ def solver_for(meas, n_max=2048, k_max=4, **settings):
 
 
 def push_row(s, cols, i=0, **over):
-    """Push row i of cols into solver s's workspace directly, with fields overridden."""
-    r = dict(t=cols["t_rx_s"][i], sv=1, p=0, pos=cols["sat_pos_m"][i], vel=cols["sat_vel_mps"][i],
-             pr=cols["pr_m"][i], has_pr=True, dopp=cols["dopp_hz"][i], has_dopp=True, cn0=45.0,
-             has_cn0=True, f=cols["freq_hz"][i])
+    """Push row i of cols into solver s's workspace directly, with fields overridden (the row's
+    ephemeris segment first, when the table is still empty)."""
+    if s.ws.n_seg == 0:
+        e = cols["ephemeris"]
+        assert kern.eph_push(s.ws, int(e.sv[0]), e.t0_s[0], e.t1_s[0], np.ascontiguousarray(e.coef[0])) == 0
+    r = dict(t=cols["t_rx_s"][i], sv=1, p=0, pr=cols["pr_m"][i], has_pr=True, dopp=cols["dopp_hz"][i],
+             has_dopp=True, cn0=45.0, has_cn0=True, f=cols["freq_hz"][i])
     r.update(over)
-    return kern.buffer_push(s.ws, s.st, r["t"], r["sv"], r["p"], *r["pos"], *r["vel"], r["pr"], r["has_pr"],
+    return kern.buffer_push(s.ws, s.st, r["t"], r["sv"], r["p"], r["pr"], r["has_pr"],
                             r["dopp"], r["has_dopp"], r["cn0"], r["has_cn0"], r["f"])
 
 
@@ -52,10 +56,12 @@ def test_iteration_cap(nominal):
 
 
 def test_singular_when_satellite_does_not_move(nominal):
-    # every row from one fixed satellite position, zero velocity: position not observable
-    pos = np.repeat(nominal["sat_pos_m"][:1], T.size, axis=0)
-    vel = np.zeros_like(pos)
-    sol = solver_for(meas_of(nominal, sat_pos_m=pos, sat_vel_mps=vel)).solve(USER_ECEF + 100.0)
+    # an ephemeris that holds the satellite still (only the constant terms): position not observable
+    e = nominal["ephemeris"]
+    still = e.coef.copy()
+    still[:, :, 1:] = 0.0
+    frozen = Ephemeris(e.sv, e.t0_s, e.t1_s, still)
+    sol = solver_for(meas_of(nominal, ephemeris=frozen)).solve(USER_ECEF + 100.0)
     assert sol.status == Status.SINGULAR and sol.ecef_m is None
 
 
@@ -75,7 +81,7 @@ def test_diverged_when_ranges_are_absurd(nominal):
 
 
 def test_too_few_measurements(nominal):
-    cols = {k: v[:2] for k, v in nominal.items()}     # 4 observations, 5 unknowns
+    cols = {k: (v if k == "ephemeris" else v[:2]) for k, v in nominal.items()}     # 4 observations, 5 unknowns
     assert solver_for(meas_of(cols)).solve().status == Status.TOO_FEW_MEASUREMENTS
 
 
@@ -98,9 +104,8 @@ def test_pass_out_of_range_at_kernel_and_refused_at_edge(nominal):
 
 
 @pytest.mark.parametrize("over", [
-    {"pr": math.nan}, {"dopp": math.inf}, {"t": math.nan}, {"pos": (0.0, 0.0, 1.0e3)},
-    {"vel": (3e4, 0.0, 0.0)}, {"f": -1.0}, {"cn0": 120.0}, {"pr": -5.0},
-    {"has_pr": False, "has_dopp": False},
+    {"pr": math.nan}, {"dopp": math.inf}, {"t": math.nan}, {"sv": 70000}, {"sv": -1},
+    {"f": -1.0}, {"cn0": 120.0}, {"pr": -5.0}, {"has_pr": False, "has_dopp": False},
 ])
 def test_invalid_input_rows(nominal, over):
     s = SspSolver()
@@ -148,11 +153,14 @@ def test_bulk_load_equals_row_by_row_push():
     bulk, rows = SspSolver(), SspSolver()
     bulk.load(meas)
     for i in range(len(meas)):
-        assert rows.push(meas.t_rx_s[i], int(meas.sv[i]), int(meas.pass_id[i]), meas.sat_pos_m[i],
-                         meas.sat_vel_mps[i], meas.pr_m[i], meas.dopp_hz[i], meas.cn0_dbhz[i],
-                         meas.freq_hz[i]) == 0
+        if i == 0:
+            e = meas.ephemeris
+            for j in range(len(e)):
+                assert rows.push_segment(e.sv[j], e.t0_s[j], e.t1_s[j], e.coef[j]) == 0
+        assert rows.push(meas.t_rx_s[i], int(meas.sv[i]), int(meas.pass_id[i]), meas.pr_m[i], meas.dopp_hz[i],
+                         meas.cn0_dbhz[i], meas.freq_hz[i]) == 0
     assert bulk._pass_ids == rows._pass_ids == [7, 3, 9]
-    for name in ("meas_t_s", "meas_pass", "meas_sat_pos_m", "meas_pr_m", "meas_dopp_hz", "meas_has_pr",
+    for name in ("meas_t_s", "meas_pass", "meas_seg", "meas_pr_m", "meas_rr_mps", "meas_flags", "eph_coef",
                  "pass_t0_s", "pass_n_pr", "pass_n_rr"):
         assert np.array_equal(getattr(bulk.ws, name), getattr(rows.ws, name)), name
     a, b = bulk.solve(), rows.solve()

@@ -1,13 +1,15 @@
 """The reference node: what a receiver's positioning firmware does on the bus.
 
-It consumes measurement frames (classic or FD), checks every group (length, id, CRC, sequence,
-values), puts the good ones into the solver's fixed workspace in time order, solves at the end of
+It consumes ephemeris segments and measurement frames (classic or FD), checks every segment and
+group (length, id, CRC, sequence, values), puts the segments into the solver's ephemeris table as
+they complete and the good groups into its measurement buffer in time order, solves at the end of
 a pass, on CTRL_SOLVE, every N groups, or when the bus falls idle, and answers with solution
-frames. Nothing it receives can raise out of ``on_message_received``; every frame is counted.
+frames. Nothing it receives can raise out of ``on_message_received``; every frame is counted, and
+a group whose satellite has no segment covering it is counted as such (GROUPS_NO_EPHEMERIS).
 
-Bounded state, as a firmware would have it: at most ``REASSEMBLY_SLOTS`` classic groups being
-reassembled, at most ``REORDER_DEPTH`` complete groups waiting to be put in time order, and the
-workspace itself (N_MAX rows).
+Bounded state, as a firmware would have it: at most ``REASSEMBLY_SLOTS`` classic groups and
+``EPH_REASSEMBLY_SLOTS`` segments being reassembled, at most ``REORDER_DEPTH`` complete groups
+waiting to be put in time order, and the workspace itself (N_MAX rows, MAX_SEGMENTS segments).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from . import codec
 log = logging.getLogger(__name__)
 
 REASSEMBLY_SLOTS = 8     # classic groups in flight
+EPH_REASSEMBLY_SLOTS = 2  # segments in flight (each transport has its own)
 REORDER_DEPTH = 16       # complete groups held back to restore time order
 SEQ_MOD = 256
 
@@ -36,7 +39,7 @@ AUTONOMOUS_SOLVE_ID = 0   # SOLVE_ID of a solve the node made by itself; request
 
 # every received frame lands in exactly one of these (Counters.frames_received is their sum)
 FRAME_CATEGORIES = ("frames_bad_length", "frames_unknown_id", "frames_undecodable", "frames_ignored",
-                    "frames_measurement", "frames_control", "frames_control_rejected")
+                    "frames_measurement", "frames_ephemeris", "frames_control", "frames_control_rejected")
 
 
 @dataclass
@@ -49,6 +52,7 @@ class Counters:
     frames_undecodable: int = 0
     frames_ignored: int = 0       # valid frames of the message set that a node does not consume
     frames_measurement: int = 0   # decoded MEAS_C / MEAS_FD frames
+    frames_ephemeris: int = 0     # decoded EPH_C / EPH_FD frames
     frames_control: int = 0       # CTRL_* frames applied
     frames_control_rejected: int = 0  # CTRL_* frames refused: bad reset magic, init or settings out of range
     frames_repeated: int = 0      # classic frames repeating part of a group already complete (of
@@ -58,7 +62,14 @@ class Counters:
     groups_out_of_order: int = 0  # arrived after a later group (still used if in the reorder window)
     groups_corrupt: int = 0       # CRC mismatch: never used
     groups_incomplete: int = 0    # classic groups evicted before all ten frames came
-    groups_rejected: int = 0      # complete and intact, but refused (impossible values, too late, full)
+    groups_rejected: int = 0      # complete and intact, but refused (impossible values, too late, full,
+                                  # no ephemeris)
+    groups_no_ephemeris: int = 0  # of groups_rejected: no segment of the satellite covered the time tag
+    segments_accepted: int = 0    # into the ephemeris table
+    segments_rejected: int = 0    # complete and intact, refused by the table (overlap, full, implausible)
+    segments_corrupt: int = 0     # CRC mismatch
+    segments_incomplete: int = 0  # evicted before all their frames came
+    segments_duplicate: int = 0   # a segment sequence number already taken
     seq_highest: int | None = None
     seq_first: int | None = None
     seq_unique: int = 0
@@ -126,6 +137,8 @@ class ReferenceNode(can.Listener):
     def _reset_state(self) -> None:
         self.counters = Counters()
         self.slots: dict[int, dict[int, bytes]] = {}     # seq -> {mux: data}, insertion ordered
+        self.eph_slots: dict[tuple[int, int], dict[int, bytes]] = {}   # (frame id, seq) -> {mux: data}
+        self.eph_seqs: set[int] = set()                  # segment SEQs taken (accepted or refused)
         self.pending: list[tuple[float, int, dict]] = []  # (t_rx, unwrapped seq, values)
         self.recent: dict[int, float] = {}                # unwrapped seq -> t_rx of accepted groups
         self.last_pass: int | None = None
@@ -183,6 +196,15 @@ class ReferenceNode(can.Listener):
                 raise codec.FrameError(f"MEAS_C multiplexer {values['MUX']} out of range")
             self.counters.frames_measurement += 1
             self._classic(int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
+            return
+        if fid in (codec.ID_EPH_C, codec.ID_EPH_FD):
+            values = codec.decode(fid, msg.data)
+            count = codec.CLASSIC_FRAMES_PER_SEGMENT if fid == codec.ID_EPH_C else codec.FD_FRAMES_PER_SEGMENT
+            if int(values["MUX"]) >= count:
+                raise codec.FrameError(f"{'EPH_C' if fid == codec.ID_EPH_C else 'EPH_FD'} multiplexer "
+                                       f"{values['MUX']} out of range")
+            self.counters.frames_ephemeris += 1
+            self._segment_frame(fid, count, int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
             return
         if codec.ID_CTRL_RESET <= fid <= codec.ID_CTRL_SETTINGS:
             self._control(fid, codec.decode(fid, msg.data))   # ControlRejected when refused
@@ -242,6 +264,46 @@ class ReferenceNode(can.Listener):
     def _evict_all(self) -> None:
         for seq in list(self.slots):
             self._evict(seq)
+        self.counters.segments_incomplete += len(self.eph_slots)
+        self.eph_slots.clear()
+
+    # -- ephemeris segments --------------------------------------------------------------------
+    def _segment_frame(self, fid: int, count: int, mux: int, seq: int, data: bytes) -> None:
+        key = (fid, seq)
+        slot = self.eph_slots.get(key)
+        if slot is None:
+            if seq in self.eph_seqs:
+                return   # a frame repeating a segment already complete: harmless
+            if len(self.eph_slots) >= EPH_REASSEMBLY_SLOTS:
+                del self.eph_slots[next(iter(self.eph_slots))]
+                self.counters.segments_incomplete += 1
+            slot = self.eph_slots[key] = {}
+        slot[mux] = data
+        if len(slot) == count:
+            del self.eph_slots[key]
+            values = {}
+            for d in slot.values():
+                values.update(codec.decode(fid, d))
+            values.pop("MUX", None)
+            self._segment(values)
+
+    def _segment(self, values: dict) -> None:
+        c = self.counters
+        if codec.segment_crc(values) != int(values["CRC"]):
+            c.segments_corrupt += 1
+            return
+        seq = int(values["SEQ"])
+        if seq in self.eph_seqs:
+            c.segments_duplicate += 1
+            return
+        self.eph_seqs.add(seq)
+        code = self.solver.push_segment(int(values["SV"]), float(values["T0"]), float(values["T1"]),
+                                        codec.segment_coef(values))
+        if code != Status.CONVERGED:
+            c.segments_rejected += 1
+            log.info("segment seq %s refused: %s", seq, self.solver.last_refusal)
+            return
+        c.segments_accepted += 1
 
     def _classic(self, mux: int, seq: int, data: bytes) -> None:
         slot = self.slots.get(seq)
@@ -321,11 +383,12 @@ class ReferenceNode(can.Listener):
     def _push(self, v: dict) -> None:
         nan = math.nan
         code = self.solver.push(
-            v["T_RX"], int(v["SV"]), int(v["PASS"]), (v["SAT_X"], v["SAT_Y"], v["SAT_Z"]),
-            (v["SAT_VX"], v["SAT_VY"], v["SAT_VZ"]), v["PR"] if v["HAS_PR"] else nan,
+            v["T_RX"], int(v["SV"]), int(v["PASS"]), v["PR"] if v["HAS_PR"] else nan,
             v["DOPP"] if v["HAS_DOPP"] else nan, v["CN0"] if v["HAS_CN0"] else nan, float(v["FREQ"]))
         if code != Status.CONVERGED:
             self.counters.groups_rejected += 1
+            if code == Status.NO_EPHEMERIS:
+                self.counters.groups_no_ephemeris += 1
             log.debug("group seq %s refused by the buffer: %s", v["SEQ"], code.name)
             return
         self.last_flushed_t = v["T_RX"]
@@ -410,6 +473,14 @@ class ReferenceNode(can.Listener):
                                             "N_EXCLUDED": min(ns.n_excluded, 65535),
                                             "HEB": min(ns.hor_error_bound_m or 0.0, 1677721.5),
                                             "FRAMES_CTRL_REJECTED": min(c.frames_control_rejected, 255)}))
+        small = 255
+        frames.append(enc("SOL_EPH", {"SEGMENTS_ACCEPTED": min(c.segments_accepted, small),
+                                      "SEGMENTS_REJECTED": min(c.segments_rejected, small),
+                                      "SEGMENTS_CORRUPT": min(c.segments_corrupt, small),
+                                      "SEGMENTS_INCOMPLETE": min(c.segments_incomplete, small),
+                                      "SEGMENTS_DUPLICATE": min(c.segments_duplicate, small),
+                                      "SEGMENTS_HELD": min(int(self.solver.ws.n_seg), small),
+                                      "GROUPS_NO_EPHEMERIS": min(c.groups_no_ephemeris, 65535)}))
         cap = 65535
         frames.append(enc("SOL_COUNT_A", {"GROUPS_ACCEPTED": min(c.groups_accepted, cap),
                                           "GROUPS_MISSING": min(c.groups_missing, cap),

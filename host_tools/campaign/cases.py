@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from firmware_ref.api import SspSolver, enu_error, lla_to_ecef
-from firmware_ref.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 
 from ..emulator import Errors, Scenario, emulate, emulate_passes
 from ..orbits import constellation, find_passes

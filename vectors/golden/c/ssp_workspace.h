@@ -10,6 +10,8 @@
 #define SSP_N_STATE 13
 #define SSP_MAX_ITER 50
 #define SSP_MAX_CANDIDATES 8
+#define SSP_MAX_SEGMENTS 10
+#define SSP_EPH_NCOEF 11
 
 #define SSP_STATE_POS_ECEF_M 0  /* size 3; pass p at +2p for clocks */
 #define SSP_STATE_CLOCK_BIAS_M 3  /* size 1; pass p at +2p for clocks */
@@ -17,41 +19,43 @@
 
 /* field order, sizes and padding match workspace_dtype() (numpy align=True) */
 typedef struct {
-    int64_t n_meas;
-    int64_t n_pass;
-    int64_t n_state;
-    int64_t status;
-    int64_t iterations;
-    int64_t record_len;
-    int64_t total_iterations;
-    int64_t n_candidates;
-    int64_t n_pr;
-    int64_t n_rr;
-    int64_t n_excluded;
+    int32_t n_meas;
+    int32_t n_pass;
+    int32_t n_state;
+    int32_t status;
+    int32_t iterations;
+    int32_t record_len;
+    int32_t total_iterations;
+    int32_t n_candidates;
+    int32_t n_pr;
+    int32_t n_rr;
+    int32_t n_excluded;
+    int32_t n_seg;
+    int32_t dof;
+    int32_t integrity_flags;
+    int32_t init_rejected;
     double meas_t_s[2048];
-    double meas_sat_pos_m[2048][3];
-    double meas_sat_vel_mps[2048][3];
     double meas_pr_m[2048];
-    double meas_dopp_hz[2048];
-    double meas_freq_hz[2048];
-    double meas_cn0_dbhz[2048];
-    double meas_sigma_pr_m[2048];
-    double meas_sigma_rr_mps[2048];
-    double meas_res_pr_m[2048];
-    double meas_res_rr_mps[2048];
-    int32_t meas_sv[2048];
-    int32_t meas_pass[2048];
-    uint8_t meas_has_pr[2048];
-    uint8_t meas_has_dopp[2048];
-    uint8_t meas_has_cn0[2048];
-    uint8_t meas_excl_pr[2048];
-    uint8_t meas_excl_rr[2048];
-    double meas_scratch[2048];
+    double meas_rr_mps[2048];
+    float meas_freq_hz[2048];
+    float meas_cn0_dbhz[2048];
+    float meas_sigma_pr_m[2048];
+    float meas_sigma_rr_mps[2048];
+    float meas_res_pr_m[2048];
+    float meas_res_rr_mps[2048];
+    uint16_t meas_sv[2048];
+    uint8_t meas_pass[2048];
+    uint8_t meas_seg[2048];
+    uint8_t meas_flags[2048];
+    double eph_t0_s[10];
+    double eph_t1_s[10];
+    double eph_coef[10][3][11];
+    uint16_t eph_sv[10];
     double pass_t0_s[5];
     double pass_scale_pr[5];
     double pass_scale_rr[5];
-    int64_t pass_n_pr[5];
-    int64_t pass_n_rr[5];
+    int32_t pass_n_pr[5];
+    int32_t pass_n_rr[5];
     uint8_t pass_bias_pinned[5];
     uint8_t pass_drift_pinned[5];
     double x[13];
@@ -62,7 +66,6 @@ typedef struct {
     double diag_scale[13];
     double normal[13][13];
     double normal_trial[13][13];
-    double normal_aux[13][13];
     double chol[13][13];
     double cov[13][13];
     double cost;
@@ -71,23 +74,20 @@ typedef struct {
     double rms_rr_mps;
     double sigma_h_m;
     double sigma_v_m;
-    int64_t dof;
     double chi2_threshold;
-    int64_t integrity_flags;
     double hor_error_bound_m;
-    int64_t init_rejected;
     double iter_cost[50];
     double iter_step_norm[50];
     double iter_mu[50];
     uint8_t iter_accepted[50];
     double cand_pos_m[8][3];
     double cand_chi2[8];
-    int64_t cand_status[8];
     double cand_final_pos_m[8][3];
+    int32_t cand_status[8];
     double alt_pos_m[3];
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 298344 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 119472 on an LP64 target */
 
 #endif

@@ -1,16 +1,18 @@
 """Measurement models (DESIGN.md, physics conventions): light time, Earth rotation, troposphere,
 and the tracking-noise formulas that turn C/N0 into measurement sigmas.
 
-Frames: the satellite state comes in the ECEF frame of its transmit time; it is rotated into the
-ECEF frame of receive time by theta = omega_E * tau (tau the light time), where the receiver is.
+Frames: the ephemeris gives the satellite state in the ECEF frame of its transmit time; it is
+rotated into the ECEF frame of receive time by theta = omega_E * tau (tau the light time), where
+the receiver is.
 """
 
 import math
 
 import numba
 
-from .constants import C_MPS, OMEGA_E_RADPS
-from .sizes import LIGHT_TIME_ITER
+from ..constants import C_MPS, OMEGA_E_RADPS
+from ..sizes import LIGHT_TIME_ITER
+from .ephemeris import eph_normalised_time, eph_taylor
 
 # Standard atmosphere at sea level for the Saastamoinen model (RTKLIB's choice of values).
 STD_PRESSURE_HPA = 1013.25
@@ -66,32 +68,46 @@ def small_angle_cos_sin(th):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def predict(sx, sy, sz, vx, vy, vz, rx, ry, rz):
-    """Geometric range [m] and range-rate [m/s] of one satellite seen from receiver r, and partials.
+def _back(f, df, d2f, d3f, tau):
+    """f(t - tau) from f and its first three derivatives at t (the cubic Taylor polynomial)."""
+    return f - tau * (df - tau * (0.5 * d2f - tau * d3f / 6.0))
 
-    Inputs: satellite ECEF position/velocity at transmit time in the ECEF frame of transmit time;
-    receiver ECEF position (receive-time frame). Steps:
-      1. light time tau from |R(omega tau) s - r| = c tau (fixed iterations);
+
+@numba.njit(cache=True, error_model="numpy")
+def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
+    """Geometric range [m] and range-rate [m/s] of the satellite of ephemeris segment ``seg`` seen
+    at receive time t_rx from receiver r (ECEF, receive-time frame), and partials.
+
+    Steps:
+      1. light time tau from |R(omega tau) s(t_rx - tau) - r| = c tau, s moving along the cubic of
+         the segment's derivatives at t_rx (exact to ~1e-14 m over 15 ms), LIGHT_TIME_ITER + 1
+         fixed-point iterations (each contracts the error by |rho_dot| / c ~ 3e-5);
       2. rotate s and the inertial velocity v + omega x s by theta = omega tau;
       3. range-rate u . (v_I - omega x r) / (1 + u . v_I / c);
-      4. exact partials with respect to r, the light time's own dependence on r included
-         (d theta / d r = omega / c * d rho / d r turns s and v_I: ~1e-4 of the range-rate
-         gradient, enough to make LM's cost test disagree with its step near the optimum).
+      4. exact partials with respect to r, the light time's own dependence on r included: the
+         signal leaves earlier from a farther receiver, so d s' / d tau = -v_I' and
+         d v_I' / d tau = -a_I' (the inertial acceleration, from the segment's own second
+         derivative), with d tau / d r = (d rho / d r) / c.
     Returns (rho, rho_dot, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz): d rho / d r,
     d rho_dot / d r, the unit line of sight u (receiver to satellite) and the satellite's velocity
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
-    # 1. light time
-    dx, dy, dz = sx - rx, sy - ry, sz - rz
-    rho = math.sqrt(dx * dx + dy * dy + dz * dz)
-    tau = rho * INV_C
-    for _ in range(LIGHT_TIME_ITER):
+    # 1. light time, along the cubic the segment gives at t_rx (ephemeris.eph_taylor)
+    u_rx, du_dt = eph_normalised_time(t0, t1, t_rx)
+    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_taylor(coef, seg, u_rx, du_dt)
+    dx, dy, dz = px - rx, py - ry, pz - rz
+    tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
+    for _ in range(LIGHT_TIME_ITER + 1):
+        sx, sy, sz = _back(px, qvx, ax, jx, tau), _back(py, qvy, ay, jy, tau), _back(pz, qvz, az, jz, tau)
         c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)
         dx = sx * c + sy * s - rx
         dy = sy * c - sx * s - ry
         dz = sz - rz
-        rho = math.sqrt(dx * dx + dy * dy + dz * dz)
-        tau = rho * INV_C
+        tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
+    # the satellite at t_rx - tau: position, velocity and (for the partials) acceleration
+    sx, sy, sz = _back(px, qvx, ax, jx, tau), _back(py, qvy, ay, jy, tau), _back(pz, qvz, az, jz, tau)
+    vx, vy, vz = _back(qvx, ax, jx, 0.0, tau), _back(qvy, ay, jy, 0.0, tau), _back(qvz, az, jz, 0.0, tau)
+    ax, ay, az = ax - jx * tau, ay - jy * tau, az - jz * tau
     # 2. rotation with the converged tau
     c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)
     spx, spy = sx * c + sy * s, sy * c - sx * s       # rotated satellite position s'
@@ -103,6 +119,12 @@ def predict(sx, sy, sz, vx, vy, vz, rx, ry, rz):
     viy = vy + OMEGA_E_RADPS * sx
     vix, viy = vix * c + viy * s, viy * c - vix * s
     viz = vz
+    # inertial acceleration a + 2 omega x v + omega x (omega x s), transmit-time axes, rotated
+    w2 = OMEGA_E_RADPS * OMEGA_E_RADPS
+    aix = ax - 2.0 * OMEGA_E_RADPS * vy - w2 * sx
+    aiy = ay + 2.0 * OMEGA_E_RADPS * vx - w2 * sy
+    aix, aiy = aix * c + aiy * s, aiy * c - aix * s
+    aiz = az
     # 3. range-rate with the receiver's own inertial velocity omega x r and the light-time factor
     wx = vix + OMEGA_E_RADPS * ry
     wy = viy - OMEGA_E_RADPS * rx
@@ -112,26 +134,23 @@ def predict(sx, sy, sz, vx, vy, vz, rx, ry, rz):
     den = 1.0 + uv * INV_C
     inv_den = 1.0 / den
     rr = num * inv_den
-    # 4. partials. d s' / d theta = (s'_y, -s'_x, 0), likewise for v_I'.
-    dsx, dsy = spy, -spx
-    dvx, dvy = viy, -vix
-    kappa = 1.0 / (1.0 - OMEGA_E_RADPS * INV_C * (ux * dsx + uy * dsy))
-    grx, gry, grz = -ux * kappa, -uy * kappa, -uz * kappa          # d rho / d r
-    q = OMEGA_E_RADPS * INV_C                                       # d theta / d rho
-    qx, qy, qz = q * grx, q * gry, q * grz                           # d theta / d r
-    pwx, pwy, pwz = wx - num * ux, wy - num * uy, wz - num * uz       # (I - u u^T) w
-    pvx, pvy, pvz = vix - uv * ux, viy - uv * uy, viz - uv * uz       # (I - u u^T) v_I'
-    s_pw = dsx * pwx + dsy * pwy
-    s_pv = dsx * pvx + dsy * pvy
-    vu = dvx * ux + dvy * uy
-    # d num / d r = (q (ds'.Pw) - Pw) / rho + q (dv'.u) + (-omega u_y, omega u_x, 0)
-    gnx = (qx * s_pw - pwx) * inv_rho + qx * vu - OMEGA_E_RADPS * uy
-    gny = (qy * s_pw - pwy) * inv_rho + qy * vu + OMEGA_E_RADPS * ux
-    gnz = (qz * s_pw - pwz) * inv_rho + qz * vu
-    # d den / d r = ((q (ds'.Pv) - Pv) / rho + q (dv'.u)) / c
-    gdx = ((qx * s_pv - pvx) * inv_rho + qx * vu) * INV_C
-    gdy = ((qy * s_pv - pvy) * inv_rho + qy * vu) * INV_C
-    gdz = ((qz * s_pv - pvz) * inv_rho + qz * vu) * INV_C
+    # 4. partials. rho = u . (s'(tau) - r), tau = rho / c: d rho (1 + u . v_I' / c) = -u . dr
+    grx, gry, grz = -ux * inv_den, -uy * inv_den, -uz * inv_den    # d rho / d r
+    qx, qy, qz = grx * INV_C, gry * INV_C, grz * INV_C              # d tau / d r
+    pwx, pwy, pwz = wx - num * ux, wy - num * uy, wz - num * uz     # P w, P = I - u u^T
+    pvx, pvy, pvz = vix - uv * ux, viy - uv * uy, viz - uv * uz     # P v_I'
+    vpw = vix * pwx + viy * pwy + viz * pwz
+    vpv = vix * pvx + viy * pvy + viz * pvz
+    ua = ux * aix + uy * aiy + uz * aiz                              # u . a_I'
+    # d u / d r = P (-I - v_I' (d tau / d r)) / rho;  d w / d r = -a_I' (d tau / d r) - [omega x]
+    # d num / d r = -(P w + (v_I' . P w) d tau/d r) / rho - (u . a_I') d tau/d r + (-omega u_y, omega u_x, 0)
+    gnx = -(pwx + vpw * qx) * inv_rho - ua * qx - OMEGA_E_RADPS * uy
+    gny = -(pwy + vpw * qy) * inv_rho - ua * qy + OMEGA_E_RADPS * ux
+    gnz = -(pwz + vpw * qz) * inv_rho - ua * qz
+    # d den / d r = (-(P v_I' + (v_I' . P v_I') d tau/d r) / rho - (u . a_I') d tau/d r) / c
+    gdx = (-(pvx + vpv * qx) * inv_rho - ua * qx) * INV_C
+    gdy = (-(pvy + vpv * qy) * inv_rho - ua * qy) * INV_C
+    gdz = (-(pvz + vpv * qz) * inv_rho - ua * qz) * INV_C
     rr_d = rr * inv_den                     # d(num/den) = (d num - rr d den) / den
     hx = gnx * inv_den - rr_d * gdx
     hy = gny * inv_den - rr_d * gdy

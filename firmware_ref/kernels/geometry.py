@@ -4,7 +4,7 @@ import math
 
 import numba
 
-from .constants import WGS84_A_M, WGS84_E2
+from ..constants import WGS84_A_M, WGS84_E2
 
 GEODETIC_ITER = 6  # fixed iterations: < 1e-9 m in height for |h| < 1e5 m
 

@@ -1,0 +1,109 @@
+"""The measurement buffer: rows as a receiver's tracking loops report them (time, satellite,
+pass, pseudorange, Doppler, C/N0, carrier), each tied to the ephemeris segment that covers it."""
+
+import math
+
+import numba
+
+from .. import status as st_codes
+from ..constants import C_MPS
+from ..workspace import HAS_CN0, HAS_DOPP, HAS_PR
+from .ephemeris import SV_MAX, _finite, eph_find, eph_push, eph_reset
+
+CN0_MAX_DBHZ = 80.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def buffer_reset(ws):
+    """Empty the measurement buffer, the pass table and the ephemeris table."""
+    ws.n_meas = 0
+    ws.n_pass = 0
+    for p in range(ws.pass_t0_s.shape[0]):
+        ws.pass_t0_s[p] = 0.0
+        ws.pass_n_pr[p] = 0
+        ws.pass_n_rr[p] = 0
+        ws.pass_scale_pr[p] = 1.0
+        ws.pass_scale_rr[p] = 1.0
+    return eph_reset(ws)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_dbhz, has_cn0, freq_hz):
+    """Append one measurement row; returns 0 or an input-error status (row not stored). The
+    carrier must lie in the settings' band [freq_min_hz, freq_max_hz]: a wrong frequency scales the
+    range-rate (-c / f * Doppler, formed here in double precision) and would pass as a measurement
+    of something else. A segment of the row's satellite must cover its time tag (NO_EPHEMERIS)."""
+    n = ws.n_meas
+    if n >= ws.meas_t_s.shape[0]:
+        return st_codes.BUFFER_FULL
+    if pass_idx < 0 or pass_idx >= ws.pass_t0_s.shape[0]:
+        return st_codes.PASS_OUT_OF_RANGE
+    if not (has_pr or has_dopp):
+        return st_codes.INVALID_INPUT
+    if not (_finite(t_s) and _finite(freq_hz)):
+        return st_codes.INVALID_INPUT
+    if (has_pr and not _finite(pr_m)) or (has_dopp and not _finite(dopp_hz)):
+        return st_codes.INVALID_INPUT
+    if has_cn0 and not (_finite(cn0_dbhz) and 0.0 <= cn0_dbhz <= CN0_MAX_DBHZ):
+        return st_codes.INVALID_INPUT
+    if not (st.freq_min_hz <= freq_hz <= st.freq_max_hz) or (has_pr and pr_m <= 0.0):
+        return st_codes.INVALID_INPUT
+    if sv < 0 or sv > SV_MAX:
+        return st_codes.INVALID_INPUT
+    if n > 0 and t_s < ws.meas_t_s[n - 1]:
+        return st_codes.TIME_NOT_MONOTONIC
+    # rows of one epoch are adjacent (time order): one satellite measured twice at once is a
+    # repeat (a re-sent stream), and would count its information twice
+    j = n - 1
+    while j >= 0 and ws.meas_t_s[j] == t_s:
+        if ws.meas_sv[j] == sv:
+            return st_codes.DUPLICATE_ROW
+        j -= 1
+    seg = eph_find(ws, sv, t_s)
+    if seg < 0:
+        return st_codes.NO_EPHEMERIS
+    if ws.pass_n_pr[pass_idx] + ws.pass_n_rr[pass_idx] == 0:
+        ws.pass_t0_s[pass_idx] = t_s
+    ws.meas_t_s[n] = t_s
+    ws.meas_sv[n] = sv
+    ws.meas_pass[n] = pass_idx
+    ws.meas_seg[n] = seg
+    ws.meas_pr_m[n] = pr_m if has_pr else 0.0
+    ws.meas_rr_mps[n] = -C_MPS / freq_hz * dopp_hz if has_dopp else 0.0
+    ws.meas_cn0_dbhz[n] = cn0_dbhz if has_cn0 else 0.0
+    ws.meas_freq_hz[n] = freq_hz
+    ws.meas_flags[n] = (HAS_PR if has_pr else 0) | (HAS_DOPP if has_dopp else 0) | (HAS_CN0 if has_cn0 else 0)
+    if has_pr:
+        ws.pass_n_pr[pass_idx] += 1
+    if has_dopp:
+        ws.pass_n_rr[pass_idx] += 1
+    if pass_idx + 1 > ws.n_pass:
+        ws.n_pass = pass_idx + 1
+    ws.n_meas = n + 1
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def buffer_push_rows(ws, st, t_s, sv, pass_idx, pr_m, dopp_hz, cn0_dbhz, freq_hz):
+    """Append rows in order, NaN marking a missing observable (``buffer_push`` row by row, for a
+    host that holds whole arrays); returns (-1, 0) when every row was stored, else the index of the
+    first refused row and its status (the rows before it stay stored)."""
+    for i in range(t_s.shape[0]):
+        has_pr, has_dopp, has_cn0 = not math.isnan(pr_m[i]), not math.isnan(dopp_hz[i]), not math.isnan(cn0_dbhz[i])
+        code = buffer_push(ws, st, t_s[i], sv[i], pass_idx[i], pr_m[i] if has_pr else 0.0, has_pr,
+                           dopp_hz[i] if has_dopp else 0.0, has_dopp, cn0_dbhz[i] if has_cn0 else 0.0, has_cn0,
+                           freq_hz[i])
+        if code != 0:
+            return i, code
+    return -1, 0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def eph_push_table(ws, sv, t0_s, t1_s, coef):
+    """Add segments in order (arrays of a host's table: coef n x 3 x EPH_NCOEF); returns (-1, 0)
+    when every segment was stored, else the index of the first refused one and its status."""
+    for j in range(sv.shape[0]):
+        code = eph_push(ws, sv[j], t0_s[j], t1_s[j], coef[j])
+        if code != 0:
+            return j, code
+    return -1, 0

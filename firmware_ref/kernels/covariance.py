@@ -1,0 +1,127 @@
+"""Covariance, residual statistics and the integrity outputs at the estimate."""
+
+import math
+
+import numba
+import numpy as np
+
+from .. import status as st_codes
+from ..settings import SOLVER_GN
+from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
+from .geometry import enu_basis, geodetic_from_ecef
+from .linalg import cholesky, cholesky_inverse
+from .normal import ACC_SANDWICH, ACC_WEIGHTED, accumulate
+
+CHI2_Z = 3.0902           # one-sided normal quantile of the 1e-3 false-alarm probability
+K_MD = 5.33               # horizontal error bound multiplier (missed detection 1e-7, Gaussian)
+WEAK_AXIS_RATIO = 20.0    # sigma_major / sigma_minor above this: the formal sigma is unreliable
+FLAG_CHI2_FAILED = 1
+FLAG_WEAK_GEOMETRY = 2
+
+@numba.njit(cache=True, error_model="numpy")
+def _covariance(ws, st):
+    """Formal covariance at ws.x into ws.cov, residual statistics, horizontal/vertical sigma.
+
+    LM (weighted): (J^T W J)^-1. GN (unweighted): the sandwich (J^T J)^-1 J^T Sigma J (J^T J)^-1,
+    which is the true covariance of an unweighted estimate. Pinned states get zero rows.
+    """
+    ns = ws.n_state
+    if st.solver == SOLVER_GN:
+        chi2, cost = accumulate(ws, st, ws.x, ACC_SANDWICH, ws.normal, ws.rhs, ws.normal_trial)
+    else:
+        chi2, cost = accumulate(ws, st, ws.x, ACC_WEIGHTED, ws.normal, ws.rhs, ws.normal_trial)
+    ws.chi2 = chi2
+    ws.cost = cost
+    s = cholesky(ws.normal, ws.chol, ns, st.pivot_rel_tol)
+    if s != st_codes.CONVERGED:
+        return s
+    cholesky_inverse(ws.chol, ws.cov, ws.dx, ns)
+    if st.solver == SOLVER_GN:
+        # normal_trial holds J^T Sigma J. normal <- aux * inv ; chol <- inv * normal ; cov <- chol
+        for a in range(ns):
+            for c in range(ns):
+                acc = 0.0
+                for k in range(ns):
+                    acc += ws.normal_trial[a, k] * ws.cov[k, c]
+                ws.normal[a, c] = acc
+        for a in range(ns):
+            for c in range(ns):
+                acc = 0.0
+                for k in range(ns):
+                    acc += ws.cov[a, k] * ws.normal[k, c]
+                ws.chol[a, c] = acc
+        for a in range(ns):
+            for c in range(ns):
+                ws.cov[a, c] = ws.chol[a, c]
+    for p in range(ws.n_pass):
+        for k in (3 + 2 * p, 4 + 2 * p):
+            pinned = ws.pass_bias_pinned[p] if k == 3 + 2 * p else ws.pass_drift_pinned[p]
+            if pinned:
+                for a in range(ns):
+                    ws.cov[k, a] = 0.0
+                    ws.cov[a, k] = 0.0
+    # residual RMS per type
+    spr, srr = 0.0, 0.0
+    npr, nrr = 0, 0
+    for i in range(ws.n_meas):
+        f = ws.meas_flags[i]
+        if f & HAS_PR and not f & EXCL_PR:
+            spr += np.float64(ws.meas_res_pr_m[i]) ** 2
+            npr += 1
+        if f & HAS_DOPP and not f & EXCL_RR:
+            srr += np.float64(ws.meas_res_rr_mps[i]) ** 2
+            nrr += 1
+    ws.n_pr = npr
+    ws.n_rr = nrr
+    ws.rms_pr_m = math.sqrt(spr / npr) if npr > 0 else 0.0
+    ws.rms_rr_mps = math.sqrt(srr / nrr) if nrr > 0 else 0.0
+    # horizontal / vertical sigma from the ENU rotation of the position block
+    lat, lon, h = geodetic_from_ecef(ws.x[0], ws.x[1], ws.x[2])
+    e = enu_basis(lat, lon)
+    var_e = _bilinear(ws.cov, e[0], e[1], e[2], e[0], e[1], e[2])
+    var_n = _bilinear(ws.cov, e[3], e[4], e[5], e[3], e[4], e[5])
+    var_u = _bilinear(ws.cov, e[6], e[7], e[8], e[6], e[7], e[8])
+    ws.sigma_h_m = math.sqrt(max(var_e + var_n, 0.0))
+    ws.sigma_v_m = math.sqrt(max(var_u, 0.0))
+    _integrity(ws, e, var_e, var_n)
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _integrity(ws, e, var_e, var_n):
+    """Chi-square test (Wilson-Hilferty threshold at false-alarm 1e-3), a horizontal error bound
+    K_MD * sigma_major (inflated by sqrt(chi2 / dof) when the residuals say the sigmas are too
+    small), and the weak-geometry flag (the error ellipse's axis ratio above WEAK_AXIS_RATIO, e.g.
+    a near-singular cross-track direction)."""
+    cov_en = _bilinear(ws.cov, e[0], e[1], e[2], e[3], e[4], e[5])
+    half_tr = 0.5 * (var_e + var_n)
+    disc = math.sqrt(max(0.25 * (var_e - var_n) ** 2 + cov_en * cov_en, 0.0))
+    major = math.sqrt(max(half_tr + disc, 0.0))
+    minor = math.sqrt(max(half_tr - disc, 0.0))
+    flags = 0
+    if ws.dof > 0:
+        d = float(ws.dof)
+        a = 2.0 / (9.0 * d)
+        ws.chi2_threshold = d * (1.0 - a + CHI2_Z * math.sqrt(a)) ** 3
+        if ws.chi2 > ws.chi2_threshold:
+            flags |= FLAG_CHI2_FAILED
+        inflate = max(1.0, math.sqrt(ws.chi2 / d))
+    else:
+        ws.chi2_threshold = math.inf
+        inflate = 1.0
+    if minor <= 0.0 or major > WEAK_AXIS_RATIO * minor:
+        flags |= FLAG_WEAK_GEOMETRY
+    ws.integrity_flags = flags
+    ws.hor_error_bound_m = K_MD * major * inflate
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _bilinear(cov, a0, a1, a2, b0, b1, b2):
+    """a^T C b over the position block."""
+    a = (a0, a1, a2)
+    b = (b0, b1, b2)
+    acc = 0.0
+    for i in range(3):
+        for j in range(3):
+            acc += a[i] * cov[i, j] * b[j]
+    return acc

@@ -1,0 +1,117 @@
+"""Settings check and the preparation every solve starts with: sigmas per row, the pass table's
+pinned flags, the active state size and the observation counts."""
+
+import math
+
+import numba
+import numpy as np
+
+from .. import status as st_codes
+from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, WEIGHT_CN0
+from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
+from .models import chip_rate_for, dll_sigma_m, fll_sigma_mps
+
+PASS_MIN_EXTRA_OBS = 3      # a pass must carry this many observations beyond its own clock unknowns:
+                            # as many as the position has, so that it says something about the position
+                            # and cannot fit itself exactly (one row in a pass of its own fits exactly
+                            # whatever the position, and freed the rest to move 433 km in a test); and
+                            # a one-satellite pass must span settings.pass_min_span_s
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _in(v, bounds):
+    """low <= v <= high (False for NaN)."""
+    return bounds[0] <= v <= bounds[1]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def settings_check(st, max_iter_slots):
+    """Every field of the settings record inside settings.RANGES (read from settings.BOUNDS, so
+    the ranges are written once; a test sets each field out of range in turn), and the ordered
+    pairs in order. A record built by hand or received over CAN gets the same check."""
+    b = BOUNDS
+    ok = (_in(st.solver, b.solver) and _in(st.max_iter, b.max_iter) and st.max_iter <= max_iter_slots
+          and _in(st.use_tropo, b.use_tropo) and _in(st.weight_mode, b.weight_mode)
+          and _in(st.step_tol_m, b.step_tol_m) and _in(st.sigma_pr_m, b.sigma_pr_m)
+          and _in(st.sigma_rr_mps, b.sigma_rr_mps) and _in(st.lm_mu_init, b.lm_mu_init)
+          and _in(st.lm_mu_max, b.lm_mu_max) and _in(st.pivot_rel_tol, b.pivot_rel_tol)
+          and _in(st.max_radius_m, b.max_radius_m) and _in(st.dll_bw_hz, b.dll_bw_hz)
+          and _in(st.dll_spacing_chip, b.dll_spacing_chip) and _in(st.t_coh_s, b.t_coh_s)
+          and _in(st.fll_bw_hz, b.fll_bw_hz) and _in(st.ambiguity_dchi2, b.ambiguity_dchi2)
+          and _in(st.ambiguity_min_sep_m, b.ambiguity_min_sep_m) and _in(st.fde, b.fde)
+          and _in(st.fde_k, b.fde_k) and _in(st.fde_max_rounds, b.fde_max_rounds)
+          and _in(st.fde_max_fraction, b.fde_max_fraction) and _in(st.reweight, b.reweight)
+          and _in(st.reweight_ratio, b.reweight_ratio) and _in(st.use_height_aid, b.use_height_aid)
+          and _in(st.height_aid_m, b.height_aid_m) and _in(st.height_aid_sigma_m, b.height_aid_sigma_m)
+          and _in(st.freq_min_hz, b.freq_min_hz) and _in(st.freq_max_hz, b.freq_max_hz)
+          and _in(st.pass_min_span_s, b.pass_min_span_s) and _in(st.short_pass, b.short_pass)
+          and _in(st.height_min_m, b.height_min_m) and _in(st.height_max_m, b.height_max_m)
+          and _in(st.init_fallback, b.init_fallback)
+          and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m)
+    return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
+
+
+@numba.njit(cache=True, error_model="numpy")
+def prepare(ws, st):
+    """Sigmas per row, the pass table's pinned flags, the active state size; checks counts: too
+    few observations for the unknowns, and the pass rule (PASS_UNDETERMINED, or with short_pass = 1
+    the pass's drift pinned; see PASS_MIN_EXTRA_OBS)."""
+    s = settings_check(st, ws.iter_cost.shape[0])
+    if s != st_codes.CONVERGED:
+        return s
+    n_obs = 0
+    for i in range(ws.n_meas):
+        flags = ws.meas_flags[i]
+        if st.weight_mode == WEIGHT_CN0 and flags & HAS_CN0:
+            f = np.float64(ws.meas_freq_hz[i])
+            cn0 = np.float64(ws.meas_cn0_dbhz[i])
+            sig_pr = dll_sigma_m(cn0, chip_rate_for(f), st.dll_bw_hz, st.dll_spacing_chip, st.t_coh_s)
+            sig_rr = fll_sigma_mps(cn0, f, st.fll_bw_hz, st.t_coh_s)
+        else:
+            sig_pr = st.sigma_pr_m
+            sig_rr = st.sigma_rr_mps
+        ws.meas_sigma_pr_m[i] = sig_pr * ws.pass_scale_pr[ws.meas_pass[i]]
+        ws.meas_sigma_rr_mps[i] = sig_rr * ws.pass_scale_rr[ws.meas_pass[i]]
+        if flags & HAS_PR and not flags & EXCL_PR:
+            n_obs += 1
+        if flags & HAS_DOPP and not flags & EXCL_RR:
+            n_obs += 1
+    ws.n_state = 3 + 2 * ws.n_pass
+    n_unknown = 3
+    undetermined = False
+    for p in range(ws.n_pass):
+        n_p = ws.pass_n_pr[p] + ws.pass_n_rr[p]
+        ws.pass_bias_pinned[p] = 1 if ws.pass_n_pr[p] == 0 else 0
+        ws.pass_drift_pinned[p] = 1 if n_p == 0 else 0
+        clock_unknowns = 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
+        if n_p > 0 and (n_p < clock_unknowns + PASS_MIN_EXTRA_OBS
+                        or _single_satellite_span(ws, p) < st.pass_min_span_s):
+            if st.short_pass == SHORT_PASS_PIN_DRIFT:
+                ws.pass_drift_pinned[p] = 1
+                clock_unknowns -= 1
+            else:
+                undetermined = True
+        n_unknown += clock_unknowns
+    n_obs += 1 if st.use_height_aid else 0
+    ws.dof = n_obs - n_unknown
+    if ws.n_meas == 0 or n_obs < n_unknown:
+        return st_codes.TOO_FEW_MEASUREMENTS
+    if undetermined:
+        return st_codes.PASS_UNDETERMINED
+    return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _single_satellite_span(ws, p):
+    """Seconds from the first to the last row of pass p when one satellite made all its rows; inf
+    when several did (satellites seen at one epoch separate the clock from the position, as every
+    GNSS fix does; one satellite needs time: its geometry changes only as it moves)."""
+    t_last = ws.pass_t0_s[p]
+    sv = -1
+    for i in range(ws.n_meas):
+        if ws.meas_pass[i] == p:
+            if sv >= 0 and ws.meas_sv[i] != sv:
+                return math.inf
+            sv = ws.meas_sv[i]
+            t_last = ws.meas_t_s[i]
+    return t_last - ws.pass_t0_s[p]
