@@ -12,9 +12,9 @@ N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
 # Light time: the ephemeris gives position and three derivatives at t_rx (one Clenshaw sweep), and
-# tau follows from the satellite moving along that cubic. The first guess |s(t_rx) - r| / c is off
-# by |rho_dot| tau / c (~3e-7 s); each fixed-point iteration contracts the error by |rho_dot| / c
-# ~ 3e-5, so after LIGHT_TIME_ITER + 1 = 3 iterations it is ~1e-20 s: the range is exact.
+# tau follows from the satellite moving along that cubic (models.predict). The first guess
+# |s(t_rx) - r| / c is off by |rho_dot| tau / c (~3e-7 s); each fixed-point iteration contracts the
+# error by |rho_dot| / c ~ 3e-5, so after LIGHT_TIME_ITER = 2 it is ~3e-16 s (the range to 2e-12 m).
 LIGHT_TIME_ITER = 2
 # Ephemeris: per axis a Chebyshev series of degree EPH_DEGREE over a segment of at most
 # EPH_MAX_SPAN_S (measured on Kepler+J2 at 520 km and 1200 km: under 3 micrometres and 0.4 um/s;

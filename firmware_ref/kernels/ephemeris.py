@@ -24,55 +24,6 @@ SPAN_TOLERANCE = 1e-9       # relative: a segment of exactly EPH_MAX_SPAN_S surv
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _clenshaw(coef, seg, axis, u):
-    """sum_k c_k T_k(u) and its derivative d/du, by Clenshaw's recurrence (one sweep, no powers)."""
-    b1, b2, d1, d2 = 0.0, 0.0, 0.0, 0.0
-    two_u = 2.0 * u
-    for k in range(coef.shape[2] - 1, 0, -1):
-        b0 = two_u * b1 - b2 + coef[seg, axis, k]
-        d0 = 2.0 * b1 + two_u * d1 - d2
-        b2, b1 = b1, b0
-        d2, d1 = d1, d0
-    return coef[seg, axis, 0] + u * b1 - b2, b1 + u * d1 - d2
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _clenshaw3(coef, seg, axis, u):
-    """sum_k c_k T_k(u) and its first three derivatives d^n/du^n, in one sweep: differentiating
-    b_k = 2u b_{k+1} - b_{k+2} + c_k n times gives b^(n)_k = 2n b^(n-1)_{k+1} + 2u b^(n)_{k+1} - b^(n)_{k+2},
-    and f^(n) = n b^(n-1)_1 + u b^(n)_1 - b^(n)_2."""
-    b1, b2, d1, d2, e1, e2, g1, g2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    two_u = 2.0 * u
-    for k in range(coef.shape[2] - 1, 0, -1):
-        b0 = two_u * b1 - b2 + coef[seg, axis, k]
-        d0 = 2.0 * b1 + two_u * d1 - d2
-        e0 = 4.0 * d1 + two_u * e1 - e2
-        g0 = 6.0 * e1 + two_u * g1 - g2
-        b2, b1 = b1, b0
-        d2, d1 = d1, d0
-        e2, e1 = e1, e0
-        g2, g1 = g1, g0
-    return (coef[seg, axis, 0] + u * b1 - b2, b1 + u * d1 - d2, 2.0 * d1 + u * e1 - e2,
-            3.0 * e1 + u * g1 - g2)
-
-
-@numba.njit(cache=True, error_model="numpy")
-def eph_taylor(coef, seg, u, inv_half):
-    """Position, velocity, acceleration and jerk (ECEF, frame of the instant) at normalised time u:
-    (px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz). The light-time solution moves along the cubic
-    they define (models.predict): over a light time of 15 ms the next term is ~1e-14 m, and the
-    satellite is evaluated at a time that does not depend on the receiver, so its rounding does
-    not jitter with the light time as the position moves (which made LM's cost test reject good
-    steps)."""
-    h1, h2 = inv_half, inv_half * inv_half
-    h3 = h2 * inv_half
-    px, vx, ax, jx = _clenshaw3(coef, seg, 0, u)
-    py, vy, ay, jy = _clenshaw3(coef, seg, 1, u)
-    pz, vz, az, jz = _clenshaw3(coef, seg, 2, u)
-    return (px, py, pz, vx * h1, vy * h1, vz * h1, ax * h2, ay * h2, az * h2, jx * h3, jy * h3, jz * h3)
-
-
-@numba.njit(cache=True, error_model="numpy")
 def eph_state(coef, seg, t0, t1, t):
     """ECEF position [m] and velocity [m/s] of segment ``seg`` at time t: (px, py, pz, vx, vy, vz)."""
     inv_half = 2.0 / (t1 - t0)
@@ -91,11 +42,65 @@ def eph_normalised_time(t0, t1, t):
 
 @numba.njit(cache=True, error_model="numpy")
 def eph_state_at(coef, seg, u, inv_half):
-    """Position and velocity at normalised time u (inv_half = 2 / (t1 - t0) scales the velocity)."""
-    px, dx = _clenshaw(coef, seg, 0, u)
-    py, dy = _clenshaw(coef, seg, 1, u)
-    pz, dz = _clenshaw(coef, seg, 2, u)
-    return px, py, pz, dx * inv_half, dy * inv_half, dz * inv_half
+    """Position and velocity at normalised time u (inv_half = 2 / (t1 - t0) scales the velocity).
+
+    Clenshaw's recurrence b_k = 2u b_{k+1} - b_{k+2} + c_k gives the value c_0 + u b_1 - b_2, and
+    its derivative d_k = 2 b_{k+1} + 2u d_{k+1} - d_{k+2} the slope b_1 + u d_1 - d_2, for the three
+    axes in one loop: the six recurrences are independent, so the processor overlaps them (one call
+    per axis ran their dependent chains one after another)."""
+    bx1 = bx2 = dx1 = dx2 = by1 = by2 = dy1 = dy2 = bz1 = bz2 = dz1 = dz2 = 0.0
+    two_u = 2.0 * u
+    for k in range(coef.shape[2] - 1, 0, -1):
+        dx0 = 2.0 * bx1 + two_u * dx1 - dx2
+        dy0 = 2.0 * by1 + two_u * dy1 - dy2
+        dz0 = 2.0 * bz1 + two_u * dz1 - dz2
+        bx0 = two_u * bx1 - bx2 + coef[seg, 0, k]
+        by0 = two_u * by1 - by2 + coef[seg, 1, k]
+        bz0 = two_u * bz1 - bz2 + coef[seg, 2, k]
+        dx2, dx1, dy2, dy1, dz2, dz1 = dx1, dx0, dy1, dy0, dz1, dz0
+        bx2, bx1, by2, by1, bz2, bz1 = bx1, bx0, by1, by0, bz1, bz0
+    return (coef[seg, 0, 0] + u * bx1 - bx2, coef[seg, 1, 0] + u * by1 - by2, coef[seg, 2, 0] + u * bz1 - bz2,
+            (bx1 + u * dx1 - dx2) * inv_half, (by1 + u * dy1 - dy2) * inv_half, (bz1 + u * dz1 - dz2) * inv_half)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def eph_motion_at(coef, seg, u, inv_half):
+    """Position, velocity, acceleration and jerk (ECEF, frame of the instant) at normalised time u:
+    (px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz), one sweep for the three axes and four orders.
+    Differentiating b_k = 2u b_{k+1} - b_{k+2} + c_k n times gives
+    b^(n)_k = 2n b^(n-1)_{k+1} + 2u b^(n)_{k+1} - b^(n)_{k+2}, and f^(n) = n b^(n-1)_1 + u b^(n)_1 - b^(n)_2;
+    the twelve recurrences are independent, so one loop lets the processor overlap them. The light
+    time moves the satellite along the cubic they define (models.predict): over 15 ms the next term
+    is ~1e-14 m. Measured on the way: point-mass gravity instead of the second derivative left the
+    velocity 8e-5 m/s off after 5 ms (J2), and dropping the jerk 1e-7 m/s (0.5 mm on an exact fix)."""
+    bx1 = bx2 = dx1 = dx2 = ex1 = ex2 = gx1 = gx2 = 0.0
+    by1 = by2 = dy1 = dy2 = ey1 = ey2 = gy1 = gy2 = 0.0
+    bz1 = bz2 = dz1 = dz2 = ez1 = ez2 = gz1 = gz2 = 0.0
+    two_u = 2.0 * u
+    for k in range(coef.shape[2] - 1, 0, -1):
+        gx0 = 6.0 * ex1 + two_u * gx1 - gx2
+        gy0 = 6.0 * ey1 + two_u * gy1 - gy2
+        gz0 = 6.0 * ez1 + two_u * gz1 - gz2
+        ex0 = 4.0 * dx1 + two_u * ex1 - ex2
+        ey0 = 4.0 * dy1 + two_u * ey1 - ey2
+        ez0 = 4.0 * dz1 + two_u * ez1 - ez2
+        dx0 = 2.0 * bx1 + two_u * dx1 - dx2
+        dy0 = 2.0 * by1 + two_u * dy1 - dy2
+        dz0 = 2.0 * bz1 + two_u * dz1 - dz2
+        bx0 = two_u * bx1 - bx2 + coef[seg, 0, k]
+        by0 = two_u * by1 - by2 + coef[seg, 1, k]
+        bz0 = two_u * bz1 - bz2 + coef[seg, 2, k]
+        gx2, gx1, gy2, gy1, gz2, gz1 = gx1, gx0, gy1, gy0, gz1, gz0
+        ex2, ex1, ey2, ey1, ez2, ez1 = ex1, ex0, ey1, ey0, ez1, ez0
+        dx2, dx1, dy2, dy1, dz2, dz1 = dx1, dx0, dy1, dy0, dz1, dz0
+        bx2, bx1, by2, by1, bz2, bz1 = bx1, bx0, by1, by0, bz1, bz0
+    h1 = inv_half
+    h2 = h1 * h1
+    h3 = h2 * h1
+    return (coef[seg, 0, 0] + u * bx1 - bx2, coef[seg, 1, 0] + u * by1 - by2, coef[seg, 2, 0] + u * bz1 - bz2,
+            (bx1 + u * dx1 - dx2) * h1, (by1 + u * dy1 - dy2) * h1, (bz1 + u * dz1 - dz2) * h1,
+            (2.0 * dx1 + u * ex1 - ex2) * h2, (2.0 * dy1 + u * ey1 - ey2) * h2, (2.0 * dz1 + u * ez1 - ez2) * h2,
+            (3.0 * ex1 + u * gx1 - gx2) * h3, (3.0 * ey1 + u * gy1 - gy2) * h3, (3.0 * ez1 + u * gz1 - gz2) * h3)
 
 
 @numba.njit(cache=True, error_model="numpy")

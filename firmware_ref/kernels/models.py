@@ -12,7 +12,7 @@ import numba
 
 from ..constants import C_MPS, OMEGA_E_RADPS
 from ..sizes import LIGHT_TIME_ITER
-from .ephemeris import eph_normalised_time, eph_taylor
+from .ephemeris import eph_motion_at, eph_normalised_time
 
 # Standard atmosphere at sea level for the Saastamoinen model (RTKLIB's choice of values).
 STD_PRESSURE_HPA = 1013.25
@@ -80,24 +80,28 @@ def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
 
     Steps:
       1. light time tau from |R(omega tau) s(t_rx - tau) - r| = c tau, s moving along the cubic of
-         the segment's derivatives at t_rx (exact to ~1e-14 m over 15 ms), LIGHT_TIME_ITER + 1
-         fixed-point iterations (each contracts the error by |rho_dot| / c ~ 3e-5);
+         the segment's position and three derivatives at t_rx (ephemeris.eph_motion_at: the next
+         term is ~1e-14 m over 15 ms), LIGHT_TIME_ITER fixed-point iterations
+         (each contracts the error by |rho_dot| / c ~ 3e-5). The series is evaluated at t_rx, which
+         does not depend on the receiver: evaluated at t_rx - tau, its rounding (and a double's
+         7e-12 s resolution at t ~ 5e4 s, 5e-8 m of flight) jittered the range as the iterate
+         moved, and LM's cost test rejected good steps;
       2. rotate s and the inertial velocity v + omega x s by theta = omega tau;
       3. range-rate u . (v_I - omega x r) / (1 + u . v_I / c);
       4. exact partials with respect to r, the light time's own dependence on r included: the
          signal leaves earlier from a farther receiver, so d s' / d tau = -v_I' and
-         d v_I' / d tau = -a_I' (the inertial acceleration, from the segment's own second
-         derivative), with d tau / d r = (d rho / d r) / c.
+         d v_I' / d tau = -a_I' (the inertial acceleration, from the segment's second derivative),
+         with d tau / d r = (d rho / d r) / c.
     Returns (rho, rho_dot, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz): d rho / d r,
     d rho_dot / d r, the unit line of sight u (receiver to satellite) and the satellite's velocity
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
-    # 1. light time, along the cubic the segment gives at t_rx (ephemeris.eph_taylor)
+    # 1. light time, along the cubic of the segment's motion at t_rx (see above)
     u_rx, du_dt = eph_normalised_time(t0, t1, t_rx)
-    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_taylor(coef, seg, u_rx, du_dt)
+    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_motion_at(coef, seg, u_rx, du_dt)
     dx, dy, dz = px - rx, py - ry, pz - rz
     tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
-    for _ in range(LIGHT_TIME_ITER + 1):
+    for _ in range(LIGHT_TIME_ITER):
         sx, sy, sz = _back(px, qvx, ax, jx, tau), _back(py, qvy, ay, jy, tau), _back(pz, qvz, az, jz, tau)
         c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)
         dx = sx * c + sy * s - rx
