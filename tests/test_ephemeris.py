@@ -47,12 +47,24 @@ def test_fit_meets_the_targets_everywhere_in_a_segment(name):
 
 
 def test_kernel_evaluation_equals_numpy():
+    """eph_state (value and first derivative) and eph_motion_at (up to the third, one sweep for all
+    axes and orders) against numpy's Chebyshev series and its derivatives."""
+    from numpy.polynomial import chebyshev as cheb
+
+    from firmware_ref.kernels.ephemeris import eph_motion_at, eph_normalised_time
+
     eph = fit_orbit(1, iov_orbit(), 100.0, 900.0)
+    t0, t1, c = eph.t0_s[0], eph.t1_s[0], eph.coef[0]
     for t in np.linspace(100.0, 900.0, 17):
         p, v = eph.state(1, t)
-        got = np.array(kern.eph_state(eph.coef, 0, eph.t0_s[0], eph.t1_s[0], t))
+        got = np.array(kern.eph_state(eph.coef, 0, t0, t1, t))
         np.testing.assert_allclose(got[:3], p[0], atol=1e-7)
         np.testing.assert_allclose(got[3:], v[0], atol=1e-10)
+        u, du = eph_normalised_time(t0, t1, t)
+        motion = np.array(eph_motion_at(eph.coef, 0, u, du)).reshape(4, 3)
+        for n in range(4):
+            want = [cheb.chebval(u, cheb.chebder(c[a], n)) * du**n for a in range(3)]
+            np.testing.assert_allclose(motion[n], want, rtol=1e-12, atol=1e-7 * 1e-3**n)
 
 
 def test_the_table_refuses_overlap_overflow_and_nonsense():
