@@ -201,7 +201,10 @@ class SspSolver:
     since the rows' transmit times follow from the receiver position.
     """
 
-    ROW_FIT_ROUNDS = 2   # measured: the fix moves by < 1e-6 m on a third round (tests/test_exact.py)
+    # measured on exact rows (fix against the orbit's own table's): 0.99 m with the rough light time
+    # alone, 4.6e-4 m after one refit, 1.2e-7 m after two; examples/iov-outdoor.csv moves 2.9 m,
+    # 1.7 mm, then 7e-7 m on a third
+    ROW_FIT_ROUNDS = 2
 
     def __init__(self, n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None,
                  **settings):
@@ -233,13 +236,21 @@ class SspSolver:
         """Add one ephemeris segment (coef: 3 x EPH_NCOEF); returns the table's status, never raises
         (``last_refusal`` says why it refused)."""
         self.last_refusal = ""
-        c = np.asarray(coef, dtype=float)
+        try:
+            sv_, t0, t1 = _integer("sv", sv), _number("t0_s", t0_s), _number("t1_s", t1_s)
+            c = np.asarray(coef, dtype=float)
+        except (_RowError, TypeError, ValueError) as exc:
+            self.last_refusal = f"segment: {exc}"
+            return Status.INVALID_INPUT
         if c.shape != (3, sizes.EPH_NCOEF):
             self.last_refusal = f"coef must be 3 x {sizes.EPH_NCOEF}, got shape {c.shape}"
             return Status.INVALID_INPUT
-        code = solver.eph_push(self.ws, int(sv), float(t0_s), float(t1_s), np.ascontiguousarray(c))
+        if not 0 <= sv_ <= solver.SV_MAX:
+            self.last_refusal = self._segment_refusal(Status.INVALID_INPUT, sv_, t0, t1)
+            return Status.INVALID_INPUT
+        code = solver.eph_push(self.ws, sv_, t0, t1, np.ascontiguousarray(c))
         if code != 0:
-            self.last_refusal = self._segment_refusal(code, int(sv), float(t0_s), float(t1_s))
+            self.last_refusal = self._segment_refusal(code, sv_, t0, t1)
         return Status(code)
 
     def _segment_refusal(self, code: int, sv: int, t0: float, t1: float) -> str:
@@ -451,23 +462,26 @@ class _RowError(ValueError):
 INT64_MAX = 2**63 - 1
 
 
+def _number(name, v) -> float:
+    """v as a float, or _RowError naming the field when it is not a number (bools are not)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise _RowError(f"{name} must be a number, got {v!r}")
+    return float(v)
+
+
+def _integer(name, v) -> int:
+    f = _number(name, v)
+    if not (math.isfinite(f) and f == int(f) and abs(int(v)) <= INT64_MAX):
+        raise _RowError(f"{name} must be an integer within int64, got {v!r}")
+    return int(v)
+
+
 def _row_values(t_rx_s, sv, pass_id, pr_m, dopp_hz, cn0_dbhz, freq_hz) -> dict:
     """One row's values as Python floats and ints, or _RowError naming the field that is not a
     number of the right kind (the kernels take only int64 and float64)."""
-    def num(name, v):
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise _RowError(f"{name} must be a number, got {v!r}")
-        return float(v)
-
-    def integer(name, v):
-        f = num(name, v)
-        if not (math.isfinite(f) and f == int(f) and abs(int(v)) <= INT64_MAX):
-            raise _RowError(f"{name} must be an integer within int64, got {v!r}")
-        return int(v)
-
-    return {"t_rx_s": num("t_rx_s", t_rx_s), "sv": integer("sv", sv), "pass_id": integer("pass", pass_id),
-            "pr_m": num("pr_m", pr_m), "dopp_hz": num("dopp_hz", dopp_hz), "cn0_dbhz": num("cn0_dbhz", cn0_dbhz),
-            "freq_hz": num("freq_hz", freq_hz)}
+    return {"t_rx_s": _number("t_rx_s", t_rx_s), "sv": _integer("sv", sv), "pass_id": _integer("pass", pass_id),
+            "pr_m": _number("pr_m", pr_m), "dopp_hz": _number("dopp_hz", dopp_hz),
+            "cn0_dbhz": _number("cn0_dbhz", cn0_dbhz), "freq_hz": _number("freq_hz", freq_hz)}
 
 
 def row_problem(row: dict, st) -> str:

@@ -109,6 +109,9 @@ def test_segment_refusals_name_the_segment():
     assert "overlaps a segment of sv 4" in s.last_refusal
     assert s.push_segment(4, 0.0, 1.0, np.zeros((2, EPH_NCOEF))) == Status.INVALID_INPUT
     assert "coef must be 3 x 11" in s.last_refusal
+    assert s.push_segment("four", 0.0, 1.0, eph.coef[0]) == Status.INVALID_INPUT and "sv must be" in s.last_refusal
+    assert s.push_segment(4, "soon", 1.0, eph.coef[0]) == Status.INVALID_INPUT
+    assert s.push_segment(2**40, 0.0, 1.0, eph.coef[0]) == Status.INVALID_INPUT and "sv outside" in s.last_refusal
 
 
 def test_log_rows_fitted_from_their_states_give_the_orbit_tables_fix():
