@@ -103,7 +103,8 @@ class Ephemeris:
         ep, ev = np.nanmax(self.fit_pos_m, initial=np.nan), np.nanmax(self.fit_vel_mps, initial=np.nan)
         fit = ("fit error not known" if math.isnan(ep)
                else f"largest fit error {ep * 1e3:.3g} mm, {ev * 1e3:.3g} mm/s")
-        return (f"ephemeris: {len(self)} segments of {len(set(self.sv.tolist()))} satellites "
+        n, n_sv = len(self), len(set(self.sv.tolist()))
+        return (f"ephemeris: {n} segment{'s' if n != 1 else ''} of {n_sv} satellite{'s' if n_sv != 1 else ''} "
                 f"(Chebyshev degree {EPH_DEGREE}, at most {EPH_MAX_SPAN_S:g} s each); {fit}")
 
 
