@@ -1,7 +1,7 @@
 """Fault injection between the emulator and the device, seeded.
 
 Spec: ``drop=P,dup=P,reorder=P,corrupt=P,delay=MS,burst=N`` (any subset). P is the probability
-per measurement group, which is one frame in CAN FD and ten frames in classic CAN (a group is
+per measurement group, which is one frame in CAN FD and four frames in classic CAN (a group is
 what the node accepts or rejects, so faults are drawn per group to keep the accounting exact):
   drop     removes the group;
   dup      sends it twice (never a corrupted one);

@@ -39,9 +39,11 @@ examples:
   ssp-emu stream --log out/iov.csv --interface remote --channel ws://127.0.0.1:54701/ --speed 0 --wait 5
   ssp-emu stream iov-outdoor --speed 0 --record out/iov.blf --no-solve
   ssp-emu stream --replay out/iov.blf --interface remote --channel ws://127.0.0.1:54701/ --speed 0
-Time tags go on the bus relative to the first row (T_RX is unsigned, 1 us steps). A stream starts
-with CTRL_RESET (--no-reset to append to what the node holds) and ends with CTRL_SOLVE; --wait
-prints the node's answer to that request as JSON.
+Time tags go on the bus relative to the first row (T_RX is unsigned, 10 ns steps). A stream starts
+with CTRL_RESET (--no-reset to append to what the node holds), sends each ephemeris segment
+(EPH_FD / EPH_C) before the first measurement it covers, and ends with CTRL_SOLVE; --wait prints
+the node's answer to that request as JSON. A --log file's rows carry satellite states, not an
+ephemeris: the table is fitted from them, at the transmit times an offline solve gives.
 exit status: 0 sent (and, with --wait, answered), 1 no solution within --wait, 2 unusable input.
 """
 

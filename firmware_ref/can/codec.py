@@ -154,7 +154,7 @@ def encode_segment(values: dict, fd: bool) -> list[tuple[int, bytes]]:
 
 
 def encode_group(values: dict, fd: bool) -> list[tuple[int, bytes]]:
-    """(arbitration id, payload) frames of one group: one FD frame or ten classic ones.
+    """(arbitration id, payload) frames of one group: one FD frame or four classic ones.
 
     Raises FrameError when a value is outside its signal's range (cantools' strict check), so the
     sender learns of it rather than the bus carrying a clipped value.

@@ -61,7 +61,7 @@ class Counters:
     groups_duplicate: int = 0
     groups_out_of_order: int = 0  # arrived after a later group (still used if in the reorder window)
     groups_corrupt: int = 0       # CRC mismatch: never used
-    groups_incomplete: int = 0    # classic groups evicted before all ten frames came
+    groups_incomplete: int = 0    # classic groups evicted before all four frames came
     groups_rejected: int = 0      # complete and intact, but refused (impossible values, too late, full,
                                   # no ephemeris)
     groups_no_ephemeris: int = 0  # of groups_rejected: no segment of the satellite covered the time tag
