@@ -233,8 +233,9 @@ class SspSolver:
         self.ephemeris = None
 
     def push_segment(self, sv: int, t0_s: float, t1_s: float, coef) -> Status:
-        """Add one ephemeris segment (coef: 3 x EPH_NCOEF); returns the table's status, never raises
-        (``last_refusal`` says why it refused)."""
+        """Add one ephemeris segment (coef: 3 x EPH_NCOEF), or replace the held one of the same
+        satellite and span; returns the table's status, never raises (``last_refusal`` says why it
+        refused)."""
         self.last_refusal = ""
         try:
             sv_, t0, t1 = _integer("sv", sv), _number("t0_s", t0_s), _number("t1_s", t1_s)
@@ -258,7 +259,8 @@ class SspSolver:
         if code == Status.EPHEMERIS_FULL:
             return f"{where}: the table holds MAX_SEGMENTS = {self.max_segments} segments"
         if code == Status.EPHEMERIS_OVERLAP:
-            return f"{where}: overlaps a segment of sv {sv} already held"
+            return (f"{where}: overlaps a segment of sv {sv} already held over another span (one of exactly "
+                    "the same span replaces it)")
         if code == Status.INVALID_INPUT:
             if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 < t1 - t0 <= sizes.EPH_MAX_SPAN_S * (1 + 1e-9)):
                 return f"{where}: span must be finite, positive and at most EPH_MAX_SPAN_S = {sizes.EPH_MAX_SPAN_S:g} s"

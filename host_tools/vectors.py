@@ -344,8 +344,9 @@ def build_set(small: bool = False) -> dict:
     rows[6]["sv"] = 99
     pert.append(("fail-no-ephemeris", "row 6 names a satellite without a segment", (rows, segs), near,
                  ["no-ephemeris"]))
-    pert.append(("fail-segment-overlap", "the same segment twice", (nominal, segs + segs[:1]), near,
-                 ["ephemeris-overlap"]))
+    later = [dict(segs[0], t0_s=segs[0]["t0_s"] + 10.0)]     # the same satellite, a span that overlaps
+    pert.append(("fail-segment-overlap", "a second segment of the satellite overlapping the first",
+                 (nominal, segs + later), near, ["ephemeris-overlap"]))
     for cid, comment, inputs, init, flags in pert:
         g["cases"].append(_case(cid, comment, inputs, init, flags, g, trace=False))
     cap = _group("iteration-cap", "LM capped at 2 iterations", {"solver": SOLVER_LM, "max_iter": 2})

@@ -73,7 +73,12 @@ def test_the_table_refuses_overlap_overflow_and_nonsense():
     c = np.ascontiguousarray(eph.coef[0])
     t0, t1 = float(eph.t0_s[0]), float(eph.t1_s[0])
     assert kern.eph_push(ws, 7, t0, t1, c) == Status.CONVERGED
-    assert kern.eph_push(ws, 7, t1 - 10.0, t1 + 10.0, c) == Status.EPHEMERIS_OVERLAP
+    assert kern.eph_push(ws, 7, t0 + 10.0, t1 + 10.0, c) == Status.EPHEMERIS_OVERLAP
+    # the same span again is a changed ephemeris: it replaces the held coefficients
+    moved = c.copy()
+    moved[0, 0] += 5.0
+    assert kern.eph_push(ws, 7, t0, t1, moved) == Status.CONVERGED and ws.n_seg == 1
+    assert ws.eph_coef[0, 0, 0] == moved[0, 0]
     assert kern.eph_push(ws, 8, t0, t1, c) == Status.CONVERGED        # another satellite may overlap
     assert kern.eph_push(ws, 9, t0, t1, c) == Status.EPHEMERIS_FULL
     ws = wsp.allocate(16, 0)
@@ -85,6 +90,23 @@ def test_the_table_refuses_overlap_overflow_and_nonsense():
     assert kern.eph_push(ws, 7, t0, t1, c * 0.0) == Status.INVALID_INPUT   # at the Earth's centre
     assert kern.eph_push(ws, 7, t0, t1, c * 1e-3) == Status.INVALID_INPUT
     assert ws.n_seg == 0
+
+
+def test_a_changed_segment_replaces_the_held_one_and_the_fix_follows():
+    """The same satellite and span with new coefficients (a new ephemeris upload) replaces the held
+    segment; the rows already in the buffer are solved with it."""
+    rows = exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 4.0))
+    s = SspSolver(use_tropo=0)
+    s.load(Measurements.from_columns(**rows))
+    good = s.solve(USER_ECEF + 100.0)
+    e = rows["ephemeris"]
+    shifted = e.coef[0].copy()
+    shifted[:, 0] += 1000.0                 # the whole orbit 1.7 km away
+    assert s.push_segment(1, e.t0_s[0], e.t1_s[0], shifted) == Status.CONVERGED and int(s.ws.n_seg) == 1
+    moved = s.solve(USER_ECEF + 100.0)
+    assert np.linalg.norm(moved.ecef_m - good.ecef_m) > 100.0
+    assert s.push_segment(1, e.t0_s[0], e.t1_s[0], e.coef[0]) == Status.CONVERGED
+    assert np.linalg.norm(s.solve(USER_ECEF + 100.0).ecef_m - good.ecef_m) < 1e-6
 
 
 def test_a_row_without_its_segment_is_refused_by_name():
@@ -105,7 +127,7 @@ def test_segment_refusals_name_the_segment():
     s = SspSolver()
     eph = fit_orbit(4, iov_orbit(), 100.0, 900.0)
     assert s.push_segment(4, eph.t0_s[0], eph.t1_s[0], eph.coef[0]) == Status.CONVERGED
-    assert s.push_segment(4, eph.t0_s[0], eph.t1_s[0], eph.coef[0]) == Status.EPHEMERIS_OVERLAP
+    assert s.push_segment(4, eph.t0_s[0] + 1.0, eph.t1_s[0], eph.coef[0]) == Status.EPHEMERIS_OVERLAP
     assert "overlaps a segment of sv 4" in s.last_refusal
     assert s.push_segment(4, 0.0, 1.0, np.zeros((2, EPH_NCOEF))) == Status.INVALID_INPUT
     assert "coef must be 3 x 11" in s.last_refusal

@@ -109,23 +109,52 @@ def _finite(v):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _plausible_at(coef, seg, t0, t1, t):
-    px, py, pz, vx, vy, vz = eph_state(coef, seg, t0, t1, t)
-    r = math.sqrt(px * px + py * py + pz * pz)
-    v = math.sqrt(vx * vx + vy * vy + vz * vz)
-    return SAT_RADIUS_MIN_M <= r <= SAT_RADIUS_MAX_M and v <= SAT_SPEED_MAX_MPS
+def _at_node(coef, axis, where):
+    """(value, d/du) of a series given as a 3 x n array at u = -1 (where 0), 0 (1) or +1 (2), from
+    T_k(1) = 1, T_k(-1) = (-1)^k, T_k(0) = cos(k pi / 2) and T_k'(1) = k^2, T_k'(-1) = (-1)^(k+1) k^2,
+    T_k'(0) = k sin(k pi / 2): exact, and it needs no table slot to stage the series in."""
+    f, df = 0.0, 0.0
+    for k in range(coef.shape[1]):
+        c = coef[axis, k]
+        if where == 2:
+            f += c
+            df += k * k * c
+        elif where == 0:
+            sign = 1.0 if k % 2 == 0 else -1.0
+            f += sign * c
+            df -= sign * k * k * c
+        elif k % 2 == 0:
+            f += (1.0 if k % 4 == 0 else -1.0) * c
+        else:
+            df += (1.0 if k % 4 == 1 else -1.0) * k * c
+    return f, df
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _plausible(coef, t0, t1):
+    """The series is a satellite at its start, middle and end: radius and speed in range."""
+    inv_half = 2.0 / (t1 - t0)
+    for where in range(3):
+        px, vx = _at_node(coef, 0, where)
+        py, vy = _at_node(coef, 1, where)
+        pz, vz = _at_node(coef, 2, where)
+        r = math.sqrt(px * px + py * py + pz * pz)
+        v = math.sqrt(vx * vx + vy * vy + vz * vz) * inv_half
+        if not (SAT_RADIUS_MIN_M <= r <= SAT_RADIUS_MAX_M and v <= SAT_SPEED_MAX_MPS):
+            return False
+    return True
 
 
 @numba.njit(cache=True, error_model="numpy")
 def eph_push(ws, sv, t0, t1, coef):
-    """Add one segment (coef: 3 x EPH_NCOEF, position per axis); returns 0 or a status, the table
-    unchanged: EPHEMERIS_FULL, INVALID_INPUT (non-finite, an empty span or one beyond
-    EPH_MAX_SPAN_S, a satellite id outside 0..SV_MAX, or a series that leaves the plausible radius
-    or speed at the start, middle or end), EPHEMERIS_OVERLAP (the same satellite's segment already
-    covers part of [t0, t1]; touching ends are allowed)."""
+    """Add one segment (coef: 3 x EPH_NCOEF, position per axis), or replace the coefficients of the
+    held segment of the same satellite and exactly the same span (a changed ephemeris: the rows
+    tied to it use the new one from the next solve). Returns 0 or a status, the table unchanged:
+    INVALID_INPUT (non-finite, an empty span or one beyond EPH_MAX_SPAN_S, a satellite id outside
+    0..SV_MAX, or a series that leaves the plausible radius or speed at the start, middle or end),
+    EPHEMERIS_OVERLAP (the same satellite's segment covers part of [t0, t1] with another span;
+    touching ends are allowed), EPHEMERIS_FULL."""
     n = ws.n_seg
-    if n >= ws.eph_t0_s.shape[0]:
-        return st_codes.EPHEMERIS_FULL
     if sv < 0 or sv > SV_MAX or not (_finite(t0) and _finite(t1)):
         return st_codes.INVALID_INPUT
     if not (t1 > t0 and t1 - t0 <= EPH_MAX_SPAN_S * (1.0 + SPAN_TOLERANCE)):
@@ -136,20 +165,24 @@ def eph_push(ws, sv, t0, t1, coef):
         for k in range(coef.shape[1]):
             if not _finite(coef[a, k]):
                 return st_codes.INVALID_INPUT
+    if not _plausible(coef, t0, t1):
+        return st_codes.INVALID_INPUT
+    slot = n
     for j in range(n):
         if ws.eph_sv[j] == sv and t0 < ws.eph_t1_s[j] and ws.eph_t0_s[j] < t1:
-            return st_codes.EPHEMERIS_OVERLAP
+            if ws.eph_t0_s[j] != t0 or ws.eph_t1_s[j] != t1:
+                return st_codes.EPHEMERIS_OVERLAP
+            slot = j
+    if slot == n and n >= ws.eph_t0_s.shape[0]:
+        return st_codes.EPHEMERIS_FULL
     for a in range(3):
         for k in range(coef.shape[1]):
-            ws.eph_coef[n, a, k] = coef[a, k]
-    ws.eph_t0_s[n] = t0
-    ws.eph_t1_s[n] = t1
-    ws.eph_sv[n] = sv
-    tm = 0.5 * (t0 + t1)
-    if not (_plausible_at(ws.eph_coef, n, t0, t1, t0) and _plausible_at(ws.eph_coef, n, t0, t1, tm)
-            and _plausible_at(ws.eph_coef, n, t0, t1, t1)):
-        return st_codes.INVALID_INPUT   # written into slot n, but n_seg not advanced: not held
-    ws.n_seg = n + 1
+            ws.eph_coef[slot, a, k] = coef[a, k]
+    ws.eph_t0_s[slot] = t0
+    ws.eph_t1_s[slot] = t1
+    ws.eph_sv[slot] = sv
+    if slot == n:
+        ws.n_seg = n + 1
     return st_codes.CONVERGED
 
 

@@ -153,7 +153,7 @@ static const int ssp_vec_fail_no_ephemeris_expected_iterations = 0;
 static const int ssp_vec_fail_no_ephemeris_expected_n_state = 0;
 static const double ssp_vec_fail_no_ephemeris_expected_state[1] = {0.0};
 
-/* case fail-segment-overlap: the same segment twice; expected status ephemeris_overlap */
+/* case fail-segment-overlap: a second segment of the satellite overlapping the first; expected status ephemeris_overlap */
 static const int ssp_vec_fail_segment_overlap_n_rows = 23;
 static const double ssp_vec_fail_segment_overlap_t_rx_s[23] = {0x1.8400000000000p+6, 0x1.d400000000000p+6, 0x1.1200000000000p+7, 0x1.3a00000000000p+7, 0x1.6200000000000p+7, 0x1.8a00000000000p+7, 0x1.b200000000000p+7, 0x1.da00000000000p+7, 0x1.0100000000000p+8, 0x1.1500000000000p+8, 0x1.2900000000000p+8, 0x1.3d00000000000p+8, 0x1.5100000000000p+8, 0x1.6500000000000p+8, 0x1.7900000000000p+8, 0x1.8d00000000000p+8, 0x1.a100000000000p+8, 0x1.b500000000000p+8, 0x1.c900000000000p+8, 0x1.dd00000000000p+8, 0x1.f100000000000p+8, 0x1.0280000000000p+9, 0x1.0c80000000000p+9};
 static const int32_t ssp_vec_fail_segment_overlap_sv[23] = {1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1};
@@ -167,7 +167,7 @@ static const int32_t ssp_vec_fail_segment_overlap_has_cn0[23] = {1, 1, 1, 1, 1, 
 static const double ssp_vec_fail_segment_overlap_freq_hz[23] = {0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30, 0x1.7be0b01000000p+30};
 static const int ssp_vec_fail_segment_overlap_n_segments = 2;
 static const int32_t ssp_vec_fail_segment_overlap_seg_sv[2] = {1, 1};
-static const double ssp_vec_fail_segment_overlap_seg_t0_s[2] = {0x1.839999999999ap+6, 0x1.839999999999ap+6};
+static const double ssp_vec_fail_segment_overlap_seg_t0_s[2] = {0x1.839999999999ap+6, 0x1.ab9999999999ap+6};
 static const double ssp_vec_fail_segment_overlap_seg_t1_s[2] = {0x1.130cccccccccdp+9, 0x1.130cccccccccdp+9};
 static const double ssp_vec_fail_segment_overlap_seg_coef[2][3][11] = {
     {{0x1.0adb6db256c12p+20, -0x1.341e858b9857ep+19, -0x1.fc78e2f135833p+12, 0x1.026dcf3c9678ep+11, -0x1.929fc2a28d94ap-1, -0x1.f71728f4629a1p+0, 0x1.9931eb326b5d8p-8, 0x1.c8cdebf00224ap-11, -0x1.c46e7e6854ae3p-19, -0x1.dd3e004494e52p-23, 0x1.9801125394894p-31}, {-0x1.1d68a38905125p+22, 0x1.0611f7e285d6dp+20, 0x1.324c842e65d8cp+16, -0x1.55eadc4d5058fp+11, -0x1.b79e62d155d17p+6, 0x1.0fad6b9a26ef5p+1, 0x1.fd433d92e9689p-5, -0x1.a21eb2f626d1ap-11, -0x1.3e96117788366p-16, 0x1.7e2ec4da34b86p-23, 0x1.f13b25cb479cap-29}, {0x1.24ef07043d8f9p+22, 0x1.226f382c4c901p+20, -0x1.268a0407da845p+16, -0x1.82d5c4db53c7ap+11, 0x1.8796bc50f5c1ap+6, 0x1.345658f354308p+1, -0x1.9fffb853e62c9p-5, -0x1.d3d3b6d3c8ebfp-11, 0x1.d94cde7d18031p-17, 0x1.9dba791d7ef2dp-23, -0x1.2a791d7ef2d5dp-29}},
