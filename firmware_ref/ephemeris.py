@@ -143,6 +143,13 @@ def _max_error(coef, t0, t1, t, pos, vel):
     return float(np.max(np.abs(p - pos))), float(np.max(np.abs(v - vel)))
 
 
+def _nodes(t0: float, t1: float) -> np.ndarray:
+    """NODES_PER_COEF x EPH_NCOEF Chebyshev nodes (first kind) of [t0, t1]: where a series is sampled
+    to be fitted."""
+    n = NODES_PER_COEF * EPH_NCOEF
+    return 0.5 * (t0 + t1) + 0.5 * (t1 - t0) * np.cos(np.pi * (np.arange(n) + 0.5) / n)
+
+
 def fit_function(sv: int, state_fn, t_start: float, t_end: float) -> Ephemeris:
     """Segments of ``sv`` over [t_start, t_end] from ``state_fn(t) -> (pos (n, 3), vel (n, 3))``
     (ECEF, frame of t): equal segments of at most EPH_MAX_SPAN_S, each fitted at Chebyshev nodes
@@ -151,11 +158,9 @@ def fit_function(sv: int, state_fn, t_start: float, t_end: float) -> Ephemeris:
         raise EphemerisError(f"sv {sv}: empty or non-finite span [{t_start!r}, {t_end!r}] s")
     n_seg = max(1, math.ceil((t_end - t_start) / EPH_MAX_SPAN_S - 1e-9))
     edges = np.linspace(t_start, t_end, n_seg + 1)
-    n_nodes = NODES_PER_COEF * EPH_NCOEF
-    k = np.arange(n_nodes)
     rows = []
     for t0, t1 in zip(edges[:-1], edges[1:]):
-        t = 0.5 * (t0 + t1) + 0.5 * (t1 - t0) * np.cos(np.pi * (k + 0.5) / n_nodes)
+        t = _nodes(t0, t1)
         pos, vel = state_fn(t)
         coef = _fit(t, np.asarray(pos, float), np.asarray(vel, float), t0, t1)
         tc = np.linspace(t0, t1, CHECK_POINTS)
@@ -169,9 +174,7 @@ def refit_segment(eph: Ephemeris, j: int, t0: float, t1: float) -> np.ndarray:
     """Segment j's series re-expanded over [t0, t1] (a transport's rounded bounds, nanoseconds
     off the fitted ones): fitted to its own values at Chebyshev nodes of the new span, so the
     satellite it describes is unchanged to the fit's precision (~1e-9 m)."""
-    n_nodes = NODES_PER_COEF * EPH_NCOEF
-    k = np.arange(n_nodes)
-    t = 0.5 * (t0 + t1) + 0.5 * (t1 - t0) * np.cos(np.pi * (k + 0.5) / n_nodes)
+    t = _nodes(t0, t1)
     pos, vel = _evaluate(eph.coef[j], eph.t0_s[j], eph.t1_s[j], t)
     return _fit(t, pos, vel, t0, t1)
 

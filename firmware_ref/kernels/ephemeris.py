@@ -25,9 +25,12 @@ SPAN_TOLERANCE = 1e-9       # relative: a segment of exactly EPH_MAX_SPAN_S surv
 
 @numba.njit(cache=True, error_model="numpy")
 def eph_state(coef, seg, t0, t1, t):
-    """ECEF position [m] and velocity [m/s] of segment ``seg`` at time t: (px, py, pz, vx, vy, vz)."""
-    inv_half = 2.0 / (t1 - t0)
-    return eph_state_at(coef, seg, (t - 0.5 * (t0 + t1)) * inv_half, inv_half)
+    """ECEF position [m] and velocity [m/s] of segment ``seg`` at time t: (px, py, pz, vx, vy, vz)
+    (the first six of eph_motion_at: the cold start reads a state twice per satellite, the model
+    every row through eph_motion_at itself)."""
+    u, inv_half = eph_normalised_time(t0, t1, t)
+    m = eph_motion_at(coef, seg, u, inv_half)
+    return m[0], m[1], m[2], m[3], m[4], m[5]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -38,29 +41,6 @@ def eph_normalised_time(t0, t1, t):
     time changes; the normalised time resolves 1e-13 s."""
     inv_half = 2.0 / (t1 - t0)
     return (t - 0.5 * (t0 + t1)) * inv_half, inv_half
-
-
-@numba.njit(cache=True, error_model="numpy")
-def eph_state_at(coef, seg, u, inv_half):
-    """Position and velocity at normalised time u (inv_half = 2 / (t1 - t0) scales the velocity).
-
-    Clenshaw's recurrence b_k = 2u b_{k+1} - b_{k+2} + c_k gives the value c_0 + u b_1 - b_2, and
-    its derivative d_k = 2 b_{k+1} + 2u d_{k+1} - d_{k+2} the slope b_1 + u d_1 - d_2, for the three
-    axes in one loop: the six recurrences are independent, so the processor overlaps them (one call
-    per axis ran their dependent chains one after another)."""
-    bx1 = bx2 = dx1 = dx2 = by1 = by2 = dy1 = dy2 = bz1 = bz2 = dz1 = dz2 = 0.0
-    two_u = 2.0 * u
-    for k in range(coef.shape[2] - 1, 0, -1):
-        dx0 = 2.0 * bx1 + two_u * dx1 - dx2
-        dy0 = 2.0 * by1 + two_u * dy1 - dy2
-        dz0 = 2.0 * bz1 + two_u * dz1 - dz2
-        bx0 = two_u * bx1 - bx2 + coef[seg, 0, k]
-        by0 = two_u * by1 - by2 + coef[seg, 1, k]
-        bz0 = two_u * bz1 - bz2 + coef[seg, 2, k]
-        dx2, dx1, dy2, dy1, dz2, dz1 = dx1, dx0, dy1, dy0, dz1, dz0
-        bx2, bx1, by2, by1, bz2, bz1 = bx1, bx0, by1, by0, bz1, bz0
-    return (coef[seg, 0, 0] + u * bx1 - bx2, coef[seg, 1, 0] + u * by1 - by2, coef[seg, 2, 0] + u * bz1 - bz2,
-            (bx1 + u * dx1 - dx2) * inv_half, (by1 + u * dy1 - dy2) * inv_half, (bz1 + u * dz1 - dz2) * inv_half)
 
 
 @numba.njit(cache=True, error_model="numpy")
