@@ -210,7 +210,7 @@ class SspSolver:
                  **settings):
         self.n_max = n_max
         self.k_max = k_max
-        self.ws = wsp.allocate(n_max, k_max, max_segments)
+        self.ws, self._out = wsp.allocate_with_views(n_max, k_max, max_segments)
         self.st = make_settings(**settings)
         self._pass_ids: list[int] = []
         self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
@@ -378,7 +378,7 @@ class SspSolver:
 
     def solve(self, init_ecef=None) -> Solution:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""
-        ws = self.ws
+        v = self._out
         if init_ecef is not None:
             init = np.asarray(init_ecef, dtype=float)
             if init.shape != (3,) or not np.all(np.isfinite(init)):
@@ -386,74 +386,78 @@ class SspSolver:
         code = self._solve_once(init_ecef)
         rows = self._row_fit
         # the caller's start was judged in the first round; the refits start from its fix
-        rejected, used, candidates = int(ws.init_rejected), int(ws.total_iterations), int(ws.n_candidates)
+        rejected, used, candidates = v.init_rejected[0], int(v.total_iterations[0]), v.n_candidates[0]
         for _ in range(self.ROW_FIT_ROUNDS if rows is not None else 0):
             if code < 0:
                 break
-            fix = ws.x[:3].copy()
+            fix = v.x[:3].copy()
             self.load(rows, receiver_ecef=fix)   # transmit times from the fix, the same rows
             code = self._solve_once(fix)
-            used += int(ws.total_iterations)
-        ws.init_rejected, ws.total_iterations, ws.n_candidates = rejected, used, candidates
+            used += int(v.total_iterations[0])
+        v.init_rejected[0], v.total_iterations[0], v.n_candidates[0] = rejected, used, candidates
         return self._solution(Status(code))
 
     def _solve_once(self, init_ecef) -> int:
-        ws = self.ws
         if init_ecef is None:
-            return solver.solve_cold(ws, self.st)
-        ws.x[0], ws.x[1], ws.x[2] = (float(v) for v in init_ecef)
-        return solver.solve_init(ws, self.st)
+            return solver.solve_cold(self.ws, self.st)
+        self._out.x[:3] = init_ecef
+        return solver.solve_init(self.ws, self.st)
 
     def _solution(self, status: Status) -> Solution:
-        ws = self.ws
+        """The outputs, read through the views made at allocation (workspace.allocate_with_views)."""
+        v = self._out
         ok = status.has_estimate
         n_pass = len(self._pass_ids)
-        clocks = []
-        for p, pid in enumerate(self._pass_ids):
-            pinned = bool(ws.pass_bias_pinned[p])
-            clocks.append(PassClock(
-                pass_id=pid,
-                bias_m=float(ws.x[sizes.bias_index(p)]) if ok and not pinned else None,
-                drift_mps=float(ws.x[sizes.drift_index(p)]) if ok else None,
-                bias_pinned=pinned, t0_s=float(ws.pass_t0_s[p])))
+        x = v.x.tolist()
+        bias_pinned, drift_pinned = v.pass_bias_pinned.tolist(), v.pass_drift_pinned.tolist()
+        t0 = v.pass_t0_s.tolist()
+        clocks = [PassClock(pass_id=pid,
+                            bias_m=x[sizes.bias_index(p)] if ok and not bias_pinned[p] else None,
+                            drift_mps=x[sizes.drift_index(p)] if ok else None,
+                            bias_pinned=bool(bias_pinned[p]), t0_s=t0[p])
+                  for p, pid in enumerate(self._pass_ids)]
         ns = sizes.n_state(n_pass)
-        flags = ws.meas_flags[:ws.n_meas]
+        flags = v.meas_flags[:int(v.n_meas[0])]
+        n_excluded = int(v.n_excluded[0])
         n_obs = (int(np.count_nonzero(flags & wsp.HAS_PR) + np.count_nonzero(flags & wsp.HAS_DOPP))
-                 - int(ws.n_excluded) + int(self.st.use_height_aid))
-        n_unknown = 3 + sum(2 - int(ws.pass_bias_pinned[p]) - int(ws.pass_drift_pinned[p])
-                            for p in range(n_pass))
-        record = [{"cost": float(ws.iter_cost[k]), "step": float(ws.iter_step_norm[k]),
-                   "mu": float(ws.iter_mu[k]), "accepted": bool(ws.iter_accepted[k])}
-                  for k in range(int(ws.record_len))]
+                 - n_excluded + int(self.st.use_height_aid))
+        n_unknown = 3 + sum(2 - bias_pinned[p] - drift_pinned[p] for p in range(n_pass))
+        n_rec = int(v.record_len[0])
+        record = [{"cost": c, "step": s, "mu": mu, "accepted": bool(a)}
+                  for c, s, mu, a in zip(v.iter_cost[:n_rec].tolist(), v.iter_step_norm[:n_rec].tolist(),
+                                         v.iter_mu[:n_rec].tolist(), v.iter_accepted[:n_rec].tolist())]
+        integrity = int(v.integrity_flags[0])
+        ambiguous = status == Status.AMBIGUOUS
+        excluded = np.flatnonzero(flags & (wsp.EXCL_PR | wsp.EXCL_RR)).tolist() if n_excluded else []
         return Solution(
             status=status,
-            iterations=int(ws.iterations),
-            total_iterations=int(ws.total_iterations),
-            n_candidates=int(ws.n_candidates),
-            ecef_m=ws.x[:3].copy() if ok else None,
-            lla=ecef_to_lla(ws.x[:3]) if ok else None,
+            iterations=int(v.iterations[0]),
+            total_iterations=int(v.total_iterations[0]),
+            n_candidates=int(v.n_candidates[0]),
+            ecef_m=v.x[:3].copy() if ok else None,
+            lla=ecef_to_lla(v.x[:3]) if ok else None,
             clocks=clocks,
-            cov_state=ws.cov[:ns, :ns].copy() if ok else None,
-            sigma_h_m=float(ws.sigma_h_m) if ok else None,
-            sigma_v_m=float(ws.sigma_v_m) if ok else None,
-            n_used=int(ws.n_meas),
-            n_rejected=int(ws.n_excluded),
-            n_pr=int(ws.n_pr),
-            n_rr=int(ws.n_rr),
-            rms_pr_m=float(ws.rms_pr_m) if ok else None,
-            rms_rr_mps=float(ws.rms_rr_mps) if ok else None,
-            chi2=float(ws.chi2) if ok else None,
+            cov_state=v.cov[:ns, :ns].copy() if ok else None,
+            sigma_h_m=float(v.sigma_h_m[0]) if ok else None,
+            sigma_v_m=float(v.sigma_v_m[0]) if ok else None,
+            n_used=int(v.n_meas[0]),
+            n_rejected=n_excluded,
+            n_pr=int(v.n_pr[0]),
+            n_rr=int(v.n_rr[0]),
+            rms_pr_m=float(v.rms_pr_m[0]) if ok else None,
+            rms_rr_mps=float(v.rms_rr_mps[0]) if ok else None,
+            chi2=float(v.chi2[0]) if ok else None,
             dof=n_obs - n_unknown,
             iteration_record=record,
-            alternative_ecef_m=ws.alt_pos_m.copy() if status == Status.AMBIGUOUS else None,
-            alternative_chi2=float(ws.alt_chi2) if status == Status.AMBIGUOUS else None,
-            chi2_threshold=float(ws.chi2_threshold) if ok else None,
-            chi2_test_passed=not (int(ws.integrity_flags) & 1) if ok else None,
-            horizontal_error_bound_m=float(ws.hor_error_bound_m) if ok else None,
-            weak_geometry=bool(int(ws.integrity_flags) & 2) if ok else None,
-            excluded_pr_rows=[int(i) for i in np.flatnonzero(flags & wsp.EXCL_PR)],
-            excluded_rr_rows=[int(i) for i in np.flatnonzero(flags & wsp.EXCL_RR)],
-            init_rejected=bool(ws.init_rejected),
+            alternative_ecef_m=v.alt_pos_m.copy() if ambiguous else None,
+            alternative_chi2=float(v.alt_chi2[0]) if ambiguous else None,
+            chi2_threshold=float(v.chi2_threshold[0]) if ok else None,
+            chi2_test_passed=not (integrity & 1) if ok else None,
+            horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
+            weak_geometry=bool(integrity & 2) if ok else None,
+            excluded_pr_rows=[i for i in excluded if flags[i] & wsp.EXCL_PR],
+            excluded_rr_rows=[i for i in excluded if flags[i] & wsp.EXCL_RR],
+            init_rejected=bool(v.init_rejected[0]),
         )
 
 

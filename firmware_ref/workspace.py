@@ -9,6 +9,8 @@ every buffer.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from . import sizes
@@ -121,10 +123,22 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
 def allocate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> np.record:
     """Allocate a zeroed workspace (pass sigma scales 1). Do this once; the solve path never
     allocates again."""
-    ws = np.zeros(1, dtype=workspace_dtype(n_max, k_max, max_segments)).view(np.recarray)[0]
+    return allocate_with_views(n_max, k_max, max_segments)[0]
+
+
+def allocate_with_views(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX,
+                        max_segments: int | None = None) -> tuple[np.record, SimpleNamespace]:
+    """The workspace and a view of every field into it, made once: scalar fields as 1-element
+    arrays (``views.chi2[0]``), array fields as themselves. A record's attribute builds a new
+    numpy object at every read (~2 us, measured: 52 of them were most of a solve's Python edge);
+    an element of a view held from before costs ~0.1 us."""
+    base = np.zeros(1, dtype=workspace_dtype(n_max, k_max, max_segments)).view(np.recarray)
+    ws = base[0]
     ws.pass_scale_pr[:] = 1.0
     ws.pass_scale_rr[:] = 1.0
-    return ws
+    views = SimpleNamespace(**{name: base[name] if base.dtype[name].shape == () else base[name][0]
+                               for name in base.dtype.names})
+    return ws, views
 
 
 def footprint(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX,

@@ -56,8 +56,8 @@ def test_troposphere_gradients_match_finite_differences(rows):
         zen = tropo_zenith_m(la, hh)
         dzen = 0.5 * (tropo_zenith_m(la, hh + 1.0) - tropo_zenith_m(la, hh - 1.0))
         o = predict(*seg, t, *r)
-        return tropo_delay_and_rate(zen, dzen, *enu_basis(la, lo)[6:9], *o[8:11], *o[11:14], o[0],
-                                    np.linalg.norm(r))
+        return tropo_delay_and_rate(zen, dzen, *enu_basis(la, lo)[6:9], *o[8:11], *o[11:14], 1.0 / o[0],
+                                    1.0 / np.linalg.norm(r))
 
     for t in rows["t_rx_s"]:
         out = tropo_at(USER_ECEF, t)

@@ -5,14 +5,14 @@ start that falls back to the cold start when its fit fails."""
 import math
 
 import numba
+import numpy as np
 
 from .. import status as st_codes
 from ..constants import WGS84_A_M, WGS84_E2
 from ..workspace import HAS_DOPP, HAS_PR
 from .covariance import FLAG_CHI2_FAILED
 from .ephemeris import eph_state
-from .estimators import init_clocks
-from .normal import ACC_COST, accumulate
+from .normal import row_model, site
 from .prepare import prepare
 from .robust import _clear_exclusions
 from .solve import solve_from
@@ -24,6 +24,12 @@ SCAN_LINE_RAD = 0.15 * math.pi / 180.0    # ~17 km apart on the ground (2-3 s of
 SCAN_HORIZON_MARGIN_RAD = 0.5 * math.pi / 180.0   # a negative mask, refraction, the ellipsoid
 SCAN_STEPS = 110                          # per side, out to the satellite's horizon: steps of 0.2 deg
                                           # (~22 km) at Pulsar-0's 520 km, 0.3 deg at the FOC's 1200 km
+SCAN_ROWS = 32                            # rows a scan point evaluates at least (every n-th row of the
+                                          # buffer): the scan ranks points tens of km apart, which the
+                                          # fly-by's Doppler curve tells apart from a few dozen rows
+                                          # (measured over the 260 passes of the cold-start tests: 16,
+                                          # 32, 64 and all rows all 100 % right; 55 steps per side
+                                          # instead of 110 put one of the 220 on the wrong side)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -111,22 +117,97 @@ def _longest_doppler_pass(ws, sv):
     return best_p
 
 
+# per-pass sums of scan_chi2, in rows of ws.normal (free until a candidate is solved); columns:
+_N_PR, _REF_PR, _S_PR, _S_DT, _W_PR, _WR_PR, _WRR_PR, _WDT, _WDTT, _WRDT = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+_N_RR, _REF_RR, _S_RR, _W_RR, _WR_RR, _WRR_RR = 0, 1, 2, 3, 4, 5   # and in rows of ws.normal_trial
+
+
+@numba.njit(cache=True, error_model="numpy")
+def scan_chi2(ws, st, rx, ry, rz, stride):
+    """chi-square at receiver position r over every stride-th row, each pass's clock set by
+    init_clocks' rule (drift = mean range-rate residual, bias = mean pseudorange residual after the
+    drift), in one model pass: the zero-clock residuals are summed per pass and chi-square follows
+    from the sums. Residuals are taken relative to the pass's first one, so the sums of squares
+    do not cancel a clock bias of thousands of km."""
+    pr_sums, rr_sums = ws.normal, ws.normal_trial
+    for p in range(ws.n_pass):
+        for c in range(10):
+            pr_sums[p, c] = 0.0
+        for c in range(6):
+            rr_sums[p, c] = 0.0
+    h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
+    coef, seg_t0, seg_t1 = ws.eph_coef, ws.eph_t0_s, ws.eph_t1_s
+    for i in range(0, ws.n_meas, stride):
+        f = ws.meas_flags[i]
+        p = ws.meas_pass[i]
+        g = ws.meas_seg[i]
+        rng, rate, _a, _b, _c, _d, _e, _f = row_model(coef, g, seg_t0[g], seg_t1[g], ws.meas_t_s[i],
+                                                    rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        if f & HAS_PR:
+            res = ws.meas_pr_m[i] - rng
+            if pr_sums[p, _N_PR] == 0.0:
+                pr_sums[p, _REF_PR] = res
+            res -= pr_sums[p, _REF_PR]
+            dt = ws.meas_t_s[i] - ws.pass_t0_s[p]
+            w = 1.0 / np.float64(ws.meas_sigma_pr_m[i]) ** 2
+            pr_sums[p, _N_PR] += 1.0
+            pr_sums[p, _S_PR] += res
+            pr_sums[p, _S_DT] += dt
+            pr_sums[p, _W_PR] += w
+            pr_sums[p, _WR_PR] += w * res
+            pr_sums[p, _WRR_PR] += w * res * res
+            pr_sums[p, _WDT] += w * dt
+            pr_sums[p, _WDTT] += w * dt * dt
+            pr_sums[p, _WRDT] += w * res * dt
+        if f & HAS_DOPP:
+            res = ws.meas_rr_mps[i] - rate
+            if rr_sums[p, _N_RR] == 0.0:
+                rr_sums[p, _REF_RR] = res
+            res -= rr_sums[p, _REF_RR]
+            w = 1.0 / np.float64(ws.meas_sigma_rr_mps[i]) ** 2
+            rr_sums[p, _N_RR] += 1.0
+            rr_sums[p, _S_RR] += res
+            rr_sums[p, _W_RR] += w
+            rr_sums[p, _WR_RR] += w * res
+            rr_sums[p, _WRR_RR] += w * res * res
+    chi2 = ((st.height_aid_m - h) / st.height_aid_sigma_m) ** 2 if st.use_height_aid else 0.0
+    for p in range(ws.n_pass):
+        # drift d = ref + d_c (d_c of the centred residuals); chi2_rr = sum w (res_c - d_c)^2
+        d_c = 0.0
+        if rr_sums[p, _N_RR] > 0.0 and not ws.pass_drift_pinned[p]:
+            d_c = rr_sums[p, _S_RR] / rr_sums[p, _N_RR]
+            drift = rr_sums[p, _REF_RR] + d_c
+        else:
+            drift = 0.0
+            d_c = -rr_sums[p, _REF_RR]
+        chi2 += rr_sums[p, _WRR_RR] - 2.0 * d_c * rr_sums[p, _WR_RR] + d_c * d_c * rr_sums[p, _W_RR]
+        n_pr = pr_sums[p, _N_PR]
+        if n_pr > 0.0:
+            # centred bias b_c = mean(res_c) - drift mean(dt); chi2_pr = sum w (res_c - b_c - drift dt)^2
+            b_c = (pr_sums[p, _S_PR] - drift * pr_sums[p, _S_DT]) / n_pr
+            chi2 += (pr_sums[p, _WRR_PR] + b_c * b_c * pr_sums[p, _W_PR] + drift * drift * pr_sums[p, _WDTT]
+                     - 2.0 * b_c * pr_sums[p, _WR_PR] - 2.0 * drift * pr_sums[p, _WRDT]
+                     + 2.0 * b_c * drift * pr_sums[p, _WDT])
+    return chi2
+
+
 @numba.njit(cache=True, error_model="numpy")
 def cold_start_candidates(ws, st):
     """Fill ws.cand_pos_m with start positions that need no prior; returns how many.
 
     1. Pseudoranges from 4 or more satellites: the Earth's centre (the classic GNSS start).
     2. For each satellite with Doppler (in order of appearance), the closest-approach geometry of
-       a straight fly-by, read off its longest pass: the row with the smallest |range-rate| and the local slope of
-       the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho, so closest
-       approach comes (rho sin(a) / v) later, and the sub-satellite point then follows. Along the
-       cross-track great circle through it, on the WGS-84 ellipsoid, chi-square (clocks fitted at
-       each point by init_clocks) is scanned on each side out to the satellite's horizon (its
-       central angle plus 0.5 deg: 23 deg at 520 km, 34 deg at 1200 km) in SCAN_STEPS steps; the best
-       point of each side is a candidate (a single pass cannot tell the two sides apart by
-       geometry alone, and the cross-track distance the Doppler slope implies is too rough near an
-       overhead pass). Works without a zero crossing (a < 90 deg). Bounded: 2 * SCAN_LINES *
-       SCAN_STEPS cost evaluations per satellite.
+       a straight fly-by, read off its longest pass: the row with the smallest |range-rate| and the
+       local slope of the range-rate curve there: rho_dot = v sin(a), slope = v^2 cos(a)^2 / rho,
+       so closest approach comes (rho sin(a) / v) later, and the sub-satellite point then follows.
+       Along the cross-track great circle through it, on the WGS-84 ellipsoid, chi-square
+       (scan_chi2: clocks by init_clocks' rule, every n-th row, at least SCAN_ROWS rows) is scanned
+       on each side out to the satellite's horizon (its central angle plus 0.5 deg: 23 deg at
+       520 km, 34 deg at 1200 km) in SCAN_STEPS steps; the best point of each side is a candidate
+       (a single pass cannot tell the two sides apart by geometry alone, and the cross-track
+       distance the Doppler slope implies is too rough near an overhead pass). Works without a
+       zero crossing (a < 90 deg). Bounded: 2 * SCAN_LINES * SCAN_STEPS passes over at most
+       2 SCAN_ROWS rows per satellite.
     3. Nothing usable: the sub-satellite point of the first row.
     The receiver clock drift shifts the zero crossing by drift / slope (seconds for a TCXO), and
     the fly-by is not straight: candidates are starts, not fixes. Needs prepare() first (sigmas).
@@ -138,6 +219,7 @@ def cold_start_candidates(ws, st):
             n_sv_pr += 1
     if n_sv_pr >= 4:
         n = _add_candidate(ws, n, 0.0, 0.0, 0.0)
+    stride = max(1, ws.n_meas // SCAN_ROWS)
     for i in range(ws.n_meas):
         if n + 2 > ws.cand_pos_m.shape[0]:
             break
@@ -217,12 +299,11 @@ def cold_start_candidates(ws, st):
                     # on the ellipsoid, not a sphere: 20 km of radius between equator and pole
                     # would otherwise outweigh the cross-track signal being scanned for
                     r_e = _ellipsoid_radius(dz_)
-                    ws.x[0], ws.x[1], ws.x[2] = r_e * dx_, r_e * dy_, r_e * dz_
-                    init_clocks(ws, st)
-                    chi2, _cost = accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
+                    px_, py_, pz_ = r_e * dx_, r_e * dy_, r_e * dz_
+                    chi2 = scan_chi2(ws, st, px_, py_, pz_, stride)
                     if chi2 < best_chi2:
                         best_chi2 = chi2
-                        best_x, best_y, best_z = ws.x[0], ws.x[1], ws.x[2]
+                        best_x, best_y, best_z = px_, py_, pz_
             n = _add_candidate(ws, n, best_x, best_y, best_z)
     if n == 0 and ws.n_meas > 0:
         g = ws.meas_seg[0]
@@ -275,11 +356,16 @@ def solve_cold(ws, st):
         ws.status = first_fail
         ws.total_iterations = total
         return first_fail
-    ws.x[0] = ws.cand_pos_m[best, 0]
-    ws.x[1] = ws.cand_pos_m[best, 1]
-    ws.x[2] = ws.cand_pos_m[best, 2]
-    s = solve_from(ws, st)
-    ws.total_iterations = total + ws.iterations
+    if best == nc - 1:
+        # the last candidate solved is the best: the workspace holds its full result already
+        s = ws.cand_status[best]
+        ws.total_iterations = total
+    else:
+        ws.x[0] = ws.cand_pos_m[best, 0]
+        ws.x[1] = ws.cand_pos_m[best, 1]
+        ws.x[2] = ws.cand_pos_m[best, 2]
+        s = solve_from(ws, st)
+        ws.total_iterations = total + ws.iterations
     if s == st_codes.CONVERGED:
         s = _ambiguity(ws, st, best, nc)
         ws.status = s

@@ -166,7 +166,7 @@ def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, rho, r_m):
+def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, inv_rho, inv_r):
     """Slant troposphere delay T [m] and its rate [m/s] along line of sight u, for the local up
     vector, and the gradients of both with respect to the receiver position.
 
@@ -177,6 +177,7 @@ def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, v
       d(ds/dt)/dr = (s P v + (u.v) P up + (up . P v) u) / rho^2 + (P v - (up . P v) up) / (rho r_m).
     Z' = d Z / d h; the (u - s up) / r_m term is the up vector's turn as the receiver moves
     (spherical approximation, r_m = |r|); the latitude dependence of Z is left out (~1e-3 of Z').
+    Takes 1 / rho and 1 / r_m: multiplications where the formulas divide (14 divisions a row before).
     Returns (T, dT/dt, dT/dr [3], d(dT/dt)/dr [3]).
     """
     s = upx * ux + upy * uy + upz * uz
@@ -185,19 +186,19 @@ def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, v
     pvx, pvy, pvz = vrx - uv * ux, vry - uv * uy, vrz - uv * uz
     pux, puy, puz = upx - s * ux, upy - s * uy, upz - s * uz
     up_pv = upx * pvx + upy * pvy + upz * pvz
-    ds_dt = up_pv / rho
+    ds_dt = up_pv * inv_rho
     # d s / d r
-    dsx = -pux / rho + (ux - s * upx) / r_m
-    dsy = -puy / rho + (uy - s * upy) / r_m
-    dsz = -puz / rho + (uz - s * upz) / r_m
+    dsx = -pux * inv_rho + (ux - s * upx) * inv_r
+    dsy = -puy * inv_rho + (uy - s * upy) * inv_r
+    dsz = -puz * inv_rho + (uz - s * upz) * inv_r
     gx = m * dzenith_dh * upx + zenith_m * dm * dsx
     gy = m * dzenith_dh * upy + zenith_m * dm * dsy
     gz = m * dzenith_dh * upz + zenith_m * dm * dsz
-    r2 = rho * rho
-    rr_m = rho * r_m
-    ddx = (s * pvx + uv * pux + up_pv * ux) / r2 + (pvx - up_pv * upx) / rr_m
-    ddy = (s * pvy + uv * puy + up_pv * uy) / r2 + (pvy - up_pv * upy) / rr_m
-    ddz = (s * pvz + uv * puz + up_pv * uz) / r2 + (pvz - up_pv * upz) / rr_m
+    inv_r2 = inv_rho * inv_rho
+    inv_rr = inv_rho * inv_r
+    ddx = (s * pvx + uv * pux + up_pv * ux) * inv_r2 + (pvx - up_pv * upx) * inv_rr
+    ddy = (s * pvy + uv * puy + up_pv * uy) * inv_r2 + (pvy - up_pv * upy) * inv_rr
+    ddz = (s * pvz + uv * puz + up_pv * uz) * inv_r2 + (pvz - up_pv * upz) * inv_rr
     a = dzenith_dh * dm * ds_dt
     b = zenith_m * d2m * ds_dt
     c = zenith_m * dm

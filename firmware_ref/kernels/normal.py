@@ -23,24 +23,42 @@ ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _add_outer(m, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4):
+    """Upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1), written out: a loop
+    over a tuple indexed at run time kept the five in memory (~40 ns a row, measured); zero entries
+    add 0.0, which leaves every sum as it was."""
+    c = b + 1
+    m[0, 0] += w0 * h0
+    m[0, 1] += w0 * h1
+    m[0, 2] += w0 * h2
+    m[0, b] += w0 * h3
+    m[0, c] += w0 * h4
+    m[1, 1] += w1 * h1
+    m[1, 2] += w1 * h2
+    m[1, b] += w1 * h3
+    m[1, c] += w1 * h4
+    m[2, 2] += w2 * h2
+    m[2, b] += w2 * h3
+    m[2, c] += w2 * h4
+    m[b, b] += w3 * h3
+    m[b, c] += w3 * h4
+    m[c, c] += w4 * h4
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
-    """Upper triangle of nmat += w h h^T, rhs += w h res (and aux += w_aux h h^T) over the row's
-    five entries: position (0, 1, 2) and its pass's bias and drift (b, b + 1). The lower triangle
+    """nmat += w h h^T, rhs += w h res (and aux += w_aux h h^T) over the row's five entries:
+    position (0, 1, 2) and its pass's bias and drift (b, b + 1). Upper triangles only: the lower
     is filled once per accumulation by _symmetrize."""
-    idx = (0, 1, 2, b, b + 1)
-    h = (h0, h1, h2, h3, h4)
-    for a in range(5):
-        wa = w * h[a]
-        if wa == 0.0:
-            continue
-        ia = idx[a]
-        rhs[ia] += wa * res
-        for c in range(a, 5):
-            nmat[ia, idx[c]] += wa * h[c]
-        if with_aux:
-            wx = w_aux * h[a]
-            for c in range(a, 5):
-                aux[ia, idx[c]] += wx * h[c]
+    w0, w1, w2, w3, w4 = w * h0, w * h1, w * h2, w * h3, w * h4
+    rhs[0] += w0 * res
+    rhs[1] += w1 * res
+    rhs[2] += w2 * res
+    rhs[b] += w3 * res
+    rhs[b + 1] += w4 * res
+    _add_outer(nmat, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4)
+    if with_aux:
+        _add_outer(aux, b, h0, h1, h2, h3, h4, w_aux * h0, w_aux * h1, w_aux * h2, w_aux * h3, w_aux * h4)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -48,6 +66,33 @@ def _symmetrize(mat, n):
     for a in range(n):
         for c in range(a + 1, n):
             mat[c, a] = mat[a, c]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def site(rx, ry, rz, use_tropo):
+    """What every row's model shares at receiver position r: its height, the zenith troposphere
+    delay and its height derivative (0 when the troposphere is off or r is outside its heights),
+    the local up vector and 1 / |r|. Once per pass over the rows."""
+    lat, lon, h = geodetic_from_ecef(rx, ry, rz)
+    zenith = tropo_zenith_m(lat, h) if use_tropo else 0.0
+    # d zenith / d h, for the troposphere's share of the pseudorange partials (the model is
+    # smooth, so a 1 m central difference is exact to ~1e-9 m/m)
+    dzen_dh = 0.5 * (tropo_zenith_m(lat, h + 1.0) - tropo_zenith_m(lat, h - 1.0)) if zenith > 0.0 else 0.0
+    b_ = enu_basis(lat, lon)
+    return h, zenith, dzen_dh, b_[6], b_[7], b_[8], 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def row_model(coef, g, t0, t1, t_rx, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
+    """One row's modelled pseudorange less the clock (range + troposphere) [m] and range-rate
+    less the drift [m/s], with their gradients with respect to r: (range, rate, d range / d r [3],
+    d rate / d r [3]). The site terms come from site()."""
+    rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict(coef, g, t0, t1, t_rx, rx, ry, rz)
+    if zenith > 0.0:
+        trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
+            zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, 1.0 / rho, inv_r)
+        return rho + trop, rr + trop_rate, grx + tgx, gry + tgy, grz + tgz, hx + thx, hy + thy, hz + thz
+    return rho, rr, grx, gry, grz, hx, hy, hz
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -70,14 +115,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                 if with_aux:
                     aux[a, c] = 0.0
     rx, ry, rz = x[0], x[1], x[2]
-    lat, lon, h = geodetic_from_ecef(rx, ry, rz)
-    zenith = tropo_zenith_m(lat, h) if st.use_tropo else 0.0
-    # d zenith / d h, for the troposphere's share of the pseudorange partials (once per pass over
-    # the data; the model is smooth, so a 1 m central difference is exact to ~1e-9 m/m)
-    dzen_dh = 0.5 * (tropo_zenith_m(lat, h + 1.0) - tropo_zenith_m(lat, h - 1.0)) if zenith > 0.0 else 0.0
-    r_norm = _radius(x)
-    b_ = enu_basis(lat, lon)
-    upx, upy, upz = b_[6], b_[7], b_[8]
+    h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
     cost_unw = 0.0
     # the record's arrays, taken once (a view per row access would be rebuilt inside the loop)
@@ -92,17 +130,11 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         dt = t_s[i] - t0_s[p]
         f = flags[i]
         g = seg_of[i]
-        rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict(
-            coef, g, seg_t0[g], seg_t1[g], t_s[i], rx, ry, rz)
-        trop, trop_rate = 0.0, 0.0
-        if zenith > 0.0:
-            trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
-                zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, rho, r_norm)
-            grx, gry, grz = grx + tgx, gry + tgy, grz + tgz
-            hx, hy, hz = hx + thx, hy + thy, hz + thz
+        rng, rate, grx, gry, grz, hx, hy, hz = row_model(
+            coef, g, seg_t0[g], seg_t1[g], t_s[i], rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
         # excluded observations keep their residual (for the report) and contribute nothing
         if f & HAS_PR:
-            res = pr_m[i] - (rho + trop + x[bi] + x[bi + 1] * dt)
+            res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
             res_pr[i] = res
             if not f & EXCL_PR:
                 sig = np.float64(sig_pr[i])
@@ -112,7 +144,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                     w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
                     _add_row(nmat, rhs, aux, bi, grx, gry, grz, 1.0, dt, w, res, sig * sig, with_aux)
         if f & HAS_DOPP:
-            res = rr_mps[i] - (rr + trop_rate + x[bi + 1])
+            res = rr_mps[i] - (rate + x[bi + 1])
             res_rr[i] = res
             if not f & EXCL_RR:
                 sig = np.float64(sig_rr[i])
