@@ -23,6 +23,14 @@ LIGHT_TIME_ITER = 2
 EPH_DEGREE = 10
 EPH_NCOEF = EPH_DEGREE + 1
 EPH_MAX_SPAN_S = 1200.0
+# The row loop evaluates the model for a block of up to BLOCK_ROWS consecutive rows of one segment
+# at once (normal.model_block): the compiler vectorises it across rows, where one row alone is a
+# chain of dependent square roots and divisions. Its scratch, BLOCK_COLS columns of BLOCK_ROWS
+# doubles, is in the workspace. 4 rows fill one AVX2 vector of doubles; measured on this
+# machine's AVX2 code, 8, 16 and 32 were no faster (within 10 %), and 4 keeps the workspace at
+# N_MAX 1024, K_MAX 4 within 64 KiB. A port without double-precision SIMD may set it to 1.
+BLOCK_ROWS = 4
+BLOCK_COLS = 8
 
 
 def max_segments(k_max: int) -> int:

@@ -76,6 +76,8 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("eph_t1_s", f8, (n_seg,)),
         ("eph_coef", f8, (n_seg, 3, sizes.EPH_NCOEF)),
         ("eph_sv", u2, (n_seg,)),
+        # -- the row loop's block scratch (normal.model_block): BLOCK_COLS columns of BLOCK_ROWS
+        ("block_scratch", f8, (sizes.BLOCK_COLS * sizes.BLOCK_ROWS,)),
         # -- per pass
         ("pass_t0_s", f8, (p_max,)),       # clock epoch: first measurement of the pass
         ("pass_scale_pr", f8, (p_max,)),   # per-pass sigma scale found by reweighting (1 = as given)
@@ -165,6 +167,7 @@ BYTES_PER_STATE2 = 4 * 8                                  # state x state matric
 BYTES_PER_PASS = 3 * 8 + 2 * 4 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 4
+BYTES_PER_BLOCK_CELL = 8                                  # the row loop's scratch: BLOCK_ROWS x BLOCK_COLS doubles
 BYTES_FIXED = 15 * 4 + 8 * 8 + 4 * 8                      # counters, scalar outputs, the alternative fit
 
 
@@ -175,15 +178,17 @@ def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_s
     n_seg = sizes.max_segments(k_max) if max_segments is None else max_segments
     return (BYTES_PER_ROW * n_max + BYTES_PER_SEGMENT * n_seg + BYTES_PER_STATE * ns
             + BYTES_PER_STATE2 * ns * ns + BYTES_PER_PASS * (k_max + 1) + BYTES_PER_ITER * sizes.MAX_ITER
-            + BYTES_PER_CANDIDATE * sizes.MAX_CANDIDATES + BYTES_FIXED)
+            + BYTES_PER_CANDIDATE * sizes.MAX_CANDIDATES + BYTES_PER_BLOCK_CELL * sizes.BLOCK_ROWS * sizes.BLOCK_COLS
+            + BYTES_FIXED)
 
 
 def footprint_formula() -> str:
     """The footprint as a formula in N_MAX and K_MAX (N_STATE = 5 + 2 K_MAX, MAX_SEGMENTS =
-    2 (K_MAX + 1)), padding aside."""
+    2 (K_MAX + 1); BLOCK_ROWS and BLOCK_COLS from sizes.py), padding aside."""
     return (f"bytes = {BYTES_PER_ROW} N_MAX + {BYTES_PER_SEGMENT} MAX_SEGMENTS + {BYTES_PER_STATE2} N_STATE^2"
             f" + {BYTES_PER_STATE} N_STATE + {BYTES_PER_PASS} (K_MAX + 1) + {BYTES_PER_ITER} MAX_ITER"
-            f" + {BYTES_PER_CANDIDATE} MAX_CANDIDATES + {BYTES_FIXED}  (+ alignment padding)")
+            f" + {BYTES_PER_CANDIDATE} MAX_CANDIDATES + {BYTES_PER_BLOCK_CELL} BLOCK_ROWS BLOCK_COLS + {BYTES_FIXED}"
+            "  (+ alignment padding)")
 
 
 # footprint groups: a field belongs to the first group one of whose prefixes it starts with
@@ -195,6 +200,7 @@ GROUPS = (
     ("state vectors (N_STATE)", ("x", "dx", "rhs", "diag_scale")),
     ("iteration record (MAX_ITER)", ("iter_",)),
     ("cold-start candidates (MAX_CANDIDATES)", ("cand_",)),
+    ("row-loop block scratch (BLOCK_ROWS x BLOCK_COLS)", ("block_",)),
 )
 
 

@@ -538,7 +538,8 @@ def workspace_header() -> str:
              f"#define SSP_N_MAX {sizes.N_MAX}", f"#define SSP_K_MAX {sizes.K_MAX}",
              f"#define SSP_N_STATE {sizes.N_STATE}", f"#define SSP_MAX_ITER {sizes.MAX_ITER}",
              f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}", f"#define SSP_MAX_SEGMENTS {sizes.MAX_SEGMENTS}",
-             f"#define SSP_EPH_NCOEF {sizes.EPH_NCOEF}", ""]
+             f"#define SSP_EPH_NCOEF {sizes.EPH_NCOEF}", f"#define SSP_BLOCK_ROWS {sizes.BLOCK_ROWS}",
+             f"#define SSP_BLOCK_COLS {sizes.BLOCK_COLS}", ""]
     for name, idx, size in sizes.STATE_TABLE:
         lines.append(f"#define SSP_STATE_{name.upper()} {idx}  /* size {size}; pass p at +2p for clocks */")
     lines += ["", "/* field order, sizes and padding match workspace_dtype() (numpy align=True) */",

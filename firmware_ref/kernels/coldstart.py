@@ -12,7 +12,7 @@ from ..constants import WGS84_A_M, WGS84_E2
 from ..workspace import HAS_DOPP, HAS_PR
 from .covariance import FLAG_CHI2_FAILED
 from .ephemeris import eph_state
-from .normal import row_model, site
+from .normal import BLK_RATE, BLK_RNG, block_len, model_block, site
 from .prepare import prepare
 from .robust import _clear_exclusions
 from .solve import solve_from
@@ -123,6 +123,40 @@ _N_RR, _REF_RR, _S_RR, _W_RR, _WR_RR, _WRR_RR = 0, 1, 2, 3, 4, 5   # and in rows
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _scan_add(ws, pr_sums, rr_sums, i, rng, rate):
+    """Row i's zero-clock residuals into its pass's scan sums (scan_chi2)."""
+    f = ws.meas_flags[i]
+    p = ws.meas_pass[i]
+    if f & HAS_PR:
+        res = ws.meas_pr_m[i] - rng
+        if pr_sums[p, _N_PR] == 0.0:
+            pr_sums[p, _REF_PR] = res
+        res -= pr_sums[p, _REF_PR]
+        dt = ws.meas_t_s[i] - ws.pass_t0_s[p]
+        w = 1.0 / np.float64(ws.meas_sigma_pr_m[i]) ** 2
+        pr_sums[p, _N_PR] += 1.0
+        pr_sums[p, _S_PR] += res
+        pr_sums[p, _S_DT] += dt
+        pr_sums[p, _W_PR] += w
+        pr_sums[p, _WR_PR] += w * res
+        pr_sums[p, _WRR_PR] += w * res * res
+        pr_sums[p, _WDT] += w * dt
+        pr_sums[p, _WDTT] += w * dt * dt
+        pr_sums[p, _WRDT] += w * res * dt
+    if f & HAS_DOPP:
+        res = ws.meas_rr_mps[i] - rate
+        if rr_sums[p, _N_RR] == 0.0:
+            rr_sums[p, _REF_RR] = res
+        res -= rr_sums[p, _REF_RR]
+        w = 1.0 / np.float64(ws.meas_sigma_rr_mps[i]) ** 2
+        rr_sums[p, _N_RR] += 1.0
+        rr_sums[p, _S_RR] += res
+        rr_sums[p, _W_RR] += w
+        rr_sums[p, _WR_RR] += w * res
+        rr_sums[p, _WRR_RR] += w * res * res
+
+
+@numba.njit(cache=True, error_model="numpy")
 def scan_chi2(ws, st, rx, ry, rz, stride):
     """chi-square at receiver position r over every stride-th row, each pass's clock set by
     init_clocks' rule (drift = mean range-rate residual, bias = mean pseudorange residual after the
@@ -136,40 +170,15 @@ def scan_chi2(ws, st, rx, ry, rz, stride):
         for c in range(6):
             rr_sums[p, c] = 0.0
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
-    coef, seg_t0, seg_t1 = ws.eph_coef, ws.eph_t0_s, ws.eph_t1_s
-    for i in range(0, ws.n_meas, stride):
-        f = ws.meas_flags[i]
-        p = ws.meas_pass[i]
-        g = ws.meas_seg[i]
-        rng, rate, _a, _b, _c, _d, _e, _f = row_model(coef, g, seg_t0[g], seg_t1[g], ws.meas_t_s[i],
-                                                    rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
-        if f & HAS_PR:
-            res = ws.meas_pr_m[i] - rng
-            if pr_sums[p, _N_PR] == 0.0:
-                pr_sums[p, _REF_PR] = res
-            res -= pr_sums[p, _REF_PR]
-            dt = ws.meas_t_s[i] - ws.pass_t0_s[p]
-            w = 1.0 / np.float64(ws.meas_sigma_pr_m[i]) ** 2
-            pr_sums[p, _N_PR] += 1.0
-            pr_sums[p, _S_PR] += res
-            pr_sums[p, _S_DT] += dt
-            pr_sums[p, _W_PR] += w
-            pr_sums[p, _WR_PR] += w * res
-            pr_sums[p, _WRR_PR] += w * res * res
-            pr_sums[p, _WDT] += w * dt
-            pr_sums[p, _WDTT] += w * dt * dt
-            pr_sums[p, _WRDT] += w * res * dt
-        if f & HAS_DOPP:
-            res = ws.meas_rr_mps[i] - rate
-            if rr_sums[p, _N_RR] == 0.0:
-                rr_sums[p, _REF_RR] = res
-            res -= rr_sums[p, _REF_RR]
-            w = 1.0 / np.float64(ws.meas_sigma_rr_mps[i]) ** 2
-            rr_sums[p, _N_RR] += 1.0
-            rr_sums[p, _S_RR] += res
-            rr_sums[p, _W_RR] += w
-            rr_sums[p, _WR_RR] += w * res
-            rr_sums[p, _WRR_RR] += w * res * res
+    blk = ws.block_scratch
+    i0 = 0
+    while i0 < ws.n_meas:
+        m = block_len(ws, i0, stride)
+        model_block(ws, i0, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        for j in range(m):
+            i = i0 + j * stride
+            _scan_add(ws, pr_sums, rr_sums, i, blk[BLK_RNG + j], blk[BLK_RATE + j])
+        i0 += m * stride
     chi2 = ((st.height_aid_m - h) / st.height_aid_sigma_m) ** 2 if st.use_height_aid else 0.0
     for p in range(ws.n_pass):
         # drift d = ref + d_c (d_c of the centred residuals); chi2_rr = sum w (res_c - d_c)^2

@@ -43,45 +43,59 @@ def eph_normalised_time(t0, t1, t):
     return (t - 0.5 * (t0 + t1)) * inv_half, inv_half
 
 
+if EPH_NCOEF != 11:
+    raise ImportError("eph_axis_coef writes the series' 11 coefficients out: change it with EPH_DEGREE")
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def eph_axis_coef(coef, seg, a):
+    """The coefficients of one axis of a segment as a tuple: values, not memory, so that a loop
+    over rows of one segment holds them in registers (a load from the workspace inside the loop
+    could alias its outputs, and LLVM then does not vectorise it)."""
+    c = coef[seg, a]
+    return (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def clenshaw_axis(cc, u):
+    """One axis's series and its first three derivatives with respect to u at u (cc from
+    eph_axis_coef). Differentiating b_k = 2u b_{k+1} - b_{k+2} + c_k n times gives
+    b^(n)_k = 2n b^(n-1)_{k+1} + 2u b^(n)_{k+1} - b^(n)_{k+2}, and
+    f^(n) = n b^(n-1)_1 + u b^(n)_1 - b^(n)_2: four independent recurrences in one loop."""
+    b1 = b2 = d1 = d2 = e1 = e2 = g1 = g2 = 0.0
+    two_u = 2.0 * u
+    for k in range(EPH_NCOEF - 1, 0, -1):
+        g0 = 6.0 * e1 + two_u * g1 - g2
+        e0 = 4.0 * d1 + two_u * e1 - e2
+        d0 = 2.0 * b1 + two_u * d1 - d2
+        b0 = two_u * b1 - b2 + cc[k]
+        g2, g1, e2, e1, d2, d1, b2, b1 = g1, g0, e1, e0, d1, d0, b1, b0
+    return cc[0] + u * b1 - b2, b1 + u * d1 - d2, 2.0 * d1 + u * e1 - e2, 3.0 * e1 + u * g1 - g2
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def eph_motion_at(coef, seg, u, inv_half):
-    """Position, velocity, acceleration and jerk (ECEF, frame of the instant) at normalised time u:
-    (px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz), one sweep for the three axes and four orders.
-    Differentiating b_k = 2u b_{k+1} - b_{k+2} + c_k n times gives
-    b^(n)_k = 2n b^(n-1)_{k+1} + 2u b^(n)_{k+1} - b^(n)_{k+2}, and f^(n) = n b^(n-1)_1 + u b^(n)_1 - b^(n)_2;
-    the twelve recurrences are independent, so one loop lets the processor overlap them. The light
-    time moves the satellite along the cubic they define (models.predict): over 15 ms the next term
-    is ~1e-14 m. Measured on the way: point-mass gravity instead of the second derivative left the
-    velocity 8e-5 m/s off after 5 ms (J2), and dropping the jerk 1e-7 m/s (0.5 mm on an exact fix)."""
-    bx1 = bx2 = dx1 = dx2 = ex1 = ex2 = gx1 = gx2 = 0.0
-    by1 = by2 = dy1 = dy2 = ey1 = ey2 = gy1 = gy2 = 0.0
-    bz1 = bz2 = dz1 = dz2 = ez1 = ez2 = gz1 = gz2 = 0.0
-    two_u = 2.0 * u
-    # a trip count known at compile time: the loop is unrolled (measured: 58 -> 38 ns a row)
-    for k in range(EPH_NCOEF - 1, 0, -1):
-        gx0 = 6.0 * ex1 + two_u * gx1 - gx2
-        gy0 = 6.0 * ey1 + two_u * gy1 - gy2
-        gz0 = 6.0 * ez1 + two_u * gz1 - gz2
-        ex0 = 4.0 * dx1 + two_u * ex1 - ex2
-        ey0 = 4.0 * dy1 + two_u * ey1 - ey2
-        ez0 = 4.0 * dz1 + two_u * ez1 - ez2
-        dx0 = 2.0 * bx1 + two_u * dx1 - dx2
-        dy0 = 2.0 * by1 + two_u * dy1 - dy2
-        dz0 = 2.0 * bz1 + two_u * dz1 - dz2
-        bx0 = two_u * bx1 - bx2 + coef[seg, 0, k]
-        by0 = two_u * by1 - by2 + coef[seg, 1, k]
-        bz0 = two_u * bz1 - bz2 + coef[seg, 2, k]
-        gx2, gx1, gy2, gy1, gz2, gz1 = gx1, gx0, gy1, gy0, gz1, gz0
-        ex2, ex1, ey2, ey1, ez2, ez1 = ex1, ex0, ey1, ey0, ez1, ez0
-        dx2, dx1, dy2, dy1, dz2, dz1 = dx1, dx0, dy1, dy0, dz1, dz0
-        bx2, bx1, by2, by1, bz2, bz1 = bx1, bx0, by1, by0, bz1, bz0
+    """Position, velocity, acceleration and jerk (ECEF, frame of the instant) of segment ``seg``
+    at normalised time u: eph_motion on its coefficients."""
+    return eph_motion(eph_axis_coef(coef, seg, 0), eph_axis_coef(coef, seg, 1), eph_axis_coef(coef, seg, 2),
+                      u, inv_half)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def eph_motion(cx, cy, cz, u, inv_half):
+    """(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz) at normalised time u from the three axes'
+    coefficient tuples (eph_axis_coef), by clenshaw_axis, the derivatives scaled to seconds. The
+    light time moves the satellite along the cubic they define (models.predict): over 15 ms the
+    next term is ~1e-14 m. Measured on the way: point-mass gravity instead of the second
+    derivative left the velocity 8e-5 m/s off after 5 ms (J2), and dropping the jerk 1e-7 m/s
+    (0.5 mm on an exact fix)."""
+    px, vx, ax, jx = clenshaw_axis(cx, u)
+    py, vy, ay, jy = clenshaw_axis(cy, u)
+    pz, vz, az, jz = clenshaw_axis(cz, u)
     h1 = inv_half
     h2 = h1 * h1
     h3 = h2 * h1
-    return (coef[seg, 0, 0] + u * bx1 - bx2, coef[seg, 1, 0] + u * by1 - by2, coef[seg, 2, 0] + u * bz1 - bz2,
-            (bx1 + u * dx1 - dx2) * h1, (by1 + u * dy1 - dy2) * h1, (bz1 + u * dz1 - dz2) * h1,
-            (2.0 * dx1 + u * ex1 - ex2) * h2, (2.0 * dy1 + u * ey1 - ey2) * h2, (2.0 * dz1 + u * ez1 - ez2) * h2,
-            (3.0 * ex1 + u * gx1 - gx2) * h3, (3.0 * ey1 + u * gy1 - gy2) * h3, (3.0 * ez1 + u * gz1 - gz2) * h3)
+    return px, py, pz, vx * h1, vy * h1, vz * h1, ax * h2, ay * h2, az * h2, jx * h3, jy * h3, jz * h3
 
 
 @numba.njit(cache=True, error_model="numpy")

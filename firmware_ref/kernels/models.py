@@ -37,25 +37,26 @@ def tropo_zenith_m(lat, h):
     return dry + wet
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def tropo_mapping(sin_el):
     """Black-Eisner style mapping m = 1.001 / sqrt(0.002001 + sin^2 el) and its first and second
     derivatives with respect to sin(el).
 
     Finite down to 0 deg (about 22.4), unlike 1/sin(el), so a 0 deg mask is safe. Negative
-    elevations are clamped to 0 (and the derivatives to 0).
+    elevations are clamped to 0 (and the derivatives to 0), by selects, not branches: the row
+    loop runs this for a block of rows at once.
     """
-    if sin_el <= 0.0:
-        return 1.001 / math.sqrt(0.002001), 0.0, 0.0
-    q = 0.002001 + sin_el * sin_el
+    above = 1.0 if sin_el > 0.0 else 0.0
+    se = max(sin_el, 0.0)
+    q = 0.002001 + se * se
     rq = 1.0 / math.sqrt(q)
     m = 1.001 * rq
-    dm = -1.001 * sin_el * rq * rq * rq
-    d2m = -1.001 * (rq * rq * rq - 3.0 * sin_el * sin_el * rq * rq * rq * rq * rq)
+    dm = -1.001 * se * rq * rq * rq
+    d2m = -1.001 * (rq * rq * rq - 3.0 * se * se * rq * rq * rq * rq * rq) * above
     return m, dm, d2m
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def small_angle_cos_sin(th):
     """cos and sin of the Earth-rotation angle over a light time, by Taylor series.
 
@@ -67,7 +68,7 @@ def small_angle_cos_sin(th):
     return 1.0 - 0.5 * t2, th * (1.0 - t2 / 6.0)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _back(f, df, d2f, d3f, tau):
     """f(t - tau) from f and its first three derivatives at t (the cubic Taylor polynomial)."""
     return f - tau * (df - tau * (0.5 * d2f - tau * d3f / 6.0))
@@ -76,12 +77,22 @@ def _back(f, df, d2f, d3f, tau):
 @numba.njit(cache=True, error_model="numpy")
 def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
     """Geometric range [m] and range-rate [m/s] of the satellite of ephemeris segment ``seg`` seen
-    at receive time t_rx from receiver r (ECEF, receive-time frame), and partials.
+    at receive time t_rx from receiver r (ECEF, receive-time frame), and partials: predict_motion
+    on the segment's motion at t_rx (ephemeris.eph_motion_at)."""
+    u_rx, du_dt = eph_normalised_time(t0, t1, t_rx)
+    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_motion_at(coef, seg, u_rx, du_dt)
+    return predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz):
+    """predict() from the satellite's position, velocity, acceleration and jerk at t_rx. No
+    branches: the row loop runs it for a block of rows at once (normal.accumulate).
 
     Steps:
       1. light time tau from |R(omega tau) s(t_rx - tau) - r| = c tau, s moving along the cubic of
-         the segment's position and three derivatives at t_rx (ephemeris.eph_motion_at: the next
-         term is ~1e-14 m over 15 ms), LIGHT_TIME_ITER fixed-point iterations
+         the segment's position and three derivatives at t_rx (the next term is ~1e-14 m over
+         15 ms), LIGHT_TIME_ITER fixed-point iterations
          (each contracts the error by |rho_dot| / c ~ 3e-5). The series is evaluated at t_rx, which
          does not depend on the receiver: evaluated at t_rx - tau, its rounding (and a double's
          7e-12 s resolution at t ~ 5e4 s, 5e-8 m of flight) jittered the range as the iterate
@@ -97,8 +108,6 @@ def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
     # 1. light time, along the cubic of the segment's motion at t_rx (see above)
-    u_rx, du_dt = eph_normalised_time(t0, t1, t_rx)
-    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_motion_at(coef, seg, u_rx, du_dt)
     dx, dy, dz = px - rx, py - ry, pz - rz
     tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
     for _ in range(LIGHT_TIME_ITER):
@@ -165,7 +174,7 @@ def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
     return rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vz
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def tropo_delay_and_rate(zenith_m, dzenith_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, inv_rho, inv_r):
     """Slant troposphere delay T [m] and its rate [m/s] along line of sight u, for the local up
     vector, and the gradients of both with respect to the receiver position.

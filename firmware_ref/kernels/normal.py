@@ -2,7 +2,10 @@
 
 A row touches five state entries (position, its pass's bias and drift), so no Jacobian is stored
 and memory is O(N_STATE^2). The satellite state of each row comes from the ephemeris inside the
-model (models.predict), at the row's own transmit time.
+model, at the row's own transmit time. The model runs for blocks of consecutive rows of one
+segment (model_block, vectorised across rows), the sums row by row after each block, in the
+buffer's order: the results are the row-by-row loop's, bit for bit (the golden vectors' reference
+results compared byte for byte).
 """
 
 import math
@@ -11,9 +14,14 @@ import numba
 import numpy as np
 
 from ..settings import SOLVER_GN
+from ..sizes import BLOCK_COLS, BLOCK_ROWS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
+from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
-from .models import predict, tropo_delay_and_rate, tropo_zenith_m
+from .models import predict_motion, tropo_delay_and_rate, tropo_zenith_m
+
+# columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
+BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -61,6 +69,17 @@ def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
         _add_outer(aux, b, h0, h1, h2, h3, h4, w_aux * h0, w_aux * h1, w_aux * h2, w_aux * h3, w_aux * h4)
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, sig):
+    """One observation that is used: its chi-square term (returned) and, by mode, its terms of the
+    normal equations (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes
+    sigma^2)."""
+    if mode != ACC_COST:
+        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
+        _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, sig * sig, mode == ACC_SANDWICH)
+    return (res / sig) ** 2
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _symmetrize(mat, n):
     for a in range(n):
@@ -82,17 +101,65 @@ def site(rx, ry, rz, use_tropo):
     return h, zenith, dzen_dh, b_[6], b_[7], b_[8], 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def row_model(coef, g, t0, t1, t_rx, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def row_model_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz,
+                     inv_r):
     """One row's modelled pseudorange less the clock (range + troposphere) [m] and range-rate
     less the drift [m/s], with their gradients with respect to r: (range, rate, d range / d r [3],
-    d rate / d r [3]). The site terms come from site()."""
-    rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict(coef, g, t0, t1, t_rx, rx, ry, rz)
-    if zenith > 0.0:
-        trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
-            zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, 1.0 / rho, inv_r)
-        return rho + trop, rr + trop_rate, grx + tgx, gry + tgy, grz + tgz, hx + thx, hy + thy, hz + thz
-    return rho, rr, grx, gry, grz, hx, hy, hz
+    d rate / d r [3]), from the satellite's motion at t_rx (ephemeris.eph_motion) and the site
+    terms of site(). No branches: the troposphere is evaluated always (zero when zenith is 0)."""
+    rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict_motion(
+        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+    trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
+        zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, 1.0 / rho, inv_r)
+    return rho + trop, rr + trop_rate, grx + tgx, gry + tgy, grz + tgz, hx + thx, hy + thy, hz + thz
+
+
+@numba.njit(cache=True, error_model="numpy")
+def block_len(ws, i, stride):
+    """How many of the rows i, i + stride, i + 2 stride, ... (at most BLOCK_ROWS) share row i's
+    ephemeris segment: the next block."""
+    g = ws.meas_seg[i]
+    m = 1
+    k = i + stride
+    while m < BLOCK_ROWS and k < ws.n_meas and ws.meas_seg[k] == g:
+        m += 1
+        k += stride
+    return m
+
+
+@numba.njit(cache=True, error_model="numpy")
+def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
+    """row_model_motion for the m rows i, i + stride, ... of one segment (block_len) into the
+    columns of ws.block_scratch (entry j of column BLK_* is the block's row j).
+
+    The compute loop reads and writes the scratch alone, at offsets fixed at compile time, and
+    holds the segment's coefficients as values: LLVM then proves its accesses apart and
+    vectorises it across rows (measured: ~40 ns a row for the geometry, against ~145 ns row by
+    row, where each row is a chain of dependent square roots that the processor cannot overlap).
+    Loads from the workspace's other arrays in that loop could alias the scratch, and a 2-D
+    scratch's run-time strides too: LLVM then reports "too many memory checks" and stays scalar.
+    The results are those of the row-by-row model, bit for bit (no reassociation)."""
+    blk = ws.block_scratch
+    g = ws.meas_seg[i]
+    t0, t1 = ws.eph_t0_s[g], ws.eph_t1_s[g]
+    inv_half = 0.0
+    for j in range(m):
+        u, inv_half = eph_normalised_time(t0, t1, ws.meas_t_s[i + j * stride])
+        blk[BLK_RNG + j] = u
+    cx, cy, cz = eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1), eph_axis_coef(ws.eph_coef, g, 2)
+    for j in range(m):
+        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
+        rng, rate, grx, gry, grz, hx, hy, hz = row_model_motion(
+            px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        blk[BLK_RNG + j] = rng
+        blk[BLK_RATE + j] = rate
+        blk[BLK_GX + j] = grx
+        blk[BLK_GY + j] = gry
+        blk[BLK_GZ + j] = grz
+        blk[BLK_HX + j] = hx
+        blk[BLK_HY + j] = hy
+        blk[BLK_HZ + j] = hz
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -119,49 +186,42 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     chi2 = 0.0
     cost_unw = 0.0
     # the record's arrays, taken once (a view per row access would be rebuilt inside the loop)
-    coef, seg_t0, seg_t1, seg_of = ws.eph_coef, ws.eph_t0_s, ws.eph_t1_s, ws.meas_seg
     t_s, t0_s, pass_of, flags = ws.meas_t_s, ws.pass_t0_s, ws.meas_pass, ws.meas_flags
     pr_m, rr_mps = ws.meas_pr_m, ws.meas_rr_mps
     sig_pr, sig_rr = ws.meas_sigma_pr_m, ws.meas_sigma_rr_mps
     res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
-    for i in range(ws.n_meas):
-        p = pass_of[i]
-        bi = 3 + 2 * p
-        dt = t_s[i] - t0_s[p]
-        f = flags[i]
-        g = seg_of[i]
-        rng, rate, grx, gry, grz, hx, hy, hz = row_model(
-            coef, g, seg_t0[g], seg_t1[g], t_s[i], rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
-        # excluded observations keep their residual (for the report) and contribute nothing
-        if f & HAS_PR:
-            res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
-            res_pr[i] = res
-            if not f & EXCL_PR:
-                sig = np.float64(sig_pr[i])
-                chi2 += (res / sig) ** 2
-                cost_unw += res * res
-                if build:
-                    w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
-                    _add_row(nmat, rhs, aux, bi, grx, gry, grz, 1.0, dt, w, res, sig * sig, with_aux)
-        if f & HAS_DOPP:
-            res = rr_mps[i] - (rate + x[bi + 1])
-            res_rr[i] = res
-            if not f & EXCL_RR:
-                sig = np.float64(sig_rr[i])
-                chi2 += (res / sig) ** 2
-                cost_unw += res * res
-                if build:
-                    w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
-                    _add_row(nmat, rhs, aux, bi, hx, hy, hz, 0.0, 1.0, w, res, sig * sig, with_aux)
+    blk = ws.block_scratch
+    i0 = 0
+    while i0 < ws.n_meas:
+        m = block_len(ws, i0, 1)
+        model_block(ws, i0, 1, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        for j in range(m):
+            i = i0 + j
+            p = pass_of[i]
+            bi = 3 + 2 * p
+            dt = t_s[i] - t0_s[p]
+            f = flags[i]
+            # excluded observations keep their residual (for the report) and contribute nothing
+            if f & HAS_PR:
+                res = pr_m[i] - (blk[BLK_RNG + j] + x[bi] + x[bi + 1] * dt)
+                res_pr[i] = res
+                if not f & EXCL_PR:
+                    chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j],
+                                     1.0, dt, res, np.float64(sig_pr[i]))
+                    cost_unw += res * res
+            if f & HAS_DOPP:
+                res = rr_mps[i] - (blk[BLK_RATE + j] + x[bi + 1])
+                res_rr[i] = res
+                if not f & EXCL_RR:
+                    chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j],
+                                     0.0, 1.0, res, np.float64(sig_rr[i]))
+                    cost_unw += res * res
+        i0 += m
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)
         res = st.height_aid_m - h
-        sig = st.height_aid_sigma_m
-        chi2 += (res / sig) ** 2
+        chi2 += _observe(nmat, rhs, aux, mode, 3, upx, upy, upz, 0.0, 0.0, res, st.height_aid_sigma_m)
         cost_unw += res * res
-        if build:
-            w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
-            _add_row(nmat, rhs, aux, 3, upx, upy, upz, 0.0, 0.0, w, res, sig * sig, with_aux)
     if build:
         _symmetrize(nmat, ns)
         if with_aux:

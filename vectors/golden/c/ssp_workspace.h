@@ -12,6 +12,8 @@
 #define SSP_MAX_CANDIDATES 8
 #define SSP_MAX_SEGMENTS 10
 #define SSP_EPH_NCOEF 11
+#define SSP_BLOCK_ROWS 4
+#define SSP_BLOCK_COLS 8
 
 #define SSP_STATE_POS_ECEF_M 0  /* size 3; pass p at +2p for clocks */
 #define SSP_STATE_CLOCK_BIAS_M 3  /* size 1; pass p at +2p for clocks */
@@ -51,6 +53,7 @@ typedef struct {
     double eph_t1_s[10];
     double eph_coef[10][3][11];
     uint16_t eph_sv[10];
+    double block_scratch[32];
     double pass_t0_s[5];
     double pass_scale_pr[5];
     double pass_scale_rr[5];
@@ -88,6 +91,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 119472 on an LP64 target */
+/* sizeof(ssp_workspace_t) == 119728 on an LP64 target */
 
 #endif
