@@ -6,8 +6,9 @@ stages, exclusion and per-pass reweighting, are switched off: scipy has none), w
            (light time, Earth rotation, light-time factor, troposphere and its rate);
   kernel - scipy driving the solver's own jitted residual kernel: the strictest comparison, it
            measures the estimator alone (scipy then pays mostly for its finite-difference Jacobian).
-Prints time per solve, the ratios and the solution differences. Not a test: machines are shared
-and noisy; run it on a quiet machine and read the ratios, not the absolute times.
+Prints time per solve, the ratios and the solution differences; then the cold start's time and
+the Python edge of SspSolver.solve(). Not a test: machines are shared and noisy; run it on a
+quiet machine and read the ratios, not the absolute times.
 
     python benchmarks/bench_solver.py [--repeat N]
 """
@@ -161,6 +162,30 @@ def time_scipy(s: SspSolver, make_residuals, repeat: int, meas):
     return best_time(once, repeat), res
 
 
+def time_cold_and_edge(meas, repeat: int):
+    """A cold start (default settings: the scan, every candidate, the robust stages), and the
+    Python edge of SspSolver.solve(): its time less the kernel's, from the same start, with the
+    benchmark's own noise as the fixed sigmas (so that the start's fit passes its chi-square test
+    and no cold start follows)."""
+    s = SspSolver(use_tropo=1)
+    s.load(meas)
+    kern.solve_cold(s.ws, s.st)
+    t_cold = best_time(lambda: kern.solve_cold(s.ws, s.st), max(1, repeat // 4))
+    e = SspSolver(use_tropo=1, weight_mode=0, sigma_pr_m=1.0, sigma_rr_mps=0.02)
+    e.load(meas)
+    start = USER_ECEF + START_OFFSET_M
+
+    def kernel_only():
+        e.ws.x[:3] = start
+        return kern.solve_init(e.ws, e.st)
+
+    kernel_only()
+    e.solve(start)
+    t_kernel = best_time(kernel_only, repeat)
+    t_api = best_time(lambda: e.solve(start), repeat)
+    return t_cold, t_api - t_kernel, int(s.ws.status)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=20, help="solves timed per case (default 20)")
@@ -181,6 +206,11 @@ def main(argv=None) -> int:
             dpos = np.linalg.norm(x_ours[:3] - res.x[:3])
             row += f" | {t_sp * 1e3:12.2f} {t_sp / t_ours:5.0f}x {dpos:8.1e}"
         print(row + f"   (status {code})")
+    print(f"{'case':26s} {'cold start':>10s} {'edge':>8s}   (cold start in ms, default settings; "
+          "SspSolver.solve() less the kernel, in us)")
+    for name, meas in cases(np.random.default_rng(5)).items():
+        t_cold, t_edge, code = time_cold_and_edge(meas, args.repeat)
+        print(f"{name:26s} {t_cold * 1e3:10.2f} {t_edge * 1e6:8.1f}   (status {code})")
     return 0
 
 

@@ -380,9 +380,13 @@ class SspSolver:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""
         v = self._out
         if init_ecef is not None:
-            init = np.asarray(init_ecef, dtype=float)
-            if init.shape != (3,) or not np.all(np.isfinite(init)):
+            try:
+                init = [float(c) for c in init_ecef]
+            except (TypeError, ValueError):
+                init = []
+            if len(init) != 3 or not all(math.isfinite(c) for c in init):
                 raise InputError(f"initial position must be 3 finite ECEF metres, got {init_ecef!r}")
+            init_ecef = init
         code = self._solve_once(init_ecef)
         rows = self._row_fit
         # the caller's start was judged in the first round; the refits start from its fix
@@ -419,9 +423,12 @@ class SspSolver:
         ns = sizes.n_state(n_pass)
         flags = v.meas_flags[:int(v.n_meas[0])]
         n_excluded = int(v.n_excluded[0])
-        n_obs = (int(np.count_nonzero(flags & wsp.HAS_PR) + np.count_nonzero(flags & wsp.HAS_DOPP))
-                 - n_excluded + int(self.st.use_height_aid))
-        n_unknown = 3 + sum(2 - bias_pinned[p] - drift_pinned[p] for p in range(n_pass))
+        if ok:
+            dof = int(v.dof[0])    # prepare()'s count, after the last exclusion round
+        else:   # prepare() may have stopped before counting: count here
+            n_obs = (int(np.count_nonzero(flags & wsp.HAS_PR) + np.count_nonzero(flags & wsp.HAS_DOPP))
+                     - n_excluded + int(self.st.use_height_aid))
+            dof = n_obs - 3 - sum(2 - bias_pinned[p] - drift_pinned[p] for p in range(n_pass))
         n_rec = int(v.record_len[0])
         record = [{"cost": c, "step": s, "mu": mu, "accepted": bool(a)}
                   for c, s, mu, a in zip(v.iter_cost[:n_rec].tolist(), v.iter_step_norm[:n_rec].tolist(),
@@ -447,7 +454,7 @@ class SspSolver:
             rms_pr_m=float(v.rms_pr_m[0]) if ok else None,
             rms_rr_mps=float(v.rms_rr_mps[0]) if ok else None,
             chi2=float(v.chi2[0]) if ok else None,
-            dof=n_obs - n_unknown,
+            dof=dof,
             iteration_record=record,
             alternative_ecef_m=v.alt_pos_m.copy() if ambiguous else None,
             alternative_chi2=float(v.alt_chi2[0]) if ambiguous else None,
