@@ -51,7 +51,7 @@ class Measurements:
 
     def select(self, rows) -> Measurements:
         """The rows a boolean mask or an index array picks, in their order, as new Measurements
-        (with the same ephemeris table)."""
+        (with the segments of the ephemeris table that cover them)."""
         idx = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, dtype=np.int64)
         labels = [self.row_labels[i] for i in idx] if self.row_labels else None
 
@@ -60,7 +60,8 @@ class Measurements:
 
         return Measurements(self.t_rx_s[idx], self.sv[idx], self.pass_id[idx], pick(self.sat_pos_m),
                             pick(self.sat_vel_mps), self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
-                            self.freq_hz[idx], labels, self.ephemeris)
+                            self.freq_hz[idx], labels,
+                            None if self.ephemeris is None else self.ephemeris.covering(self.sv[idx], self.t_rx_s[idx]))
 
     @classmethod
     def from_columns(cls, t_rx_s, sv, sat_pos_m=None, sat_vel_mps=None, pr_m=None, dopp_hz=None,

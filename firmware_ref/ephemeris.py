@@ -80,6 +80,16 @@ class Ephemeris:
         order = np.lexsort((cat["t0_s"], cat["sv"]))
         return cls(**{k: v[order] for k, v in cat.items()})
 
+    def covering(self, sv, t) -> Ephemeris:
+        """The segments that cover at least one of the rows (sv[i], t[i]), in table order: what a
+        subset of a session's rows needs (a day of passes has more segments than a workspace
+        holds)."""
+        sv, t = np.asarray(sv), np.asarray(t, float)
+        keep = np.array([np.any((sv == s) & (t >= a) & (t <= b))
+                         for s, a, b in zip(self.sv, self.t0_s, self.t1_s)], dtype=bool)
+        return Ephemeris(self.sv[keep], self.t0_s[keep], self.t1_s[keep], self.coef[keep],
+                         self.fit_pos_m[keep], self.fit_vel_mps[keep])
+
     def segment_of(self, sv: int, t: float) -> int:
         """Index of the segment of ``sv`` covering t, or -1 (the kernel's rule)."""
         hit = np.flatnonzero((self.sv == sv) & (self.t0_s <= t) & (t <= self.t1_s))

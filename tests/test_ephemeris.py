@@ -14,7 +14,7 @@ from firmware_ref import solver as kern
 from firmware_ref import workspace as wsp
 from firmware_ref.api import InputError, Measurements, SspSolver
 from firmware_ref.constants import WGS84_A_M
-from firmware_ref.ephemeris import fit_function, fit_rows
+from firmware_ref.ephemeris import Ephemeris, fit_function, fit_rows
 from firmware_ref.sizes import EPH_MAX_SPAN_S, EPH_NCOEF
 from firmware_ref.status import Status
 from host_tools.ephemeris import ecef_state, fit_orbit
@@ -134,6 +134,26 @@ def test_segment_refusals_name_the_segment():
     assert s.push_segment("four", 0.0, 1.0, eph.coef[0]) == Status.INVALID_INPUT and "sv must be" in s.last_refusal
     assert s.push_segment(4, "soon", 1.0, eph.coef[0]) == Status.INVALID_INPUT
     assert s.push_segment(2**40, 0.0, 1.0, eph.coef[0]) == Status.INVALID_INPUT and "sv outside" in s.last_refusal
+
+
+def test_a_subset_of_rows_keeps_the_segments_it_needs():
+    """A day of passes has more segments than the workspace holds; select() keeps those that cover
+    its rows (campaigns solve one pass of a session at a time), both of two at a shared boundary."""
+    orbit = iov_orbit()
+    day = Ephemeris.concat([fit_orbit(1, orbit, a, a + 1000.0) for a in np.arange(0.0, 14000.0, 1000.0)])
+    rows = exact_rows(orbit, USER_ECEF, np.linspace(100.0, 540.0, 45))
+    meas = Measurements.from_columns(**{**rows, "ephemeris": day})
+    assert len(day) == 14 > SspSolver().max_segments
+    with pytest.raises(InputError, match="exceed the table"):
+        SspSolver().load(meas)
+    part = meas.select(np.arange(10))
+    assert len(part.ephemeris) == 1 and part.ephemeris.t0_s[0] < 100.0 < part.ephemeris.t1_s[0]
+    s = SspSolver(use_tropo=0)
+    s.load(meas.select(np.arange(len(meas))))
+    assert np.linalg.norm(s.solve().ecef_m - USER_ECEF) < 1e-3
+    two = Ephemeris(np.array([1, 1]), np.array([0.0, 1000.0]), np.array([1000.0, 2000.0]), day.coef[:2])
+    assert len(two.covering([1], [1000.0])) == 2 and len(two.covering([1], [999.0])) == 1
+    assert len(two.covering([2], [1000.0])) == 0
 
 
 def test_log_rows_fitted_from_their_states_give_the_orbit_tables_fix():
