@@ -14,10 +14,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 @pytest.fixture(scope="session")
 def real_data_dir() -> Path:
-    """Real receiver logs with truth, licensed separately and not shipped: $SSP_REAL_DATA_DIR."""
+    """The real receiver logs licensed apart from the project (the Iridium log, GPL-3.0), not in the
+    repository: $SSP_REAL_DATA_DIR (.ci/run points it at the team's copy)."""
     folder = os.environ.get("SSP_REAL_DATA_DIR")
     if not folder:
-        pytest.skip("SSP_REAL_DATA_DIR is not set (the real receiver logs are not shipped)")
+        pytest.skip("SSP_REAL_DATA_DIR is not set (the Iridium log is GPL-3.0 and not in the repository)")
     if not Path(folder).is_dir():
         pytest.fail(f"SSP_REAL_DATA_DIR={folder} is not a folder")
     return Path(folder)

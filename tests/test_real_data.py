@@ -1,4 +1,6 @@
-"""Issue 2, test 7: real receiver data nobody here made ($SSP_REAL_DATA_DIR), solved cold.
+"""Issue 2, test 7: real receiver data nobody here made, solved cold. The Pixel 7 Pro log ships in
+tests/data/real (MIT, provenance there); the Iridium log is GPL-3.0 and not in the repository: its
+cases read it from $SSP_REAL_DATA_DIR and skip, saying so, where that is unset.
 
 Pinned figures (seen when written): Pixel 7 Pro GPS L1, 5 epochs: 0.99 m horizontal (the phone's
 own WLS: 4.8 m); Iridium Doppler only: 120.8 m horizontal (a plain GN over position and drift:
@@ -14,6 +16,7 @@ states being coarse) and solves.
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,11 +25,18 @@ from firmware_ref.api import InputError, SspSolver, enu_error
 from firmware_ref.measlog import read_log
 from firmware_ref.status import Status
 
+SHIPPED = Path(__file__).parent / "data" / "real"
 CASES = {
     # file stem: (expected horizontal error [m], margin [m], solver settings, seconds per time tag unit)
     "gsdc2023-pixel7pro-gpsl1": (0.99, 1.0, {"use_tropo": 0}, 1.0),
     "iridium-hongkong-doppler": (120.8, 10.0, {"use_tropo": 0}, 60.0),
 }
+
+
+def _log(stem: str, request) -> Path:
+    """The shipped log, else the one in $SSP_REAL_DATA_DIR (the real_data_dir fixture skips without it)."""
+    shipped = SHIPPED / f"{stem}.csv"
+    return shipped if shipped.exists() else request.getfixturevalue("real_data_dir") / f"{stem}.csv"
 
 
 def test_a_log_whose_time_tags_are_not_seconds_is_refused_by_name(real_data_dir):
@@ -38,9 +48,9 @@ def test_a_log_whose_time_tags_are_not_seconds_is_refused_by_name(real_data_dir)
 
 
 @pytest.mark.parametrize("stem", CASES)
-def test_real_log_solves_without_prior(real_data_dir, stem):
+def test_real_log_solves_without_prior(request, stem):
     expected, margin, settings, unit_s = CASES[stem]
-    log = real_data_dir / f"{stem}.csv"
+    log = _log(stem, request)
     truth = json.loads(log.with_name(f"{stem}.truth.json").read_text())
     s = SspSolver(**settings)
     meas = read_log(log)

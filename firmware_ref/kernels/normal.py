@@ -91,14 +91,18 @@ def _symmetrize(mat, n):
 def site(rx, ry, rz, use_tropo):
     """What every row's model shares at receiver position r: its height, the zenith troposphere
     delay and its height derivative (0 when the troposphere is off or r is outside its heights),
-    the local up vector and 1 / |r|. Once per pass over the rows."""
+    the local up vector and 1 / |r| (0 when the zenith delay is). Once per pass over the rows."""
     lat, lon, h = geodetic_from_ecef(rx, ry, rz)
     zenith = tropo_zenith_m(lat, h) if use_tropo else 0.0
     # d zenith / d h, for the troposphere's share of the pseudorange partials (the model is
     # smooth, so a 1 m central difference is exact to ~1e-9 m/m)
     dzen_dh = 0.5 * (tropo_zenith_m(lat, h + 1.0) - tropo_zenith_m(lat, h - 1.0)) if zenith > 0.0 else 0.0
     b_ = enu_basis(lat, lon)
-    return h, zenith, dzen_dh, b_[6], b_[7], b_[8], 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
+    # 1 / |r| enters the troposphere's terms alone; with the troposphere off (zenith 0) it is 0, so
+    # that the branch-free model's terms stay 0 at the Earth's centre (a cold-start candidate)
+    # instead of 0 * inf
+    inv_r = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz) if zenith > 0.0 else 0.0
+    return h, zenith, dzen_dh, b_[6], b_[7], b_[8], inv_r
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")

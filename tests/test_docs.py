@@ -1,0 +1,29 @@
+"""The documentation stands on its own: every relative link in README.md and docs/ names a file of
+the repository (a link into ../shared or a moved file fails here)."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "tests" / "data" / "real" / "README.md"]
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def relative_links(md: Path) -> list[str]:
+    text = re.sub(r"```.*?```", "", md.read_text(encoding="utf-8"), flags=re.S)   # code blocks
+    return [t for t in LINK.findall(text) if not re.match(r"[a-z]+:|#", t)]
+
+
+@pytest.mark.parametrize("md", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_relative_link_resolves(md):
+    missing = [t for t in relative_links(md) if not (md.parent / t.split("#")[0]).exists()]
+    assert not missing, f"{md.relative_to(ROOT)}: links to nothing: {missing}"
+
+
+def test_the_check_sees_a_dead_link(tmp_path):
+    md = tmp_path / "x.md"
+    md.write_text("[paper](../shared/reference/paper.md) and [ok](x.md) and [web](https://example.org)\n")
+    assert relative_links(md) == ["../shared/reference/paper.md", "x.md"]
+    assert not (md.parent / "../shared/reference/paper.md").exists()
