@@ -1,4 +1,4 @@
-"""Command-line parsing shared by every tool: values that start with a minus sign.
+"""Command-line parsing shared by every tool: ``--version``, and values that start with a minus sign.
 
 argparse takes ``--init -33.9,18.4,10`` for two options (``-33.9,18.4,10`` looks like a flag, since
 only a plain negative number is recognised as a value), so coordinates south or west of zero could
@@ -26,5 +26,20 @@ def join_negative_lists(argv: list[str]) -> list[str]:
     return out
 
 
+def add_version(parser: argparse.ArgumentParser) -> None:
+    """``--version``: the tool, the package and the numba and numpy it runs on (what a bug report
+    needs: numba's code generation depends on both)."""
+    import numba
+    import numpy
+
+    from . import __version__
+    if any("--version" in a.option_strings for a in parser._actions):
+        return
+    parser.add_argument("--version", action="version",
+                        version=f"{parser.prog} (pulsar-ssp-ref) {__version__}; numba {numba.__version__}, "
+                                f"numpy {numpy.__version__}, Python {sys.version.split()[0]}")
+
+
 def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
+    add_version(parser)
     return parser.parse_args(join_negative_lists(sys.argv[1:] if argv is None else list(argv)))

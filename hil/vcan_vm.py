@@ -195,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-warm", action="store_true",
                    help="do not prepare a generic-CPU numba cache (the guest then compiles under emulation)")
     p.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS...]")
+    from firmware_ref.cli_args import add_version
+    add_version(p)
     args = p.parse_args(argv)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
