@@ -81,7 +81,7 @@ def time_ours(s: SspSolver, repeat: int):
 
 
 def numpy_residuals(ws, st, meas):
-    """The measurement model of DESIGN.md in vectorised numpy, over the loaded rows, with the
+    """The measurement model of docs/conventions.md in vectorised numpy, over the loaded rows, with the
     rows' own satellite states at transmit time (a log v1 file's): the baseline a Python user
     would write (it agrees with the kernel to ~1e-9 m)."""
     n = int(ws.n_meas)

@@ -1,4 +1,4 @@
-"""Physical constants shared by the solver, the emulator and the logs (DESIGN.md, physics conventions).
+"""Physical constants shared by the solver, the emulator and the logs (docs/conventions.md).
 
 Everything here is a plain float so numba folds it into the kernels as a compile-time constant.
 """

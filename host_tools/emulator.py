@@ -1,6 +1,6 @@
 """The receiver emulator: a scenario and a seed -> measurement log rows and the truth.
 
-Conventions are DESIGN.md's: the time tag is the receive time; the pseudorange is the geometric
+Conventions are those of docs/conventions.md: the time tag is the receive time; the pseudorange is the geometric
 range (light time solved in the inertial frame) plus c x(t) of the receiver clock plus the delays
 and noise; the Doppler is minus the carrier range-rate (geometric rate + c y(t) - ionospheric rate
 + tropospheric rate + noise) over the wavelength; the satellite state written is the broadcast one

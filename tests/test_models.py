@@ -76,7 +76,7 @@ def test_tracking_noise_formulas_at_45_dbhz():
     assert dll_sigma_m(45.0, 1.023e6, 1.0, 0.5, 0.02) == pytest.approx(dll, rel=1e-12)
     fll = math.sqrt(4 / cn0 * (1 + 1 / (0.02 * cn0))) / (2 * math.pi * 0.02) * C_MPS / 1593.3225e6
     assert fll_sigma_mps(45.0, 1593.3225e6, 1.0, 0.02) == pytest.approx(fll, rel=1e-12)
-    assert 0.5 < dll < 1.0 and 0.01 < fll < 0.03   # the sizes DESIGN.md assumes
+    assert 0.5 < dll < 1.0 and 0.01 < fll < 0.03   # the sizes docs/conventions.md's Doppler-noise figure assumes
     assert dll_sigma_m(35.0, 1.023e6, 1.0, 0.5, 0.02) > 3 * dll   # noise grows as C/N0 falls
 
 

@@ -1,4 +1,4 @@
-"""Measurement models (DESIGN.md, physics conventions): light time, Earth rotation, troposphere,
+"""Measurement models (docs/conventions.md): light time, Earth rotation, troposphere,
 and the tracking-noise formulas that turn C/N0 into measurement sigmas.
 
 Frames: the ephemeris gives the satellite state in the ECEF frame of its transmit time; it is
