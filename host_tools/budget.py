@@ -7,10 +7,10 @@ see the same draws); the solver models the troposphere only when the troposphere
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
 
 from .emulator import ERROR_SOURCES, Errors, Scenario
+from .progress import progress_line
 
 
 def error_budget(sc: Scenario, seeds, progress=None) -> list[dict]:
@@ -46,4 +46,4 @@ def format_budget(name: str, rows: list[dict]) -> str:
 
 
 def stderr_progress(done: int, total: int) -> None:
-    print(f"\r  {done}/{total} sources", end="\n" if done == total else "", file=sys.stderr, flush=True)
+    progress_line(f"  {done}/{total} sources", final=done == total)

@@ -15,6 +15,8 @@ from pathlib import Path
 
 from firmware_ref.cli_args import parse_args
 
+from .progress import progress_line
+
 EPILOG = """\
 examples:
   ssp-emu list
@@ -202,12 +204,12 @@ def cmd_stream(args) -> int:
             print(f"ssp-emu: replayed {stats.frames_sent} frames in {stats.seconds:.2f} s", file=sys.stderr)
         else:
             def progress(k, n):
-                print(f"\r  {k}/{n} groups", end="", file=sys.stderr, flush=True)
+                progress_line(f"  {k}/{n} groups")
 
             stats = stream(bus, meas, fd=args.fd, speed=args.speed, progress=progress, reset=not args.no_reset,
                            on_sent=tee)
-            print(f"\rssp-emu: sent {stats.groups_sent} groups in {stats.frames_sent} frames in "
-                  f"{stats.seconds:.2f} s" + ("" if args.no_reset else " (after CTRL_RESET)"), file=sys.stderr)
+            progress_line(f"ssp-emu: sent {stats.groups_sent} groups in {stats.frames_sent} frames in "
+                          f"{stats.seconds:.2f} s" + ("" if args.no_reset else " (after CTRL_RESET)"), final=True)
             if not args.no_solve:
                 tee([send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": STREAM_SOLVE_ID})])
         if args.wait > 0:

@@ -19,3 +19,20 @@ def test_every_command_has_a_version(module, capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert f"(pulsar-ssp-ref) {firmware_ref.__version__}" in out and "numba " in out and "numpy " in out
+
+
+def test_progress_is_rewritten_on_a_terminal_and_one_line_an_update_elsewhere():
+    import io
+
+    from host_tools.progress import progress_line
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    log, tty = io.StringIO(), Terminal()
+    for k in (1, 2):
+        progress_line(f"{k}/2 chunks   ", log, final=k == 2)
+        progress_line(f"{k}/2 chunks   ", tty, final=k == 2)
+    assert log.getvalue() == "1/2 chunks\n2/2 chunks\n"
+    assert tty.getvalue() == "\r1/2 chunks   \r2/2 chunks   \n"

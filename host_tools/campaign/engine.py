@@ -24,6 +24,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..progress import progress_line
+
 CACHE_FORMAT = 2
 
 
@@ -135,11 +137,8 @@ class Progress:
         eta = f", ~{elapsed / computed * todo:.0f} s left" if computed and todo else ""
         width = 30
         bar = "#" * int(width * self.done / self.total)
-        self.stream.write(f"\r{self.name}: [{bar:<{width}s}] {self.done}/{self.total} chunks "
-                          f"({self.cached} cached), {elapsed:.0f} s{eta}   ")
-        if self.done == self.total:
-            self.stream.write("\n")
-        self.stream.flush()
+        progress_line(f"{self.name}: [{bar:<{width}s}] {self.done}/{self.total} chunks "
+                      f"({self.cached} cached), {elapsed:.0f} s{eta}   ", self.stream, final=self.done == self.total)
 
 
 def _serial(todo: list[Chunk]) -> Iterable[tuple[Chunk, list[dict]]]:
