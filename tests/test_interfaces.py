@@ -2,10 +2,20 @@
 numpy it runs on, and exits 0."""
 
 import importlib
+import io
+import re
+import sys
+from pathlib import Path
 
 import pytest
 
 import firmware_ref
+from host_tools.progress import progress_line
+
+try:
+    import tomllib
+except ModuleNotFoundError:   # Python 3.10
+    import tomli as tomllib
 
 ENTRY_POINTS = ["firmware_ref.cli", "host_tools.cli", "firmware_ref.can.cli", "hil.cli", "host_tools.vectors_cli",
                 "host_tools.campaign.cli", "hil.vcan_vm"]
@@ -22,10 +32,6 @@ def test_every_command_has_a_version(module, capsys):
 
 
 def test_progress_is_rewritten_on_a_terminal_and_one_line_an_update_elsewhere():
-    import io
-
-    from host_tools.progress import progress_line
-
     class Terminal(io.StringIO):
         def isatty(self):
             return True
@@ -36,3 +42,23 @@ def test_progress_is_rewritten_on_a_terminal_and_one_line_an_update_elsewhere():
         progress_line(f"{k}/2 chunks   ", tty, final=k == 2)
     assert log.getvalue() == "1/2 chunks\n2/2 chunks\n"
     assert tty.getvalue() == "\r1/2 chunks   \r2/2 chunks   \n"
+
+
+def test_the_tested_versions_pin_every_dependency():
+    """constraints.txt (what the README's commands install) names every dependency of the package
+    and its test extra: a dependency added without it would install untested."""
+    root = Path(__file__).resolve().parents[1]
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+
+    def norm(name):
+        return re.sub(r"[-_.]+", "-", name).lower()
+
+    pinned = {norm(line.split("==")[0]) for line in (root / "constraints.txt").read_text().splitlines()
+              if line and not line.startswith("#")}
+    needed = []
+    for req in project["dependencies"] + project["optional-dependencies"]["test"]:
+        marker = req.split(";")[1] if ";" in req else ""
+        if "python_version < '3.11'" in marker and sys.version_info >= (3, 11):
+            continue
+        needed.append(norm(re.match(r"[A-Za-z0-9_.\-]+", req).group(0)))
+    assert needed and not [n for n in needed if n not in pinned]
