@@ -1,4 +1,6 @@
-"""Command-line parsing shared by every tool: ``--version``, and values that start with a minus sign.
+"""Command-line parsing shared by every tool: ``--version``, ``-v/--verbose`` and ``-q/--quiet``
+(through ``logging``: ``ssp-node -vv`` shows why each rejected frame was rejected), and values that
+start with a minus sign.
 
 argparse takes ``--init -33.9,18.4,10`` for two options (``-33.9,18.4,10`` looks like a flag, since
 only a plain negative number is recognised as a value), so coordinates south or west of zero could
@@ -8,6 +10,7 @@ not be typed the way users type them. ``parse_args`` joins such a value to the o
 from __future__ import annotations
 
 import argparse
+import logging
 import re
 import sys
 
@@ -33,13 +36,64 @@ def add_version(parser: argparse.ArgumentParser) -> None:
     import numpy
 
     from . import __version__
-    if any("--version" in a.option_strings for a in parser._actions):
+    if _has(parser, "--version"):
         return
     parser.add_argument("--version", action="version",
                         version=f"{parser.prog} (pulsar-ssp-ref) {__version__}; numba {numba.__version__}, "
                                 f"numpy {numpy.__version__}, Python {sys.version.split()[0]}")
 
 
+def _has(parser: argparse.ArgumentParser, option: str) -> bool:
+    return any(option in a.option_strings for a in parser._actions)
+
+
+def add_verbosity(parser: argparse.ArgumentParser, top: bool = True) -> None:
+    """-v (repeatable: INFO, then DEBUG) and -q (errors only) on the parser and on each of its
+    subcommands, so that they may follow the subcommand too. A tool with its own --quiet keeps it
+    (and it quietens the log as well)."""
+    suppress = {} if top else {"default": argparse.SUPPRESS}   # a subcommand must not reset the top's value
+    if not _has(parser, "--verbose"):
+        parser.add_argument("-v", "--verbose", action="count", help="more log output (-vv: debug)",
+                            **({"default": 0} if top else suppress))
+    if not _has(parser, "--quiet"):
+        parser.add_argument("-q", "--quiet", action="store_true", help="errors only",
+                            **({"default": False} if top else suppress))
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                add_verbosity(sub, top=False)
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever sys.stderr is at the time of the record (a tool's main() may run inside a
+    test that captures stderr), one line a record."""
+
+    def __init__(self):
+        super().__init__()
+        self.setFormatter(logging.Formatter("%(name)s: %(levelname)s: %(message)s"))
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
+
+
+def configure_logging(args: argparse.Namespace) -> None:
+    """The root logger at WARNING, INFO (-v), DEBUG (-vv) or ERROR (-q), with one stderr handler
+    (added once; handlers others attached are left alone)."""
+    verbose, quiet = getattr(args, "verbose", 0) or 0, getattr(args, "quiet", False)
+    root = logging.getLogger()
+    root.setLevel(logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)])
+    if not any(isinstance(h, _StderrHandler) for h in root.handlers):
+        root.addHandler(_StderrHandler())
+
+
 def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
     add_version(parser)
-    return parser.parse_args(join_negative_lists(sys.argv[1:] if argv is None else list(argv)))
+    add_verbosity(parser)
+    args = parser.parse_args(join_negative_lists(sys.argv[1:] if argv is None else list(argv)))
+    configure_logging(args)
+    return args

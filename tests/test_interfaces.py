@@ -1,5 +1,5 @@
 """What users expect of every command: ``--version`` names the tool, the package and the numba and
-numpy it runs on, and exits 0."""
+numpy it runs on, and exits 0; progress that stays readable in a log; the tested versions pinned."""
 
 import importlib
 import io
@@ -62,3 +62,24 @@ def test_the_tested_versions_pin_every_dependency():
             continue
         needed.append(norm(re.match(r"[A-Za-z0-9_.\-]+", req).group(0)))
     assert needed and not [n for n in needed if n not in pinned]
+
+
+def test_verbosity_reaches_the_log_before_or_after_a_subcommand():
+    import logging
+
+    from firmware_ref.cli_args import parse_args
+    from host_tools.cli import build_parser as emu_parser
+
+    root = logging.getLogger()
+    before = root.level
+    try:
+        parse_args(emu_parser(), ["-vv", "list"])
+        assert root.level == logging.DEBUG
+        parse_args(emu_parser(), ["list", "-v"])
+        assert root.level == logging.INFO
+        parse_args(emu_parser(), ["list", "-q"])
+        assert root.level == logging.ERROR
+        parse_args(emu_parser(), ["list"])
+        assert root.level == logging.WARNING
+    finally:
+        root.setLevel(before)
