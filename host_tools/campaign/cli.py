@@ -133,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 130
     write_records(records, out / "records.csv")
+    drawn_after = time.time()
     md = campaign.report(records, opts, out)
+    plots = sorted(p.name for p in out.glob("*.png") if p.stat().st_mtime >= drawn_after - 1.0)
     stats["total_seconds"] = time.monotonic() - t0
     run_line = (f"`ssp-campaign {args.name}" + "".join(f" --set {s}" for s in args.set)
                 + (f" --seed {args.seed}" if args.seed != 1 else "") + "`")
@@ -143,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "table.md").write_text(md)
     (out / "run.json").write_text(json.dumps({"campaign": args.name, "options": opts, **stats}, indent=1) + "\n")
     print(md)
-    print(f"ssp-campaign: wrote {out}/table.md, records.csv, summary.json and plots", file=sys.stderr)
+    print(f"ssp-campaign: wrote {out}/table.md, records.csv, summary.json"
+          + (f" and {', '.join(plots)}" if plots else " (this campaign draws no plot)"), file=sys.stderr)
     return 0
 
 
