@@ -132,6 +132,8 @@ def _cdf_plot(groups: dict, path: Path, title: str, xlabel: str = "horizontal er
         ax.set_xscale("log")
         ax.axhline(0.68, color="0.6", lw=0.6, ls="--")
         ax.axhline(0.95, color="0.6", lw=0.6, ls=":")
+        for q, name in ((0.68, "68 %"), (0.95, "95 %")):
+            ax.annotate(name, (0.01, q), xycoords=("axes fraction", "data"), va="bottom", fontsize=7, color="0.4")
         ax.set_title(f"latitude {lat:g} deg")
         ax.set_xlabel(xlabel)
         ax.grid(True, which="both", lw=0.3)
@@ -277,12 +279,15 @@ def _scatter_plot(cases: dict, path: Path) -> None:
     for ax, (label, rs) in zip(axes[0], cases.items()):
         e = np.array([r["east_m"] for r in rs if math.isfinite(r["h_m"])])
         n = np.array([r["north_m"] for r in rs if math.isfinite(r["h_m"])])
-        ax.plot(e, n, ".", ms=3)
-        ax.plot([PAPER_TABLE4[label]["east"]], [PAPER_TABLE4[label]["north"]], "r*", ms=10, label="paper")
+        ax.plot(e, n, ".", ms=3, label=f"solves ({len(e)} seeds)")
+        ax.plot([0.0], [0.0], "k+", ms=12, mew=1.5, label="truth")
+        ax.plot([PAPER_TABLE4[label]["east"]], [PAPER_TABLE4[label]["north"]], "r*", ms=10, label="paper (one pass)")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(f"{label}: east/north error [m]")
+        ax.set_title(f"{label}: error of the fix")
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
         ax.grid(True, lw=0.3)
-        ax.legend()
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -413,13 +418,20 @@ def _osc_plot(sweep: dict, summary: dict, path: Path) -> None:
         pts = np.array(sorted(sweep[n]))
         if pts.size:
             ax.loglog(pts[:, 0], np.clip(pts[:, 1], 0.1, 1e7), "o-", label=f"{n}-pass (OCXO shape, scaled)")
+    marked = set()
     for label, s in summary.items():
         if label.endswith("x1") and s.get("adev_100s"):
-            ax.annotate(label[:-2], (s["adev_100s"], max(s["h68_1pass_m"], 0.1)), fontsize=8)
+            ax.annotate(label[:-2], (s["adev_100s"], max(s["h68_1pass_m"], 0.1)), fontsize=8,
+                        xytext=(3, 3), textcoords="offset points", annotation_clip=False)
             for n, m in ((1, "s"), (2, "^"), (3, "v")):
-                ax.loglog([s["adev_100s"]], [max(s[f"h68_{n}pass_m"], 0.1)], m, color="k", ms=5)
+                ax.loglog([s["adev_100s"]], [max(s[f"h68_{n}pass_m"], 0.1)], m, color="k", ms=5,
+                          label=None if n in marked else f"{n}-pass, named oscillator class")
+                marked.add(n)
     for lim in REQUIREMENTS_M:
         ax.axhline(lim, color="0.6", lw=0.6, ls="--")
+        ax.annotate(f"{lim:g} m", (1.0, lim), xycoords=("axes fraction", "data"), ha="right", va="bottom",
+                    fontsize=7, color="0.4")
+    ax.margins(x=0.08)
     ax.set_xlabel("oscillator Allan deviation at 100 s")
     ax.set_ylabel("horizontal error, 68th percentile [m]")
     ax.grid(True, which="both", lw=0.3)
