@@ -23,13 +23,19 @@ examples:
   ssp-emu scenario iov-outdoor --seed 1 --out out/iov.csv          # then: ssp-solve out/iov.csv
   ssp-emu scenario iov-outdoor --seed 1 --out out/exact.csv --errors none   # solve with --no-tropo
   ssp-emu scenario foc-lat30-3pass --seed 4 --out out/foc.csv --oscillator ocxo
-  ssp-emu scenario iov-outdoor --tle pulsar0.tle --lat 45.5 --lon -73.6 --h 40 --out out/tle.csv
+  ssp-emu scenario iov-outdoor --tle tests/data/iss-2008.tle --lat 45.5 --lon -73.6 --h 40 --out out/tle.csv
   ssp-emu table1
   ssp-emu budget iov-outdoor --seeds 20
   ssp-emu plot out/iov.csv --out out/iov.png
 
 --errors none turns every error source off: exact geometry and a constant clock, no atmosphere.
 Solve such a log with `ssp-solve --no-tropo`, or the solver models a troposphere the data lacks.
+
+--tle takes a two-line element set (an optional name line, then lines 1 and 2), propagated with
+SGP4. The repository ships one: tests/data/iss-2008.tle, the ISS on 2008-09-20 (the classic SGP4
+example set). Current element sets, Pulsar-0's among them, are published by CelesTrak
+(https://celestrak.org, search by name or catalogue number) and Space-Track (https://www.space-track.org,
+free account); an element set is good for days, so take one from near the time you emulate.
 """
 
 

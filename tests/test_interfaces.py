@@ -83,3 +83,13 @@ def test_verbosity_reaches_the_log_before_or_after_a_subcommand():
         assert root.level == logging.WARNING
     finally:
         root.setLevel(before)
+
+
+def test_the_python_example_runs_and_its_fix_tightens(capsys):
+    import runpy
+
+    runpy.run_path(str(Path(__file__).resolve().parents[1] / "examples" / "solve_from_python.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    assert "batch: CONVERGED" in out and "refused" not in out
+    sigmas = [float(x) for x in re.findall(r"sigma_h +([0-9.]+) m$", out, re.M)]
+    assert len(sigmas) >= 3 and sigmas[-1] < sigmas[0]
