@@ -235,13 +235,27 @@ def format_report(r: Report) -> str:
 
 
 def junit_xml(r: Report) -> str:
+    """JUnit XML for CI dashboards: one testcase a check (classname ssp-hil.SCENARIO), its limit and
+    measured value as properties; the run's measured figures as the suite's properties; the suite's
+    time is the time to solution."""
     from xml.sax.saxutils import escape, quoteattr
 
+    def prop(name, value):
+        return f"<property name={quoteattr(str(name))} value={quoteattr(str(value))}/>"
+
     fails = sum(not c.passed for c in r.checks)
+    scenario = r.title.split(" on ")[0]
+    seconds = r.stats.get("time_to_solution_s") or 0.0
+    figures = [(k, v) for k, v in r.stats.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    figures += [(f"{kind}_{fault}", n) for kind in ("faults_injected", "faults_detected")
+                for fault, n in (r.stats.get(kind) or {}).items()]
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f'<testsuite name={quoteattr("ssp-hil " + r.title)} tests="{len(r.checks)}" failures="{fails}">']
+           f'<testsuite name={quoteattr("ssp-hil " + r.title)} tests="{len(r.checks)}" failures="{fails}" '
+           f'time="{seconds:.3f}">',
+           "  <properties>", *(f"    {prop(k, v)}" for k, v in figures), "  </properties>"]
     for c in r.checks:
-        out.append(f'  <testcase classname="ssp-hil" name={quoteattr(c.name)}>')
+        out.append(f'  <testcase classname={quoteattr("ssp-hil." + scenario)} name={quoteattr(c.name)} time="0">')
+        out.append(f"    <properties>{prop('limit', c.limit)}{prop('measured', c.measured)}</properties>")
         if not c.passed:
             out.append(f'    <failure message={quoteattr(c.reason or "budget exceeded")}>'
                        f'{escape(f"limit {c.limit}, measured {c.measured}")}</failure>')

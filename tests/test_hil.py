@@ -7,6 +7,7 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from xml.etree import ElementTree
 
 import can
 import numpy as np
@@ -65,6 +66,12 @@ def test_process_device_through_the_cli(tmp_path):
     assert {"name", "limit", "measured", "pass"} <= set(report["checks"][0])
     assert report["stats"]["nrt_allocations_per_solve"] is None    # not measurable across processes
     assert "<testsuite" in junit.read_text() and 'failures="0"' in junit.read_text()
+    suite = ElementTree.parse(junit).getroot()
+    figures = {p.get("name"): p.get("value") for p in suite.find("properties")}
+    assert float(figures["horizontal_error_m"]) > 0 and "solve_latency_ms" in figures and float(suite.get("time")) > 0
+    case = suite.find("testcase[@name='horizontal_error_m']")
+    assert case.get("classname") == "ssp-hil.iov-outdoor"
+    assert {p.get("name") for p in case.find("properties")} == {"limit", "measured"}
 
 
 @pytest.mark.parametrize("key", sorted(LIMITS))
