@@ -166,6 +166,7 @@ class Solution:
             "integrity": {"chi2_threshold": f(self.chi2_threshold), "chi2_test_passed": self.chi2_test_passed,
                           "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
                           "weak_geometry": self.weak_geometry, "init_rejected": self.init_rejected,
+                          "n_excluded": self.n_rejected,
                           "excluded_pr_rows": self.excluded_pr_rows, "excluded_rr_rows": self.excluded_rr_rows},
         }
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from canhelp import node_with_ephemeris
+from canhelp import node_with_ephemeris, virtual_node
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +21,6 @@ from firmware_ref.can import codec
 from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
 from host_tools.canbus import (
-    SolutionCollector,
     bus_load,
     group_frames,
     record_to,
@@ -47,20 +46,11 @@ def wait_for(cond, timeout=20.0):
 def run_virtual(meas, fd, channel, transform=None, on_sent=None):
     """Stream meas to a reference node on a virtual bus and ask for a solution; returns the node,
     the collector, the stream statistics and the answer to the request (SOLVE_ID 1)."""
-    node_bus, host_bus = open_bus("virtual", channel, fd=fd), open_bus("virtual", channel, fd=fd)
-    node = ReferenceNode(node_bus, fd=fd)
-    col = SolutionCollector()
-    notifiers = [can.Notifier(node_bus, [node]), can.Notifier(host_bus, [col])]
-    try:
+    with virtual_node(channel, fd) as (node, host_bus, col):
         stats = stream_rows(host_bus, meas, fd=fd, speed=0.0, transform=transform, on_sent=on_sent)
         send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
         answer = col.expect(1, 20.0)
         assert answer is not None, node.counters.as_dict()
-    finally:
-        for n in notifiers:
-            n.stop()
-        node_bus.shutdown()
-        host_bus.shutdown()
     return node, col, stats, answer
 
 

@@ -73,13 +73,7 @@ def main(argv: list[str] | None = None) -> int:
             node.poll()
             while printed < len(node.solutions):
                 s = node.solutions[printed]
-                print(json.dumps({"solve_id": s.solve_id, "status": s.status.name.lower(), "ecef_m": s.ecef_m,
-                                  "lla": s.lla, "sigma_h_m": s.sigma_h_m, "iterations": s.iterations,
-                                  "latency_ms": s.latency_ms, "rows": s.n_rows,
-                                  "integrity": {"chi2_test_passed": s.chi2_pass, "weak_geometry": s.weak_geometry,
-                                                "init_rejected": s.init_rejected, "n_excluded": s.n_excluded,
-                                                "horizontal_error_bound_m": s.hor_error_bound_m},
-                                  "counters": node.counters.as_dict()}), flush=True)
+                print(json.dumps({**s.to_json_dict(), "counters": node.counters.as_dict()}), flush=True)
                 printed += 1
             if args.stop_after and printed >= args.stop_after:
                 break

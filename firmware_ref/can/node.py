@@ -113,6 +113,24 @@ class NodeSolution:
     n_excluded: int = 0
     hor_error_bound_m: float | None = None
 
+    def to_json_dict(self) -> dict:
+        """The solution object of docs/solution.schema.json (ssp-solve --json's names), with the
+        node's own figures (latency, rows, workspace) beside it."""
+        ok = self.status.has_estimate
+        return {
+            "solve_id": self.solve_id, "status": self.status.name.lower(), "status_code": int(self.status),
+            "iterations": self.iterations, "total_iterations": self.total_iterations,
+            "ecef_m": self.ecef_m, "lla": None if self.lla is None else list(self.lla),
+            "clock": [{"pass": c.pass_id, "bias_m": c.bias_m, "drift_mps": c.drift_mps, "bias_pinned": c.bias_pinned}
+                      for c in self.clocks] if ok else [],
+            "sigma_h_m": self.sigma_h_m, "sigma_v_m": self.sigma_v_m,
+            "integrity": None if not ok else {
+                "chi2_test_passed": self.chi2_pass, "weak_geometry": self.weak_geometry,
+                "init_rejected": self.init_rejected, "n_excluded": self.n_excluded,
+                "horizontal_error_bound_m": self.hor_error_bound_m},
+            "latency_ms": self.latency_ms, "rows": self.n_rows, "workspace_bytes": self.workspace_bytes,
+        }
+
 
 class ControlRejected(ValueError):
     """A control frame refused (the message says why); counted, never applied."""

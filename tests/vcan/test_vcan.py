@@ -14,20 +14,19 @@ import subprocess
 import sys
 from pathlib import Path
 
-import can
 import numpy as np
 import pytest
+from canhelp import virtual_node
 from hil_checks import ALL_FAULTS, assert_fault_accounting
 
 from firmware_ref import cli as ssp_solve
 from firmware_ref.can.bus import open_bus
-from firmware_ref.can.node import ReferenceNode
 from firmware_ref.measlog import write_log
 from hil.budgets import load_budgets
 from hil.dut import DutError, ProcessDut, ReferenceDut, end_process, start_node_process
 from hil.faults import FaultSpec
 from hil.harness import run
-from host_tools.canbus import SolutionCollector, send_control, stream
+from host_tools.canbus import send_control, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario
 
@@ -79,19 +78,11 @@ def offline(session, tmp_path_factory):
 
 def virtual_bus_solution(meas, fd: bool) -> np.ndarray:
     """The same stream through the reference node on python-can's in-process virtual bus."""
-    node_bus, host_bus = open_bus("virtual", "vcan-compare", fd=fd), open_bus("virtual", "vcan-compare", fd=fd)
-    node, collector = ReferenceNode(node_bus, fd=fd), SolutionCollector()
-    notifiers = [can.Notifier(node_bus, [node]), can.Notifier(host_bus, [collector])]
-    try:
+    with virtual_node("vcan-compare", fd) as (node, host_bus, collector):
         stream(host_bus, meas, fd=fd, speed=0.0)
         send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
         answer = collector.expect(1, 120.0)
         assert answer is not None, node.counters.as_dict()
-    finally:
-        for n in notifiers:
-            n.stop()
-        node_bus.shutdown()
-        host_bus.shutdown()
     v = answer.values
     return np.array([v["POS_X"], v["POS_Y"], v["POS_Z"]])
 

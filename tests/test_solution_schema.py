@@ -1,0 +1,63 @@
+"""One solution object: ssp-solve --json, ssp-node's JSON lines and ssp-emu stream --wait print the
+same names, units and status words, written down as docs/solution.schema.json; each is validated
+against it here, with a solution and without one."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from canhelp import virtual_node
+
+from firmware_ref.status import Status
+from host_tools.canbus import send_control, stream
+
+ROOT = Path(__file__).resolve().parents[1]
+SCHEMA = json.loads((ROOT / "docs" / "solution.schema.json").read_text())
+
+
+def validate(obj):
+    jsonschema.validate(obj, SCHEMA, cls=jsonschema.Draft202012Validator)
+
+
+def test_the_schema_is_a_schema_and_names_every_status():
+    jsonschema.Draft202012Validator.check_schema(SCHEMA)
+    assert SCHEMA["properties"]["status"]["enum"] == [s.name.lower() for s in Status]
+
+
+def test_ssp_solve_json_follows_the_schema(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "firmware_ref.cli", str(ROOT / "examples" / "iov-outdoor.csv"), "--json"],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode in (0, 1), p.stderr
+    out = json.loads(p.stdout)
+    validate(out)
+    assert out["status"] == "converged" and len(out["ecef_m"]) == 3
+
+
+def test_the_node_and_the_stream_print_the_same_object(session):
+    with virtual_node("schema") as (node, host_bus, col):
+        stream(host_bus, session.meas, fd=True, speed=0.0)
+        send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 7})
+        answer = col.expect(7, 20.0)
+        send_control(host_bus, "CTRL_RESET", {"MAGIC": 0xA5})
+        send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 8})       # nothing held: no estimate
+        empty = col.expect(8, 20.0)
+    assert answer is not None and empty is not None
+    printed = {s.solve_id: s.to_json_dict() for s in node.solutions}
+    for obj in (printed[7], printed[8], answer.to_json_dict(), empty.to_json_dict()):
+        validate(obj)
+    assert printed[8]["ecef_m"] is None and empty.to_json_dict()["status_code"] < 0
+    # the same figures under the same names, to the resolution of the frames (1 mm)
+    a, b = printed[7], answer.to_json_dict()
+    assert a["status"] == b["status"] and a["iterations"] == b["iterations"]
+    assert np.allclose(a["ecef_m"], b["ecef_m"], atol=2e-3)
+    assert a["integrity"]["chi2_test_passed"] == b["integrity"]["chi2_test_passed"]
+
+
+def test_a_wrong_object_is_refused():
+    with pytest.raises(jsonschema.ValidationError):
+        validate({"status": "fine", "status_code": 0, "iterations": 1, "ecef_m": [0, 0], "sigma_h_m": 1.0,
+                  "clock": [], "integrity": None})
