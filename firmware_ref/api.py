@@ -138,7 +138,7 @@ class Solution:
         return None if self.cov_state is None else self.cov_state[:3, :3]
 
     def to_json_dict(self) -> dict:
-        """The solution object of spec/measurement-log-v1.md (plus chi2, dof, iteration counts)."""
+        """The solution object of docs/solution.schema.json (plus chi2, dof, covariance, rms)."""
         def f(v):
             return None if v is None else float(v)
 
@@ -222,6 +222,20 @@ class SspSolver:
     @property
     def workspace_bytes(self) -> int:
         return self.ws.dtype.itemsize
+
+    def residuals(self) -> dict:
+        """The rows of the last solve with their residuals (observed minus modelled, at the
+        solution; NaN where a row has no such observable) and fault detection's exclusions: numpy
+        arrays t_rx_s, sv, pass (the slot), res_pr_m, res_rr_mps, excluded_pr, excluded_rr."""
+        v = self._out
+        n = int(v.n_meas[0])
+        flags = v.meas_flags[:n]
+        has_pr, has_rr = (flags & wsp.HAS_PR) != 0, (flags & wsp.HAS_DOPP) != 0
+        return {"t_rx_s": v.meas_t_s[:n].copy(), "sv": v.meas_sv[:n].astype(np.int64),
+                "pass": v.meas_pass[:n].astype(np.int64),
+                "res_pr_m": np.where(has_pr, v.meas_res_pr_m[:n], np.nan),
+                "res_rr_mps": np.where(has_rr, v.meas_res_rr_mps[:n], np.nan),
+                "excluded_pr": (flags & wsp.EXCL_PR) != 0, "excluded_rr": (flags & wsp.EXCL_RR) != 0}
 
     @property
     def max_segments(self) -> int:

@@ -30,6 +30,7 @@ examples:
   ssp-solve LOG.csv --json --solver gn --no-tropo
   ssp-solve LOG.csv --init 45.50,-73.57,40 --sigma-pr 2 --sigma-rr 0.02
   ssp-solve LOG.csv --height-aid 40,5
+  ssp-solve LOG.csv --plot out/fix.png
   ssp-solve --footprint
 
 Without --init the solver needs no prior: it tries the Earth's centre (when four or more
@@ -89,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(a user on the ground or on a known floor); off unless given")
     p.add_argument("--max-iter", type=int, default=DEFAULTS["max_iter"],
                    help=f"iteration cap per start (1..{sizes.MAX_ITER}, default {DEFAULTS['max_iter']})")
+    p.add_argument("--plot", type=Path, metavar="OUT.png",
+                   help="also draw the fix with its error ellipses on the local east/north plane (about the "
+                        "truth when LOG.truth.json exists) and the residuals over the pass")
     p.add_argument("--footprint", action="store_true",
                    help="print the workspace footprint (every buffer, and the formula in bytes per row and "
                         "per segment) for --n-max, --k-max and exit")
@@ -214,6 +218,15 @@ def main(argv: list[str] | None = None) -> int:
         aid = (f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)\n"
                if settings.get("use_height_aid") else "")
         _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris))
+    if args.plot is not None:
+        if not sol.status.has_estimate:
+            print(f"ssp-solve: no plot: {sol.status.name.lower()} gives no estimate", file=sys.stderr)
+        else:
+            from .plot import solution_plot
+            truth = _truth_for(args.log)
+            solution_plot(sol, solver.residuals(), args.plot, str(args.log),
+                          None if truth is None else truth["ecef_m"])
+            print(f"ssp-solve: wrote {args.plot}", file=sys.stderr)
     return 0 if _usable(sol) else 1
 
 

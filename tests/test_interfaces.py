@@ -93,3 +93,13 @@ def test_the_python_example_runs_and_its_fix_tightens(capsys):
     assert "batch: CONVERGED" in out and "refused" not in out
     sigmas = [float(x) for x in re.findall(r"sigma_h +([0-9.]+) m$", out, re.M)]
     assert len(sigmas) >= 3 and sigmas[-1] < sigmas[0]
+
+
+def test_ssp_solve_plots_the_fix_and_the_residuals(tmp_path, capsys):
+    from firmware_ref import cli
+
+    out = tmp_path / "fix.png"
+    code = cli.main([str(Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"), "--plot", str(out)])
+    assert code == 1     # the report is printed; the chi-square test fails on thermal-noise weights
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20000
+    assert f"wrote {out}" in capsys.readouterr().err
