@@ -31,6 +31,7 @@ examples:
   ssp-solve LOG.csv --init 45.50,-73.57,40 --sigma-pr 2 --sigma-rr 0.02
   ssp-solve LOG.csv --height-aid 40,5
   ssp-solve LOG.csv --plot out/fix.png
+  ssp-solve LOG.csv --csv > fix.csv
   ssp-solve --footprint
 
 Without --init the solver needs no prior: it tries the Earth's centre (when four or more
@@ -74,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", nargs="?", type=Path, help="measurement log v1 (CSV)")
     p.add_argument("--json", action="store_true", help="print the solution object as JSON on stdout")
+    p.add_argument("--csv", action="store_true",
+                   help="print one CSV header line and one line of the fix on stdout (for spreadsheets and "
+                        "tools that read CSV): " + ", ".join(CSV_COLUMNS))
     p.add_argument("--init", metavar="LAT,LON,H", help="initial position (deg, deg, m); default: cold start")
     p.add_argument("--solver", choices=("gn", "lm"), default="lm",
                    help="gn: unweighted Gauss-Newton (paper eq. 9); lm: weighted Levenberg-Marquardt "
@@ -176,6 +180,28 @@ def _usable(sol) -> bool:
     return sol.status == Status.CONVERGED and bool(sol.chi2_test_passed)
 
 
+CSV_COLUMNS = ("log", "status", "lat_deg", "lon_deg", "h_m", "x_m", "y_m", "z_m", "sigma_h_m", "sigma_v_m",
+               "chi2_test_passed", "n_used", "n_rejected", "iterations")
+
+
+def _csv_lines(log: Path, sol) -> str:
+    """The header and the fix as CSV (empty fields where there is no estimate)."""
+    import csv
+    import io
+
+    ok = sol.status.has_estimate
+    lla = sol.lla if ok else ("", "", "")
+    xyz = [float(v) for v in sol.ecef_m] if ok else ["", "", ""]
+    row = [str(log), sol.status.name.lower(), *lla, *xyz, sol.sigma_h_m if ok else "", sol.sigma_v_m if ok else "",
+           "" if sol.chi2_test_passed is None else int(sol.chi2_test_passed), sol.n_used, sol.n_rejected,
+           sol.iterations]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    w.writerow([repr(v) if isinstance(v, float) else v for v in row])
+    return buf.getvalue().rstrip("\n")
+
+
 def _print(text: str) -> None:
     """stdout, quietly stopping when the reader went away (``ssp-solve LOG | head -1``)."""
     try:
@@ -199,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.log is None:
         print("ssp-solve: error: a measurement log is required (see --help)", file=sys.stderr)
         return 2
+    if args.csv and args.json:
+        print("ssp-solve: error: --csv and --json both print the solution on stdout: choose one", file=sys.stderr)
+        return 2
     try:
         init = _parse_init(args.init) if args.init else None
         settings = _settings_from(args)
@@ -209,7 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     except (LogError, InputError, SettingsError) as exc:
         print(f"ssp-solve: error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
+    if args.csv:
+        _print(_csv_lines(args.log, sol))
+    elif args.json:
         out = sol.to_json_dict()
         out["height_aid"] = ({"h_m": settings["height_aid_m"], "sigma_m": settings["height_aid_sigma_m"]}
                              if settings.get("use_height_aid") else None)

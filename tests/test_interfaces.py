@@ -103,3 +103,16 @@ def test_ssp_solve_plots_the_fix_and_the_residuals(tmp_path, capsys):
     assert code == 1     # the report is printed; the chi-square test fails on thermal-noise weights
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20000
     assert f"wrote {out}" in capsys.readouterr().err
+
+
+def test_ssp_solve_csv_is_one_header_and_one_fix(capsys):
+    import csv
+
+    from firmware_ref import cli
+
+    log = str(Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv")
+    assert cli.main([log, "--csv"]) == 1
+    rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert len(rows) == 1 and rows[0]["status"] == "converged" and abs(float(rows[0]["lat_deg"]) - 45.5) < 0.01
+    assert cli.main([log, "--csv", "--json"]) == 2
+    assert "choose one" in capsys.readouterr().err
