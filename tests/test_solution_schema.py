@@ -61,3 +61,20 @@ def test_a_wrong_object_is_refused():
     with pytest.raises(jsonschema.ValidationError):
         validate({"status": "fine", "status_code": 0, "iterations": 1, "ecef_m": [0, 0], "sigma_h_m": 1.0,
                   "clock": [], "integrity": None})
+
+
+def test_a_node_solving_every_n_groups_tightens_its_fix_over_the_pass(session, capsys):
+    from firmware_ref.can import cli as node_cli
+
+    with virtual_node("every") as (node, host_bus, col):
+        node.solve_every = 100
+        stream(host_bus, session.meas, fd=True, speed=0.0)
+        send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 9})
+        assert col.expect(9, 20.0) is not None
+    every = [s for s in node.solutions if s.solve_id != 9]
+    assert len(every) == len(session.meas) // 100
+    for s in every:
+        validate(s.to_json_dict())
+    sig = [s.sigma_h_m for s in every if s.status.has_estimate]
+    assert len(sig) >= 3 and sig[-1] < sig[0]
+    assert node_cli.main(["--solve-every", "5000"]) == 2 and "outside 0..4095" in capsys.readouterr().err

@@ -22,6 +22,7 @@ examples:
   ssp-node --interface socketcan --channel vcan0 --fd      # a Linux host with SocketCAN
   python -m can_remote -i virtual -c ssp -H 127.0.0.1 -p 54701 &   # a bus across processes
   ssp-node --interface remote --channel ws://127.0.0.1:54701/
+  ssp-node --interface socketcan --channel vcan0 --solve-every 60   # a fix every 60 groups, as a pass goes on
 Setting up vcan0 on Linux (root):  modprobe vcan; ip link add dev vcan0 type vcan;
   ip link set vcan0 mtu 72 (for CAN FD); ip link set up vcan0
 """
@@ -40,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solve when no frame came for this long and new data is in (default 0.5 s)")
     p.add_argument("--solver", choices=("gn", "lm"), default="lm")
     p.add_argument("--no-tropo", action="store_true")
+    p.add_argument("--solve-every", type=int, default=0, metavar="N",
+                   help="also solve after every N accepted measurement groups, and print each fix, so that it "
+                        "tightens as a pass goes on (0: off, the default; a host sets the same with "
+                        "CTRL_SETTINGS.SOLVE_EVERY)")
     p.add_argument("--stop-after", type=int, default=0, metavar="N",
                    help="exit after N solutions (0: run until stopped)")
     return p
@@ -47,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
+    if not 0 <= args.solve_every <= 4095:
+        print(f"ssp-node: error: --solve-every {args.solve_every} outside 0..4095 (the CTRL_SETTINGS field)",
+              file=sys.stderr)
+        return 2
     from ..settings import SOLVER_GN, SOLVER_LM
     from .bus import BusError, open_bus, receive_queue_bytes
     from .node import ReferenceNode
@@ -58,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     node = ReferenceNode(bus, fd=args.fd, idle_solve_s=args.idle_solve,
                          solver=SOLVER_GN if args.solver == "gn" else SOLVER_LM, use_tropo=0 if args.no_tropo else 1)
+    node.solve_every = args.solve_every
     node.warm_up()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
