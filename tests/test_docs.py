@@ -27,3 +27,10 @@ def test_the_check_sees_a_dead_link(tmp_path):
     md.write_text("[paper](../shared/reference/paper.md) and [ok](x.md) and [web](https://example.org)\n")
     assert relative_links(md) == ["../shared/reference/paper.md", "x.md"]
     assert not (md.parent / "../shared/reference/paper.md").exists()
+
+
+def test_the_can_message_document_is_the_dbc():
+    from firmware_ref.can.dbc_doc import message_set_markdown
+
+    committed = (ROOT / "docs" / "can-messages.md").read_text(encoding="utf-8")
+    assert committed == message_set_markdown(), "regenerate: python -m firmware_ref.can.dbc_doc > docs/can-messages.md"
