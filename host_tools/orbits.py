@@ -9,6 +9,7 @@ the argument of latitude (Vallado, sec. 9.6). For e = 0, with k = 1.5 J2 (Re / a
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -90,6 +91,13 @@ def ecef_to_eci_position(pos_e: np.ndarray, t_s) -> np.ndarray:
 # SGP4 from a TLE
 
 
+@functools.lru_cache(maxsize=1)
+def _timescale():
+    """skyfield's timescale from its bundled data (no download)."""
+    from skyfield.api import load
+    return load.timescale(builtin=True)
+
+
 class TleError(ValueError):
     """A two-line element set that cannot be used (the message says why)."""
 
@@ -103,10 +111,14 @@ def _tle_checksum_ok(line: str) -> bool:
 class TleOrbit:
     """SGP4 propagation of a two-line element set; ``t = 0`` is ``epoch_jd`` (a Julian date, UTC).
 
-    SGP4 gives TEME; ECEF follows by the rotation through GMST (IAU-82), polar motion neglected
-    (< 15 m at the satellite, common to the truth and the broadcast state alike). ``eci`` returns
-    the state in the same inertial frame as CircularOrbit (the ECEF axes frozen at t = 0), so the
-    light-time solution in ``observables`` treats both alike.
+    SGP4 gives TEME; ECEF (ITRS) follows through skyfield's TEME frame with its built-in timescale
+    (UT1 from its bundled Earth-orientation table; polar motion is not in the built-in data, < 15 m
+    at the satellite). Measured on tests/data/iss-2008.tle over three days: 0.06 m from skyfield's
+    own EarthSatellite; the rotation through GMST computed from UTC that this replaced was 237 m
+    off (UT1 - UTC was -0.48 s). Skyfield over astropy: it converts TEME itself, reads no file from
+    the network, and is a small dependency. ``eci`` returns the state in the same inertial frame as
+    CircularOrbit (the ECEF axes frozen at t = 0), so the light-time solution in ``observables``
+    treats both alike.
     """
 
     line1: str
@@ -142,25 +154,38 @@ class TleOrbit:
             raise TleError(f"SGP4 failed (error {int(err[err != 0][0])}) within the requested interval")
         return (day0 - 2451545.0) + frac, r * 1e3, v * 1e3
 
-    def _teme_consistent(self, t_s):
-        """TEME position and its own time derivative (five-point stencil, h = 1 s: ~1e-9 m/s).
+    def _itrs(self, t_s) -> np.ndarray:
+        """ECEF (ITRS) position [m] at times t_s, through skyfield's TEME -> ITRS."""
+        from skyfield.framelib import itrs
+        from skyfield.positionlib import ICRF
+        from skyfield.sgp4lib import TEME
+        from skyfield.units import Distance, Velocity
 
-        SGP4's analytic velocity differs from the derivative of its position by up to ~1 cm/s;
-        an emulator whose Doppler follows the position must hand out the matching velocity.
-        """
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        days, r, _v = self._teme(t)
-        h = 1.0
-        f = [self._teme(t + k * h)[1] for k in (-2, -1, 1, 2)]
-        v = (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3]) / (12.0 * h)
-        return days, r, v
+        _days, r, _v = self._teme(t_s)
+        e = self._epoch_time()
+        t = e.ts.tt_jd(e.whole, e.tt_fraction + np.atleast_1d(np.asarray(t_s, dtype=float)) / 86400.0)
+        p = ICRF.from_time_and_frame_vectors(t, TEME, Distance(m=r.T), Velocity(km_per_s=np.zeros_like(r.T)))
+        return p.frame_xyz(itrs).m.T
+
+    def _epoch_time(self):
+        """epoch_jd (UTC) as a skyfield Time, made once."""
+        if getattr(self, "_epoch", None) is None:
+            day = math.floor(self.epoch_jd - 0.5) + 0.5             # UTC midnight
+            days_since_2000 = int(round(day - 2451544.5))
+            epoch = _timescale().utc(2000, 1, 1 + days_since_2000, 0, 0, (self.epoch_jd - day) * 86400.0)
+            object.__setattr__(self, "_epoch", epoch)
+        return self._epoch
 
     def ecef(self, t_s) -> tuple[np.ndarray, np.ndarray]:
-        """ECEF position [m] and velocity [m/s] at times t_s (seconds after epoch_jd)."""
-        days_j2000, r, v = self._teme_consistent(t_s)
-        theta = gmst_rad(days_j2000)
-        pos_i = np.column_stack([r[:, 0], r[:, 1], r[:, 2]])
-        return _rotate_to_rotating(pos_i, v, theta, gmst_rate_radps(days_j2000))
+        """ECEF position [m] and velocity [m/s] at times t_s (seconds after epoch_jd). The velocity
+        is the position's own time derivative (five-point stencil, h = 1 s: ~1e-9 m/s): SGP4's
+        analytic velocity differs from the derivative of its position by up to ~1 cm/s, and an
+        emulator whose Doppler follows the position must hand out the matching velocity (an
+        ephemeris fit of both could not honour a mismatch)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        h = 1.0
+        f = [self._itrs(t + k * h) for k in (-2, -1, 1, 2)]
+        return self._itrs(t), (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3]) / (12.0 * h)
 
     def eci(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """State in the frozen-at-t=0 ECEF frame (see class doc), via ECEF at each instant."""
@@ -174,33 +199,6 @@ class TleOrbit:
         pos = np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
         vel = np.column_stack([c * vi[:, 0] - s * vi[:, 1], s * vi[:, 0] + c * vi[:, 1], vi[:, 2]])
         return pos, vel
-
-
-def gmst_rad(days_since_j2000) -> np.ndarray:
-    """Greenwich mean sidereal time (IAU-82, Vallado eq. 3-47) [rad], from UT1 days since J2000."""
-    t = np.asarray(days_since_j2000) / 36525.0
-    sec = 67310.54841 + (876600.0 * 3600.0 + 8640184.812866) * t + 0.093104 * t**2 - 6.2e-6 * t**3
-    return np.mod(sec * (2.0 * math.pi / 86400.0), 2.0 * math.pi)
-
-
-def gmst_rate_radps(days_since_j2000) -> np.ndarray:
-    """d GMST / dt [rad/s]: 7.2921158553e-5, the Earth's rate against the mean equinox, which
-    differs from WGS-84's omega_E (against inertial space) by the precession, 7e-12 rad/s."""
-    t = np.asarray(days_since_j2000) / 36525.0
-    dsec_dt = (876600.0 * 3600.0 + 8640184.812866) + 2.0 * 0.093104 * t - 3.0 * 6.2e-6 * t**2   # s per century
-    return dsec_dt / (36525.0 * 86400.0) * (2.0 * math.pi / 86400.0)
-
-
-def _rotate_to_rotating(pos_i, vel_i, theta, theta_dot):
-    """TEME -> ECEF through GMST; the velocity with the rotation's own rate, so that it is the
-    ECEF position's time derivative (omega_E instead would leave 0.05 mm/s between them, which an
-    ephemeris fit of position and velocity cannot honour both of)."""
-    c, s = np.cos(theta), np.sin(theta)
-    pe = np.column_stack([c * pos_i[:, 0] + s * pos_i[:, 1], -s * pos_i[:, 0] + c * pos_i[:, 1], pos_i[:, 2]])
-    ve = np.column_stack([c * vel_i[:, 0] + s * vel_i[:, 1], -s * vel_i[:, 0] + c * vel_i[:, 1], vel_i[:, 2]])
-    ve[:, 0] += theta_dot * pe[:, 1]
-    ve[:, 1] -= theta_dot * pe[:, 0]
-    return pe, ve
 
 
 # ---------------------------------------------------------------------------------------------

@@ -111,6 +111,21 @@ def test_tle_orbit_exact_round_trip():
     assert sol.status == 0 and np.linalg.norm(sol.ecef_m - ses.user_ecef) < 0.01
 
 
+def test_a_real_tle_lands_where_skyfield_puts_it():
+    """TEME -> ECEF through skyfield's frame and timescale: within 1 m of skyfield's own
+    EarthSatellite over three days (measured 0.06 m; GMST from UTC, as before, was 237 m off)."""
+    from skyfield.api import EarthSatellite, load
+    from skyfield.framelib import itrs
+
+    line1, line2 = [ln for ln in (DATA / "iss-2008.tle").read_text().splitlines() if ln[:2] in ("1 ", "2 ")]
+    ts = load.timescale(builtin=True)
+    sat = EarthSatellite(line1, line2, ts=ts)
+    t_s = np.linspace(0.0, 3 * 86400.0, 61)
+    pos, _vel = TleOrbit(line1, line2).ecef(t_s)
+    t = ts.tt_jd(sat.epoch.whole, sat.epoch.tt_fraction + t_s / 86400.0)
+    assert np.max(np.linalg.norm(pos - sat.at(t).frame_xyz(itrs).m.T, axis=1)) < 1.0
+
+
 @pytest.mark.parametrize("row", list(ROWS))
 def test_table1_closed_forms_match_the_paper(row):
     got = closed_form(row)
