@@ -168,6 +168,18 @@ def cmd_budget(args) -> int:
     return 0
 
 
+def _settings_frame(solve_every: int) -> dict:
+    """CTRL_SETTINGS with the solver's default settings and SOLVE_EVERY (the frame sets them all)."""
+    from firmware_ref.settings import DEFAULTS, SOLVER_LM, WEIGHT_CN0
+
+    if not 0 <= solve_every <= 4095:
+        raise ValueError(f"--solve-every {solve_every} outside 0..4095 (the CTRL_SETTINGS field)")
+    return {"SOLVER": int(DEFAULTS["solver"] == SOLVER_LM), "USE_TROPO": int(DEFAULTS["use_tropo"]),
+            "WEIGHT_MODE": int(DEFAULTS["weight_mode"] == WEIGHT_CN0), "SOLVE_AT_PASS_END": 1,
+            "MAX_ITER": int(DEFAULTS["max_iter"]), "SIGMA_PR": float(DEFAULTS["sigma_pr_m"]),
+            "SIGMA_RR": float(DEFAULTS["sigma_rr_mps"]), "SOLVE_EVERY": solve_every}
+
+
 def cmd_stream(args) -> int:
     import can
 
@@ -179,6 +191,8 @@ def cmd_stream(args) -> int:
     from .scenarios import scenario
 
     try:
+        if args.solve_every is not None:
+            _settings_frame(args.solve_every)
         if args.replay is None:
             if (args.name is None) == (args.log is None):
                 return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
@@ -186,7 +200,7 @@ def cmd_stream(args) -> int:
             meas = (log_ephemeris(read_log(args.log)) if args.log
                     else emulate(scenario(args.name, args.errors), args.seed).meas)
         bus = open_bus(args.interface, args.channel, fd=args.fd)
-    except (LogError, ScenarioError, BusError) as exc:
+    except (LogError, ScenarioError, BusError, ValueError) as exc:
         return _fail(str(exc))
     collector = SolutionCollector()
     try:
@@ -212,6 +226,9 @@ def cmd_stream(args) -> int:
             def progress(k, n):
                 progress_line(f"  {k}/{n} groups")
 
+            if args.solve_every is not None:
+                tee([send_control(bus, "CTRL_SETTINGS", _settings_frame(args.solve_every))])
+
             stats = stream(bus, meas, fd=args.fd, speed=args.speed, progress=progress, reset=not args.no_reset,
                            on_sent=tee)
             progress_line(f"ssp-emu: sent {stats.groups_sent} groups in {stats.frames_sent} frames in "
@@ -224,6 +241,8 @@ def cmd_stream(args) -> int:
             if sol is None:
                 print(f"ssp-emu: no solution within {args.wait:g} s (is a node on the bus?)", file=sys.stderr)
                 return 1
+            for every in collector.received():      # the node's own fixes along the pass, oldest first
+                print(json.dumps(every.to_json_dict()))
             print(json.dumps(sol.to_json_dict()))
     except (BusError, can.CanError) as exc:
         return _fail(str(exc))
@@ -285,6 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="do not send CTRL_RESET first (append to the data the node holds)")
     st.add_argument("--wait", type=float, default=0.0, metavar="S",
                     help="wait up to S seconds for a solution and print it as JSON")
+    st.add_argument("--solve-every", type=int, default=None, metavar="N",
+                    help="first send CTRL_SETTINGS (the solver's defaults) asking the node for a fix after every "
+                         "N accepted groups; with --wait, each such fix is printed as a JSON line before the "
+                         "answer to CTRL_SOLVE, so that the fix tightens over the pass on screen")
     pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
     pl.add_argument("log", type=Path)
     pl.add_argument("--out", type=Path, help="PNG to write (default: LOG.png)")

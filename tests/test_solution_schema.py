@@ -78,3 +78,17 @@ def test_a_node_solving_every_n_groups_tightens_its_fix_over_the_pass(session, c
     sig = [s.sigma_h_m for s in every if s.status.has_estimate]
     assert len(sig) >= 3 and sig[-1] < sig[0]
     assert node_cli.main(["--solve-every", "5000"]) == 2 and "outside 0..4095" in capsys.readouterr().err
+
+
+def test_ssp_emu_stream_asks_for_a_fix_every_n_groups_and_prints_each(capsys):
+    from host_tools import cli as emu_cli
+
+    with virtual_node("cli-every"):
+        code = emu_cli.main(["stream", "iov-outdoor", "--interface", "virtual", "--channel", "cli-every", "--fd",
+                             "--speed", "0", "--solve-every", "100", "--wait", "20"])
+    assert code == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 454 // 100 + 1 and lines[-1]["solve_id"] == 1
+    for obj in lines:
+        validate(obj)
+    assert emu_cli.main(["stream", "iov-outdoor", "--solve-every", "9999"]) == 2
