@@ -45,6 +45,7 @@ class Measurements:
     freq_hz: np.ndarray
     row_labels: list[str] | None = None
     ephemeris: Ephemeris | None = None
+    epoch_utc: str | None = None    # ISO 8601 UTC instant of t_rx_s = 0 (to the receiver clock's offset), if known
 
     def __len__(self) -> int:
         return int(np.asarray(self.t_rx_s).shape[0])
@@ -61,11 +62,13 @@ class Measurements:
         return Measurements(self.t_rx_s[idx], self.sv[idx], self.pass_id[idx], pick(self.sat_pos_m),
                             pick(self.sat_vel_mps), self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
                             self.freq_hz[idx], labels,
-                            None if self.ephemeris is None else self.ephemeris.covering(self.sv[idx], self.t_rx_s[idx]))
+                            None if self.ephemeris is None else self.ephemeris.covering(self.sv[idx], self.t_rx_s[idx]),
+                            self.epoch_utc)
 
     @classmethod
     def from_columns(cls, t_rx_s, sv, sat_pos_m=None, sat_vel_mps=None, pr_m=None, dopp_hz=None,
-                     pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None, ephemeris=None) -> Measurements:
+                     pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None, ephemeris=None,
+                     epoch_utc=None) -> Measurements:
         """Build from array-likes; absent optional columns become NaN / pass 0 / X1."""
         t = np.asarray(t_rx_s, dtype=float)
         n = t.shape[0]
@@ -88,6 +91,7 @@ class Measurements:
             freq_hz=col(freq_hz, FREQ_X1_HZ),
             row_labels=row_labels,
             ephemeris=ephemeris,
+            epoch_utc=epoch_utc,
         )
 
 

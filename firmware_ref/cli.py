@@ -32,6 +32,7 @@ examples:
   ssp-solve LOG.csv --height-aid 40,5
   ssp-solve LOG.csv --plot out/fix.png
   ssp-solve LOG.csv --csv > fix.csv
+  ssp-solve LOG.csv --nmea          # a GGA sentence (the log needs '# epoch_utc: ...')
   ssp-solve --footprint
 
 Without --init the solver needs no prior: it tries the Earth's centre (when four or more
@@ -75,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", nargs="?", type=Path, help="measurement log v1 (CSV)")
     p.add_argument("--json", action="store_true", help="print the solution object as JSON on stdout")
+    p.add_argument("--nmea", action="store_true",
+                   help="print the fix as one NMEA 0183 GGA sentence (needs the log's '# epoch_utc:' line for the "
+                        "time of day; quality 1 only for a converged fix whose chi-square test passed, else 0; "
+                        "the altitude field is the ellipsoidal height, geoid separation 0)")
     p.add_argument("--csv", action="store_true",
                    help="print one CSV header line and one line of the fix on stdout (for spreadsheets and "
                         "tools that read CSV): " + ", ".join(CSV_COLUMNS))
@@ -180,6 +185,26 @@ def _usable(sol) -> bool:
     return sol.status == Status.CONVERGED and bool(sol.chi2_test_passed)
 
 
+def gga_sentence(sol, epoch_utc: str, t_rx_s: float, n_sv: int, valid: bool) -> str:
+    """NMEA 0183 GGA for the fix at epoch_utc + t_rx_s (the last row's time), talker GN."""
+    from datetime import datetime, timedelta
+
+    when = datetime.fromisoformat(epoch_utc.replace("Z", "+00:00")) + timedelta(seconds=t_rx_s)
+    lat, lon, h = sol.lla
+
+    def dm(deg, width):
+        a = abs(deg)
+        d = int(a)
+        return f"{d:0{width}d}{(a - d) * 60.0:08.5f}"
+
+    body = (f"GNGGA,{when:%H%M%S}.{when.microsecond // 10000:02d},{dm(lat, 2)},{'N' if lat >= 0 else 'S'},"
+            f"{dm(lon, 3)},{'E' if lon >= 0 else 'W'},{1 if valid else 0},{min(n_sv, 99):02d},,{h:.1f},M,0.0,M,,")
+    check = 0
+    for ch in body:
+        check ^= ord(ch)
+    return f"${body}*{check:02X}"
+
+
 CSV_COLUMNS = ("log", "status", "lat_deg", "lon_deg", "h_m", "x_m", "y_m", "z_m", "sigma_h_m", "sigma_v_m",
                "chi2_test_passed", "n_used", "n_rejected", "iterations")
 
@@ -225,8 +250,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.log is None:
         print("ssp-solve: error: a measurement log is required (see --help)", file=sys.stderr)
         return 2
-    if args.csv and args.json:
-        print("ssp-solve: error: --csv and --json both print the solution on stdout: choose one", file=sys.stderr)
+    if args.csv + args.json + args.nmea > 1:
+        print("ssp-solve: error: --csv, --json and --nmea each print the solution on stdout: choose one",
+              file=sys.stderr)
         return 2
     try:
         init = _parse_init(args.init) if args.init else None
@@ -238,7 +264,14 @@ def main(argv: list[str] | None = None) -> int:
     except (LogError, InputError, SettingsError) as exc:
         print(f"ssp-solve: error: {exc}", file=sys.stderr)
         return 2
-    if args.csv:
+    if args.nmea:
+        if meas.epoch_utc is None or not sol.status.has_estimate:
+            why = ("the log has no '# epoch_utc:' line, and GGA needs the time of day" if meas.epoch_utc is None
+                   else f"{sol.status.name.lower()} gives no estimate")
+            print(f"ssp-solve: error: no GGA sentence: {why}", file=sys.stderr)
+            return 2
+        _print(gga_sentence(sol, meas.epoch_utc, float(meas.t_rx_s[-1]), len(set(meas.sv.tolist())), _usable(sol)))
+    elif args.csv:
         _print(_csv_lines(args.log, sol))
     elif args.json:
         out = sol.to_json_dict()

@@ -22,6 +22,7 @@ REQUIRED = ("t_rx_s", "sv", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_
 OPTIONAL = ("pass", "cn0_dbhz", "freq_hz")
 COLUMNS = ("t_rx_s", "sv", "pass", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
            "sat_vz_mps", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz")
+EPOCH_KEY = "epoch_utc"   # '# epoch_utc: 2008-09-20T12:25:40.104Z': the UTC instant of t_rx_s = 0
 PASS_GAP_S = 300.0  # without a pass column, a gap longer than this starts a new pass
 EMPTY_ALLOWED = ("pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass")
 
@@ -92,6 +93,19 @@ def _lines(path: Path):
             raise LogError(f"{path}: cannot read: {exc.strerror}") from None
 
 
+def parse_epoch_utc(text: str, where: str) -> str:
+    """An ISO 8601 UTC instant (ending in Z or +00:00), returned as written; LogError otherwise."""
+    from datetime import datetime, timedelta
+
+    try:
+        when = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        raise LogError(f"{where}: {EPOCH_KEY} {text!r} is not an ISO 8601 time (2008-09-20T12:25:40Z)") from None
+    if when.utcoffset() != timedelta(0):
+        raise LogError(f"{where}: {EPOCH_KEY} {text!r} must be UTC (end it in Z)")
+    return text
+
+
 def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | None = None) -> Measurements:
     """Read a v1 log into ``Measurements`` (row labels 'FILE:LINE'). With ``max_rows`` (the
     solver's N_MAX) or ``max_passes`` (K_MAX + 1), a log beyond either is refused at the row that
@@ -102,8 +116,14 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
     labels: list[str] = []
     passes: set[int] = set()
     prev_t = -math.inf
+    epoch_utc = None
     for lineno, line in _lines(path):
-        if not line.strip() or line.lstrip().startswith("#"):
+        if line.lstrip().startswith("#"):
+            key, _, value = line.lstrip()[1:].partition(":")
+            if key.strip() == EPOCH_KEY:
+                epoch_utc = parse_epoch_utc(value.strip(), f"{path}:{lineno}")
+            continue
+        if not line.strip():
             continue
         where = f"{path}:{lineno}"
         if header is None:
@@ -182,6 +202,7 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
         cn0_dbhz=np.array(rows["cn0_dbhz"]),
         freq_hz=freq,
         row_labels=labels,
+        epoch_utc=epoch_utc,
     )
 
 
@@ -196,6 +217,8 @@ def write_log(path: str | Path, meas: Measurements, comments: list[str] | None =
         return "" if math.isnan(v) else repr(float(v))
 
     with Path(path).open("w", encoding="utf-8", newline="") as fh:
+        if meas.epoch_utc is not None:
+            fh.write(f"# {EPOCH_KEY}: {meas.epoch_utc}\n")
         for c in comments or []:
             fh.write(f"# {c}\n")
         w = csv.writer(fh, lineterminator="\n")

@@ -235,6 +235,18 @@ def _epochs(p, rate_hz: float, max_window_s: float) -> np.ndarray:
     return np.arange(k0, k1 + 1) / rate_hz
 
 
+def _epoch_utc(sc) -> str | None:
+    """The UTC instant of t = 0: a TLE's epoch (its orbit is propagated from there); None for the
+    modelled constellations, which have no calendar."""
+    if sc.constellation != "tle":
+        return None
+    from datetime import datetime, timedelta, timezone
+
+    jd = TleOrbit(*sc.tle).epoch_jd
+    when = datetime(2000, 1, 1, 12, tzinfo=timezone.utc) + timedelta(days=jd - 2451545.0)
+    return when.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
 def emulate(sc: Scenario, seed: int) -> Session:
     """Run the scenario with this seed."""
     sc.validate()
@@ -359,6 +371,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     meas = Measurements.from_columns(
         t_rx_s=cat["t"], sv=cat["sv"], pass_id=cat["pass"], sat_pos_m=cat["pos"].reshape(-1, 3),
         sat_vel_mps=cat["vel"].reshape(-1, 3), pr_m=cat["pr"], dopp_hz=cat["dopp"],
-        cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq), ephemeris=Ephemeris.concat(segments))
+        cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq), ephemeris=Ephemeris.concat(segments),
+        epoch_utc=_epoch_utc(sc))
     return Session(sc, seed, meas, user, passes, cat["el"], cat["spr"], cat["srr"], cat["bias"],
                    cat["drift"], budget)

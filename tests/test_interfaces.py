@@ -116,3 +116,32 @@ def test_ssp_solve_csv_is_one_header_and_one_fix(capsys):
     assert len(rows) == 1 and rows[0]["status"] == "converged" and abs(float(rows[0]["lat_deg"]) - 45.5) < 0.01
     assert cli.main([log, "--csv", "--json"]) == 2
     assert "choose one" in capsys.readouterr().err
+
+
+def test_a_log_with_an_epoch_gives_a_gga_sentence(tmp_path, capsys):
+    from dataclasses import replace as dc_replace
+
+    from firmware_ref import cli
+    from firmware_ref.measlog import LogError, read_log, write_log
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"
+    meas = dc_replace(read_log(example), epoch_utc="2026-12-15T06:00:00Z")
+    log = tmp_path / "epoch.csv"
+    write_log(log, meas)
+    assert read_log(log).epoch_utc == "2026-12-15T06:00:00Z"
+    assert cli.main([str(log), "--nmea"]) == 1          # printed; the chi-square test fails: quality 0
+    gga = capsys.readouterr().out.strip()
+    body, check = gga[1:].split("*")
+    x = 0
+    for ch in body:
+        x ^= ord(ch)
+    f = body.split(",")
+    assert gga.startswith("$GNGGA,") and int(check, 16) == x and f[6] == "0" and f[7] == "01"
+    t_last = float(meas.t_rx_s[-1])
+    assert f[1][:6] == f"06{int(t_last // 60):02d}{int(t_last % 60):02d}"
+    assert abs(int(f[2][:2]) + float(f[2][2:]) / 60.0 - 45.5017) < 1e-3 and f[3] == "N" and f[5] == "W"
+    assert cli.main([str(example), "--nmea"]) == 2 and "epoch_utc" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text("# epoch_utc: yesterday\n" + example.read_text())
+    with pytest.raises(LogError, match=r"bad.csv:1: epoch_utc 'yesterday' is not an ISO 8601 time"):
+        read_log(bad)
