@@ -228,3 +228,31 @@ def test_many_robust_rounds_keep_the_iteration_record_bounded():
         sol = s.solve()
         assert sol.status.has_estimate
         assert len(sol.iteration_record) <= MAX_ITER and len(sol.iteration_record) <= sol.iterations
+
+
+@pytest.mark.parametrize("k_max", [0, 1, 2, 4])
+def test_the_scan_chi_square_is_the_solvers_at_every_state_size(k_max):
+    """scan_chi2 (one model pass, the clocks from per-pass sums) equals the chi-square of the
+    clock initialisation followed by a full evaluation, for workspaces of every K_MAX: its sums
+    live in the normal matrices, whose rows are narrower than the sums at small K_MAX (read by row,
+    pass 0's sums ran into pass 1's: 3.8e6 times the chi-square at K_MAX 1)."""
+    from firmware_ref import solver as kern
+    from firmware_ref.kernels.coldstart import scan_chi2
+
+    rng = np.random.default_rng(2)
+    ses = emulate(replace(scenario("iov-outdoor-3pass"), errors=WHITE), 3)
+    m = ses.meas
+    part = m.select(np.flatnonzero(m.pass_id <= min(k_max, 1)))
+    s = SspSolver(k_max=k_max)
+    s.load(part)
+    ws, st = s.ws, s.st
+    assert kern.prepare(ws, st) == 0
+    for offset in (np.zeros(3), rng.normal(0.0, 2e4, 3)):
+        r = ses.user_ecef + offset
+        ws.x[:3] = r
+        kern.init_clocks(ws, st)
+        full, _cost = kern.accumulate(ws, st, ws.x, kern.ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
+        # init_clocks takes its means from the single-precision stored residuals (a clock bias of
+        # 1e5 m leaves them 8 mm coarse), scan_chi2 from double sums: 5e-5 apart at the truth; the
+        # overlap this guards against was 1 % at K_MAX 2
+        assert scan_chi2(ws, st, *r, 1) == pytest.approx(full, rel=1e-3)
