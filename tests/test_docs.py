@@ -1,5 +1,5 @@
 """The documentation stands on its own: every relative link in README.md and docs/ names a file of
-the repository (a link into ../shared or a moved file fails here)."""
+the repository (a link to a folder outside the clone, or to a moved file, fails here)."""
 
 import re
 from pathlib import Path
@@ -24,9 +24,9 @@ def test_every_relative_link_resolves(md):
 
 def test_the_check_sees_a_dead_link(tmp_path):
     md = tmp_path / "x.md"
-    md.write_text("[paper](../shared/reference/paper.md) and [ok](x.md) and [web](https://example.org)\n")
-    assert relative_links(md) == ["../shared/reference/paper.md", "x.md"]
-    assert not (md.parent / "../shared/reference/paper.md").exists()
+    md.write_text("[paper](../outside/paper.md) and [ok](x.md) and [web](https://example.org)\n")
+    assert relative_links(md) == ["../outside/paper.md", "x.md"]
+    assert not (md.parent / "../outside/paper.md").exists()
 
 
 def test_the_can_message_document_is_the_dbc():
