@@ -14,6 +14,7 @@ from . import sizes, solver
 from . import workspace as wsp
 from .constants import FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
+from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
 from .settings import make_settings
 from .status import MESSAGES, Status
@@ -282,7 +283,8 @@ class SspSolver:
             return (f"{where}: overlaps a segment of sv {sv} already held over another span (one of exactly "
                     "the same span replaces it)")
         if code == Status.INVALID_INPUT:
-            if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 < t1 - t0 <= sizes.EPH_MAX_SPAN_S * (1 + 1e-9)):
+            if not (math.isfinite(t0) and math.isfinite(t1)
+                    and 0.0 < t1 - t0 <= sizes.EPH_MAX_SPAN_S * (1.0 + SPAN_TOLERANCE)):
                 return f"{where}: span must be finite, positive and at most EPH_MAX_SPAN_S = {sizes.EPH_MAX_SPAN_S:g} s"
             if not 0 <= sv <= solver.SV_MAX:
                 return f"{where}: sv outside [0, {solver.SV_MAX}]"

@@ -170,10 +170,12 @@ def cmd_budget(args) -> int:
 
 def _settings_frame(solve_every: int) -> dict:
     """CTRL_SETTINGS with the solver's default settings and SOLVE_EVERY (the frame sets them all)."""
+    from firmware_ref.can.codec import signal_range
     from firmware_ref.settings import DEFAULTS, SOLVER_LM, WEIGHT_CN0
 
-    if not 0 <= solve_every <= 4095:
-        raise ValueError(f"--solve-every {solve_every} outside 0..4095 (the CTRL_SETTINGS field)")
+    low, high = signal_range("CTRL_SETTINGS", "SOLVE_EVERY")
+    if not low <= solve_every <= high:
+        raise ValueError(f"--solve-every {solve_every} outside {low:g}..{high:g} (the CTRL_SETTINGS field)")
     return {"SOLVER": int(DEFAULTS["solver"] == SOLVER_LM), "USE_TROPO": int(DEFAULTS["use_tropo"]),
             "WEIGHT_MODE": int(DEFAULTS["weight_mode"] == WEIGHT_CN0), "SOLVE_AT_PASS_END": 1,
             "MAX_ITER": int(DEFAULTS["max_iter"]), "SIGMA_PR": float(DEFAULTS["sigma_pr_m"]),
@@ -191,8 +193,7 @@ def cmd_stream(args) -> int:
     from .scenarios import scenario
 
     try:
-        if args.solve_every is not None:
-            _settings_frame(args.solve_every)
+        settings = None if args.solve_every is None else _settings_frame(args.solve_every)
         if args.replay is None:
             if (args.name is None) == (args.log is None):
                 return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
@@ -226,8 +227,8 @@ def cmd_stream(args) -> int:
             def progress(k, n):
                 progress_line(f"  {k}/{n} groups")
 
-            if args.solve_every is not None:
-                tee([send_control(bus, "CTRL_SETTINGS", _settings_frame(args.solve_every))])
+            if settings is not None:
+                tee([send_control(bus, "CTRL_SETTINGS", settings)])
 
             stats = stream(bus, meas, fd=args.fd, speed=args.speed, progress=progress, reset=not args.no_reset,
                            on_sent=tee)

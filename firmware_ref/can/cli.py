@@ -52,9 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
-    if not 0 <= args.solve_every <= 4095:
-        print(f"ssp-node: error: --solve-every {args.solve_every} outside 0..4095 (the CTRL_SETTINGS field)",
-              file=sys.stderr)
+    from .codec import signal_range
+    low, high = signal_range("CTRL_SETTINGS", "SOLVE_EVERY")
+    if not low <= args.solve_every <= high:
+        print(f"ssp-node: error: --solve-every {args.solve_every} outside {low:g}..{high:g} (the CTRL_SETTINGS "
+              "field)", file=sys.stderr)
         return 2
     from ..settings import SOLVER_GN, SOLVER_LM
     from .bus import BusError, open_bus, receive_queue_bytes

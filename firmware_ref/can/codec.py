@@ -65,6 +65,12 @@ def message(name_or_id):
     return db.get_message_by_name(name_or_id) if isinstance(name_or_id, str) else db.get_message_by_frame_id(name_or_id)
 
 
+def signal_range(message_name: str, signal_name: str) -> tuple[float, float]:
+    """(minimum, maximum) of a signal as the DBC declares them (what a frame can carry)."""
+    sig = database().get_message_by_name(message_name).get_signal_by_name(signal_name)
+    return sig.minimum, sig.maximum
+
+
 def crc16_ccitt(data: bytes) -> int:
     """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor."""
     crc = 0xFFFF

@@ -9,7 +9,7 @@ from .. import status as st_codes
 from ..settings import SOLVER_GN
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .geometry import enu_basis, geodetic_from_ecef
-from .linalg import cholesky, cholesky_inverse
+from .linalg import cholesky, cholesky_inverse, matmul
 from .normal import ACC_SANDWICH, ACC_WEIGHTED, accumulate
 
 CHI2_Z = 3.0902           # one-sided normal quantile of the 1e-3 false-alarm probability
@@ -38,18 +38,8 @@ def _covariance(ws, st):
     cholesky_inverse(ws.chol, ws.cov, ws.dx, ns)
     if st.solver == SOLVER_GN:
         # normal_trial holds J^T Sigma J. normal <- aux * inv ; chol <- inv * normal ; cov <- chol
-        for a in range(ns):
-            for c in range(ns):
-                acc = 0.0
-                for k in range(ns):
-                    acc += ws.normal_trial[a, k] * ws.cov[k, c]
-                ws.normal[a, c] = acc
-        for a in range(ns):
-            for c in range(ns):
-                acc = 0.0
-                for k in range(ns):
-                    acc += ws.cov[a, k] * ws.normal[k, c]
-                ws.chol[a, c] = acc
+        matmul(ws.normal_trial, ws.cov, ws.normal, ns)
+        matmul(ws.cov, ws.normal, ws.chol, ns)
         for a in range(ns):
             for c in range(ns):
                 ws.cov[a, c] = ws.chol[a, c]

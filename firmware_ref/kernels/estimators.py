@@ -54,6 +54,16 @@ def _step_size(ws, dx):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _solve_step(ws, st, mat):
+    """The step ws.dx solving mat dx = ws.rhs through ws.chol; SINGULAR when mat's factorisation
+    fails (the caller then stops with that status)."""
+    s = cholesky(mat, ws.chol, ws.n_state, st.pivot_rel_tol)
+    if s == st_codes.CONVERGED:
+        cholesky_solve(ws.chol, ws.rhs, ws.dx, ws.n_state)
+    return s
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _record(ws, k, cost, step, mu, accepted):
     ws.record_len = k + 1
     ws.iter_cost[k] = cost
@@ -71,11 +81,10 @@ def _gauss_newton(ws, st):
         if not _finite(cost):
             ws.iterations = k
             return st_codes.DIVERGED
-        s = cholesky(ws.normal, ws.chol, ns, st.pivot_rel_tol)
+        s = _solve_step(ws, st, ws.normal)
         if s != st_codes.CONVERGED:
             ws.iterations = k
             return s
-        cholesky_solve(ws.chol, ws.rhs, ws.dx, ns)
         step = _step_size(ws, ws.dx)
         for a in range(ns):
             ws.x[a] += ws.dx[a]
@@ -107,11 +116,10 @@ def _levenberg_marquardt(ws, st):
             for c in range(ns):
                 ws.normal_trial[a, c] = ws.normal[a, c]
             ws.normal_trial[a, a] += mu * ws.diag_scale[a]
-        s = cholesky(ws.normal_trial, ws.chol, ns, st.pivot_rel_tol)
+        s = _solve_step(ws, st, ws.normal_trial)
         if s != st_codes.CONVERGED:
             ws.iterations = k
             return s
-        cholesky_solve(ws.chol, ws.rhs, ws.dx, ns)
         step = _step_size(ws, ws.dx)
         if not _finite(step):
             ws.iterations = k

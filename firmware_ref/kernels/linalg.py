@@ -56,3 +56,14 @@ def cholesky_inverse(lower, inv, col, n):
         cholesky_solve(lower, col, col, n)
         for i in range(n):
             inv[i, j] = col[i]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def matmul(a, b, out, n):
+    """out = a b on the leading n x n blocks (out must not alias a or b)."""
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
