@@ -29,6 +29,7 @@ from firmware_ref import workspace as wsp
 from firmware_ref.settings import SETTINGS_DTYPE, SOLVER_GN, SOLVER_LM, as_dict
 from firmware_ref.status import Status
 
+from . import c_headers
 from .emulator import emulate
 from .scenarios import scenario
 
@@ -45,10 +46,19 @@ TOLERANCES = {
     "cov_diag": {"rel": 1e-6, "why": "inverse of a normal matrix with condition number up to ~1e10: eps * cond"},
     "cost": {"rel": 1e-9, "abs": 1e-9, "why": "a sum of squares: relative rounding of the sum"},
     "normal": {"rel_of_max_diag": 1e-9, "why": "entries of J^T W J accumulated in another order"},
-    "rhs": {"rel_of_max": 1e-6, "abs": 1e-9, "why": "near the optimum J^T W r is a difference of large terms"},
+    "rhs": {"rel_of_diag": 1e-7, "abs": 1e-9,
+            "why": "entry i within 1e-7 of the normal matrix's diagonal N_ii: a difference worth a state change "
+                   "of 1e-7 (m, m/s) in that entry alone, a tenth of the state tolerance. J^T W r sums "
+                   "weighted residuals whose double-precision rounding (~1e-11 m/s in a range-rate, from the "
+                   "line of sight's 1e-9 m in a 1e6 m range) a weight of 1e6 (s/m)^2 makes 1e-5: measured "
+                   "1.7e-9 N_ii on a port compiled with fused multiply-adds. Relative to the entry's own "
+                   "size it cannot be compared: at the optimum the sums cancel to nothing"},
     "dx": {"abs": 1e-6, "why": "the step inherits the state tolerance"},
     "mu": {"rel": 1e-9, "why": "damping updates are a few multiplications per iteration"},
-    "rms": {"rel": 1e-9, "abs": 1e-9, "why": "root of a mean of squares"},
+    "rms": {"rel": 2.4e-7, "abs": 1e-9,
+            "why": "root of a mean of squares of the residuals the workspace stores in single precision: "
+                   "a residual that differs by 1e-10 m in double (fused multiply-adds) may round to the "
+                   "neighbouring float, 2^-24 of itself; 4 such steps (measured: 5.5e-9 relative)"},
 }
 
 ROW_FIELDS = ("t_rx_s", "sv", "pass_index", "pr_m", "has_pr", "dopp_hz", "has_dopp", "cn0_dbhz", "has_cn0",
@@ -422,10 +432,13 @@ def _close(have: float, want: float, abs_tol: float = 0.0, rel_tol: float = 0.0,
 
 
 def _cmp_values(bad: list, where: str, have: list[float], want: list[float], tol: dict, scale=None) -> None:
-    a, r = tol.get("abs", 0.0), tol.get("rel", tol.get("rel_of_max", tol.get("rel_of_max_diag", 0.0)))
+    """scale: None (relative to each expected value), one number, or one per entry."""
+    a = tol.get("abs", 0.0)
+    r = tol.get("rel", tol.get("rel_of_max_diag", tol.get("rel_of_diag", 0.0)))
     for i, (h, w) in enumerate(zip(have, want)):
-        if not _close(h, w, a, r, scale):
-            bound = a + r * (abs(w) if scale is None else scale)
+        s = scale[i] if isinstance(scale, list) else scale
+        if not _close(h, w, a, r, s):
+            bound = a + r * (abs(w) if s is None else s)
             bad.append(f"{where}[{i}]: {h!r}, expected {w!r} (|diff| {abs(h - w):.3g} > {bound:.3g})")
 
 
@@ -460,7 +473,8 @@ def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
                 diag = [want_v[i * ns - i * (i - 1) // 2] for i in range(ns)]
                 scale = max(abs(d) for d in diag)
             elif tol_key == "rhs":
-                scale = max(abs(v) for v in want_v)
+                ns = len(w["x"])
+                scale = [from_f64(w["normal_upper"][i * ns - i * (i - 1) // 2]) for i in range(ns)]
             _cmp_values(bad, f"{where}.{name}", have_v, want_v, tol[tol_key], scale)
 
 
@@ -530,32 +544,6 @@ def _c_double(v: float) -> str:
     return float(v).hex()
 
 
-def workspace_header() -> str:
-    """The workspace struct layout and the state table, as a port declares them."""
-    dt = wsp.workspace_dtype()
-    lines = [BANNER.format(gen=GENERATOR, ver=firmware_ref.__version__), "#ifndef SSP_WORKSPACE_H",
-             "#define SSP_WORKSPACE_H", "#include <stdint.h>", "",
-             f"#define SSP_N_MAX {sizes.N_MAX}", f"#define SSP_K_MAX {sizes.K_MAX}",
-             f"#define SSP_N_STATE {sizes.N_STATE}", f"#define SSP_MAX_ITER {sizes.MAX_ITER}",
-             f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}", f"#define SSP_MAX_SEGMENTS {sizes.MAX_SEGMENTS}",
-             f"#define SSP_EPH_NCOEF {sizes.EPH_NCOEF}", f"#define SSP_BLOCK_ROWS {sizes.BLOCK_ROWS}",
-             f"#define SSP_BLOCK_COLS {sizes.BLOCK_COLS}", ""]
-    for name, idx, size in sizes.STATE_TABLE:
-        lines.append(f"#define SSP_STATE_{name.upper()} {idx}  /* size {size}; pass p at +2p for clocks */")
-    lines += ["", "/* field order, sizes and padding match workspace_dtype() (numpy align=True) */",
-              "typedef struct {"]
-    ctype = {"f8": "double", "f4": "float", "i8": "int64_t", "i4": "int32_t", "u2": "uint16_t", "u1": "uint8_t"}
-    for name in dt.names:
-        sub = dt.fields[name][0]
-        base = sub.base if sub.subdtype else sub
-        t = ctype[base.str[1:]]
-        dims = "".join(f"[{d}]" for d in sub.shape) if sub.subdtype else ""
-        lines.append(f"    {t} {name}{dims};")
-    lines += ["} ssp_workspace_t;", "",
-              f"/* sizeof(ssp_workspace_t) == {dt.itemsize} on an LP64 target */", "", "#endif", ""]
-    return "\n".join(lines)
-
-
 def group_header(g: dict) -> str:
     gid = _c_ident(g["id"])
     lines = [BANNER.format(gen=GENERATOR, ver=firmware_ref.__version__), f"#ifndef SSP_VECTORS_{gid.upper()}_H",
@@ -598,13 +586,58 @@ def group_header(g: dict) -> str:
     return "\n".join(lines)
 
 
+TEXT_MAGIC = "ssp-vectors-text 1"
+
+
+def _hex(v) -> str:
+    return from_f64(v).hex() if isinstance(v, dict) else float(v).hex()
+
+
+def text_set(vectors: dict) -> str:
+    """The inputs of the set as a line-oriented text file, for a port's runner that has no JSON
+    parser (a microcontroller reads it over semihosting). One record per line, fields separated
+    by spaces, every double as a C99 hex float (strtod reads it exactly), integers in decimal:
+
+        ssp-vectors-text 1
+        group ID N_MAX K_MAX N_SETTINGS
+        setting NAME VALUE                       (N_SETTINGS lines: the settings record's fields)
+        case ID N_SEGMENTS N_ROWS INIT TRACE     (INIT cold or start; TRACE: iterations to trace)
+        start X Y Z                              (INIT start: the initial position)
+        segment SV T0 T1 C[0][0] .. C[2][10]     (axis-major Chebyshev coefficients)
+        row T_RX SV PASS PR HAS_PR DOPP HAS_DOPP CN0 HAS_CN0 FREQ
+        end                                      (after the last group)
+
+    The expected outputs and tolerances stay in vectors.json: the runner writes what
+    ``ssp-vectors check`` compares there."""
+    lines = [TEXT_MAGIC]
+    for g in vectors["groups"]:
+        lines.append(f"group {g['id']} {g['n_max']} {g['k_max']} {len(g['settings'])}")
+        for k, v in g["settings"].items():
+            lines.append(f"setting {k} {v if isinstance(v, int) else float(v).hex()}")
+        for c in g["cases"]:
+            rows, segs = c["inputs"]["rows"], c["inputs"]["segments"]
+            init = "cold" if c["init"] == "cold" else "start"
+            lines.append(f"case {c['id']} {len(segs)} {len(rows)} {init} {len(c['iterations_trace'])}")
+            if init == "start":
+                lines.append("start " + " ".join(_hex(v) for v in c["init"]))
+            for seg in segs:
+                coef = " ".join(_hex(v) for axis in seg["coef"] for v in axis)
+                lines.append(f"segment {seg['sv']} {_hex(seg['t0_s'])} {_hex(seg['t1_s'])} {coef}")
+            for r in rows:
+                lines.append("row " + " ".join(_hex(r[f]) if isinstance(r[f], (dict, float)) else str(int(r[f]))
+                                               for f in ROW_FIELDS))
+    lines.append("end")
+    return "\n".join(lines) + "\n"
+
+
 def write_set(vectors: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "vectors.json"]
+    paths = [out / "vectors.json", out / "vectors.txt"]
     paths[0].write_text(json.dumps(vectors, indent=1) + "\n", encoding="utf-8")
+    paths[1].write_text(text_set(vectors), encoding="utf-8")
     cdir = out / "c"
     cdir.mkdir(exist_ok=True)
-    (cdir / "ssp_workspace.h").write_text(workspace_header(), encoding="utf-8")
+    (cdir / "ssp_workspace.h").write_text(c_headers.workspace_header(), encoding="utf-8")
     paths.append(cdir / "ssp_workspace.h")
     for g in vectors["groups"]:
         p = cdir / f"ssp_vectors_{_c_ident(g['id'])}.h"

@@ -1,0 +1,71 @@
+/* The measurement buffer (firmware_ref/kernels/buffer.py): rows as a receiver's tracking loops
+ * report them, each tied at push time to the ephemeris segment covering its time tag. */
+#include "ssp_internal.h"
+
+SSP_API int ssp_buffer_reset(ssp_workspace_t *ws)
+{
+    int p;
+    ws->n_meas = 0;
+    ws->n_pass = 0;
+    for (p = 0; p < SSP_P_MAX; p++) {
+        ws->pass_t0_s[p] = 0.0;
+        ws->pass_n_pr[p] = 0;
+        ws->pass_n_rr[p] = 0;
+        ws->pass_scale_pr[p] = 1.0;
+        ws->pass_scale_rr[p] = 1.0;
+    }
+    return ssp_eph_reset(ws);
+}
+
+SSP_API int ssp_buffer_push(ssp_workspace_t *ws, const ssp_settings_t *st, double t_s, int sv, int pass_idx,
+                            double pr_m, int has_pr, double dopp_hz, int has_dopp, double cn0_dbhz, int has_cn0,
+                            double freq_hz)
+{
+    int n = ws->n_meas, j, seg;
+    if (n >= SSP_N_MAX)
+        return SSP_BUFFER_FULL;
+    if (pass_idx < 0 || pass_idx >= SSP_P_MAX)
+        return SSP_PASS_OUT_OF_RANGE;
+    if (!(has_pr || has_dopp))
+        return SSP_INVALID_INPUT;
+    if (!(ssp_finite(t_s) && ssp_finite(freq_hz)))
+        return SSP_INVALID_INPUT;
+    if ((has_pr && !ssp_finite(pr_m)) || (has_dopp && !ssp_finite(dopp_hz)))
+        return SSP_INVALID_INPUT;
+    if (has_cn0 && !(ssp_finite(cn0_dbhz) && 0.0 <= cn0_dbhz && cn0_dbhz <= SSP_CN0_MAX_DBHZ))
+        return SSP_INVALID_INPUT;
+    if (!(st->freq_min_hz <= freq_hz && freq_hz <= st->freq_max_hz) || (has_pr && pr_m <= 0.0))
+        return SSP_INVALID_INPUT;
+    if (sv < 0 || sv > SSP_SV_MAX)
+        return SSP_INVALID_INPUT;
+    if (n > 0 && t_s < ws->meas_t_s[n - 1])
+        return SSP_TIME_NOT_MONOTONIC;
+    /* rows of one epoch are adjacent: one satellite twice at once is a re-sent row */
+    for (j = n - 1; j >= 0 && ws->meas_t_s[j] == t_s; j--)
+        if (ws->meas_sv[j] == sv)
+            return SSP_DUPLICATE_ROW;
+    seg = ssp_eph_find(ws, sv, t_s);
+    if (seg < 0)
+        return SSP_NO_EPHEMERIS;
+    if (ws->pass_n_pr[pass_idx] + ws->pass_n_rr[pass_idx] == 0)
+        ws->pass_t0_s[pass_idx] = t_s;
+    ws->meas_t_s[n] = t_s;
+    ws->meas_sv[n] = (uint16_t)sv;
+    ws->meas_pass[n] = (uint8_t)pass_idx;
+    ws->meas_seg[n] = (uint8_t)seg;
+    ws->meas_pr_m[n] = has_pr ? pr_m : 0.0;
+    /* the range-rate in double precision from the carrier as given */
+    ws->meas_rr_mps[n] = has_dopp ? -SSP_C_MPS / freq_hz * dopp_hz : 0.0;
+    ws->meas_cn0_dbhz[n] = (float)(has_cn0 ? cn0_dbhz : 0.0);
+    ws->meas_freq_hz[n] = (float)freq_hz;
+    ws->meas_flags[n] = (uint8_t)((has_pr ? SSP_HAS_PR : 0u) | (has_dopp ? SSP_HAS_DOPP : 0u)
+                                  | (has_cn0 ? SSP_HAS_CN0 : 0u));
+    if (has_pr)
+        ws->pass_n_pr[pass_idx] += 1;
+    if (has_dopp)
+        ws->pass_n_rr[pass_idx] += 1;
+    if (pass_idx + 1 > ws->n_pass)
+        ws->n_pass = pass_idx + 1;
+    ws->n_meas = n + 1;
+    return SSP_CONVERGED;
+}

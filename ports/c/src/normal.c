@@ -1,0 +1,222 @@
+/* Residuals and normal equations, accumulated row by row (firmware_ref/kernels/normal.py).
+ * A row touches five state entries (position, its pass's bias and drift): no Jacobian is stored.
+ * The model runs for blocks of up to SSP_BLOCK_ROWS consecutive rows of one segment into the
+ * workspace's block scratch (a compiler may vectorise it across rows), the sums row by row after
+ * each block in the buffer's order: the results do not depend on the block size. */
+#include <math.h>
+
+#include "ssp_internal.h"
+
+/* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j */
+enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ };
+#define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
+
+#if SSP_BLOCK_COLS != 8
+#error "the block scratch holds the eight columns above"
+#endif
+
+/* upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1) */
+static void add_outer(ssp_mat_t *m, int b, const double h[5], const double w[5])
+{
+    int c = b + 1;
+    m[0][0] += w[0] * h[0];
+    m[0][1] += w[0] * h[1];
+    m[0][2] += w[0] * h[2];
+    m[0][b] += w[0] * h[3];
+    m[0][c] += w[0] * h[4];
+    m[1][1] += w[1] * h[1];
+    m[1][2] += w[1] * h[2];
+    m[1][b] += w[1] * h[3];
+    m[1][c] += w[1] * h[4];
+    m[2][2] += w[2] * h[2];
+    m[2][b] += w[2] * h[3];
+    m[2][c] += w[2] * h[4];
+    m[b][b] += w[3] * h[3];
+    m[b][c] += w[3] * h[4];
+    m[c][c] += w[4] * h[4];
+}
+
+/* one used observation: its chi-square term, and by mode its terms of the normal equations
+ * (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2) */
+static double observe(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int mode, int b, const double h[5], double res,
+                      double sig)
+{
+    if (mode != SSP_ACC_COST) {
+        double w = mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / (sig * sig);
+        double wh[5];
+        int a;
+        for (a = 0; a < 5; a++)
+            wh[a] = w * h[a];
+        rhs[0] += wh[0] * res;
+        rhs[1] += wh[1] * res;
+        rhs[2] += wh[2] * res;
+        rhs[b] += wh[3] * res;
+        rhs[b + 1] += wh[4] * res;
+        add_outer(nmat, b, h, wh);
+        if (mode == SSP_ACC_SANDWICH) {
+            double w_aux = sig * sig, wa[5];
+            for (a = 0; a < 5; a++)
+                wa[a] = w_aux * h[a];
+            add_outer(aux, b, h, wa);
+        }
+    }
+    return (res / sig) * (res / sig);
+}
+
+static void symmetrize(ssp_mat_t *mat, int n)
+{
+    int a, c;
+    for (a = 0; a < n; a++)
+        for (c = a + 1; c < n; c++)
+            mat[c][a] = mat[a][c];
+}
+
+SSP_API void ssp_site(double rx, double ry, double rz, int use_tropo, ssp_site_t *site)
+{
+    double lat, lon, h, e[9];
+    ssp_geodetic_from_ecef(rx, ry, rz, &lat, &lon, &h);
+    site->h = h;
+    site->zenith = use_tropo ? ssp_tropo_zenith_m(lat, h) : 0.0;
+    /* d zenith / d h by a 1 m central difference (the model is smooth: exact to ~1e-9 m/m) */
+    site->dzen_dh = site->zenith > 0.0 ? 0.5 * (ssp_tropo_zenith_m(lat, h + 1.0) - ssp_tropo_zenith_m(lat, h - 1.0))
+                                       : 0.0;
+    ssp_enu_basis(lat, lon, e);
+    site->up[0] = e[6];
+    site->up[1] = e[7];
+    site->up[2] = e[8];
+    /* 0 with the troposphere off, so that its terms stay 0 at the Earth's centre (not 0 * inf) */
+    site->inv_r = site->zenith > 0.0 ? 1.0 / sqrt(rx * rx + ry * ry + rz * rz) : 0.0;
+}
+
+SSP_API int ssp_block_len(const ssp_workspace_t *ws, int i, int stride)
+{
+    int g = ws->meas_seg[i], m = 1, k = i + stride;
+    while (m < SSP_BLOCK_ROWS && k < ws->n_meas && ws->meas_seg[k] == g) {
+        m += 1;
+        k += stride;
+    }
+    return m;
+}
+
+SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, double rx, double ry, double rz,
+                             const ssp_site_t *site)
+{
+    int g = ws->meas_seg[i], j;
+    double u[SSP_BLOCK_ROWS], inv_half = 0.0;
+    for (j = 0; j < m; j++)
+        ssp_eph_normalised_time(ws->eph_t0_s[g], ws->eph_t1_s[g], ws->meas_t_s[i + j * stride], &u[j], &inv_half);
+    for (j = 0; j < m; j++) {
+        double mot[12], p[14], t[8];
+        ssp_eph_motion(ws->eph_coef[g][0], ws->eph_coef[g][1], ws->eph_coef[g][2], u[j], inv_half, mot);
+        ssp_predict_motion(mot, rx, ry, rz, p);
+        ssp_tropo_delay_and_rate(site->zenith, site->dzen_dh, site->up, &p[8], &p[11], 1.0 / p[0], site->inv_r, t);
+        BLK(ws, BLK_RNG, j) = p[0] + t[0];
+        BLK(ws, BLK_RATE, j) = p[1] + t[1];
+        BLK(ws, BLK_GX, j) = p[2] + t[2];
+        BLK(ws, BLK_GY, j) = p[3] + t[3];
+        BLK(ws, BLK_GZ, j) = p[4] + t[4];
+        BLK(ws, BLK_HX, j) = p[5] + t[5];
+        BLK(ws, BLK_HY, j) = p[6] + t[6];
+        BLK(ws, BLK_HZ, j) = p[7] + t[7];
+    }
+}
+
+static void pin_one(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int k, int ns, int with_aux)
+{
+    int a;
+    for (a = 0; a < ns; a++) {
+        nmat[k][a] = 0.0;
+        nmat[a][k] = 0.0;
+        if (with_aux) {
+            aux[k][a] = 0.0;
+            aux[a][k] = 0.0;
+        }
+    }
+    nmat[k][k] = 1.0;
+    rhs[k] = 0.0;
+}
+
+/* a Doppler-only pass has no bias information, an empty pass none at all: hold those states */
+static void pin_unobservable(const ssp_workspace_t *ws, ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int with_aux)
+{
+    int p;
+    for (p = 0; p < ws->n_pass; p++) {
+        if (ws->pass_bias_pinned[p])
+            pin_one(nmat, rhs, aux, 3 + 2 * p, ws->n_state, with_aux);
+        if (ws->pass_drift_pinned[p])
+            pin_one(nmat, rhs, aux, 4 + 2 * p, ws->n_state, with_aux);
+    }
+}
+
+SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
+                            ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2_out, double *cost_out)
+{
+    int ns = ws->n_state, build = mode != SSP_ACC_COST, with_aux = mode == SSP_ACC_SANDWICH;
+    double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
+    ssp_site_t site;
+    int a, c, i0 = 0;
+    if (build) {
+        for (a = 0; a < ns; a++) {
+            rhs[a] = 0.0;
+            for (c = 0; c < ns; c++) {
+                nmat[a][c] = 0.0;
+                if (with_aux)
+                    aux[a][c] = 0.0;
+            }
+        }
+    }
+    ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
+    while (i0 < ws->n_meas) {
+        int m = ssp_block_len(ws, i0, 1), j;
+        ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site);
+        for (j = 0; j < m; j++) {
+            int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p;
+            double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
+            unsigned f = ws->meas_flags[i];
+            /* excluded observations keep their residual (for the report) and contribute nothing */
+            if (f & SSP_HAS_PR) {
+                double res = ws->meas_pr_m[i] - (BLK(ws, BLK_RNG, j) + x[bi] + x[bi + 1] * dt);
+                ws->meas_res_pr_m[i] = (float)res;
+                if (!(f & SSP_EXCL_PR)) {
+                    double h[5];
+                    h[0] = BLK(ws, BLK_GX, j); h[1] = BLK(ws, BLK_GY, j); h[2] = BLK(ws, BLK_GZ, j);
+                    h[3] = 1.0; h[4] = dt;
+                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ws->meas_sigma_pr_m[i]);
+                    cost_unw += res * res;
+                }
+            }
+            if (f & SSP_HAS_DOPP) {
+                double res = ws->meas_rr_mps[i] - (BLK(ws, BLK_RATE, j) + x[bi + 1]);
+                ws->meas_res_rr_mps[i] = (float)res;
+                if (!(f & SSP_EXCL_RR)) {
+                    double h[5];
+                    h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
+                    h[3] = 0.0; h[4] = 1.0;
+                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ws->meas_sigma_rr_mps[i]);
+                    cost_unw += res * res;
+                }
+            }
+        }
+        i0 += m;
+    }
+    if (st->use_height_aid) {
+        /* height pseudo-measurement: d h / d r is the local up vector */
+        double res = st->height_aid_m - site.h, h[5];
+        h[0] = site.up[0]; h[1] = site.up[1]; h[2] = site.up[2]; h[3] = 0.0; h[4] = 0.0;
+        chi2 += observe(nmat, rhs, aux, mode, 3, h, res, st->height_aid_sigma_m);
+        cost_unw += res * res;
+    }
+    if (build) {
+        symmetrize(nmat, ns);
+        if (with_aux)
+            symmetrize(aux, ns);
+        pin_unobservable(ws, nmat, rhs, aux, with_aux);
+    }
+    *chi2_out = chi2;
+    *cost_out = st->solver == SSP_SOLVER_GN ? 0.5 * cost_unw : 0.5 * chi2;
+}
+
+SSP_API double ssp_radius(const double *x)
+{
+    return sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]);
+}

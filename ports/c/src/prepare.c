@@ -1,0 +1,79 @@
+/* Settings check and the preparation every solve starts with (firmware_ref/kernels/prepare.py):
+ * sigmas per row, the pass table's pinned flags, the active state size, the observation counts. */
+#include <math.h>
+
+#include "ssp_internal.h"
+
+SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots)
+{
+    /* the ranges are generated from settings.RANGES into ssp_settings.h */
+    return ssp_settings_in_range(st) && st->max_iter <= max_iter_slots ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
+}
+
+/* seconds from the first to the last row of pass p when one satellite made all its rows;
+ * infinity when several did */
+static double single_satellite_span(const ssp_workspace_t *ws, int p)
+{
+    double t_last = ws->pass_t0_s[p];
+    int sv = -1, i;
+    for (i = 0; i < ws->n_meas; i++) {
+        if (ws->meas_pass[i] == p) {
+            if (sv >= 0 && ws->meas_sv[i] != sv)
+                return INFINITY;
+            sv = ws->meas_sv[i];
+            t_last = ws->meas_t_s[i];
+        }
+    }
+    return t_last - ws->pass_t0_s[p];
+}
+
+SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
+{
+    int s = ssp_settings_check(st, SSP_MAX_ITER);
+    int n_obs = 0, n_unknown = 3, undetermined = 0, i, p;
+    if (s != SSP_CONVERGED)
+        return s;
+    for (i = 0; i < ws->n_meas; i++) {
+        unsigned flags = ws->meas_flags[i];
+        double sig_pr, sig_rr;
+        if (st->weight_mode == SSP_WEIGHT_CN0 && (flags & SSP_HAS_CN0)) {
+            double f = ws->meas_freq_hz[i], cn0 = ws->meas_cn0_dbhz[i];
+            sig_pr = ssp_dll_sigma_m(cn0, ssp_chip_rate_for(f), st->dll_bw_hz, st->dll_spacing_chip, st->t_coh_s);
+            sig_rr = ssp_fll_sigma_mps(cn0, f, st->fll_bw_hz, st->t_coh_s);
+        } else {
+            sig_pr = st->sigma_pr_m;
+            sig_rr = st->sigma_rr_mps;
+        }
+        ws->meas_sigma_pr_m[i] = (float)(sig_pr * ws->pass_scale_pr[ws->meas_pass[i]]);
+        ws->meas_sigma_rr_mps[i] = (float)(sig_rr * ws->pass_scale_rr[ws->meas_pass[i]]);
+        if ((flags & SSP_HAS_PR) && !(flags & SSP_EXCL_PR))
+            n_obs += 1;
+        if ((flags & SSP_HAS_DOPP) && !(flags & SSP_EXCL_RR))
+            n_obs += 1;
+    }
+    ws->n_state = 3 + 2 * ws->n_pass;
+    for (p = 0; p < ws->n_pass; p++) {
+        int n_p = ws->pass_n_pr[p] + ws->pass_n_rr[p], clock_unknowns;
+        ws->pass_bias_pinned[p] = ws->pass_n_pr[p] == 0 ? 1 : 0;
+        ws->pass_drift_pinned[p] = n_p == 0 ? 1 : 0;
+        clock_unknowns = 2 - ws->pass_bias_pinned[p] - ws->pass_drift_pinned[p];
+        /* a pass must say something about the position beyond its own clock */
+        if (n_p > 0 && (n_p < clock_unknowns + SSP_PASS_MIN_EXTRA_OBS
+                        || single_satellite_span(ws, p) < st->pass_min_span_s)) {
+            if (st->short_pass == SSP_SHORT_PASS_PIN_DRIFT) {
+                ws->pass_drift_pinned[p] = 1;
+                clock_unknowns -= 1;
+            } else {
+                undetermined = 1;
+            }
+        }
+        n_unknown += clock_unknowns;
+    }
+    n_obs += st->use_height_aid ? 1 : 0;
+    ws->dof = n_obs - n_unknown;
+    if (ws->n_meas == 0 || n_obs < n_unknown)
+        return SSP_TOO_FEW_MEASUREMENTS;
+    if (undetermined)
+        return SSP_PASS_UNDETERMINED;
+    return SSP_CONVERGED;
+}

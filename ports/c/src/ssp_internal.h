@@ -1,0 +1,72 @@
+/* The port's internal kernels, shared between its source files (one file per module of
+ * firmware_ref/kernels/). Not for a receiver's code: ssp.h is its interface. */
+#ifndef SSP_INTERNAL_H
+#define SSP_INTERNAL_H
+
+#include "ssp.h"
+#include "ssp_constants.h"
+
+typedef double ssp_mat_t[SSP_N_STATE];   /* a row of an N_STATE x N_STATE matrix */
+
+/* Deliberate model errors for the mutation check (a correct port builds with 0): the vector
+ * check must fail on each, naming the case and field. */
+#ifndef SSP_MUTATION
+#define SSP_MUTATION 0
+#endif
+#define SSP_MUTATION_NO_SAGNAC 1        /* no Earth rotation over the light time */
+#define SSP_MUTATION_NO_LT_FACTOR 2     /* range-rate without the 1 + u.v/c light-time factor */
+
+/* ephemeris.c */
+SSP_API int ssp_finite(double v);
+SSP_API void ssp_eph_state(const ssp_workspace_t *ws, int seg, double t, double out[6]);
+SSP_API void ssp_eph_normalised_time(double t0, double t1, double t, double *u, double *inv_half);
+/* position, velocity, acceleration, jerk per axis (out[0..11] as px py pz vx ... jz) */
+SSP_API void ssp_eph_motion(const double cx[SSP_EPH_NCOEF], const double cy[SSP_EPH_NCOEF],
+                            const double cz[SSP_EPH_NCOEF], double u, double inv_half, double out[12]);
+/* geometry.c */
+SSP_API void ssp_geodetic_from_ecef(double x, double y, double z, double *lat, double *lon, double *h);
+SSP_API void ssp_enu_basis(double lat, double lon, double e[9]);
+/* models.c */
+SSP_API double ssp_tropo_zenith_m(double lat, double h);
+/* out: rho, rho_dot, d rho/d r [3], d rho_dot/d r [3], u [3], v_rel [3] */
+SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double rz, double out[14]);
+/* out: T, dT/dt, dT/dr [3], d(dT/dt)/dr [3] */
+SSP_API void ssp_tropo_delay_and_rate(double zenith_m, double dzenith_dh, const double up[3], const double u[3],
+                                      const double vr[3], double inv_rho, double inv_r, double out[8]);
+SSP_API double ssp_chip_rate_for(double freq_hz);
+SSP_API double ssp_dll_sigma_m(double cn0_dbhz, double chip_rate_cps, double bw_hz, double spacing_chip,
+                               double t_coh_s);
+SSP_API double ssp_fll_sigma_mps(double cn0_dbhz, double freq_hz, double bw_hz, double t_coh_s);
+/* prepare.c */
+SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots);
+SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st);
+/* normal.c */
+typedef struct { double h, zenith, dzen_dh, up[3], inv_r; } ssp_site_t;
+SSP_API void ssp_site(double rx, double ry, double rz, int use_tropo, ssp_site_t *site);
+SSP_API int ssp_block_len(const ssp_workspace_t *ws, int i, int stride);
+SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, double rx, double ry, double rz,
+                             const ssp_site_t *site);
+SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
+                            ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2, double *cost);
+SSP_API double ssp_radius(const double *x);
+/* linalg.c */
+SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel_tol);
+SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);
+SSP_API void ssp_cholesky_inverse(ssp_mat_t *lower, ssp_mat_t *inv, double *col, int n);
+SSP_API void ssp_matmul(ssp_mat_t *a, ssp_mat_t *b, ssp_mat_t *out, int n);
+/* estimators.c */
+SSP_API void ssp_init_clocks(ssp_workspace_t *ws, const ssp_settings_t *st);
+SSP_API void ssp_record(ssp_workspace_t *ws, int k, double cost, double step, double mu, int accepted);
+SSP_API int ssp_iterate(ssp_workspace_t *ws, const ssp_settings_t *st);
+/* robust.c */
+SSP_API void ssp_clear_exclusions(ssp_workspace_t *ws);
+SSP_API int ssp_reweight_passes(ssp_workspace_t *ws, const ssp_settings_t *st, int s);
+SSP_API int ssp_fault_exclusion(ssp_workspace_t *ws, const ssp_settings_t *st, int s);
+/* covariance.c */
+SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st);
+
+/* Python's max and min: the first argument unless the second is strictly larger (smaller) */
+static inline double ssp_max(double a, double b) { return b > a ? b : a; }
+static inline double ssp_min(double a, double b) { return b < a ? b : a; }
+
+#endif

@@ -1,0 +1,114 @@
+"""Issue 16: the C99 port (ports/c) on the host: its generated headers, its build, and its results
+on the reference vectors under their tolerances, with and without fused multiply-adds, at -Os, and
+two deliberately wrong builds that the vectors must catch."""
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from firmware_ref.workspace import footprint_bytes
+from host_tools.c_headers import stale_headers
+from host_tools.vectors import check_results, write_set
+
+PORT = Path(__file__).resolve().parents[1] / "ports" / "c"
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None,
+                                reason="no C compiler or make")
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("c_build")
+    p = subprocess.run(["make", "-C", str(PORT), f"BUILD={out}"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "warning" not in p.stderr     # -Werror makes a warning fatal; none is expected either
+    return out
+
+
+@pytest.fixture(scope="module")
+def vectors_dir(tmp_path_factory, vector_set):
+    out = tmp_path_factory.mktemp("vectors")
+    write_set(vector_set, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def vector_set():
+    from host_tools.vectors import build_set
+
+    return build_set(small=False)
+
+
+def run(build, name, vectors_dir):
+    p = subprocess.run([str(build / name), str(vectors_dir)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+def test_headers_are_generated_from_the_reference():
+    assert stale_headers(PORT / "include") == [], "regenerate: python -m host_tools.c_headers --out ports/c/include"
+
+
+@pytest.mark.parametrize("n_max,k_max", [(2048, 4), (16, 4), (1024, 0), (300, 2)])
+def test_workspace_struct_is_the_numpy_record(tmp_path, n_max, k_max):
+    src = tmp_path / "size.c"
+    src.write_text('#include <stdio.h>\n#include "ssp_workspace.h"\n'
+                   'int main(void) { printf("%zu\\n", sizeof(ssp_workspace_t)); return 0; }\n')
+    exe = tmp_path / "size"
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-DSSP_N_MAX={n_max}",
+                    f"-DSSP_K_MAX={k_max}", "-I", str(PORT / "include"), "-o", str(exe), str(src)], check=True)
+    assert int(subprocess.run([str(exe)], capture_output=True, text=True).stdout) == footprint_bytes(n_max, k_max)
+
+
+@pytest.mark.parametrize("runner", ["ssp_vectors_run", "ssp_vectors_run_fma", "ssp_vectors_run_os"])
+def test_port_passes_every_vector(build, vectors_dir, vector_set, runner):
+    results = run(build, runner, vectors_dir)
+    assert len(results["cases"]) == sum(len(g["cases"]) for g in vector_set["groups"])
+    assert check_results(vector_set, results) == []
+
+
+def test_fused_build_really_fuses(build, vectors_dir):
+    """The -ffp-contract=fast build differs from the unfused one somewhere in its bits: otherwise
+    the FMA check above checked nothing (a CPU without FMA)."""
+    plain = run(build, "ssp_vectors_run", vectors_dir)
+    fused = run(build, "ssp_vectors_run_fma", vectors_dir)
+    if plain == fused:
+        pytest.skip("the fused build is bit-identical: this CPU or compiler does not contract multiply-adds")
+    assert plain["cases"].keys() == fused["cases"].keys()
+
+
+@pytest.mark.parametrize("runner,what", [("ssp_vectors_run_mut1", "no Sagnac term"),
+                                         ("ssp_vectors_run_mut2", "no light-time factor")])
+def test_a_wrong_port_fails_naming_case_and_field(build, vectors_dir, vector_set, runner, what):
+    bad = check_results(vector_set, run(build, runner, vectors_dir))
+    assert bad, f"a port with {what} passed the vectors"
+    assert any(line.startswith("lm-iov-mid: state[") for line in bad), bad[:5]
+    ids = {c["id"] for g in vector_set["groups"] for c in g["cases"]}
+    for line in bad:    # every mismatch names its case and a field: 'CASE: FIELD...'
+        case, field = line.split(": ", 2)[:2]
+        assert case in ids and re.match(r"(status|iterations|state|cov_diag|trace)\b", field), line
+
+
+def test_runner_names_what_is_wrong_with_its_input(build, tmp_path):
+    p = subprocess.run([str(build / "ssp_vectors_run"), str(tmp_path / "nowhere")], capture_output=True, text=True)
+    assert p.returncode == 2 and "cannot open" in p.stderr and "nowhere" in p.stderr
+    (tmp_path / "vectors.txt").write_text("ssp-vectors-text 1\ngroup g 2048 4 0\ncase c 0 1 cold 0\n"
+                                          "row 1.0 1 0 oops\nend\n")
+    p = subprocess.run([str(build / "ssp_vectors_run"), str(tmp_path)], capture_output=True, text=True)
+    assert p.returncode == 2 and "line 4" in p.stderr and "row" in p.stderr
+    (tmp_path / "vectors.txt").write_text("something else\n")
+    p = subprocess.run([str(build / "ssp_vectors_run"), str(tmp_path)], capture_output=True, text=True)
+    assert p.returncode == 2 and "version 1" in p.stderr
+    p = subprocess.run([str(build / "ssp_vectors_run")], capture_output=True, text=True)
+    assert p.returncode == 2 and "usage" in p.stderr
+
+
+def test_unsupported_size_is_reported_not_dropped(build, tmp_path, vector_set):
+    """A group at sizes the runner was not built for comes out as a status the check names."""
+    text = (PORT.parents[1] / "vectors" / "golden" / "vectors.txt").read_text()
+    (tmp_path / "vectors.txt").write_text(text.replace("group buffer-full 16 4", "group buffer-full 17 4"))
+    res = run(build, "ssp_vectors_run", tmp_path)
+    assert res["cases"]["fail-buffer-full"]["status"] == "unsupported_size"
