@@ -1,8 +1,10 @@
-"""Issue 16: the C99 port (ports/c) on the host: its generated headers, its build, and its results
-on the reference vectors under their tolerances, with and without fused multiply-adds, at -Os, and
-two deliberately wrong builds that the vectors must catch."""
+"""Issue 16: the C99 port (ports/c): its generated headers, its build, and its results on the full
+reference vector set under their tolerances: on the host with and without fused multiply-adds and
+at -Os, two deliberately wrong builds that the vectors must catch, and cross-compiled for a
+Cortex-M7 and a Cortex-M4F run under qemu-system-arm (skipped without the tools, failed under CI)."""
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -112,3 +114,56 @@ def test_unsupported_size_is_reported_not_dropped(build, tmp_path, vector_set):
     (tmp_path / "vectors.txt").write_text(text.replace("group buffer-full 16 4", "group buffer-full 17 4"))
     res = run(build, "ssp_vectors_run", tmp_path)
     assert res["cases"]["fail-buffer-full"]["status"] == "unsupported_size"
+
+
+# ---- Cortex-M: cross-compiled, run under qemu-system-arm ------------------------------------
+
+CM_TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm")
+
+
+@pytest.fixture(scope="module")
+def cm_build(tmp_path_factory):
+    missing = [t for t in CM_TOOLS if shutil.which(t) is None]
+    if missing:
+        msg = (f"{', '.join(missing)} missing (apt: gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
+        if os.environ.get("SSP_REQUIRE_CORTEX_M"):
+            pytest.fail(msg + "; SSP_REQUIRE_CORTEX_M is set, as under CI")
+        pytest.skip(msg)
+    out = tmp_path_factory.mktemp("cm_build")
+    p = subprocess.run(["make", "-C", str(PORT), f"BUILD={out}", "m7", "m4", "probes"], capture_output=True,
+                       text=True)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "warning" not in p.stderr
+    return out
+
+
+def cm_run(cm_build, target, vectors_dir, tmp_path):
+    out = tmp_path / f"{target}.json"
+    p = subprocess.run(["make", "-s", "-C", str(PORT), f"BUILD={cm_build}", f"{target}-run", f"VECTORS={vectors_dir}",
+                        f"OUT={out}"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("target", ["m7", "m4"])
+def test_cortex_m_passes_every_vector(cm_build, vectors_dir, vector_set, tmp_path, target):
+    """The M7 build (double-precision FPU, fused multiply-adds, newlib's libm) and the M4F build
+    (doubles in software) under QEMU, every case of the full set, and the target's own figures."""
+    results = cm_run(cm_build, target, vectors_dir, tmp_path)
+    assert check_results(vector_set, results) == []
+    solved = [c for c in results["cases"].values() if "solve_ticks" in c]
+    assert len(solved) >= 15 and all(c["solve_ticks"] > 0 and 0 < c["stack_bytes"] < 32768 for c in solved)
+
+
+def test_port_report_tables(cm_build, vectors_dir, tmp_path, vector_set):
+    """Sizes, the stack along the call graph (which also proves the port has no recursion: a cycle
+    is an error) and instructions per solve, from a fresh M7 run."""
+    from host_tools.port_report import report
+
+    results = {"m7": cm_run(cm_build, "m7", vectors_dir, tmp_path)}
+    text = report(cm_build, results, vectors_dir)
+    m7_2048 = next(line for line in text.splitlines() if line.startswith("| Cortex-M7") and "| 2048 |" in line)
+    assert m7_2048.split("|")[5].strip() == f"{footprint_bytes(2048, 4):,}"   # sizeof on the target = numpy record
+    assert "`ssp_solve_init` |" in text and "`lm-iov-overhead`" in text
+    cold = next(line for line in text.splitlines() if "`lm-iov-overhead`" in line)
+    assert int(cold.split("|")[3].replace(",", "")) > 1_000_000

@@ -8,6 +8,13 @@
 #                   Sagnac term; 2: no light-time factor), which the vector check must catch
 #   check VECTORS=DIR   run each runner on DIR and compare with `ssp-vectors check` (needs the
 #                   Python package installed; the mutants must fail)
+# Cortex-M (apt: gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm):
+#   m7, m4          build/m7/ssp_vectors_run.elf (Cortex-M7, double-precision FPU) and build/m4/...
+#                   (Cortex-M4F: single-precision FPU, doubles in software), -O2, semihosting
+#   m7-run VECTORS=DIR OUT=FILE    run the vectors on the M7 build under qemu-system-arm
+#                   (mps2-an500, -icount shift=0) and write the results file; m4-run on mps2-an386
+#   probes          build/{m7,m4}/probe_n{512,1024,2048}.elf: the port as firmware links it, for
+#                   arm-none-eabi-size and the stack call graph (-fcallgraph-info=su)
 #   clean
 CC ?= cc
 WARN = -std=c99 -Wall -Wextra -Werror -pedantic
@@ -61,7 +68,57 @@ check: $(RUNNERS)
 	    $(BUILD)/$$r $(VECTORS) > $(BUILD)/$$r.json; \
 	    if $(SSP_VECTORS) check $(VECTORS) $(BUILD)/$$r.json > $(BUILD)/$$r.check; then \
 	        echo "$$r: the mutant passed the vectors"; exit 1; \
-	    else echo "$$r: caught ($$(wc -l < $(BUILD)/$$r.check) mismatches)"; fi; done
+	    else echo "$$r: caught: $$(tail -1 $(BUILD)/$$r.check)"; fi; done
+
+# ---- Cortex-M -------------------------------------------------------------------------
+CROSS ?= arm-none-eabi-
+QEMU ?= qemu-system-arm
+CM_FLAGS_m7 = -mcpu=cortex-m7 -mfpu=fpv5-d16 -mfloat-abi=hard -mthumb
+CM_FLAGS_m4 = -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard -mthumb
+CM_BOARD_m7 = mps2-an500
+CM_BOARD_m4 = mps2-an386
+# -ffp-contract=fast: what a firmware build gets outside ISO mode (the M7's FPU fuses double
+# multiply-adds); the vectors' tolerances allow it
+CM_OPT ?= -O2 -ffp-contract=fast
+CM_LINK = --specs=rdimon.specs -T cortex-m/mps2.ld -Wl,--gc-sections
+PROBE_N_MAX = 512 1024 2048
+.PHONY: m7 m4 m7-run m4-run probes
+
+define cortex_m
+$(BUILD)/$(1)/startup.o: cortex-m/startup.c cortex-m/cm_timer.h
+	mkdir -p $(BUILD)/$(1)
+	$(CROSS)gcc -std=c99 -Wall -Wextra -Werror $(CM_FLAGS_$(1)) $(CM_OPT) -Icortex-m -c $$< -o $$@
+$(BUILD)/$(1)/ssp_vectors_run.elf: $(BUILD)/$(1)/startup.o tools/vectors_run.c tools/vectors_case.c $(SRC) $(HDR)
+	$(CROSS)gcc $(WARN) $(CM_FLAGS_$(1)) $(CM_OPT) $(INC) -Icortex-m -DVEC_ON_TARGET -c tools/vectors_run.c \
+	    -o $(BUILD)/$(1)/vr.o
+	$(CROSS)gcc $(WARN) -Wno-unused-function $(CM_FLAGS_$(1)) $(CM_OPT) $(INC) -Icortex-m -DVEC_ON_TARGET \
+	    -DSSP_N_MAX=2048 -DSSP_K_MAX=4 -DVEC_RUN_CASE=vec_run_case_n2048_k4 -c tools/vectors_case.c -o $(BUILD)/$(1)/vc2048.o
+	$(CROSS)gcc $(WARN) -Wno-unused-function $(CM_FLAGS_$(1)) $(CM_OPT) $(INC) -Icortex-m -DVEC_ON_TARGET \
+	    -DSSP_N_MAX=16 -DSSP_K_MAX=4 -DVEC_RUN_CASE=vec_run_case_n16_k4 -c tools/vectors_case.c -o $(BUILD)/$(1)/vc16.o
+	$(CROSS)gcc $(CM_FLAGS_$(1)) $(CM_LINK) -o $$@ $(BUILD)/$(1)/startup.o $(BUILD)/$(1)/vr.o \
+	    $(BUILD)/$(1)/vc2048.o $(BUILD)/$(1)/vc16.o -lm
+$(1): $(BUILD)/$(1)/ssp_vectors_run.elf
+$(1)-run: $(BUILD)/$(1)/ssp_vectors_run.elf
+	@test -n "$(OUT)" || { echo "usage: make $(1)-run VECTORS=DIR OUT=FILE"; exit 2; }
+	$(QEMU) -M $(CM_BOARD_$(1)) -nographic -monitor none -serial none -icount shift=0 \
+	    -semihosting-config enable=on,target=native,arg=ssp_vectors_run,arg=$(VECTORS) \
+	    -kernel $(BUILD)/$(1)/ssp_vectors_run.elf > $(OUT)
+probes: $(foreach n,$(PROBE_N_MAX),$(BUILD)/$(1)/probe_n$(n).elf)
+endef
+$(foreach t,m7 m4,$(eval $(call cortex_m,$(t))))
+
+# the port's sources compiled one by one, as a firmware build would, with their stack usage and
+# call graph (build/T/probe_nN/*.ci)
+define probe
+$(BUILD)/$(1)/probe_n$(2).elf: $(BUILD)/$(1)/startup.o cortex-m/firmware_probe.c $(SRC) $(HDR)
+	mkdir -p $(BUILD)/$(1)/probe_n$(2)
+	cd $(BUILD)/$(1)/probe_n$(2) && for f in $(abspath $(SRC)) $(abspath cortex-m/firmware_probe.c); do \
+	    $(CROSS)gcc $(WARN) $(CM_FLAGS_$(1)) $(CM_OPT) $(addprefix -I,$(abspath include src)) -DSSP_N_MAX=$(2) \
+	        -fcallgraph-info=su -c $$$$f || exit 1; done
+	$(CROSS)gcc $(CM_FLAGS_$(1)) $(CM_LINK) -Wl,--defsym=HEAP_SIZE=0 -Wl,--defsym=STACK_SIZE=0 -o $$@ \
+	    $(BUILD)/$(1)/startup.o $(BUILD)/$(1)/probe_n$(2)/*.o -lm
+endef
+$(foreach t,m7 m4,$(foreach n,$(PROBE_N_MAX),$(eval $(call probe,$(t),$(n)))))
 
 clean:
 	rm -rf $(BUILD)

@@ -24,6 +24,9 @@
 #include <string.h>
 
 #include "vectors_case.h"
+#ifdef VEC_ON_TARGET
+#include "cm_timer.h"
+#endif
 
 #if SSP_N_STATE > VEC_MAX_STATE
 #error "the runner's result arrays are smaller than this build's state"
@@ -134,16 +137,29 @@ int VEC_RUN_CASE(const vec_case_t *c, vec_result_t *r)
     memset(r, 0, sizeof *r);
     r->refused_row = -1;
     r->refused_segment = -1;
+    r->solve_ticks = -1;
+    r->stack_bytes = -1;
     code = load(&ws_a, &st, c, r);
     if (code != 0) {
         r->status = code;
         return code;
     }
-    if (c->cold) {
-        code = ssp_solve_cold(&ws_a, &st);
-    } else {
+    if (!c->cold)
         start_at(&ws_a, c);
-        code = ssp_solve_from(&ws_a, &st);
+    {
+#ifdef VEC_ON_TARGET
+        uint64_t t0;
+        cm_stack_paint();
+        t0 = cm_ticks();
+#endif
+        code = c->cold ? ssp_solve_cold(&ws_a, &st) : ssp_solve_from(&ws_a, &st);
+#ifdef VEC_ON_TARGET
+        r->solve_ticks = (long long)(cm_ticks() - t0);
+        r->stack_bytes = (long)cm_stack_used();
+#else
+        r->solve_ticks = -1;
+        r->stack_bytes = -1;
+#endif
     }
     r->status = code;
     r->iterations = ws_a.iterations;

@@ -43,6 +43,9 @@ typedef struct {
     double state[VEC_MAX_STATE], cov_diag[VEC_MAX_STATE];
     int n_trace;
     vec_iteration_t trace[VEC_MAX_TRACE];
+    /* on a target with a clock (VEC_ON_TARGET): the solve's ticks and the stack it used, else -1 */
+    long long solve_ticks;
+    long stack_bytes;
 } vec_result_t;
 
 /* one function per workspace size the runner is built with (vectors_case.c, compiled per size) */

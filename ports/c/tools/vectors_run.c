@@ -3,8 +3,8 @@
  * Runs every case of VECTORS_DIR/vectors.txt (ssp-vectors generate) through the C port and
  * writes the results file `ssp-vectors check VECTORS_DIR results.json` compares: per case the
  * status, iterations, state, covariance diagonal, the refused row or segment, and for traced
- * cases every iteration's intermediates. Doubles are written as {"d": decimal, "x": C99 hex}, so
- * nothing is rounded on the way. Exit 0 when every case ran (whatever its status), 2 when the
+ * cases every iteration's intermediates. Doubles are written as {"x": C99 hex float}, so nothing
+ * is rounded on the way. Exit 0 when every case ran (whatever its status), 2 when the
  * input cannot be read (the message names the line). A group whose sizes the runner was not
  * built for is reported as status "unsupported_size", which the check then names. */
 #include <stdio.h>
@@ -57,9 +57,23 @@ static int field_int(char **p, int *v)
     return 1;
 }
 
+/* a double as {"x": C99 hex float} from its bits, exact on any C library (newlib's printf has
+ * no %a, and its %.17g is not always the nearest decimal) */
 static void print_double(double v)
 {
-    printf("{\"d\": \"%.17g\", \"x\": \"%a\"}", v, v);
+    unsigned long long bits, mant;
+    int exp_field;
+    const char *sign;
+    memcpy(&bits, &v, sizeof bits);
+    sign = bits >> 63 ? "-" : "";
+    exp_field = (int)((bits >> 52) & 0x7FFu);
+    mant = bits & 0xFFFFFFFFFFFFFull;
+    if (exp_field == 0x7FF)
+        printf("{\"x\": \"%s\"}", mant ? "nan" : (bits >> 63 ? "-inf" : "inf"));
+    else if (exp_field == 0)
+        printf("{\"x\": \"%s0x0.%013llxp-1022\"}", sign, mant);
+    else
+        printf("{\"x\": \"%s0x1.%013llxp%+d\"}", sign, mant, exp_field - 1023);
 }
 
 static void print_doubles(const double *v, int n)
@@ -83,6 +97,8 @@ static void print_result(const vec_case_t *c, const vec_result_t *r, int first, 
         printf("\"refused_row\": %d, ", r->refused_row);
     if (r->refused_segment >= 0)
         printf("\"refused_segment\": %d, ", r->refused_segment);
+    if (r->solve_ticks >= 0)   /* a target's own figures (not compared): the solve's clock ticks, stack */
+        printf("\"solve_ticks\": %lld, \"stack_bytes\": %ld, ", r->solve_ticks, r->stack_bytes);
     printf("\"state\": ");
     print_doubles(r->state, ns);
     printf(", \"cov_diag\": ");
