@@ -6,6 +6,8 @@
 #                   build/ssp_vectors_run_os   -Os, -ffp-contract=off
 #                   build/ssp_vectors_run_mut1 / _mut2   deliberate model errors (SSP_MUTATION 1: no
 #                   Sagnac term; 2: no light-time factor), which the vector check must catch
+#                   build/ssp_node IFACE [--fd]: the port as a SocketCAN node (node/), and
+#                   build/libssp_node.so: its core for the host tests (ctypes)
 #   check VECTORS=DIR   run each runner on DIR and compare with `ssp-vectors check` (needs the
 #                   Python package installed; the mutants must fail)
 # Cortex-M (apt: gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm):
@@ -28,8 +30,9 @@ HDR = $(wildcard include/*.h src/*.h tools/*.h)
 RUNNERS = $(BUILD)/ssp_vectors_run $(BUILD)/ssp_vectors_run_fma $(BUILD)/ssp_vectors_run_os \
           $(BUILD)/ssp_vectors_run_mut1 $(BUILD)/ssp_vectors_run_mut2
 
-.PHONY: all check clean
-all: $(BUILD)/libssp.a $(RUNNERS)
+NODE_SRC = node/node_core.c node/ssp_dbc.c node/clock_posix.c
+.PHONY: all check clean node
+all: $(BUILD)/libssp.a $(RUNNERS) node
 
 $(BUILD):
 	mkdir -p $(BUILD)
@@ -57,6 +60,13 @@ $(eval $(call runner,_fma,$(OPT) -ffp-contract=fast $(FMA_ARCH)))
 $(eval $(call runner,_os,-Os -ffp-contract=off))
 $(eval $(call runner,_mut1,$(OPT) -ffp-contract=off -DSSP_MUTATION=1))
 $(eval $(call runner,_mut2,$(OPT) -ffp-contract=off -DSSP_MUTATION=2))
+
+# the C port as a SocketCAN node (Linux), and its core as a shared library for the host tests
+node: $(BUILD)/ssp_node $(BUILD)/libssp_node.so
+$(BUILD)/ssp_node: node/ssp_node.c $(NODE_SRC) $(SRC) $(HDR) node/node_core.h node/ssp_dbc.h | $(BUILD)
+	$(CC) $(WARN) $(OPT) -ffp-contract=off $(INC) -Inode -o $@ node/ssp_node.c $(NODE_SRC) $(SRC) -lm
+$(BUILD)/libssp_node.so: node/node_host.c $(NODE_SRC) $(SRC) $(HDR) node/node_core.h node/ssp_dbc.h | $(BUILD)
+	$(CC) $(WARN) $(OPT) -ffp-contract=off -fPIC -shared $(INC) -Inode -o $@ node/node_host.c $(NODE_SRC) $(SRC) -lm
 
 VECTORS ?= ../../vectors/golden
 SSP_VECTORS ?= ssp-vectors

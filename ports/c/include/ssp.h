@@ -32,6 +32,10 @@ SSP_API int ssp_eph_push(ssp_workspace_t *ws, int sv, double t0, double t1,
 SSP_API int ssp_eph_find(const ssp_workspace_t *ws, int sv, double t);
 SSP_API int ssp_eph_reset(ssp_workspace_t *ws);
 
+/* geometry.c: WGS-84 latitude, longitude [rad] and height [m] to ECEF [m] (a start from a
+ * receiver's last known place) */
+SSP_API void ssp_ecef_from_geodetic(double lat, double lon, double h, double ecef[3]);
+
 /* solve.c: from the position in ws->x[0..2] (clocks initialised from the data) */
 SSP_API int ssp_solve_from(ssp_workspace_t *ws, const ssp_settings_t *st);
 /* coldstart.c: without a prior position; and from a start with the cold start as fallback */

@@ -30,6 +30,14 @@ SSP_API void ssp_geodetic_from_ecef(double x, double y, double z, double *lat_ou
     *h_out = h;
 }
 
+SSP_API void ssp_ecef_from_geodetic(double lat, double lon, double h, double ecef[3])
+{
+    double s = sin(lat), n = SSP_WGS84_A_M / sqrt(1.0 - SSP_WGS84_E2 * s * s), c = cos(lat);
+    ecef[0] = (n + h) * c * cos(lon);
+    ecef[1] = (n + h) * c * sin(lon);
+    ecef[2] = (n * (1.0 - SSP_WGS84_E2) + h) * s;
+}
+
 SSP_API void ssp_enu_basis(double lat, double lon, double e[9])
 {
     double sl = sin(lat), cl = cos(lat), so = sin(lon), co = cos(lon);

@@ -1,0 +1,176 @@
+"""Issue 17: the C port as a CAN node (ports/c/node). Its core, built as a shared library, gets
+every frame the reference node gets, in the same run (nominal, classic and FD, three passes,
+faults, hostile frames); the two answer CTRL_SOLVE with the same solution (positions within
+1 mm, everything else equal but the latency) and count every frame alike. The SocketCAN program
+itself runs in the vcan VM (tests/vcan/test_c_node_vcan.py)."""
+
+import ctypes
+import shutil
+import subprocess
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from firmware_ref.can import codec
+from firmware_ref.can.node import FRAME_CATEGORIES, ReferenceNode
+from hil.faults import FaultSpec, Injector
+from host_tools.canbus import control_frame, stream
+from host_tools.emulator import emulate
+from host_tools.scenarios import scenario
+
+PORT = Path(__file__).resolve().parents[1] / "ports" / "c"
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None,
+                                reason="no C compiler or make")
+REQUEST = 0x5A
+# node_counters_t's first 22 fields, in order (node_core.h)
+C_COUNTERS = ("frames_received", "frames_bad_length", "frames_unknown_id", "frames_undecodable", "frames_ignored",
+              "frames_measurement", "frames_ephemeris", "frames_control", "frames_control_rejected",
+              "frames_repeated", "groups_accepted", "groups_duplicate", "groups_out_of_order", "groups_corrupt",
+              "groups_incomplete", "groups_rejected", "groups_no_ephemeris", "segments_accepted",
+              "segments_rejected", "segments_corrupt", "segments_incomplete", "segments_duplicate")
+FRAME_FN = ctypes.CFUNCTYPE(None, ctypes.c_uint32, ctypes.POINTER(ctypes.c_uint8), ctypes.c_int)
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    out = tmp_path_factory.mktemp("c_node")
+    p = subprocess.run(["make", "-C", str(PORT), f"BUILD={out}", "node"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    lib = ctypes.CDLL(str(out / "libssp_node.so"))
+    lib.host_node_init.argtypes = [ctypes.c_int, ctypes.c_long, FRAME_FN]
+    lib.host_node_frame.argtypes = [ctypes.c_uint32, ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_long]
+    lib.host_node_counters.argtypes = [ctypes.POINTER(ctypes.c_long)]
+    return lib
+
+
+class CNode:
+    """The C node core behind a python-can-like send(): the frames it answers with, collected."""
+
+    def __init__(self, lib, fd):
+        self.lib, self.sent = lib, []
+        self._cb = FRAME_FN(lambda fid, data, n: self.sent.append((fid, bytes(data[:n]))))
+        lib.host_node_init(int(fd), 500, self._cb)
+
+    def frame(self, msg: can.Message):
+        special = int(msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame)
+        self.lib.host_node_frame(msg.arbitration_id, special, bytes(msg.data), len(msg.data), 0)
+
+    def counters(self) -> dict:
+        out = (ctypes.c_long * 22)()
+        self.lib.host_node_counters(out)
+        return dict(zip(C_COUNTERS, out))
+
+
+class Tee:
+    """A bus for host_tools.canbus.stream that hands every frame to both nodes."""
+
+    def __init__(self, ref, cnode):
+        self.ref, self.cnode = ref, cnode
+
+    def send(self, msg):
+        self.ref.on_message_received(msg)
+        self.cnode.frame(msg)
+
+
+def solution(frames: list[tuple[int, bytes]], solve_id: int) -> dict:
+    """The decoded values of the last complete solution answering solve_id (SOL_X .. SOL_COUNT_B)."""
+    out, cur = None, None
+    for fid, data in frames:
+        v = codec.decode(fid, data)
+        if fid == codec.ID_SOL_X:
+            cur = {"clocks": []}
+        if cur is None:
+            continue
+        if fid == codec.ID_SOL_CLOCK:
+            cur["clocks"].append(v)
+        else:
+            cur.update(v)
+        if fid == codec.ID_SOL_COUNT_B:
+            if cur.get("SOLVE_ID") == solve_id:
+                out = cur
+            cur = None
+    return out
+
+
+def run_both(lib, meas, fd, faults=None, seed=1, extra=()):
+    ref = ReferenceNode(None, fd=fd)
+    cnode = CNode(lib, fd)
+    tee = Tee(ref, cnode)
+    inj = Injector(FaultSpec.parse(faults), np.random.default_rng(seed + 7919), len(meas), fd)
+
+    def transform(k, frames):   # the harness's injector, as hil.harness.run applies it
+        return inj(k, frames) + (inj.flush() if k == len(meas) - 1 else [])
+
+    stream(tee, meas, fd=fd, transform=transform)
+    for msg in extra:
+        tee.send(msg)
+    tee.send(can.Message(arbitration_id=codec.ID_CTRL_SOLVE, data=control_frame("CTRL_SOLVE", {"SOLVE_ID": REQUEST})[1],
+                         is_extended_id=False))
+    ref_sol = solution(ref.solution_frames(ref.solutions[-1]), REQUEST)
+    return ref, ref_sol, cnode, solution(cnode.sent, REQUEST)
+
+
+def assert_same(ref, ref_sol, cnode, c_sol):
+    assert c_sol is not None, "the C node did not answer CTRL_SOLVE"
+    for key in ("POS_X", "POS_Y", "POS_Z"):
+        assert abs(c_sol[key] - ref_sol[key]) <= 1e-3 + 1e-9, key
+    skip = {"POS_X", "POS_Y", "POS_Z", "LATENCY", "clocks"}
+    assert {k: v for k, v in c_sol.items() if k not in skip} == {k: v for k, v in ref_sol.items() if k not in skip}
+    assert len(c_sol["clocks"]) == len(ref_sol["clocks"])
+    for a, b in zip(c_sol["clocks"], ref_sol["clocks"]):
+        assert a["CLK_PASS"] == b["CLK_PASS"] and a["BIAS_PINNED"] == b["BIAS_PINNED"]
+        assert abs(a["BIAS"] - b["BIAS"]) <= 0.01 + 1e-9 and abs(a["DRIFT"] - b["DRIFT"]) <= 0.001 + 1e-9
+    want = ref.counters.as_dict()
+    assert cnode.counters() == {k: want[k] for k in C_COUNTERS}
+    assert sum(cnode.counters()[k] for k in FRAME_CATEGORIES) == cnode.counters()["frames_received"]
+
+
+@pytest.mark.parametrize("name,fd", [("iov-outdoor", False), ("iov-outdoor", True), ("iov-outdoor-3pass", False)])
+def test_c_node_answers_as_the_reference_node(lib, name, fd):
+    meas = emulate(scenario(name), 1).meas
+    ref, ref_sol, cnode, c_sol = run_both(lib, meas, fd)
+    assert ref_sol["STATUS"] >= 0
+    assert_same(ref, ref_sol, cnode, c_sol)
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_c_node_counts_faults_as_the_reference_node(lib, fd):
+    meas = emulate(scenario("iov-outdoor"), 1).meas
+    ref, ref_sol, cnode, c_sol = run_both(lib, meas, fd, faults="drop=0.03,dup=0.03,reorder=0.03,corrupt=0.03,burst=4",
+                                          seed=3)
+    c = cnode.counters()
+    assert c["groups_corrupt"] > 0 and c["groups_duplicate"] > 0 and c["groups_out_of_order"] > 0
+    assert_same(ref, ref_sol, cnode, c_sol)
+
+
+def test_c_node_refuses_hostile_frames_as_the_reference_node(lib):
+    meas = emulate(scenario("iov-outdoor"), 1).meas
+    bad_settings = bytearray(control_frame("CTRL_SETTINGS", {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1,
+                                                             "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
+                                                             "SIGMA_PR": 3.0, "SIGMA_RR": 0.05,
+                                                             "SOLVE_EVERY": 0})[1])
+    bad_settings[0] &= 0x0F    # MAX_ITER (bits 4-9) 0: outside its range, the whole frame refused
+    bad_settings[1] &= 0xFC
+    extra = [can.Message(arbitration_id=codec.ID_MEAS_FD, data=b"\x00" * 12, is_extended_id=False),   # length
+             can.Message(arbitration_id=0x123, data=b"\x00" * 8, is_extended_id=False),               # unknown id
+             can.Message(arbitration_id=codec.ID_MEAS_C, data=b"\x00" * 8, is_extended_id=True),      # extended
+             can.Message(arbitration_id=codec.ID_CTRL_RESET, data=b"\x11", is_extended_id=False),     # bad magic
+             can.Message(arbitration_id=codec.ID_CTRL_SETTINGS, data=bytes(bad_settings), is_extended_id=False),
+             can.Message(arbitration_id=codec.ID_EPH_C, data=bytes([63] + [0] * 7), is_extended_id=False),  # mux
+             can.Message(arbitration_id=codec.ID_SOL_X, data=b"\x00" * 8, is_extended_id=False),     # not ours
+             can.Message(arbitration_id=codec.ID_CTRL_SET_INIT,
+                         data=control_frame("CTRL_SET_INIT", {"INIT_LAT": 40.0, "INIT_LON": -104.9, "INIT_H": 1600})[1],
+                         is_extended_id=False)]
+    ref, ref_sol, cnode, c_sol = run_both(lib, meas, False, extra=extra)
+    c = cnode.counters()
+    assert c["frames_bad_length"] == 1 and c["frames_unknown_id"] == 2 and c["frames_control_rejected"] == 2
+    assert c["frames_undecodable"] == 1 and c["frames_ignored"] == 1
+    assert_same(ref, ref_sol, cnode, c_sol)
+
+
+def test_can_codec_is_generated_from_the_dbc():
+    from host_tools.c_headers import stale_dbc_sources
+
+    assert stale_dbc_sources(PORT / "node") == [], "regenerate: python -m host_tools.c_headers --dbc-out ports/c/node"
