@@ -35,6 +35,9 @@ LIMITS = {
     "error_3d_m": ("error_3d_m", "m", False),
     "horizontal_error_sigmas": ("horizontal_error_sigmas", "sigma", False),
     "availability_s": ("time_to_solution_s", "s", False),
+    # a device other than the in-process reference: the distance from the reference node's fix on
+    # the same frames of the same run (the harness runs one beside the bus)
+    "reference_agreement_m": ("reference_agreement_m", "m", False),
 }
 
 

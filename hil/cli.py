@@ -20,6 +20,8 @@ examples:
   ssp-hil run --log out/iov.csv --budgets my.toml --dut external --interface socketcan --channel can0 --fd
   ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --dut process --interface socketcan --channel vcan0
   ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --report out/r.json --junit out/r.xml --plot out/r.png
+  ssp-hil run --scenario iov-outdoor --budgets hil/budgets.toml --dut command \
+      --dut-cmd "ports/c/build/ssp_node {channel}" --interface socketcan --channel vcan0   # the C port
 
 --faults takes drop=P,dup=P,reorder=P,corrupt=P,delay=MS,burst=N (P per measurement group).
 With --log, the budget table is named after the log's file stem (or --budget-table).
@@ -40,7 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--log", type=Path, help="a measurement log (truth from LOG.truth.json if present)")
     r.add_argument("--budgets", type=Path, required=True, help="budget file (TOML), e.g. hil/budgets.toml")
     r.add_argument("--budget-table", help="table to use (default: the scenario name or the log's stem)")
-    r.add_argument("--dut", choices=("reference", "process", "external"), default="reference")
+    r.add_argument("--dut", choices=("reference", "process", "external", "command"), default="reference",
+                   help="the device: the in-process reference node (default), ssp-node as a process, an external "
+                        "device on --interface/--channel, or a program the harness starts (--dut-cmd)")
+    r.add_argument("--dut-cmd", metavar="\"PROGRAM ARGS\"",
+                   help="--dut command: the device program and its arguments; {channel} is replaced by "
+                        "--channel; it is ready when it answers CTRL_SOLVE and is stopped after the run")
     r.add_argument("--interface", help="python-can interface of an external device (default virtual) or of a "
                                        "process device (default: a python-can-remote server on 127.0.0.1)")
     r.add_argument("--channel", help="python-can channel (external default ssp; socketcan: vcan0, can0)")
@@ -71,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     from host_tools.scenarios import scenario
 
     from .budgets import BudgetError, load_budgets
-    from .dut import DutError, ExternalDut, ProcessDut, ReferenceDut
+    from .dut import CommandDut, DutError, ExternalDut, ProcessDut, ReferenceDut
     from .faults import FaultSpec, FaultSpecError
     from .harness import format_report, junit_xml, plot_report, run
 
@@ -89,9 +96,15 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("--interface/--channel name the bus of a process or external device, not of the "
                      "in-process reference (use --dut process)")
     try:
+        if args.dut_cmd and args.dut != "command":
+            return _fail("--dut-cmd names the program of --dut command")
+        if args.dut == "command" and not (args.interface and args.channel):
+            return _fail("--dut command needs the bus it shares with the program: --interface and --channel "
+                         "(e.g. socketcan vcan0)")
         dut = {"reference": lambda: ReferenceDut(args.fd),
                "process": lambda: ProcessDut(args.fd, args.interface, args.channel),
-               "external": lambda: ExternalDut(args.interface or "virtual", args.channel or "ssp", args.fd)}[args.dut]()
+               "external": lambda: ExternalDut(args.interface or "virtual", args.channel or "ssp", args.fd),
+               "command": lambda: CommandDut(args.dut_cmd or "", args.interface, args.channel, args.fd)}[args.dut]()
     except DutError as exc:
         return _fail(str(exc))
     try:

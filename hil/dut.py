@@ -1,5 +1,6 @@
 """Devices under test: the reference node in this process, the reference node as a separate
-process over python-can-remote (127.0.0.1), or an external board on any python-can interface.
+process over python-can-remote (127.0.0.1), an external board on any python-can interface, or a
+program the harness starts itself (a firmware build for Linux, such as the C port's ssp_node).
 
 Every wait here has a timeout; ``stop`` ends only the processes this module started, by their id.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -152,6 +154,64 @@ class ProcessDut:
         for p in reversed(self.procs):
             end_process(p)
         self.procs.clear()
+
+
+class CommandDut:
+    """Any program that is a device on a bus the harness can open (a firmware build for Linux on
+    SocketCAN, say): started with ``cmd`` ("{channel}" in it replaced by the channel), ready once
+    it answers a CTRL_SOLVE (an empty buffer is answered with TOO_FEW_MEASUREMENTS, as the message
+    set asks of every device), stopped after the run (SIGTERM, then SIGKILL)."""
+
+    kind = "command"
+    PROBE_SOLVE_ID = 0x5B
+
+    def __init__(self, cmd: str, interface: str, channel: str, fd: bool = False, start_timeout_s: float = 30.0):
+        if not cmd or not cmd.strip():
+            raise DutError("--dut command needs --dut-cmd \"PROGRAM ARGS\"")
+        if interface == "virtual":
+            raise DutError("the virtual interface does not cross processes: a command device needs a bus "
+                           "shared between processes, such as socketcan")
+        self.argv = shlex.split(cmd.replace("{channel}", channel))
+        self.interface, self.channel, self.fd = interface, channel, fd
+        self.start_timeout_s = start_timeout_s
+        self.proc: subprocess.Popen | None = None
+        self.said: list[str] = []
+
+    def _read_stderr(self) -> None:
+        for line in self.proc.stderr:
+            if len(self.said) < 50:
+                self.said.append(line)
+
+    def start(self) -> can.BusABC:
+        from host_tools.canbus import SolutionCollector, send_control
+
+        try:
+            self.proc = subprocess.Popen(self.argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        except OSError as exc:
+            raise DutError(f"cannot start {self.argv[0]!r}: {exc}") from None
+        threading.Thread(target=self._read_stderr, daemon=True).start()
+        bus = open_bus(self.interface, self.channel, fd=self.fd)
+        collector = SolutionCollector()
+        notifier = can.Notifier(bus, [collector])
+        try:
+            end = time.monotonic() + self.start_timeout_s
+            while time.monotonic() < end and self.proc.poll() is None:
+                send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": self.PROBE_SOLVE_ID})
+                if collector.expect(self.PROBE_SOLVE_ID, 0.5) is not None:
+                    return bus
+        finally:
+            notifier.stop()
+        bus.shutdown()
+        code = self.proc.poll()
+        self.stop()
+        what = (f"exited with {code}" if code is not None
+                else f"did not answer CTRL_SOLVE within {self.start_timeout_s:g} s")
+        raise DutError(f"{' '.join(self.argv)} {what}: " + ("".join(self.said).strip() or "(nothing on stderr)"))
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            end_process(self.proc)
+            self.proc = None
 
 
 class ExternalDut:

@@ -21,6 +21,8 @@ import can
 import numpy as np
 
 from firmware_ref.api import enu_error
+from firmware_ref.can import codec
+from firmware_ref.can.node import ReferenceNode
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.measlog import read_log
 from firmware_ref.nrt import allocations_per_solve
@@ -34,6 +36,7 @@ from .faults import FaultSpec, Injector
 
 DEFAULT_AVAILABILITY_S = 30.0
 SOLVE_REQUEST_ID = 0x5A   # the harness's CTRL_SOLVE id (the device answers with it; 0 is its own solves)
+POSITION_STEP_M = codec.message("SOL_X").get_signal_by_name("POS_X").scale   # 1 mm: the position on the bus
 
 
 @dataclass
@@ -94,6 +97,17 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
                  nrt_allocations_per_solve=None, solve_latency_ms=None, time_to_solution_s=None,
                  measurements_accepted=None, measurements_rejected=None, measurements_dropped=None,
                  faults_injected={}, faults_detected={})
+    # beside any other device, the reference node gets the same frames in this process: its answer
+    # is the device's yardstick (issue 17: the same solution to 1 mm, its figures next to the device's)
+    shadow = None if dut.kind == "reference" else ReferenceNode(None, fd=fd)
+    if shadow is not None:
+        shadow.warm_up()
+
+    def feed_shadow(frames):
+        for arb, data in frames:
+            shadow.on_message_received(can.Message(arbitration_id=arb, data=data, is_extended_id=False,
+                                                   is_fd=len(data) > 8))
+
     bus = dut.start()
     collector = SolutionCollector()
     notifier = can.Notifier(bus, [collector])
@@ -107,9 +121,12 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
                 out = out + injector.flush()
             return out
 
-        s = stream(bus, meas, fd=fd, speed=0.0, transform=transform, reset=True)
+        s = stream(bus, meas, fd=fd, speed=0.0, transform=transform, reset=True,
+                   on_sent=feed_shadow if shadow is not None else None)
         stats["frames_sent"] += s.frames_sent
-        send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": SOLVE_REQUEST_ID})
+        request = send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": SOLVE_REQUEST_ID})
+        if shadow is not None:
+            feed_shadow([request])
         stats["frames_sent"] += 1
         t_req = time.monotonic()
         answer = collector.expect(SOLVE_REQUEST_ID, availability)
@@ -166,8 +183,33 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
                      error_3d_m=float(np.linalg.norm(e)))
         sig = stats["sigma_h_m"]
         stats["horizontal_error_sigmas"] = stats["horizontal_error_m"] / sig if sig > 0 else math.inf
+    if shadow is not None:
+        _compare_with_reference(report, shadow, v, truth_ecef)
     evaluate(report, budgets, dut.kind, inj["corrupt"])
     return report
+
+
+def _compare_with_reference(report: Report, shadow: ReferenceNode, v: dict, truth_ecef) -> None:
+    """The reference node's answer to the same CTRL_SOLVE on the same frames, beside the device's,
+    and the distance between the two fixes."""
+    stats = report.stats
+    ref = next((s for s in reversed(shadow.solutions) if s.solve_id == SOLVE_REQUEST_ID), None)
+    if ref is None:
+        return
+    ref_stats = {"status": ref.status.name.lower(), "iterations": ref.iterations,
+                 "total_iterations": ref.total_iterations, "solve_latency_ms": ref.latency_ms,
+                 "workspace_bytes": ref.workspace_bytes, "sigma_h_m": ref.sigma_h_m, "horizontal_error_m": None}
+    if ref.ecef_m is not None and truth_ecef is not None:
+        e = enu_error(np.array(ref.ecef_m), truth_ecef)
+        ref_stats["horizontal_error_m"] = float(np.hypot(e[0], e[1]))
+    stats["reference"] = ref_stats
+    if ref.ecef_m is not None and stats["status_code"] >= 0:
+        # against the reference's fix as SOL_X/Y/Z would carry it (1 mm steps): the device's comes
+        # through the bus, and the steps alone would otherwise differ by up to 0.9 mm
+        step = POSITION_STEP_M
+        ref_on_bus = np.round(np.array(ref.ecef_m) / step) * step
+        dev = np.array([v["POS_X"], v["POS_Y"], v["POS_Z"]])
+        stats["reference_agreement_m"] = float(np.linalg.norm(dev - ref_on_bus))
 
 
 def _flag(values: dict, name: str) -> bool | None:
@@ -211,6 +253,8 @@ def evaluate(report: Report, budgets: dict, dut_kind: str, corrupt_injected: int
         if measured is None:
             if key == "nrt_allocations_per_solve" and dut_kind != "reference":
                 continue   # only the reference device can be measured from here
+            if key == "reference_agreement_m" and dut_kind == "reference":
+                continue   # the reference is its own yardstick
             report.checks.append(Check(key, limit, None, False, f"{stat} not measured (no estimate)"))
             continue
         ok = measured <= limit
@@ -230,8 +274,21 @@ def format_report(r: Report) -> str:
                  f"rejected {s['measurements_rejected']}, dropped by the injector {s['measurements_dropped']}")
     if s["faults_injected"]:
         lines.append(f"faults injected {s['faults_injected']}, detected {s['faults_detected']}")
+    if s.get("reference"):
+        ref = s["reference"]
+        lines.append(f"{'the same run':28s} {'device':>12s} {'reference':>12s}  "
+                     "(the reference node on the same frames)")
+        for key in ("status", "iterations", "total_iterations", "solve_latency_ms", "workspace_bytes",
+                    "horizontal_error_m"):
+            lines.append(f"{key:28s} {_cell(s.get(key))} {_cell(ref.get(key))}")
+        if s.get("reference_agreement_m") is not None:
+            lines.append(f"{'fix difference (m)':28s} {s['reference_agreement_m']:12.4g}")
     lines.append(f"verdict: {r.verdict.upper()}")
     return "\n".join(lines)
+
+
+def _cell(x) -> str:
+    return f"{'':12s}" if x is None else (f"{x:12.4g}" if isinstance(x, float) else f"{x!s:>12s}")
 
 
 def junit_xml(r: Report) -> str:

@@ -39,7 +39,8 @@ def test_reference_device_meets_the_shipped_budgets(reference_report):
     r = reference_report
     assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
     names = {c.name for c in r.checks}
-    assert set(SHIPPED) - set(FLAGS) <= names         # every budget was checked
+    # every budget was checked (the agreement with the reference applies to other devices)
+    assert set(SHIPPED) - set(FLAGS) - {"reference_agreement_m"} <= names
     assert "integrity_chi2" in names
     assert r.stats["nrt_allocations_per_solve"] == 0.0
     for key in ("status", "iterations", "horizontal_error_m", "vertical_error_m", "sigma_h_m", "workspace_bytes",
@@ -78,6 +79,9 @@ def test_process_device_through_the_cli(tmp_path):
 def test_each_budget_kind_can_fail(reference_report, key):
     r = copy.deepcopy(reference_report)
     stat = LIMITS[key][0]
+    kind = "reference"
+    if key == "reference_agreement_m":   # measured for a device beside the reference, not for it
+        r.stats[stat], kind = 2e-3, "command"
     measured = r.stats[stat]
     assert measured is not None
     if measured == 0:
@@ -85,7 +89,7 @@ def test_each_budget_kind_can_fail(reference_report, key):
         tight = {key: 0.0}
     else:
         tight = {key: measured * 0.5}
-    evaluate(r, {**tight, "allow_integrity_fail": True}, "reference", 0)
+    evaluate(r, {**tight, "allow_integrity_fail": True}, kind, 0)
     failed = [c for c in r.checks if not c.passed]
     assert r.verdict == "fail" and [c.name for c in failed] == [key]
 
@@ -221,3 +225,35 @@ def test_unknown_scenario_and_missing_log_exit_2(tmp_path):
 def test_bus_options_that_cannot_work_exit_2(args, msg):
     p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, *args)
     assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_command_device_is_started_probed_and_stopped(tmp_path):
+    """--dut command with a program on a bus shared between processes (here ssp-node on a
+    python-can-remote server on 127.0.0.1): the harness starts it, waits for its answer to
+    CTRL_SOLVE, runs, stops it; the reference node beside it on the same frames gives the same fix."""
+    import socket
+
+    from hil.dut import CommandDut, _wait_port, end_process
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"cmd-{port}", "-H",
+                               "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait_port(port, 20.0)
+        url = f"ws://127.0.0.1:{port}/"
+        dut = CommandDut(f"{sys.executable} -m firmware_ref.can.cli --interface remote --channel {{channel}}",
+                         "remote", url, start_timeout_s=120)
+        r = run(dut, {"availability_s": 30, "allow_integrity_fail": True, "reference_agreement_m": 1e-3},
+                scenario="iov-outdoor")
+        assert dut.proc is None                      # stopped after the run
+        assert r.verdict == "pass", r.as_dict()
+        assert r.stats["reference_agreement_m"] == 0.0 and r.stats["reference"]["status"] == "converged"
+        bad = CommandDut(f"{sys.executable} -c 'import sys; sys.exit(3)'", "remote", url, start_timeout_s=30)
+        with pytest.raises(Exception, match="exited with 3"):
+            bad.start()
+    finally:
+        end_process(server)
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--dut", "command")
+    assert p.returncode == 2 and "--interface and --channel" in p.stderr

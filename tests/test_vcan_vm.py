@@ -1,4 +1,5 @@
-"""Issue 7: the SocketCAN tests (tests/vcan) on a real kernel vcan0, in one QEMU boot (hil.vcan_vm).
+"""Issues 7 and 17: the SocketCAN tests (tests/vcan) on a real kernel vcan0, in one QEMU boot
+(hil.vcan_vm): the reference node as a process, and the C port's node (built here first).
 
 Skipped, with what is missing, where the VM cannot run; ``SSP_REQUIRE_VCAN_VM=1`` (set by
 .ci/run) turns that skip into a failure, so CI cannot pass without having run them. Skipped too
@@ -28,6 +29,12 @@ def test_socketcan_tests_pass_in_a_vm_with_vcan0(tmp_path):
         if os.environ.get("SSP_REQUIRE_VCAN_VM") == "1":
             pytest.fail(reason + " (SSP_REQUIRE_VCAN_VM=1)")
         pytest.skip(reason)
+    # the C port's SocketCAN node (tests/vcan/test_c_node_vcan.py), built here: under QEMU's
+    # emulated CPU the compiler would take minutes
+    c_build = tmp_path / "c_build"
+    make = subprocess.run(["make", "-C", str(ROOT / "ports" / "c"), f"BUILD={c_build}", str(c_build / "ssp_node")],
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stdout[-2000:] + make.stderr[-2000:]
     cache = vcan_vm.generic_cache_dir()
     vcan_vm.warm_cache(cache)
     figures = tmp_path / "figures.jsonl"
@@ -36,13 +43,15 @@ def test_socketcan_tests_pass_in_a_vm_with_vcan0(tmp_path):
                f"--junitxml={junit}"]
     r = vcan_vm.run_in_vm(command, timeout_s=VM_TIMEOUT_S, cwd=ROOT, out_dir=tmp_path, cache_dir=cache,
                           env={"SSP_VCAN_FIGURES": str(figures), "SSP_BUDGET_TABLE": "iov-outdoor-vm",
-                               "CI": os.environ.get("CI", "")})
+                               "SSP_C_NODE": str(c_build / "ssp_node"), "CI": os.environ.get("CI", "")})
     tail = (r.stdout + r.stderr)[-6000:]
     assert r.returncode == 0, f"tests/vcan failed inside the VM ({r.kernel}, {r.seconds:.0f} s):\n{tail}"
     xml = junit.read_text()
     assert 'skipped="0"' in xml and 'failures="0"' in xml and 'errors="0"' in xml, xml[:2000]
     lines = [json.loads(x) for x in figures.read_text().splitlines()]
-    assert {f["test"] for f in lines} >= {"stream_vs_offline", "hil_classic", "hil_fd", "faults"}
+    assert {f["test"] for f in lines} >= {"stream_vs_offline", "hil_classic", "hil_fd", "faults",
+                                          "c_node_iov-outdoor_classic", "c_node_iov-outdoor_fd",
+                                          "c_node_iov-outdoor-3pass_classic", "c_node_faults"}
     # pytest -s shows what the VM measured (CI time, solution difference against the virtual bus)
     print(f"\nvcan VM: {r.kernel}, {r.seconds:.0f} s boot to exit")
     for f in lines:
