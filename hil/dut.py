@@ -190,7 +190,11 @@ class CommandDut:
         except OSError as exc:
             raise DutError(f"cannot start {self.argv[0]!r}: {exc}") from None
         threading.Thread(target=self._read_stderr, daemon=True).start()
-        bus = open_bus(self.interface, self.channel, fd=self.fd)
+        try:
+            bus = open_bus(self.interface, self.channel, fd=self.fd)
+        except Exception:
+            self.stop()   # the program must not outlive a run that could not start
+            raise
         collector = SolutionCollector()
         notifier = can.Notifier(bus, [collector])
         try:

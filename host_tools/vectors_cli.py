@@ -35,8 +35,9 @@ def _load(path: Path, what: str) -> dict:
 def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
     """Regenerate the small set and compare with the committed one: inputs, statuses, iteration
     counts and structure exactly; floats in the outputs within the set's own tolerances (numba
-    may contract multiply-adds differently on another CPU)."""
-    from .vectors import build_set, check_results, reference_results
+    may contract multiply-adds differently on another CPU); and vectors.txt the text form of the
+    committed vectors.json (what a port's runner reads)."""
+    from .vectors import build_set, check_results, reference_results, text_set
 
     committed = _load(golden_dir / "vectors.json", "golden vector file")
     fresh = build_set(small=True)
@@ -52,6 +53,9 @@ def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
         if len(gf["cases"]) != len(gc["cases"]) or gf["settings"] != gc["settings"]:
             diffs.append(f"{gf['id']}: cases or settings differ")
     diffs += check_results(committed, reference_results(committed))
+    text = golden_dir / "vectors.txt"
+    if not text.exists() or text.read_text(encoding="utf-8") != text_set(committed):
+        diffs.append("vectors.txt: not the text form of vectors.json (regenerate with golden --update)")
     return diffs
 
 
