@@ -57,10 +57,6 @@ def _banner() -> str:
     return BANNER.format(gen=GENERATOR, ver=firmware_ref.__version__)
 
 
-def _c_double(v: float) -> str:
-    return f"{float(v).hex()} /* {float(v)!r} */"
-
-
 def _dim_macro(default: int, probe: int) -> str:
     for name, f in _SIZE_MACROS:
         if default == f(sizes.N_MAX, sizes.K_MAX) and probe == f(_PROBE_N_MAX, _PROBE_K_MAX):

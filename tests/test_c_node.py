@@ -174,3 +174,47 @@ def test_can_codec_is_generated_from_the_dbc():
     from host_tools.c_headers import stale_dbc_sources
 
     assert stale_dbc_sources(PORT / "node") == [], "regenerate: python -m host_tools.c_headers --dbc-out ports/c/node"
+
+
+class Mangler:
+    """A bus between the stream and both nodes that garbles frames at random (seeded): a flipped
+    byte (which the CRC must catch), a wrong length, another id, an extended id, a repeat."""
+
+    def __init__(self, tee, rate, seed):
+        self.tee, self.rate, self.rng = tee, rate, np.random.default_rng(seed)
+
+    def send(self, msg):
+        if msg.arbitration_id == codec.ID_CTRL_RESET or self.rng.random() >= self.rate:
+            self.tee.send(msg)
+            return
+        data, fid, ext = bytearray(msg.data), msg.arbitration_id, False
+        kind = self.rng.integers(5)
+        if kind == 0:
+            data[self.rng.integers(len(data))] ^= 1 << int(self.rng.integers(8))
+        elif kind == 1:
+            data = data[: max(0, len(data) - 1 - int(self.rng.integers(3)))]
+        elif kind == 2:
+            fid = int(self.rng.choice([codec.ID_MEAS_C, codec.ID_MEAS_FD, codec.ID_EPH_C, codec.ID_EPH_FD,
+                                       codec.ID_CTRL_SOLVE, 0x7FF]))
+        elif kind == 3:
+            ext = True
+        else:
+            self.tee.send(msg)
+        self.tee.send(can.Message(arbitration_id=fid, data=bytes(data), is_extended_id=ext, is_fd=len(data) > 8))
+
+
+@pytest.mark.parametrize("fd,seed", [(False, 11), (True, 12), (False, 13)])
+def test_c_node_garbled_frames_are_counted_as_the_reference_counts_them(lib, fd, seed):
+    """Seeded garbling of 8 % of the frames (ephemeris included): both nodes count every frame in
+    the same place and answer alike (a garbled CTRL_SOLVE makes both answer early, alike too)."""
+    meas = emulate(scenario("iov-outdoor"), 1).meas
+    ref = ReferenceNode(None, fd=fd)
+    cnode = CNode(lib, fd)
+    tee = Tee(ref, cnode)
+    stream(Mangler(tee, 0.08, seed), meas, fd=fd)
+    tee.send(can.Message(arbitration_id=codec.ID_CTRL_SOLVE, data=control_frame("CTRL_SOLVE", {"SOLVE_ID": REQUEST})[1],
+                         is_extended_id=False))
+    c = cnode.counters()
+    assert c["frames_bad_length"] > 0 and c["frames_unknown_id"] > 0 and c["groups_corrupt"] > 0
+    ref_sol = solution(ref.solution_frames(ref.solutions[-1]), REQUEST)
+    assert_same(ref, ref_sol, cnode, solution(cnode.sent, REQUEST))
