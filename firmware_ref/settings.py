@@ -63,6 +63,12 @@ SETTINGS_DTYPE = np.dtype([
     ("height_max_m", np.float64),     # nobody can be there (status DIVERGED)
     ("init_fallback", np.int64),      # a given start whose fit fails the chi-square test: try the cold
                                       # start too and keep the better fit (0 / 1)
+    ("clock_prior", np.int64),        # one oscillator across passes (0 / 1, LM only): consecutive passes'
+                                      # bias and drift linked by the two-state random walk over the gap
+    ("clock_q_white_m2ps", np.float64),  # its white-FM density c^2 h0 / 2 [m^2/s] (bias random walk)
+    ("clock_q_rw_m2ps3", np.float64),    # its random-walk-FM density c^2 2 pi^2 h-2 [m^2/s^3] (drift random walk)
+    ("clock_step_m", np.float64),     # the receiver steps its clock by whole multiples of this between passes
+                                      # (c x 1 ms: it keeps its bias within a millisecond); 0: it never steps
 ], align=True)
 
 DEFAULTS = {
@@ -101,6 +107,10 @@ DEFAULTS = {
                               # relabelled row bought sat 43 km below
     "height_max_m": 1.0e5,
     "init_fallback": 1,
+    "clock_prior": 0,
+    "clock_q_white_m2ps": 3.6e-3,     # the "ocxo" class (h0 8e-20, h-2 4e-23): host_tools.clock, clock_prior_q()
+    "clock_q_rw_m2ps3": 7.1e-5,
+    "clock_step_m": 299792.458,       # c x 1 ms
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -138,6 +148,10 @@ RANGES = {
     "height_min_m": (-1.0e6, 1.0e7),
     "height_max_m": (-1.0e6, 1.0e7),
     "init_fallback": (0, 1),
+    "clock_prior": (0, 1),
+    "clock_q_white_m2ps": (1e-12, 1e12),
+    "clock_q_rw_m2ps3": (1e-20, 1e12),
+    "clock_step_m": (0.0, 1e12),
 }
 # pairs that must be ordered: (low key, high key)
 ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))
@@ -168,6 +182,9 @@ def validate(values: dict) -> None:
         if lo_key in values and hi_key in values and not values[lo_key] < values[hi_key]:
             raise SettingsError(f"setting {lo_key!r} = {values[lo_key]!r} must be below "
                                 f"{hi_key!r} = {values[hi_key]!r}")
+    if values.get("clock_prior") and values.get("solver") == SOLVER_GN:
+        raise SettingsError("setting 'clock_prior' = 1 needs the weighted solver (solver = 1, LM): the "
+                            "prior is a weighted pseudo-observation, which unweighted Gauss-Newton cannot weigh")
 
 
 def make_settings(**overrides) -> np.record:

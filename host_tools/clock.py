@@ -106,3 +106,11 @@ def overlapping_adev(x_s: np.ndarray, dt_s: float, m: int) -> float:
     d = x[2 * m:] - 2.0 * x[m:-m] + x[: -2 * m]
     tau = m * dt_s
     return float(np.sqrt(np.mean(d * d) / (2.0 * tau * tau)))
+
+
+def clock_prior_q(osc: Oscillator) -> dict:
+    """The solver's clock-prior settings for oscillator ``osc``: its white-FM and random-walk-FM
+    densities in metres (c^2 h0 / 2 [m^2/s], c^2 2 pi^2 h-2 [m^2/s^3]), the q1 and q2 of the
+    two-state model above."""
+    c2 = C_MPS * C_MPS
+    return {"clock_q_white_m2ps": c2 * osc.h0 / 2.0, "clock_q_rw_m2ps3": c2 * 2.0 * math.pi**2 * osc.h_2}

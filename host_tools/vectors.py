@@ -323,6 +323,15 @@ def build_set(small: bool = False) -> dict:
         g["cases"].append(_case("lm-two-satellites", "two satellites at once sharing one clock, exact geometry",
                                 _inputs(two_sat, 10), None, ["two-satellites", "cold", "exact"], g))
         groups.append(g)
+    if not small:
+        from .clock import clock_prior_q, oscillator
+
+        g = _group("lm-clock-prior", "LM with the clock prior: three passes of one TCXO linked by its random walk",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "clock_prior": 1,
+                    **clock_prior_q(oscillator(scenario("iov-outdoor-3pass").oscillator))})
+        g["cases"].append(_case("lm-k2-clock-prior", "three passes (k = 2), consecutive clocks linked",
+                                _inputs(three, 4), near, ["k2", "multi-pass", "clock-prior"], g))
+        groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)
     g = _group("lm-robust", "LM with fault exclusion and per-pass weighting (the defaults)", {"solver": SOLVER_LM})

@@ -101,3 +101,43 @@ def test_enu_error_is_zero_at_truth_and_axes_are_local():
     assert np.allclose(enu_error(USER_ECEF, USER_ECEF), 0.0)
     up = USER_ECEF / np.linalg.norm(USER_ECEF)
     assert enu_error(USER_ECEF + 10.0 * up, USER_ECEF)[2] == pytest.approx(10.0, abs=0.04)
+
+
+def test_clock_prior_on_one_oscillator_stepped_by_milliseconds():
+    """Issue 19, section 4: three passes of one receiver clock (one drift, the bias running on
+    between passes), which the receiver stepped by whole milliseconds at each pass as it keeps its
+    bias within one: with the clock prior the fix stays exact, the prior's pseudo-observations add
+    2 degrees of freedom a link and nothing to chi-square (the steps fall on its modulus)."""
+    from host_tools.clock import clock_prior_q, oscillator
+
+    b0, d, step = 1523.4, -41.2, 299792.458
+    parts, truth = [], []
+    for k, (t, _b, _d) in enumerate(PASSES):
+        bias = b0 + d * (t[0] - PASSES[0][0][0]) + 10 * k * step   # pseudoranges stay positive
+        parts.append(exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=bias, drift_mps=d))
+        truth.append((bias, d))
+    q = clock_prior_q(oscillator("tcxo"))
+    off = solve(stack(*parts), use_tropo=0)
+    on = solve(stack(*parts), use_tropo=0, clock_prior=1, **q)
+    assert_exact(on, truth)
+    assert on.dof == off.dof + 4 and on.chi2 < 1e-6
+    # a clock that jumped by 1 km between passes (no whole step): the prior's chi-square says so
+    parts[2] = exact_rows(iov_orbit(), USER_ECEF, PASSES[2][0], pass_id=2, bias_m=truth[2][0] + 1e3, drift_mps=d)
+    jumped = solve(stack(*parts), use_tropo=0, clock_prior=1, **q)
+    assert jumped.chi2 > 1e3 * max(on.chi2, 1e-9)
+
+
+def test_clock_prior_needs_the_weighted_solver():
+    from firmware_ref.settings import SettingsError
+
+    with pytest.raises(SettingsError, match="clock_prior"):
+        SspSolver(solver=SOLVER_GN, clock_prior=1)
+    # a record made by hand (or over a bus) gets the same refusal from the kernel
+    from firmware_ref import solver as kern
+    from firmware_ref.settings import make_settings
+    from firmware_ref.workspace import allocate
+
+    st = make_settings(clock_prior=1)
+    st.solver = SOLVER_GN
+    assert kern.settings_check(st, 50) == Status.INVALID_SETTINGS
+    assert kern.prepare(allocate(64, 2), st) == Status.INVALID_SETTINGS

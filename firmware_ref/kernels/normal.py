@@ -19,6 +19,7 @@ from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .models import predict_motion, tropo_delay_and_rate, tropo_zenith_m
+from .prepare import clock_link
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
 BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
@@ -226,6 +227,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         res = st.height_aid_m - h
         chi2 += _observe(nmat, rhs, aux, mode, 3, upx, upy, upz, 0.0, 0.0, res, st.height_aid_sigma_m)
         cost_unw += res * res
+    if st.clock_prior:
+        chi2 += _clock_prior(ws, st, x, build, nmat, rhs)
     if build:
         _symmetrize(nmat, ns)
         if with_aux:
@@ -234,6 +237,50 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     if st.solver == SOLVER_GN:
         return chi2, 0.5 * cost_unw
     return chi2, 0.5 * chi2
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _clock_prior(ws, st, x, build, nmat, rhs):
+    """One oscillator across passes (settings.clock_prior, LM only): for each linked pair of
+    consecutive passes (prepare.clock_link), two pseudo-observations of zero,
+        b_{p+1} - b_p - d_p tau  and  d_{p+1} - d_p,   tau = t0_{p+1} - t0_p,
+    with the covariance of the two-state random walk over tau (q1 = clock_q_white_m2ps, q2 =
+    clock_q_rw_m2ps3): Q = [[q1 tau + q2 tau^3 / 3, q2 tau^2 / 2], [q2 tau^2 / 2, q2 tau]], the
+    first modulo clock_step_m (the receiver's clock steps; measured on the emulator's truth clocks:
+    chi-square 741 a link unwrapped, 2.3 wrapped, expected 2). Their
+    chi-square term is returned; with build, W = Q^-1 enters the normal equations' upper triangle
+    over the pair's four clock states (b_p, d_p, b_{p+1}, d_{p+1}: consecutive indices)."""
+    chi2 = 0.0
+    q1, q2 = st.clock_q_white_m2ps, st.clock_q_rw_m2ps3
+    for p in range(ws.n_pass - 1):
+        if not clock_link(ws, st, p):
+            continue
+        tau = ws.pass_t0_s[p + 1] - ws.pass_t0_s[p]
+        qbb = q1 * tau + q2 * tau * tau * tau / 3.0
+        qbd = 0.5 * q2 * tau * tau
+        qdd = q2 * tau
+        det = qbb * qdd - qbd * qbd
+        w11, w12, w22 = qdd / det, -qbd / det, qbb / det
+        i = 3 + 2 * p
+        e1 = -(x[i + 2] - x[i] - x[i + 1] * tau)   # residual: observed 0 less predicted
+        if st.clock_step_m > 0.0:
+            # the receiver may have stepped its clock by whole clock_step_m between the passes (it
+            # keeps its bias within a millisecond): the bias link holds modulo the step, which is
+            # sound while the random walk's bias sigma over tau stays well below half a step
+            e1 -= st.clock_step_m * math.floor(e1 / st.clock_step_m + 0.5)
+        e2 = -(x[i + 3] - x[i + 1])
+        g1 = w11 * e1 + w12 * e2                  # W e
+        g2 = w12 * e1 + w22 * e2
+        chi2 += e1 * g1 + e2 * g2
+        if build:
+            h1 = (-1.0, -tau, 1.0, 0.0)           # d (first pseudo-observation) / d (b_p, d_p, b_{p+1}, d_{p+1})
+            h2 = (0.0, -1.0, 0.0, 1.0)
+            for r in range(4):
+                rhs[i + r] += h1[r] * g1 + h2[r] * g2
+                for c in range(r, 4):
+                    nmat[i + r, i + c] += (w11 * h1[r] * h1[c] + w12 * (h1[r] * h2[c] + h2[r] * h1[c])
+                                           + w22 * h2[r] * h2[c])
+    return chi2
 
 
 @numba.njit(cache=True, error_model="numpy")

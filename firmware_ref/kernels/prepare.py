@@ -7,7 +7,7 @@ import numba
 import numpy as np
 
 from .. import status as st_codes
-from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, WEIGHT_CN0
+from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
 from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
 from .models import chip_rate_for, dll_sigma_m, fll_sigma_mps
 
@@ -46,8 +46,11 @@ def settings_check(st, max_iter_slots):
           and _in(st.freq_min_hz, b.freq_min_hz) and _in(st.freq_max_hz, b.freq_max_hz)
           and _in(st.pass_min_span_s, b.pass_min_span_s) and _in(st.short_pass, b.short_pass)
           and _in(st.height_min_m, b.height_min_m) and _in(st.height_max_m, b.height_max_m)
-          and _in(st.init_fallback, b.init_fallback)
-          and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m)
+          and _in(st.init_fallback, b.init_fallback) and _in(st.clock_prior, b.clock_prior)
+          and _in(st.clock_q_white_m2ps, b.clock_q_white_m2ps) and _in(st.clock_q_rw_m2ps3, b.clock_q_rw_m2ps3)
+          and _in(st.clock_step_m, b.clock_step_m)
+          and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m
+          and not (st.clock_prior and st.solver == SOLVER_GN))
     return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
 
 
@@ -93,6 +96,7 @@ def prepare(ws, st):
                 undetermined = True
         n_unknown += clock_unknowns
     n_obs += 1 if st.use_height_aid else 0
+    n_obs += 2 * clock_prior_links(ws, st)
     ws.dof = n_obs - n_unknown
     if ws.n_meas == 0 or n_obs < n_unknown:
         return st_codes.TOO_FEW_MEASUREMENTS
@@ -115,3 +119,23 @@ def _single_satellite_span(ws, p):
             sv = ws.meas_sv[i]
             t_last = ws.meas_t_s[i]
     return t_last - ws.pass_t0_s[p]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def clock_link(ws, st, p):
+    """Passes p and p + 1 are linked by the clock prior: it is on, both passes exist, p + 1 starts
+    after p, and none of their four clock states is pinned (a pinned state has nothing to be linked
+    to). Needs the pinned flags of prepare()."""
+    return (st.clock_prior != 0 and p + 1 < ws.n_pass and ws.pass_t0_s[p + 1] > ws.pass_t0_s[p]
+            and not ws.pass_bias_pinned[p] and not ws.pass_drift_pinned[p]
+            and not ws.pass_bias_pinned[p + 1] and not ws.pass_drift_pinned[p + 1])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def clock_prior_links(ws, st):
+    """How many consecutive pass pairs the clock prior links (two pseudo-observations each)."""
+    n = 0
+    for p in range(ws.n_pass - 1):
+        if clock_link(ws, st, p):
+            n += 1
+    return n

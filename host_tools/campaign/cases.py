@@ -17,6 +17,8 @@ import numpy as np
 from firmware_ref.api import SspSolver, enu_error, lla_to_ecef
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 
+from ..clock import clock_prior_q
+from ..clock import oscillator as clock_oscillator
 from ..emulator import Errors, Scenario, emulate, emulate_passes
 from ..orbits import constellation, find_passes
 from ..scenarios import scenario
@@ -56,7 +58,8 @@ def offset_init(truth_ecef, offset_m: float, rng: np.random.Generator) -> np.nda
 
 def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: int, rate_hz: float,
                            oscillator: str, oscillator_scale: float = 1.0, mask_deg: float = 0.0,
-                           max_passes: int = 3, label: str = "", errors: str = "default") -> list[dict]:
+                           max_passes: int = 3, label: str = "", errors: str = "default",
+                           clock_prior: bool = False) -> list[dict]:
     """Table 3's unit of work: every whole pass of each satellite over a user at (lat, 0, 0) in
     ``days``, solved alone and with the next one and two passes (per-pass clock states), from a
     cold start. One receiver clock runs through each satellite's passes. ``errors="none"``: exact
@@ -67,7 +70,11 @@ def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: in
     sc = Scenario(f"table3-lat{lat_deg:g}", "campaign", "pulsar-foc", user_lla, rate_hz=rate_hz,
                   mask_deg=mask_deg, oscillator=oscillator, oscillator_scale=oscillator_scale,
                   errors=Errors() if errors == "default" else Errors.none())
-    solver = SspSolver(use_tropo=1 if sc.errors.troposphere else 0)
+    # clock_prior: the solver knows the receiver's oscillator class (its h0 and h-2) and links each
+    # solve's consecutive passes by its random walk
+    prior = ({"clock_prior": 1, **clock_prior_q(clock_oscillator(oscillator).scaled(oscillator_scale))}
+             if clock_prior else {})
+    solver = SspSolver(use_tropo=1 if sc.errors.troposphere else 0, **prior)
     out = []
     for sv in svs:
         orbit = orbits[sv]

@@ -112,7 +112,8 @@ def _table3_chunks(o: dict) -> list[Chunk]:
             out.append(Chunk(f"lat{lat:g}-sv{group[0]}-{group[-1]}", f"{CASES}:satellite_passes_chunk",
                              dict(lat_deg=float(lat), svs=group, days=o["days"], seed=o["seed"],
                                   rate_hz=o["rate"], oscillator=o["oscillator"],
-                                  oscillator_scale=o.get("oscillator_scale", 1.0), label=o.get("label", ""))))
+                                  oscillator_scale=o.get("oscillator_scale", 1.0), label=o.get("label", ""),
+                                  clock_prior=bool(o.get("clock_prior", 0)))))
     return out
 
 
@@ -172,7 +173,8 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
             el_rows.append([f"{a}-{b} deg", len(h), fmt_m(pct(h, 50)), fmt_m(pct(h, 68)), fmt_m(pct(h, 95))])
     write_summary(summary, out)
     _cdf_plot(groups, out / "figure1_cdf.png",
-              f"{len(records)} solves, FOC, {o['days']:g} days, {o['rate']:g} Hz, {o['oscillator']}, cold start")
+              f"{len(records)} solves, FOC, {o['days']:g} days, {o['rate']:g} Hz, {o['oscillator']}, cold start"
+              + (", clock prior" if o.get("clock_prior") else ""))
     sc = Scenario("table3", "", "pulsar-foc", (0.0, 0.0, 0.0), rate_hz=o["rate"], mask_deg=0.0,
                   oscillator=o["oscillator"], oscillator_scale=o.get("oscillator_scale", 1.0))
     n_sats = o["satellites"] or len(FOC_SATELLITES)
@@ -193,7 +195,9 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
 TABLE3_OPTIONS = {"days": (3.0, "days of passes"), "lats": ([0.0, 30.0, 60.0], "user latitudes [deg]"),
                   "satellites": (0, "first N satellites of the 258 (0: all)"),
                   "rate": (0.2, "measurement rate [Hz]"), "oscillator": ("ocxo", "receiver oscillator class"),
-                  "chunk_satellites": (6, "satellites per chunk")}
+                  "chunk_satellites": (6, "satellites per chunk"),
+                  "clock_prior": (0, "1: the solver links consecutive passes' clocks by the receiver "
+                                     "oscillator's random walk (settings clock_prior, from its h0 and h-2)")}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -48,6 +48,10 @@ typedef struct {
     double height_min_m;
     double height_max_m;
     int64_t init_fallback;
+    int64_t clock_prior;
+    double clock_q_white_m2ps;
+    double clock_q_rw_m2ps3;
+    double clock_step_m;
 } ssp_settings_t;
 
 #define SSP_DEFAULT_SOLVER 1  /* range [0, 1] */
@@ -83,6 +87,10 @@ typedef struct {
 #define SSP_DEFAULT_HEIGHT_MIN_M -0x1.3880000000000p+13  /* range [-1000000.0, 10000000.0] */
 #define SSP_DEFAULT_HEIGHT_MAX_M 0x1.86a0000000000p+16  /* range [-1000000.0, 10000000.0] */
 #define SSP_DEFAULT_INIT_FALLBACK 1  /* range [0, 1] */
+#define SSP_DEFAULT_CLOCK_PRIOR 0  /* range [0, 1] */
+#define SSP_DEFAULT_CLOCK_Q_WHITE_M2PS 0x1.d7dbf487fcb92p-9  /* range [1e-12, 1000000000000.0] */
+#define SSP_DEFAULT_CLOCK_Q_RW_M2PS3 0x1.29cbab649d389p-14  /* range [1e-20, 1000000000000.0] */
+#define SSP_DEFAULT_CLOCK_STEP_M 0x1.24c41d4fdf3b6p+18  /* range [0.0, 1000000000000.0] */
 
 static inline void ssp_settings_defaults(ssp_settings_t *st)
 {
@@ -119,6 +127,10 @@ static inline void ssp_settings_defaults(ssp_settings_t *st)
     st->height_min_m = SSP_DEFAULT_HEIGHT_MIN_M;
     st->height_max_m = SSP_DEFAULT_HEIGHT_MAX_M;
     st->init_fallback = SSP_DEFAULT_INIT_FALLBACK;
+    st->clock_prior = SSP_DEFAULT_CLOCK_PRIOR;
+    st->clock_q_white_m2ps = SSP_DEFAULT_CLOCK_Q_WHITE_M2PS;
+    st->clock_q_rw_m2ps3 = SSP_DEFAULT_CLOCK_Q_RW_M2PS3;
+    st->clock_step_m = SSP_DEFAULT_CLOCK_STEP_M;
 }
 
 /* every field inside its documented range (settings.RANGES) and the ordered pairs in order; NaN fails */
@@ -158,13 +170,17 @@ static inline int ssp_settings_in_range(const ssp_settings_t *st)
         && st->height_min_m >= -0x1.e848000000000p+19 && st->height_min_m <= 0x1.312d000000000p+23
         && st->height_max_m >= -0x1.e848000000000p+19 && st->height_max_m <= 0x1.312d000000000p+23
         && st->init_fallback >= 0 && st->init_fallback <= 1
+        && st->clock_prior >= 0 && st->clock_prior <= 1
+        && st->clock_q_white_m2ps >= 0x1.19799812dea11p-40 && st->clock_q_white_m2ps <= 0x1.d1a94a2000000p+39
+        && st->clock_q_rw_m2ps3 >= 0x1.79ca10c924223p-67 && st->clock_q_rw_m2ps3 <= 0x1.d1a94a2000000p+39
+        && st->clock_step_m >= 0x0.0p+0 && st->clock_step_m <= 0x1.d1a94a2000000p+39
         && st->freq_min_hz < st->freq_max_hz
         && st->height_min_m < st->height_max_m;
 }
 
 /* name, byte offset and kind (1 integer, 0 double) of every field: for a host that sets fields by name */
 typedef struct { const char *name; size_t offset; int is_int; } ssp_settings_field_t;
-#define SSP_SETTINGS_N_FIELDS 33
+#define SSP_SETTINGS_N_FIELDS 37
 static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"solver", offsetof(ssp_settings_t, solver), 1},
     {"max_iter", offsetof(ssp_settings_t, max_iter), 1},
@@ -199,6 +215,10 @@ static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"height_min_m", offsetof(ssp_settings_t, height_min_m), 0},
     {"height_max_m", offsetof(ssp_settings_t, height_max_m), 0},
     {"init_fallback", offsetof(ssp_settings_t, init_fallback), 1},
+    {"clock_prior", offsetof(ssp_settings_t, clock_prior), 1},
+    {"clock_q_white_m2ps", offsetof(ssp_settings_t, clock_q_white_m2ps), 0},
+    {"clock_q_rw_m2ps3", offsetof(ssp_settings_t, clock_q_rw_m2ps3), 0},
+    {"clock_step_m", offsetof(ssp_settings_t, clock_step_m), 0},
 };
 
 #endif

@@ -148,6 +148,47 @@ static void pin_unobservable(const ssp_workspace_t *ws, ssp_mat_t *nmat, double 
     }
 }
 
+/* one oscillator across passes: for each linked pair, b_{p+1} - b_p - d_p tau (modulo the
+ * receiver's clock step) and d_{p+1} - d_p observed as zero with the two-state random walk's
+ * covariance over tau (normal.py, _clock_prior) */
+static double clock_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int build,
+                          ssp_mat_t *nmat, double *rhs)
+{
+    double chi2 = 0.0, q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
+    int p;
+    for (p = 0; p + 1 < ws->n_pass; p++) {
+        double tau, qbb, qbd, qdd, det, w11, w12, w22, e1, e2, g1, g2, h1[4], h2[4];
+        int i = 3 + 2 * p, r, c;
+        if (!ssp_clock_link(ws, st, p))
+            continue;
+        tau = ws->pass_t0_s[p + 1] - ws->pass_t0_s[p];
+        qbb = q1 * tau + q2 * tau * tau * tau / 3.0;
+        qbd = 0.5 * q2 * tau * tau;
+        qdd = q2 * tau;
+        det = qbb * qdd - qbd * qbd;
+        w11 = qdd / det;
+        w12 = -qbd / det;
+        w22 = qbb / det;
+        e1 = -(x[i + 2] - x[i] - x[i + 1] * tau);
+        if (st->clock_step_m > 0.0)
+            e1 -= st->clock_step_m * floor(e1 / st->clock_step_m + 0.5);
+        e2 = -(x[i + 3] - x[i + 1]);
+        g1 = w11 * e1 + w12 * e2;
+        g2 = w12 * e1 + w22 * e2;
+        chi2 += e1 * g1 + e2 * g2;
+        if (!build)
+            continue;
+        h1[0] = -1.0; h1[1] = -tau; h1[2] = 1.0; h1[3] = 0.0;
+        h2[0] = 0.0; h2[1] = -1.0; h2[2] = 0.0; h2[3] = 1.0;
+        for (r = 0; r < 4; r++) {
+            rhs[i + r] += h1[r] * g1 + h2[r] * g2;
+            for (c = r; c < 4; c++)
+                nmat[i + r][i + c] += w11 * h1[r] * h1[c] + w12 * (h1[r] * h2[c] + h2[r] * h1[c]) + w22 * h2[r] * h2[c];
+        }
+    }
+    return chi2;
+}
+
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2_out, double *cost_out)
 {
@@ -206,6 +247,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         chi2 += observe(nmat, rhs, aux, mode, 3, h, res, st->height_aid_sigma_m);
         cost_unw += res * res;
     }
+    if (st->clock_prior)
+        chi2 += clock_prior(ws, st, x, build, nmat, rhs);
     if (build) {
         symmetrize(nmat, ns);
         if (with_aux)

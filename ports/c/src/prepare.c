@@ -7,7 +7,8 @@
 SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots)
 {
     /* the ranges are generated from settings.RANGES into ssp_settings.h */
-    return ssp_settings_in_range(st) && st->max_iter <= max_iter_slots ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
+    return ssp_settings_in_range(st) && st->max_iter <= max_iter_slots
+           && !(st->clock_prior && st->solver == SSP_SOLVER_GN) ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
 }
 
 /* seconds from the first to the last row of pass p when one satellite made all its rows;
@@ -70,10 +71,20 @@ SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
         n_unknown += clock_unknowns;
     }
     n_obs += st->use_height_aid ? 1 : 0;
+    for (p = 0; p + 1 < ws->n_pass; p++)
+        n_obs += ssp_clock_link(ws, st, p) ? 2 : 0;
     ws->dof = n_obs - n_unknown;
     if (ws->n_meas == 0 || n_obs < n_unknown)
         return SSP_TOO_FEW_MEASUREMENTS;
     if (undetermined)
         return SSP_PASS_UNDETERMINED;
     return SSP_CONVERGED;
+}
+
+SSP_API int ssp_clock_link(const ssp_workspace_t *ws, const ssp_settings_t *st, int p)
+{
+    /* the clock prior links passes p and p + 1: it is on, p + 1 starts after p, no clock pinned */
+    return st->clock_prior != 0 && p + 1 < ws->n_pass && ws->pass_t0_s[p + 1] > ws->pass_t0_s[p]
+           && !ws->pass_bias_pinned[p] && !ws->pass_drift_pinned[p] && !ws->pass_bias_pinned[p + 1]
+           && !ws->pass_drift_pinned[p + 1];
 }

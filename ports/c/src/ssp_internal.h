@@ -40,6 +40,7 @@ SSP_API double ssp_fll_sigma_mps(double cn0_dbhz, double freq_hz, double bw_hz, 
 /* prepare.c */
 SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots);
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st);
+SSP_API int ssp_clock_link(const ssp_workspace_t *ws, const ssp_settings_t *st, int p);
 /* normal.c */
 typedef struct { double h, zenith, dzen_dh, up[3], inv_r; } ssp_site_t;
 SSP_API void ssp_site(double rx, double ry, double rz, int use_tropo, ssp_site_t *site);

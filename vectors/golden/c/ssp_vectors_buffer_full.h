@@ -42,6 +42,10 @@
 #define SSP_VEC_BUFFER_FULL_HEIGHT_MIN_M -10000.0
 #define SSP_VEC_BUFFER_FULL_HEIGHT_MAX_M 100000.0
 #define SSP_VEC_BUFFER_FULL_INIT_FALLBACK 1
+#define SSP_VEC_BUFFER_FULL_CLOCK_PRIOR 0
+#define SSP_VEC_BUFFER_FULL_CLOCK_Q_WHITE_M2PS 0.0036
+#define SSP_VEC_BUFFER_FULL_CLOCK_Q_RW_M2PS3 7.1e-05
+#define SSP_VEC_BUFFER_FULL_CLOCK_STEP_M 299792.458
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

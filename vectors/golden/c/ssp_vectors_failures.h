@@ -42,6 +42,10 @@
 #define SSP_VEC_FAILURES_HEIGHT_MIN_M -10000.0
 #define SSP_VEC_FAILURES_HEIGHT_MAX_M 100000.0
 #define SSP_VEC_FAILURES_INIT_FALLBACK 1
+#define SSP_VEC_FAILURES_CLOCK_PRIOR 0
+#define SSP_VEC_FAILURES_CLOCK_Q_WHITE_M2PS 0.0036
+#define SSP_VEC_FAILURES_CLOCK_Q_RW_M2PS3 7.1e-05
+#define SSP_VEC_FAILURES_CLOCK_STEP_M 299792.458
 
 /* case fail-singular: every row from a motionless satellite (constant segments); expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

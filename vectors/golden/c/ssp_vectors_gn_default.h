@@ -42,6 +42,10 @@
 #define SSP_VEC_GN_DEFAULT_HEIGHT_MIN_M -10000.0
 #define SSP_VEC_GN_DEFAULT_HEIGHT_MAX_M 100000.0
 #define SSP_VEC_GN_DEFAULT_INIT_FALLBACK 1
+#define SSP_VEC_GN_DEFAULT_CLOCK_PRIOR 0
+#define SSP_VEC_GN_DEFAULT_CLOCK_Q_WHITE_M2PS 0.0036
+#define SSP_VEC_GN_DEFAULT_CLOCK_Q_RW_M2PS3 7.1e-05
+#define SSP_VEC_GN_DEFAULT_CLOCK_STEP_M 299792.458
 
 /* case gn-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_gn_iov_mid_n_rows = 23;

@@ -42,6 +42,10 @@
 #define SSP_VEC_LM_ROBUST_HEIGHT_MIN_M -10000.0
 #define SSP_VEC_LM_ROBUST_HEIGHT_MAX_M 100000.0
 #define SSP_VEC_LM_ROBUST_INIT_FALLBACK 1
+#define SSP_VEC_LM_ROBUST_CLOCK_PRIOR 0
+#define SSP_VEC_LM_ROBUST_CLOCK_Q_WHITE_M2PS 0.0036
+#define SSP_VEC_LM_ROBUST_CLOCK_Q_RW_M2PS3 7.1e-05
+#define SSP_VEC_LM_ROBUST_CLOCK_STEP_M 299792.458
 
 /* case lm-robust-outliers: every ninth pseudorange 100 m off; expected status converged */
 static const int ssp_vec_lm_robust_outliers_n_rows = 23;
