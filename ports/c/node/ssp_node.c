@@ -15,6 +15,7 @@
 #include <string.h>
 #include <sys/ioctl.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include <linux/can.h>
@@ -60,6 +61,7 @@ int main(int argc, char **argv)
 {
     const char *iface = NULL;
     int fd = 0, sock, k, enable = 1, solves = 0;
+    uint32_t dropped = 0, dropped_reported = 0;   /* frames the kernel dropped (SO_RXQ_OVFL) */
     long idle_ms = 500;
     struct ifreq ifr;
     struct sockaddr_can addr;
@@ -102,6 +104,16 @@ int main(int argc, char **argv)
         fprintf(stderr, "ssp_node: error: '%s' does not take CAN FD frames (%s)\n", iface, strerror(errno));
         return 2;
     }
+    /* the receive queue must hold every frame that arrives while a solve runs (a pass-end solve
+     * takes ~0.5 s under an emulated CPU, while the harness streams as fast as the bus goes; the
+     * default ~200 KB dropped 91 of 562 groups in the vcan VM): 8 MB, forced where we may */
+    {
+        int rcvbuf = 8 * 1024 * 1024;
+        if (setsockopt(sock, SOL_SOCKET, SO_RCVBUFFORCE, &rcvbuf, sizeof rcvbuf) < 0)
+            setsockopt(sock, SOL_SOCKET, SO_RCVBUF, &rcvbuf, sizeof rcvbuf);
+        /* and the kernel's count of frames it still had to drop, reported (nothing lost silently) */
+        setsockopt(sock, SOL_SOCKET, SO_RXQ_OVFL, &enable, sizeof enable);
+    }
     memset(&addr, 0, sizeof addr);
     addr.can_family = AF_CAN;
     addr.can_ifindex = ifr.ifr_ifindex;
@@ -124,7 +136,22 @@ int main(int argc, char **argv)
         p.revents = 0;
         if (poll(&p, 1, 20) > 0 && (p.revents & POLLIN)) {
             struct canfd_frame f;
-            ssize_t got = read(sock, &f, sizeof f);
+            struct iovec iov;
+            struct msghdr msg;
+            struct cmsghdr *cm;
+            char ctrl[CMSG_SPACE(sizeof(uint32_t))];
+            ssize_t got;
+            iov.iov_base = &f;
+            iov.iov_len = sizeof f;
+            memset(&msg, 0, sizeof msg);
+            msg.msg_iov = &iov;
+            msg.msg_iovlen = 1;
+            msg.msg_control = ctrl;
+            msg.msg_controllen = sizeof ctrl;
+            got = recvmsg(sock, &msg, 0);
+            for (cm = CMSG_FIRSTHDR(&msg); cm != NULL; cm = CMSG_NXTHDR(&msg, cm))
+                if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SO_RXQ_OVFL)
+                    memcpy(&dropped, CMSG_DATA(cm), sizeof dropped);
             if (got == (ssize_t)CAN_MTU || got == (ssize_t)CANFD_MTU) {
                 int special = (f.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) != 0;
                 node_frame(&node, f.can_id & CAN_EFF_MASK, special, f.data, f.len, (long)node_clock_ms());
@@ -138,6 +165,11 @@ int main(int argc, char **argv)
                    node.last_status >= 0 ? workspace.x[0] : 0.0, node.last_status >= 0 ? workspace.x[1] : 0.0,
                    node.last_status >= 0 ? workspace.x[2] : 0.0);
             fflush(stdout);
+        }
+        if (dropped != dropped_reported) {
+            fprintf(stderr, "ssp_node: the socket's receive queue overflowed: %lu frames dropped so far\n",
+                    (unsigned long)dropped);
+            dropped_reported = dropped;
         }
     }
     close(sock);
