@@ -67,6 +67,23 @@ def _wait_port(port: int, timeout_s: float) -> bool:
     return False
 
 
+def _watch_stderr(proc: subprocess.Popen, said: list[str], ready: threading.Event | None = None,
+                  ready_text: str = "") -> None:
+    """A thread keeping the first 50 lines ``proc`` writes on stderr in ``said`` (for the error
+    that names why it did not come up), and setting ``ready`` when a line holds ``ready_text``
+    or the stream ends."""
+    def watch():
+        for line in proc.stderr:
+            if len(said) < 50:
+                said.append(line)
+            if ready is not None and ready_text in line:
+                ready.set()
+        if ready is not None:
+            ready.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def start_node_process(interface: str, channel: str, fd: bool, timeout_s: float, extra_args: tuple = (),
                        stdout=subprocess.DEVNULL) -> subprocess.Popen:
     """``ssp-node`` in its own process, returned once it listens (its stderr says so); DutError,
@@ -75,16 +92,7 @@ def start_node_process(interface: str, channel: str, fd: bool, timeout_s: float,
            *(["--fd"] if fd else []), *extra_args]
     proc = subprocess.Popen(cmd, stdout=stdout, stderr=subprocess.PIPE, text=True)
     ready, said = threading.Event(), []
-
-    def watch():
-        for line in proc.stderr:
-            if len(said) < 50:
-                said.append(line)
-            if "listening on" in line:
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=watch, daemon=True).start()
+    _watch_stderr(proc, said, ready, "listening on")
     if not ready.wait(timeout_s) or proc.poll() is not None:
         end_process(proc)
         raise DutError(f"ssp-node did not come up on {interface} {channel} within {timeout_s:.0f} s: "
@@ -177,11 +185,6 @@ class CommandDut:
         self.proc: subprocess.Popen | None = None
         self.said: list[str] = []
 
-    def _read_stderr(self) -> None:
-        for line in self.proc.stderr:
-            if len(self.said) < 50:
-                self.said.append(line)
-
     def start(self) -> can.BusABC:
         from host_tools.canbus import SolutionCollector, send_control
 
@@ -189,7 +192,7 @@ class CommandDut:
             self.proc = subprocess.Popen(self.argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         except OSError as exc:
             raise DutError(f"cannot start {self.argv[0]!r}: {exc}") from None
-        threading.Thread(target=self._read_stderr, daemon=True).start()
+        _watch_stderr(self.proc, self.said)
         try:
             bus = open_bus(self.interface, self.channel, fd=self.fd)
         except Exception:

@@ -16,7 +16,7 @@ import pytest
 from firmware_ref.can import codec
 from firmware_ref.can.node import FRAME_CATEGORIES, ReferenceNode
 from hil.faults import FaultSpec, Injector
-from host_tools.canbus import control_frame, stream
+from host_tools.canbus import SolutionCollector, control_frame, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario
 
@@ -74,24 +74,14 @@ class Tee:
         self.cnode.frame(msg)
 
 
-def solution(frames: list[tuple[int, bytes]], solve_id: int) -> dict:
-    """The decoded values of the last complete solution answering solve_id (SOL_X .. SOL_COUNT_B)."""
-    out, cur = None, None
+def solution(frames: list[tuple[int, bytes]], solve_id: int) -> dict | None:
+    """The decoded values of the solution answering solve_id (host_tools.canbus.SolutionCollector
+    assembles it from SOL_X .. SOL_COUNT_B), its SOL_CLOCK frames under "clocks"."""
+    collector = SolutionCollector()
     for fid, data in frames:
-        v = codec.decode(fid, data)
-        if fid == codec.ID_SOL_X:
-            cur = {"clocks": []}
-        if cur is None:
-            continue
-        if fid == codec.ID_SOL_CLOCK:
-            cur["clocks"].append(v)
-        else:
-            cur.update(v)
-        if fid == codec.ID_SOL_COUNT_B:
-            if cur.get("SOLVE_ID") == solve_id:
-                out = cur
-            cur = None
-    return out
+        collector.on_message_received(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    sol = collector.expect(solve_id, 0.0)
+    return None if sol is None else {**sol.values, "clocks": sol.clocks}
 
 
 def run_both(lib, meas, fd, faults=None, seed=1, extra=()):

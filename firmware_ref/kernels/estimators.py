@@ -124,19 +124,14 @@ def _levenberg_marquardt(ws, st):
         if not _finite(step):
             ws.iterations = k
             return st_codes.DIVERGED
-        if step < st.step_tol_m:
-            for a in range(ns):
-                ws.x[a] += ws.dx[a]
-            _record(ws, k, cost, step, mu, True)
-            ws.iterations = k + 1
-            return st_codes.CONVERGED
         # predicted reduction of the linear model: 0.5 h^T (mu D h + g)
         pred = 0.0
         for a in range(ns):
             pred += ws.dx[a] * (mu * ws.diag_scale[a] * ws.dx[a] + ws.rhs[a])
         pred *= 0.5
-        if pred <= COST_REL_EPS * cost:
-            # the model promises less than the cost's own rounding: a trial could not be judged
+        # converged: the step is below tolerance, or the model promises less than the cost's own
+        # rounding (a trial could not be judged); the step is applied either way
+        if step < st.step_tol_m or pred <= COST_REL_EPS * cost:
             for a in range(ns):
                 ws.x[a] += ws.dx[a]
             _record(ws, k, cost, step, mu, True)

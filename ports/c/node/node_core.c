@@ -364,11 +364,21 @@ static void group(node_t *n, const struct ssp_dbc_meas_fd_t *raw)
         solve(n, NODE_AUTONOMOUS_SOLVE_ID, 0);
 }
 
-static int oldest(const unsigned long *orders, const int *used, int count)
+/* the slot in use inserted first (-1 when none is): the reference's dicts evict in insertion order */
+static int oldest_group_slot(const node_t *n)
 {
     int k, best = -1;
-    for (k = 0; k < count; k++)
-        if (used[k] && (best < 0 || orders[k] < orders[best]))
+    for (k = 0; k < NODE_REASSEMBLY_SLOTS; k++)
+        if (n->slots[k].used && (best < 0 || n->slots[k].order < n->slots[best].order))
+            best = k;
+    return best;
+}
+
+static int oldest_segment_slot(const node_t *n)
+{
+    int k, best = -1;
+    for (k = 0; k < NODE_EPH_SLOTS; k++)
+        if (n->eph_slots[k].used && (best < 0 || n->eph_slots[k].order < n->eph_slots[best].order))
             best = k;
     return best;
 }
@@ -388,17 +398,6 @@ static void evict(node_t *n, int k)
     }
     n->c.groups_incomplete += 1;
     widen_seq(n, useq);
-}
-
-static int oldest_group_slot(const node_t *n)
-{
-    unsigned long orders[NODE_REASSEMBLY_SLOTS];
-    int used[NODE_REASSEMBLY_SLOTS], k;
-    for (k = 0; k < NODE_REASSEMBLY_SLOTS; k++) {
-        orders[k] = n->slots[k].order;
-        used[k] = n->slots[k].used;
-    }
-    return oldest(orders, used, NODE_REASSEMBLY_SLOTS);
 }
 
 static void evict_all(node_t *n)
@@ -520,13 +519,7 @@ static void segment_frame(node_t *n, uint32_t fid, int count, int mux, int seq, 
         if (n->eph_seq_taken[seq])
             return;   /* a frame repeating a segment already complete: harmless */
         if (free_k < 0) {
-            unsigned long orders[NODE_EPH_SLOTS];
-            int used[NODE_EPH_SLOTS];
-            for (k = 0; k < NODE_EPH_SLOTS; k++) {
-                orders[k] = n->eph_slots[k].order;
-                used[k] = n->eph_slots[k].used;
-            }
-            free_k = oldest(orders, used, NODE_EPH_SLOTS);
+            free_k = oldest_segment_slot(n);
             n->c.segments_incomplete += 1;
         }
         found = free_k;

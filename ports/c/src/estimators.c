@@ -114,19 +114,13 @@ static int levenberg_marquardt(ssp_workspace_t *ws, const ssp_settings_t *st)
             ws->iterations = k;
             return SSP_DIVERGED;
         }
-        if (step < st->step_tol_m) {
-            for (a = 0; a < ns; a++)
-                ws->x[a] += ws->dx[a];
-            ssp_record(ws, k, cost, step, mu, 1);
-            ws->iterations = k + 1;
-            return SSP_CONVERGED;
-        }
         /* predicted reduction of the linear model: 0.5 h^T (mu D h + g) */
         for (a = 0; a < ns; a++)
             pred += ws->dx[a] * (mu * ws->diag_scale[a] * ws->dx[a] + ws->rhs[a]);
         pred *= 0.5;
-        if (pred <= SSP_COST_REL_EPS * cost) {
-            /* the model promises less than the cost's own rounding: a trial could not judge it */
+        /* converged: the step is below tolerance, or the model promises less than the cost's own
+         * rounding (a trial could not judge it); the step is applied either way */
+        if (step < st->step_tol_m || pred <= SSP_COST_REL_EPS * cost) {
             for (a = 0; a < ns; a++)
                 ws->x[a] += ws->dx[a];
             ssp_record(ws, k, cost, step, mu, 1);
