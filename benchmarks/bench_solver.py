@@ -80,6 +80,15 @@ def time_ours(s: SspSolver, repeat: int):
     return dt, code, ws.x[: ws.n_state].copy(), int(ws.iterations)
 
 
+def row_sigmas(ws, st):
+    """Every loaded row's sigmas (pseudorange, range-rate) as the solve computes them."""
+    n = int(ws.n_meas)
+    sig_pr, sig_rr = np.zeros(n), np.zeros(n)
+    kern.prepare(ws, st)
+    kern.row_sigmas(ws, st, sig_pr, sig_rr)
+    return sig_pr, sig_rr
+
+
 def numpy_residuals(ws, st, meas):
     """The measurement model of docs/conventions.md in vectorised numpy, over the loaded rows, with the
     rows' own satellite states at transmit time (a log v1 file's): the baseline a Python user
@@ -88,9 +97,9 @@ def numpy_residuals(ws, st, meas):
     s_pos, s_vel = meas.sat_pos_m.copy(), meas.sat_vel_mps.copy()
     has_pr = (ws.meas_flags[:n] & wsp.HAS_PR) != 0
     has_rr = (ws.meas_flags[:n] & wsp.HAS_DOPP) != 0
-    pr, sig_pr = ws.meas_pr_m[:n][has_pr], ws.meas_sigma_pr_m[:n][has_pr].astype(float)
-    rr_obs = ws.meas_rr_mps[:n][has_rr]
-    sig_rr = ws.meas_sigma_rr_mps[:n][has_rr].astype(float)
+    sig_pr, sig_rr = row_sigmas(ws, st)
+    pr, sig_pr = ws.meas_pr_m[:n][has_pr], sig_pr[has_pr]
+    rr_obs, sig_rr = ws.meas_rr_mps[:n][has_rr], sig_rr[has_rr]
     p = ws.meas_pass[:n]
     dt = ws.meas_t_s[:n] - ws.pass_t0_s[p]
     w = OMEGA_E_RADPS
@@ -136,12 +145,14 @@ def kernel_residuals(ws, st, _meas):
     has_pr = (ws.meas_flags[:n] & wsp.HAS_PR) != 0
     has_rr = (ws.meas_flags[:n] & wsp.HAS_DOPP) != 0
     full = np.zeros(ws.x.shape[0])
+    sig_pr, sig_rr = row_sigmas(ws, st)
+    sig_pr, sig_rr = sig_pr[has_pr], sig_rr[has_rr]
 
     def residuals(x):
         full[: x.size] = x
         kern.accumulate(ws, st, full, kern.ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
-        return np.concatenate([ws.meas_res_pr_m[:n][has_pr] / ws.meas_sigma_pr_m[:n][has_pr],
-                               ws.meas_res_rr_mps[:n][has_rr] / ws.meas_sigma_rr_mps[:n][has_rr]]).astype(float)
+        return np.concatenate([ws.meas_res_pr_m[:n][has_pr] / sig_pr,
+                               ws.meas_res_rr_mps[:n][has_rr] / sig_rr]).astype(float)
 
     return residuals
 

@@ -236,7 +236,7 @@ class SspSolver:
         n = int(v.n_meas[0])
         flags = v.meas_flags[:n]
         has_pr, has_rr = (flags & wsp.HAS_PR) != 0, (flags & wsp.HAS_DOPP) != 0
-        return {"t_rx_s": v.meas_t_s[:n].copy(), "sv": v.meas_sv[:n].astype(np.int64),
+        return {"t_rx_s": v.meas_t_s[:n].copy(), "sv": v.eph_sv[v.meas_seg[:n]].astype(np.int64),
                 "pass": v.meas_pass[:n].astype(np.int64),
                 "res_pr_m": np.where(has_pr, v.meas_res_pr_m[:n], np.nan),
                 "res_rr_mps": np.where(has_rr, v.meas_res_rr_mps[:n], np.nan),
@@ -338,6 +338,10 @@ class SspSolver:
             return f"no ephemeris segment of sv {row['sv']} covers t_rx_s {row['t_rx_s']!r}"
         if code == Status.BUFFER_FULL:
             return f"the buffer holds N_MAX = {self.n_max} rows"
+        if code == Status.CARRIER_TABLE_FULL:
+            held = ", ".join(f"{f:.0f}" for f in self._out.carrier_hz[: int(self._out.n_carrier[0])])
+            return (f"freq_hz {row['freq_hz']!r} would be a carrier beyond the table's MAX_CARRIERS = "
+                    f"{sizes.MAX_CARRIERS} (held: {held} Hz)")
         return MESSAGES[Status(code)]
 
     def load(self, meas: Measurements, receiver_ecef=None) -> None:

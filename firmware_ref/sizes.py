@@ -11,6 +11,7 @@ P_MAX = K_MAX + 1     # clock segments (passes)
 N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
+MAX_CARRIERS = 4      # distinct carrier frequencies the buffer holds (X1, X5 and two more)
 # Light time: the ephemeris gives position and three derivatives at t_rx (one Clenshaw sweep), and
 # tau follows from the satellite moving along that cubic (models.predict). The first guess
 # |s(t_rx) - r| / c is off by |rho_dot| tau / c (~3e-7 s); each fixed-point iteration contracts the

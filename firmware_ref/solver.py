@@ -37,7 +37,7 @@ from .kernels.ephemeris import (
 from .kernels.estimators import init_clocks
 from .kernels.linalg import cholesky, cholesky_inverse, cholesky_solve
 from .kernels.normal import ACC_COST, ACC_SANDWICH, ACC_UNWEIGHTED, ACC_WEIGHTED, accumulate
-from .kernels.prepare import prepare, settings_check
+from .kernels.prepare import prepare, row_sigmas, settings_check
 from .kernels.solve import solve_from
 
 __all__ = [
@@ -45,5 +45,5 @@ __all__ = [
     "FLAG_WEAK_GEOMETRY", "SAT_RADIUS_MAX_M", "SAT_RADIUS_MIN_M", "SAT_SPEED_MAX_MPS", "SV_MAX", "accumulate",
     "buffer_push", "buffer_push_rows", "buffer_reset", "cholesky", "cholesky_inverse", "cholesky_solve",
     "cold_start_candidates", "eph_find", "eph_push", "eph_push_table", "eph_reset", "eph_state", "init_clocks",
-    "prepare", "settings_check", "solve_cold", "solve_from", "solve_init",
+    "prepare", "row_sigmas", "settings_check", "solve_cold", "solve_from", "solve_init",
 ]

@@ -27,6 +27,8 @@ DUPLICATE_ROW = -16     # the satellite and time tag of a row already in the buf
 NO_EPHEMERIS = -17      # no ephemeris segment of the row's satellite covers its time tag
 EPHEMERIS_OVERLAP = -18  # a segment overlapping one of the same satellite already in the table
 EPHEMERIS_FULL = -19    # a segment beyond the table's MAX_SEGMENTS
+CARRIER_TABLE_FULL = -20  # a row on a carrier beyond the table's MAX_CARRIERS distinct frequencies
+EPHEMERIS_IN_USE = -21  # eph_reset while rows refer to the segments (buffer_reset empties both)
 
 
 class Status(enum.IntEnum):
@@ -49,6 +51,8 @@ class Status(enum.IntEnum):
     NO_EPHEMERIS = NO_EPHEMERIS
     EPHEMERIS_OVERLAP = EPHEMERIS_OVERLAP
     EPHEMERIS_FULL = EPHEMERIS_FULL
+    CARRIER_TABLE_FULL = CARRIER_TABLE_FULL
+    EPHEMERIS_IN_USE = EPHEMERIS_IN_USE
 
     @property
     def has_estimate(self) -> bool:
@@ -79,6 +83,10 @@ MESSAGES = {
                          "before the measurements)",
     Status.EPHEMERIS_OVERLAP: "an ephemeris segment overlaps one of the same satellite already held",
     Status.EPHEMERIS_FULL: "ephemeris table full (MAX_SEGMENTS segments)",
+    Status.CARRIER_TABLE_FULL: "carrier table full: the buffer holds rows on at most MAX_CARRIERS distinct carrier "
+                               "frequencies",
+    Status.EPHEMERIS_IN_USE: "the ephemeris table cannot be emptied while rows refer to it (reset the buffer, "
+                             "which empties both)",
     Status.PASS_UNDETERMINED: "a pass cannot determine its own clock: fewer than its clock unknowns + 3 "
                               "observations, or one satellite over less than pass_min_span_s (drop it, "
                               "merge it, or set short_pass = 1 to pin its drift)",

@@ -26,10 +26,13 @@ EXCL_RR = 16
 def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> np.dtype:
     """C-layout record type of the workspace for ``n_max`` rows and ``k_max`` extra passes.
 
-    Row fields are single precision wherever that moves the exact-data fix by well under a
-    millimetre (sigmas, residuals, C/N0, the carrier that only selects a tracking-noise formula);
-    time, pseudorange and range-rate stay double: a float's 24 bits would round a 2,000 km range
-    to 0.1 m and a 7 km/s range-rate to 0.5 mm/s."""
+    A row holds what a receiver's tracking loops report and nothing derived from it that is
+    cheap to derive again: its satellite is its ephemeris segment's, its carrier an index into
+    a table of MAX_CARRIERS, and its sigmas are computed where they are used from N0 / C (a few
+    multiplications: the tracking-noise variances are polynomials in it). Single precision
+    wherever that moves the exact-data fix by well under a millimetre (residuals, N0 / C); time,
+    pseudorange and range-rate stay double: a float's 24 bits would round a 2,000 km range to
+    0.1 m and a 7 km/s range-rate to 0.5 mm/s."""
     if n_max < 1 or k_max < 0:
         raise ValueError(f"workspace sizes must be n_max >= 1 and k_max >= 0, got {n_max}, {k_max}")
     p_max = k_max + 1
@@ -57,20 +60,27 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("dof", i4),               # observations used minus unknowns
         ("integrity_flags", i4),   # bit 0: chi-square test failed; bit 1: weak geometry
         ("init_rejected", i4),     # solve_init: the given start's fit was replaced by the cold start's
-        # -- measurement buffer (one row = one satellite at one epoch)
+        ("n_carrier", i4),         # carriers in the carrier table
+        # -- measurement buffer (one row = one satellite at one epoch; its satellite is its
+        #    segment's, eph_sv[meas_seg])
         ("meas_t_s", f8, (n_max,)),          # receive time tag, receiver time scale
         ("meas_pr_m", f8, (n_max,)),         # pseudorange (0 when absent)
         ("meas_rr_mps", f8, (n_max,)),       # observed range-rate -c / f * Doppler (0 when absent)
-        ("meas_freq_hz", f4, (n_max,)),      # carrier: selects the tracking-noise formulas
-        ("meas_cn0_dbhz", f4, (n_max,)),     # 0 when unknown
-        ("meas_sigma_pr_m", f4, (n_max,)),   # filled by the solve from settings / C/N0
-        ("meas_sigma_rr_mps", f4, (n_max,)),
+        ("meas_n0_per_c_s", f4, (n_max,)),   # N0 / C = 10^(-C/N0 [dB-Hz] / 10), 0 when unknown: the
+                                             # tracking-noise variances are polynomials in it
         ("meas_res_pr_m", f4, (n_max,)),     # observed minus predicted at the solution
         ("meas_res_rr_mps", f4, (n_max,)),
-        ("meas_sv", u2, (n_max,)),
         ("meas_pass", u1, (n_max,)),
         ("meas_seg", u1, (n_max,)),          # the ephemeris segment covering the row's time tag
+        ("meas_carrier", u1, (n_max,)),      # index into the carrier table
         ("meas_flags", u1, (n_max,)),        # HAS_PR | HAS_DOPP | HAS_CN0 | EXCL_PR | EXCL_RR
+        # -- carrier table: each carrier's frequency as pushed, and its tracking-noise model from
+        #    the settings (prepare): variance = lin u (1 + quad u) with u = N0 / C
+        ("carrier_hz", f8, (sizes.MAX_CARRIERS,)),
+        ("carrier_pr_lin_m2hz", f8, (sizes.MAX_CARRIERS,)),
+        ("carrier_pr_quad_hz", f8, (sizes.MAX_CARRIERS,)),
+        ("carrier_rr_lin_m2ps2hz", f8, (sizes.MAX_CARRIERS,)),
+        ("carrier_rr_quad_hz", f8, (sizes.MAX_CARRIERS,)),
         # -- ephemeris table: per segment, ECEF position = sum_k c[axis, k] T_k(u) over [t0, t1]
         ("eph_t0_s", f8, (n_seg,)),
         ("eph_t1_s", f8, (n_seg,)),
@@ -160,7 +170,8 @@ def footprint_bytes(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
 
 
 # Unpadded bytes per unit of each size, read off the field list above.
-BYTES_PER_ROW = 3 * 8 + 6 * 4 + 2 + 3 * 1                 # 3 doubles, 6 floats, the id, 3 bytes
+BYTES_PER_ROW = 3 * 8 + 3 * 4 + 4 * 1                     # 3 doubles, 3 floats, 4 bytes
+BYTES_PER_CARRIER = 5 * 8                                 # frequency and tracking-noise model
 BYTES_PER_SEGMENT = 2 * 8 + 3 * sizes.EPH_NCOEF * 8 + 2   # span, coefficients, satellite
 BYTES_PER_STATE = 6 * 8                                   # state-sized vectors
 BYTES_PER_STATE2 = 4 * 8                                  # state x state matrices
@@ -168,7 +179,7 @@ BYTES_PER_PASS = 3 * 8 + 2 * 4 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 4
 BYTES_PER_BLOCK_CELL = 8                                  # the row loop's scratch: BLOCK_ROWS x BLOCK_COLS doubles
-BYTES_FIXED = 15 * 4 + 8 * 8 + 4 * 8                      # counters, scalar outputs, the alternative fit
+BYTES_FIXED = 16 * 4 + 8 * 8 + 4 * 8                      # counters, scalar outputs, the alternative fit
 
 
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> int:
@@ -179,7 +190,7 @@ def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_s
     return (BYTES_PER_ROW * n_max + BYTES_PER_SEGMENT * n_seg + BYTES_PER_STATE * ns
             + BYTES_PER_STATE2 * ns * ns + BYTES_PER_PASS * (k_max + 1) + BYTES_PER_ITER * sizes.MAX_ITER
             + BYTES_PER_CANDIDATE * sizes.MAX_CANDIDATES + BYTES_PER_BLOCK_CELL * sizes.BLOCK_ROWS * sizes.BLOCK_COLS
-            + BYTES_FIXED)
+            + BYTES_PER_CARRIER * sizes.MAX_CARRIERS + BYTES_FIXED)
 
 
 def footprint_formula() -> str:
@@ -187,7 +198,8 @@ def footprint_formula() -> str:
     2 (K_MAX + 1); BLOCK_ROWS and BLOCK_COLS from sizes.py), padding aside."""
     return (f"bytes = {BYTES_PER_ROW} N_MAX + {BYTES_PER_SEGMENT} MAX_SEGMENTS + {BYTES_PER_STATE2} N_STATE^2"
             f" + {BYTES_PER_STATE} N_STATE + {BYTES_PER_PASS} (K_MAX + 1) + {BYTES_PER_ITER} MAX_ITER"
-            f" + {BYTES_PER_CANDIDATE} MAX_CANDIDATES + {BYTES_PER_BLOCK_CELL} BLOCK_ROWS BLOCK_COLS + {BYTES_FIXED}"
+            f" + {BYTES_PER_CANDIDATE} MAX_CANDIDATES + {BYTES_PER_BLOCK_CELL} BLOCK_ROWS BLOCK_COLS"
+            f" + {BYTES_PER_CARRIER} MAX_CARRIERS + {BYTES_FIXED}"
             "  (+ alignment padding)")
 
 
@@ -201,6 +213,7 @@ GROUPS = (
     ("iteration record (MAX_ITER)", ("iter_",)),
     ("cold-start candidates (MAX_CANDIDATES)", ("cand_",)),
     ("row-loop block scratch (BLOCK_ROWS x BLOCK_COLS)", ("block_",)),
+    ("carrier table (MAX_CARRIERS)", ("carrier_",)),
 )
 
 

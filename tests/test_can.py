@@ -281,8 +281,8 @@ def test_fuzz_corrupted_group_is_never_used(session, good_groups, data):
         node.on_message_received(can.Message(arbitration_id=arb, data=payload, is_fd=True, is_extended_id=False))
     node._flush(all_of_it=True)
     ws = node.solver.ws
-    accepted = {(float(ws.meas_t_s[i]), float(ws.meas_pr_m[i]), int(ws.meas_sv[i]), float(ws.meas_rr_mps[i]))
-                for i in range(ws.n_meas)}
+    accepted = {(float(ws.meas_t_s[i]), float(ws.meas_pr_m[i]), int(ws.eph_sv[ws.meas_seg[i]]),
+                 float(ws.meas_rr_mps[i])) for i in range(ws.n_meas)}
     sent = {(v["T_RX"], v["PR"], int(v["SV"]), -299792458.0 / v["FREQ"] * v["DOPP"]) for v in original.values()}
     assert accepted <= sent                          # nothing altered ever reaches the solver
     assert ws.n_meas >= len(good_groups) - 1         # and only the damaged group may be missing

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scenarios import USER_ECEF, exact_rows, iov_orbit
 
+from firmware_ref import sizes
 from firmware_ref import solver as kern
 from firmware_ref import workspace as wsp
 from firmware_ref.api import InputError, Measurements, SspSolver
@@ -123,6 +124,33 @@ def test_a_row_without_its_segment_is_refused_by_name():
     assert s.ws.n_meas == 0 and s.ws.n_seg == 0
 
 
+def test_rows_name_their_satellite_by_segment_and_their_carrier_by_table():
+    """A row stores its segment, not its satellite, and an index into the carrier table, not its
+    frequency: both read back as pushed; a carrier beyond MAX_CARRIERS is refused by name, and the
+    ephemeris table cannot be emptied under rows that refer to it."""
+    rows = exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 4.0))
+    rows["cn0_dbhz"] = np.linspace(28.0, 52.0, rows["t_rx_s"].size)
+    s = SspSolver()
+    s.load(Measurements.from_columns(**rows))
+    ws = s.ws
+    n = int(ws.n_meas)
+    assert (ws.eph_sv[ws.meas_seg[:n]] == rows["sv"]).all()
+    assert (ws.carrier_hz[ws.meas_carrier[:n]] == rows["freq_hz"]).all() and int(ws.n_carrier) == 1
+    cn0 = -10.0 * np.log10(ws.meas_n0_per_c_s[:n].astype(float))
+    assert np.abs(cn0 - rows["cn0_dbhz"]).max() < 1e-5
+    t = 536.02                    # after the last row, inside the segment (to 536.1)
+    for k in range(1, sizes.MAX_CARRIERS):
+        assert s.push(t, 1, 0, 2.0e6, 100.0, 40.0, 1.2e9 + k * 1e6) == Status.CONVERGED
+        t += 0.02
+    assert int(ws.n_carrier) == sizes.MAX_CARRIERS
+    assert s.push(t, 1, 0, 2.0e6, 100.0, 40.0, 1.5e9) == Status.CARRIER_TABLE_FULL
+    assert "freq_hz 1500000000.0 would be a carrier beyond the table's MAX_CARRIERS = 4" in s.last_refusal
+    assert int(ws.n_meas) == n + sizes.MAX_CARRIERS - 1
+    assert kern.eph_reset(ws) == Status.EPHEMERIS_IN_USE and int(ws.n_seg) == 1
+    kern.buffer_reset(ws)
+    assert int(ws.n_seg) == 0 and int(ws.n_carrier) == 0 and kern.eph_reset(ws) == Status.CONVERGED
+
+
 def test_segment_refusals_name_the_segment():
     s = SspSolver()
     eph = fit_orbit(4, iov_orbit(), 100.0, 900.0)
@@ -182,6 +210,6 @@ def test_footprint_cli_for_any_sizes(capsys):
 
     assert main(["--footprint", "--n-max", "1024", "--k-max", "4"]) == 0
     out = capsys.readouterr().out
-    assert f"**{wsp.footprint_bytes(1024, 4)}**" in out and "53 N_MAX" in out and "282 MAX_SEGMENTS" in out
+    assert f"**{wsp.footprint_bytes(1024, 4)}**" in out and "40 N_MAX" in out and "282 MAX_SEGMENTS" in out
     assert main(["--footprint", "--n-max", "0"]) == 2
     assert "n_max >= 1" in capsys.readouterr().err

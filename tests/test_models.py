@@ -87,8 +87,10 @@ def test_footprint_formula_and_report():
         assert sum(b for _n, _o, b in wsp.footprint(n_max, k_max, n_seg)) <= exact
     table = wsp.footprint_table()
     assert "eph_coef" in table and "meas_rr_mps" in table and str(wsp.footprint_bytes()) in table
-    # the low-power target: the whole workspace in 64 KiB at N_MAX 1024, K_MAX 4
+    # the low-power targets: the whole workspace in 64 KiB at N_MAX 1024, K_MAX 4 and in 100 kB
+    # at N_MAX 2048
     assert wsp.footprint_bytes(1024, 4) <= 64 * 1024
+    assert wsp.footprint_bytes(2048, 4) <= 100_000
     with pytest.raises(ValueError):
         wsp.workspace_dtype(0, 4)
 

@@ -8,16 +8,18 @@ import numba
 from .. import status as st_codes
 from ..constants import C_MPS
 from ..workspace import HAS_CN0, HAS_DOPP, HAS_PR
-from .ephemeris import SV_MAX, _finite, eph_find, eph_push, eph_reset
+from .ephemeris import SV_MAX, _finite, eph_find, eph_push, eph_reset, row_sv
+from .models import n0_per_c_s
 
 CN0_MAX_DBHZ = 80.0
 
 
 @numba.njit(cache=True, error_model="numpy")
 def buffer_reset(ws):
-    """Empty the measurement buffer, the pass table and the ephemeris table."""
+    """Empty the measurement buffer, the pass table, the carrier table and the ephemeris table."""
     ws.n_meas = 0
     ws.n_pass = 0
+    ws.n_carrier = 0
     for p in range(ws.pass_t0_s.shape[0]):
         ws.pass_t0_s[p] = 0.0
         ws.pass_n_pr[p] = 0
@@ -32,7 +34,9 @@ def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_
     """Append one measurement row; returns 0 or an input-error status (row not stored). The
     carrier must lie in the settings' band [freq_min_hz, freq_max_hz]: a wrong frequency scales the
     range-rate (-c / f * Doppler, formed here in double precision) and would pass as a measurement
-    of something else. A segment of the row's satellite must cover its time tag (NO_EPHEMERIS)."""
+    of something else. A segment of the row's satellite must cover its time tag (NO_EPHEMERIS);
+    its carrier joins the carrier table unless held there already (CARRIER_TABLE_FULL beyond
+    MAX_CARRIERS distinct frequencies)."""
     n = ws.n_meas
     if n >= ws.meas_t_s.shape[0]:
         return st_codes.BUFFER_FULL
@@ -56,22 +60,24 @@ def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_
     # repeat (a re-sent stream), and would count its information twice
     j = n - 1
     while j >= 0 and ws.meas_t_s[j] == t_s:
-        if ws.meas_sv[j] == sv:
+        if row_sv(ws, j) == sv:
             return st_codes.DUPLICATE_ROW
         j -= 1
     seg = eph_find(ws, sv, t_s)
     if seg < 0:
         return st_codes.NO_EPHEMERIS
+    carrier = _carrier_index(ws, freq_hz)
+    if carrier < 0:
+        return st_codes.CARRIER_TABLE_FULL
     if ws.pass_n_pr[pass_idx] + ws.pass_n_rr[pass_idx] == 0:
         ws.pass_t0_s[pass_idx] = t_s
     ws.meas_t_s[n] = t_s
-    ws.meas_sv[n] = sv
     ws.meas_pass[n] = pass_idx
     ws.meas_seg[n] = seg
     ws.meas_pr_m[n] = pr_m if has_pr else 0.0
     ws.meas_rr_mps[n] = -C_MPS / freq_hz * dopp_hz if has_dopp else 0.0
-    ws.meas_cn0_dbhz[n] = cn0_dbhz if has_cn0 else 0.0
-    ws.meas_freq_hz[n] = freq_hz
+    ws.meas_n0_per_c_s[n] = n0_per_c_s(cn0_dbhz) if has_cn0 else 0.0
+    ws.meas_carrier[n] = carrier
     ws.meas_flags[n] = (HAS_PR if has_pr else 0) | (HAS_DOPP if has_dopp else 0) | (HAS_CN0 if has_cn0 else 0)
     if has_pr:
         ws.pass_n_pr[pass_idx] += 1
@@ -81,6 +87,20 @@ def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_
         ws.n_pass = pass_idx + 1
     ws.n_meas = n + 1
     return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _carrier_index(ws, freq_hz):
+    """The carrier table's entry of freq_hz, added when new; -1 when the table is full."""
+    for k in range(ws.n_carrier):
+        if ws.carrier_hz[k] == freq_hz:
+            return k
+    k = ws.n_carrier
+    if k >= ws.carrier_hz.shape[0]:
+        return -1
+    ws.carrier_hz[k] = freq_hz
+    ws.n_carrier = k + 1
+    return k
 
 
 @numba.njit(cache=True, error_model="numpy")

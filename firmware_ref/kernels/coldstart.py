@@ -5,15 +5,14 @@ start that falls back to the cold start when its fit fails."""
 import math
 
 import numba
-import numpy as np
 
 from .. import status as st_codes
 from ..constants import WGS84_A_M, WGS84_E2
 from ..workspace import HAS_DOPP, HAS_PR
 from .covariance import FLAG_CHI2_FAILED
-from .ephemeris import eph_state
+from .ephemeris import eph_state, row_sv
 from .normal import BLK_RATE, BLK_RNG, block_len, model_block, site
-from .prepare import prepare
+from .prepare import pr_variance, prepare, rr_variance
 from .robust import _clear_exclusions
 from .solve import solve_from
 
@@ -96,7 +95,7 @@ def _add_candidate(ws, n, px, py, pz):
 @numba.njit(cache=True, error_model="numpy")
 def _sv_seen_before(ws, i):
     for j in range(i):
-        if ws.meas_sv[j] == ws.meas_sv[i]:
+        if row_sv(ws, j) == row_sv(ws, i):
             return True
     return False
 
@@ -110,7 +109,7 @@ def _longest_doppler_pass(ws, sv):
     for p in range(ws.n_pass):
         count = 0
         for j in range(ws.n_meas):
-            if ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP:
+            if row_sv(ws, j) == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP:
                 count += 1
         if count > best_count:
             best_p, best_count = p, count
@@ -127,7 +126,7 @@ _PR_STRIDE, _RR_STRIDE = 10, 6
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _scan_add(ws, pr_sums, rr_sums, i, rng, rate):
+def _scan_add(ws, st, pr_sums, rr_sums, i, rng, rate):
     """Row i's zero-clock residuals into its pass's scan sums (scan_chi2)."""
     f = ws.meas_flags[i]
     p = ws.meas_pass[i]
@@ -138,7 +137,7 @@ def _scan_add(ws, pr_sums, rr_sums, i, rng, rate):
             pr_sums[q + _REF_PR] = res
         res -= pr_sums[q + _REF_PR]
         dt = ws.meas_t_s[i] - ws.pass_t0_s[p]
-        w = 1.0 / np.float64(ws.meas_sigma_pr_m[i]) ** 2
+        w = 1.0 / pr_variance(ws, st, i)
         pr_sums[q + _N_PR] += 1.0
         pr_sums[q + _S_PR] += res
         pr_sums[q + _S_DT] += dt
@@ -153,7 +152,7 @@ def _scan_add(ws, pr_sums, rr_sums, i, rng, rate):
         if rr_sums[r + _N_RR] == 0.0:
             rr_sums[r + _REF_RR] = res
         res -= rr_sums[r + _REF_RR]
-        w = 1.0 / np.float64(ws.meas_sigma_rr_mps[i]) ** 2
+        w = 1.0 / rr_variance(ws, st, i)
         rr_sums[r + _N_RR] += 1.0
         rr_sums[r + _S_RR] += res
         rr_sums[r + _W_RR] += w
@@ -181,7 +180,7 @@ def scan_chi2(ws, st, rx, ry, rz, stride):
         model_block(ws, i0, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
         for j in range(m):
             i = i0 + j * stride
-            _scan_add(ws, pr_sums, rr_sums, i, blk[BLK_RNG + j], blk[BLK_RATE + j])
+            _scan_add(ws, st, pr_sums, rr_sums, i, blk[BLK_RNG + j], blk[BLK_RATE + j])
         i0 += m * stride
     chi2 = ((st.height_aid_m - h) / st.height_aid_sigma_m) ** 2 if st.use_height_aid else 0.0
     for p in range(ws.n_pass):
@@ -224,7 +223,7 @@ def cold_start_candidates(ws, st):
        2 SCAN_ROWS rows per satellite.
     3. Nothing usable: the sub-satellite point of the first row.
     The receiver clock drift shifts the zero crossing by drift / slope (seconds for a TCXO), and
-    the fly-by is not straight: candidates are starts, not fixes. Needs prepare() first (sigmas).
+    the fly-by is not straight: candidates are starts, not fixes. Needs prepare() first (noise models).
     """
     n = 0
     n_sv_pr = 0
@@ -239,13 +238,13 @@ def cold_start_candidates(ws, st):
             break
         if _sv_seen_before(ws, i):
             continue
-        sv = ws.meas_sv[i]
+        sv = row_sv(ws, i)
         p = _longest_doppler_pass(ws, sv)
         # row of this satellite in that pass with the smallest |range-rate|
         best = -1
         best_rr = math.inf
         for j in range(i, ws.n_meas):
-            if ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP:
+            if row_sv(ws, j) == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP:
                 rr = ws.meas_rr_mps[j]
                 if abs(rr) < best_rr:
                     best_rr = abs(rr)
@@ -254,12 +253,12 @@ def cold_start_candidates(ws, st):
             continue
         prev, nxt = -1, -1
         for j in range(best - 1, -1, -1):
-            if (ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP
+            if (row_sv(ws, j) == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP
                     and ws.meas_t_s[j] < ws.meas_t_s[best]):
                 prev = j
                 break
         for j in range(best + 1, ws.n_meas):
-            if (ws.meas_sv[j] == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP
+            if (row_sv(ws, j) == sv and ws.meas_pass[j] == p and ws.meas_flags[j] & HAS_DOPP
                     and ws.meas_t_s[j] > ws.meas_t_s[best]):
                 nxt = j
                 break

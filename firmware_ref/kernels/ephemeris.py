@@ -192,6 +192,15 @@ def eph_find(ws, sv, t):
 
 @numba.njit(cache=True, error_model="numpy")
 def eph_reset(ws):
-    """Forget every segment."""
+    """Forget every segment; refused (EPHEMERIS_IN_USE) while rows refer to them: a row's
+    satellite and orbit are its segment's (buffer.buffer_reset empties both)."""
+    if ws.n_meas > 0:
+        return st_codes.EPHEMERIS_IN_USE
     ws.n_seg = 0
     return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def row_sv(ws, i):
+    """Row i's satellite: its ephemeris segment's (a row stores only the segment)."""
+    return ws.eph_sv[ws.meas_seg[i]]

@@ -225,23 +225,43 @@ def chip_rate_for(freq_hz):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def dll_sigma_m(cn0_dbhz, chip_rate_cps, bw_hz, spacing_chip, t_coh_s):
-    """Code tracking (non-coherent early-minus-late DLL) thermal noise, 1 sigma [m].
-
+def dll_variance_coefficients(chip_rate_cps, bw_hz, spacing_chip, t_coh_s):
+    """Code tracking (non-coherent early-minus-late DLL) thermal noise as a polynomial in
+    u = N0 / C [s]: sigma^2 = lin u (1 + quad u) [m^2], from
     sigma^2 = B d / (2 C/N0) * (1 + 2 / (T C/N0 (2 - d))) chip^2 (Kaplan & Hegarty, eq. 8.57).
-    """
-    cn0 = 10.0 ** (cn0_dbhz / 10.0)
-    var_chip2 = bw_hz * spacing_chip / (2.0 * cn0) * (1.0 + 2.0 / (t_coh_s * cn0 * (2.0 - spacing_chip)))
-    return C_MPS / chip_rate_cps * math.sqrt(var_chip2)
+    Returns (lin [m^2 Hz], quad [Hz])."""
+    chip_m = C_MPS / chip_rate_cps
+    return chip_m * chip_m * bw_hz * spacing_chip / 2.0, 2.0 / (t_coh_s * (2.0 - spacing_chip))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def fll_variance_coefficients(freq_hz, bw_hz, t_coh_s):
+    """Carrier frequency tracking (FLL) thermal noise as range-rate, a polynomial in u = N0 / C:
+    sigma^2 = lin u (1 + quad u) [m^2/s^2], from sigma_f = 1 / (2 pi T) sqrt(4 F B / C/N0
+    (1 + 1 / (T C/N0))) Hz with F = 1 (high C/N0), times the wavelength. Returns (lin, quad)."""
+    lam_m = C_MPS / freq_hz
+    k = lam_m / (2.0 * math.pi * t_coh_s)
+    return 4.0 * bw_hz * k * k, 1.0 / t_coh_s
+
+
+@numba.njit(cache=True, error_model="numpy")
+def n0_per_c_s(cn0_dbhz):
+    """N0 / C [s] of a C/N0 in dB-Hz."""
+    return 10.0 ** (-cn0_dbhz / 10.0)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def dll_sigma_m(cn0_dbhz, chip_rate_cps, bw_hz, spacing_chip, t_coh_s):
+    """Code tracking thermal noise, 1 sigma [m] (dll_variance_coefficients)."""
+    lin, quad = dll_variance_coefficients(chip_rate_cps, bw_hz, spacing_chip, t_coh_s)
+    u = n0_per_c_s(cn0_dbhz)
+    return math.sqrt(lin * u * (1.0 + quad * u))
 
 
 @numba.njit(cache=True, error_model="numpy")
 def fll_sigma_mps(cn0_dbhz, freq_hz, bw_hz, t_coh_s):
-    """Carrier frequency tracking (FLL) thermal noise as range-rate, 1 sigma [m/s].
-
-    sigma_f = 1 / (2 pi T) sqrt(4 F B / C/N0 * (1 + 1 / (T C/N0))) Hz with F = 1 (high C/N0),
-    times the wavelength.
-    """
-    cn0 = 10.0 ** (cn0_dbhz / 10.0)
-    sigma_hz = math.sqrt(4.0 * bw_hz / cn0 * (1.0 + 1.0 / (t_coh_s * cn0))) / (2.0 * math.pi * t_coh_s)
-    return sigma_hz * C_MPS / freq_hz
+    """Carrier frequency tracking thermal noise as range-rate, 1 sigma [m/s]
+    (fll_variance_coefficients)."""
+    lin, quad = fll_variance_coefficients(freq_hz, bw_hz, t_coh_s)
+    u = n0_per_c_s(cn0_dbhz)
+    return math.sqrt(lin * u * (1.0 + quad * u))

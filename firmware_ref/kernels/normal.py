@@ -11,7 +11,6 @@ results compared byte for byte).
 import math
 
 import numba
-import numpy as np
 
 from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
@@ -19,7 +18,7 @@ from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .models import predict_motion, tropo_delay_and_rate, tropo_zenith_m
-from .prepare import clock_link
+from .prepare import clock_link, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
 BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
@@ -71,14 +70,14 @@ def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, sig):
+def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, var):
     """One observation that is used: its chi-square term (returned) and, by mode, its terms of the
     normal equations (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes
-    sigma^2)."""
+    sigma^2 = var)."""
     if mode != ACC_COST:
-        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / (sig * sig)
-        _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, sig * sig, mode == ACC_SANDWICH)
-    return (res / sig) ** 2
+        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
+        _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, var, mode == ACC_SANDWICH)
+    return res * res / var
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -193,7 +192,6 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     # the record's arrays, taken once (a view per row access would be rebuilt inside the loop)
     t_s, t0_s, pass_of, flags = ws.meas_t_s, ws.pass_t0_s, ws.meas_pass, ws.meas_flags
     pr_m, rr_mps = ws.meas_pr_m, ws.meas_rr_mps
-    sig_pr, sig_rr = ws.meas_sigma_pr_m, ws.meas_sigma_rr_mps
     res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
     blk = ws.block_scratch
     i0 = 0
@@ -212,20 +210,21 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                 res_pr[i] = res
                 if not f & EXCL_PR:
                     chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j],
-                                     1.0, dt, res, np.float64(sig_pr[i]))
+                                     1.0, dt, res, pr_variance(ws, st, i))
                     cost_unw += res * res
             if f & HAS_DOPP:
                 res = rr_mps[i] - (blk[BLK_RATE + j] + x[bi + 1])
                 res_rr[i] = res
                 if not f & EXCL_RR:
                     chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j],
-                                     0.0, 1.0, res, np.float64(sig_rr[i]))
+                                     0.0, 1.0, res, rr_variance(ws, st, i))
                     cost_unw += res * res
         i0 += m
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)
         res = st.height_aid_m - h
-        chi2 += _observe(nmat, rhs, aux, mode, 3, upx, upy, upz, 0.0, 0.0, res, st.height_aid_sigma_m)
+        chi2 += _observe(nmat, rhs, aux, mode, 3, upx, upy, upz, 0.0, 0.0, res,
+                         st.height_aid_sigma_m * st.height_aid_sigma_m)
         cost_unw += res * res
     if st.clock_prior:
         chi2 += _clock_prior(ws, st, x, build, nmat, rhs)

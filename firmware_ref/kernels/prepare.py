@@ -9,7 +9,8 @@ import numpy as np
 from .. import status as st_codes
 from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
 from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
-from .models import chip_rate_for, dll_sigma_m, fll_sigma_mps
+from .ephemeris import row_sv
+from .models import chip_rate_for, dll_variance_coefficients, fll_variance_coefficients
 
 PASS_MIN_EXTRA_OBS = 3      # a pass must carry this many observations beyond its own clock unknowns:
                             # as many as the position has, so that it says something about the position
@@ -56,25 +57,23 @@ def settings_check(st, max_iter_slots):
 
 @numba.njit(cache=True, error_model="numpy")
 def prepare(ws, st):
-    """Sigmas per row, the pass table's pinned flags, the active state size; checks counts: too
+    """The carriers' tracking-noise models, the pass table's pinned flags, the active state size; checks counts: too
     few observations for the unknowns, and the pass rule (PASS_UNDETERMINED, or with short_pass = 1
     the pass's drift pinned; see PASS_MIN_EXTRA_OBS)."""
     s = settings_check(st, ws.iter_cost.shape[0])
     if s != st_codes.CONVERGED:
         return s
+    for k in range(ws.n_carrier):
+        f = ws.carrier_hz[k]
+        lin, quad = dll_variance_coefficients(chip_rate_for(f), st.dll_bw_hz, st.dll_spacing_chip, st.t_coh_s)
+        ws.carrier_pr_lin_m2hz[k] = lin
+        ws.carrier_pr_quad_hz[k] = quad
+        lin, quad = fll_variance_coefficients(f, st.fll_bw_hz, st.t_coh_s)
+        ws.carrier_rr_lin_m2ps2hz[k] = lin
+        ws.carrier_rr_quad_hz[k] = quad
     n_obs = 0
     for i in range(ws.n_meas):
         flags = ws.meas_flags[i]
-        if st.weight_mode == WEIGHT_CN0 and flags & HAS_CN0:
-            f = np.float64(ws.meas_freq_hz[i])
-            cn0 = np.float64(ws.meas_cn0_dbhz[i])
-            sig_pr = dll_sigma_m(cn0, chip_rate_for(f), st.dll_bw_hz, st.dll_spacing_chip, st.t_coh_s)
-            sig_rr = fll_sigma_mps(cn0, f, st.fll_bw_hz, st.t_coh_s)
-        else:
-            sig_pr = st.sigma_pr_m
-            sig_rr = st.sigma_rr_mps
-        ws.meas_sigma_pr_m[i] = sig_pr * ws.pass_scale_pr[ws.meas_pass[i]]
-        ws.meas_sigma_rr_mps[i] = sig_rr * ws.pass_scale_rr[ws.meas_pass[i]]
         if flags & HAS_PR and not flags & EXCL_PR:
             n_obs += 1
         if flags & HAS_DOPP and not flags & EXCL_RR:
@@ -105,6 +104,44 @@ def prepare(ws, st):
     return st_codes.CONVERGED
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _row_variance(ws, st, i, pass_scale, lin, quad, sigma):
+    """Row i's variance of one observable: its carrier's tracking noise at its C/N0, lin u
+    (1 + quad u) with u = N0 / C (weight_mode WEIGHT_CN0, when the row has a C/N0) or the fixed
+    sigma squared, times its pass's scale squared."""
+    s = pass_scale[ws.meas_pass[i]]
+    if st.weight_mode == WEIGHT_CN0 and ws.meas_flags[i] & HAS_CN0:
+        k = ws.meas_carrier[i]
+        u = np.float64(ws.meas_n0_per_c_s[i])
+        v = lin[k] * u * (1.0 + quad[k] * u)
+    else:
+        v = sigma * sigma
+    return v * (s * s)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def pr_variance(ws, st, i):
+    """Row i's pseudorange variance [m^2]: DLL noise or sigma_pr_m. The carrier's model is
+    prepare()'s; a polynomial in N0 / C, so no power or root per row."""
+    return _row_variance(ws, st, i, ws.pass_scale_pr, ws.carrier_pr_lin_m2hz, ws.carrier_pr_quad_hz, st.sigma_pr_m)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def rr_variance(ws, st, i):
+    """Row i's range-rate variance [m^2/s^2]: FLL noise or sigma_rr_mps."""
+    return _row_variance(ws, st, i, ws.pass_scale_rr, ws.carrier_rr_lin_m2ps2hz, ws.carrier_rr_quad_hz,
+                         st.sigma_rr_mps)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def row_sigmas(ws, st, sig_pr, sig_rr):
+    """Every row's sigmas (pr_variance, rr_variance) into the caller's arrays, for a host that
+    reports or compares them; the solve computes them where it uses them. Needs prepare()."""
+    for i in range(ws.n_meas):
+        sig_pr[i] = math.sqrt(pr_variance(ws, st, i))
+        sig_rr[i] = math.sqrt(rr_variance(ws, st, i))
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _single_satellite_span(ws, p):
     """Seconds from the first to the last row of pass p when one satellite made all its rows; inf
@@ -114,9 +151,9 @@ def _single_satellite_span(ws, p):
     sv = -1
     for i in range(ws.n_meas):
         if ws.meas_pass[i] == p:
-            if sv >= 0 and ws.meas_sv[i] != sv:
+            if sv >= 0 and row_sv(ws, i) != sv:
                 return math.inf
-            sv = ws.meas_sv[i]
+            sv = row_sv(ws, i)
             t_last = ws.meas_t_s[i]
     return t_last - ws.pass_t0_s[p]
 

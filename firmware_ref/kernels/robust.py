@@ -1,6 +1,8 @@
 """The robust stages after convergence: per-pass variance scaling and fault detection and
 exclusion, on a robust residual scale."""
 
+import math
+
 import numba
 import numpy as np
 
@@ -8,7 +10,7 @@ from .. import status as st_codes
 from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
 from .estimators import _iterate
 from .normal import ACC_COST, accumulate
-from .prepare import prepare
+from .prepare import pr_variance, prepare, rr_variance
 
 REINCLUDE_FRACTION = 0.8    # fault exclusion: an excluded observation returns below 0.8 x threshold
 MEDIAN_BISECTIONS = 40      # robust scale: bisection steps of the median (2^-40 of the range)
@@ -16,51 +18,64 @@ KEEP_INPUT_FLAGS = HAS_PR | HAS_DOPP | HAS_CN0   # what clearing the exclusions 
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _z(ws, i, use_pr):
-    """|res / sigma| of row i's pseudorange (use_pr) or range-rate, in double precision (np.float64:
-    numba's float() keeps a float32 single, and the NUMBA_DISABLE_JIT run must compute alike)."""
+def _z2(ws, st, i, use_pr):
+    """(res / sigma)^2 of row i's pseudorange (use_pr) or range-rate, in double precision
+    (np.float64: numba's float() keeps a float32 single, and the NUMBA_DISABLE_JIT run must
+    compute alike)."""
     if use_pr:
-        return abs(np.float64(ws.meas_res_pr_m[i]) / np.float64(ws.meas_sigma_pr_m[i]))
-    return abs(np.float64(ws.meas_res_rr_mps[i]) / np.float64(ws.meas_sigma_rr_mps[i]))
+        res = np.float64(ws.meas_res_pr_m[i])
+        return res * res / pr_variance(ws, st, i)
+    res = np.float64(ws.meas_res_rr_mps[i])
+    return res * res / rr_variance(ws, st, i)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _abs_z(ws, i, use_pr, pass_idx):
-    """_z of row i's observation of one type, or -1 when it is absent, excluded or in another
+def _z(ws, st, i, use_pr):
+    """|res / sigma| of row i's observation of one type."""
+    return math.sqrt(_z2(ws, st, i, use_pr))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _abs_z2(ws, st, i, use_pr, pass_idx):
+    """_z2 of row i's observation of one type, or -1 when it is absent, excluded or in another
     pass (pass_idx = -1: any pass)."""
     f = ws.meas_flags[i]
     if pass_idx >= 0 and ws.meas_pass[i] != pass_idx:
         return -1.0
     if (f & HAS_PR and not f & EXCL_PR) if use_pr else (f & HAS_DOPP and not f & EXCL_RR):
-        return _z(ws, i, use_pr)
+        return _z2(ws, st, i, use_pr)
     return -1.0
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _robust_scale(ws, use_pr, pass_idx=-1):
+def _robust_scale(ws, st, use_pr, pass_idx=-1):
     """1.4826 * median |res / sigma| over the included observations of one type (>= 1), of one
     pass or (pass_idx = -1) of all.
 
     The median (the (m // 2)-th smallest) is found by bisection on its value, counting the values
     below each trial: no scratch buffer of N_MAX entries and no reordering, at MEDIAN_BISECTIONS
-    passes over the rows (relative precision 2^-40 of the largest value; the statistic needs 1e-6)."""
+    passes over the rows (relative precision 2^-40 of the largest value; the statistic needs 1e-6).
+    The rows are compared squared (z^2 <= mid^2), which orders them as z does without a square
+    root per row and step (measured: the roots were a quarter of a robust solve on a Cortex-M7)."""
     m = 0
-    hi = 0.0
+    hi2 = 0.0
     for i in range(ws.n_meas):
-        z = _abs_z(ws, i, use_pr, pass_idx)
-        if z >= 0.0:
+        z2 = _abs_z2(ws, st, i, use_pr, pass_idx)
+        if z2 >= 0.0:
             m += 1
-            hi = max(hi, z)
+            hi2 = max(hi2, z2)
     if m == 0:
         return 1.0
     k = m // 2
     lo = 0.0
+    hi = math.sqrt(hi2)
     for _ in range(MEDIAN_BISECTIONS):
         mid = 0.5 * (lo + hi)
+        mid2 = mid * mid
         count = 0
         for i in range(ws.n_meas):
-            z = _abs_z(ws, i, use_pr, pass_idx)
-            if 0.0 <= z <= mid:
+            z2 = _abs_z2(ws, st, i, use_pr, pass_idx)
+            if 0.0 <= z2 <= mid2:
                 count += 1
         if count >= k + 1:
             hi = mid
@@ -91,8 +106,8 @@ def _reweight_passes(ws, st, s):
     accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
     changed = False
     for p in range(ws.n_pass):
-        k_pr = _robust_scale(ws, True, p)
-        k_rr = _robust_scale(ws, False, p)
+        k_pr = _robust_scale(ws, st, True, p)
+        k_rr = _robust_scale(ws, st, False, p)
         if k_pr > st.reweight_ratio:
             ws.pass_scale_pr[p] = k_pr
             changed = True
@@ -139,8 +154,8 @@ def _fault_exclusion(ws, st, s):
     total_iter = ws.iterations
     for _round in range(st.fde_max_rounds):
         accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
-        thr_pr = st.fde_k * _robust_scale(ws, True)
-        thr_rr = st.fde_k * _robust_scale(ws, False)
+        thr_pr = st.fde_k * _robust_scale(ws, st, True)
+        thr_rr = st.fde_k * _robust_scale(ws, st, False)
         # exclusions made while outliers still pulled the estimate are undone once they fit
         # (REINCLUDE_FRACTION of the threshold: a hysteresis, so the rounds settle)
         limit = st.fde_max_fraction * n_obs
@@ -148,9 +163,9 @@ def _fault_exclusion(ws, st, s):
         for i in range(ws.n_meas):
             f = ws.meas_flags[i]
             if f & HAS_PR:
-                changed += _review(ws, i, EXCL_PR, _z(ws, i, True), thr_pr, limit)
+                changed += _review(ws, i, EXCL_PR, _z(ws, st, i, True), thr_pr, limit)
             if f & HAS_DOPP:
-                changed += _review(ws, i, EXCL_RR, _z(ws, i, False), thr_rr, limit)
+                changed += _review(ws, i, EXCL_RR, _z(ws, st, i, False), thr_rr, limit)
         if changed == 0:
             break
         p = prepare(ws, st)

@@ -22,6 +22,8 @@
 #define SSP_NO_EPHEMERIS (-17)  /* no ephemeris segment of the row's satellite covers its time tag (send the segment before the measurements) */
 #define SSP_EPHEMERIS_OVERLAP (-18)  /* an ephemeris segment overlaps one of the same satellite already held */
 #define SSP_EPHEMERIS_FULL (-19)  /* ephemeris table full (MAX_SEGMENTS segments) */
+#define SSP_CARRIER_TABLE_FULL (-20)  /* carrier table full: the buffer holds rows on at most MAX_CARRIERS distinct carrier frequencies */
+#define SSP_EPHEMERIS_IN_USE (-21)  /* the ephemeris table cannot be emptied while rows refer to it (reset the buffer, which empties both) */
 
 /* the name a results file gives a status (Status(code).name.lower()) */
 static inline const char *ssp_status_name(int code)
@@ -44,6 +46,8 @@ static inline const char *ssp_status_name(int code)
     case SSP_NO_EPHEMERIS: return "no_ephemeris";
     case SSP_EPHEMERIS_OVERLAP: return "ephemeris_overlap";
     case SSP_EPHEMERIS_FULL: return "ephemeris_full";
+    case SSP_CARRIER_TABLE_FULL: return "carrier_table_full";
+    case SSP_EPHEMERIS_IN_USE: return "ephemeris_in_use";
     default: return "unknown";
     }
 }

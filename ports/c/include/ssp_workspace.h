@@ -17,6 +17,7 @@
 #define SSP_MAX_SEGMENTS (2 * (SSP_K_MAX + 1))
 #define SSP_MAX_ITER 50
 #define SSP_MAX_CANDIDATES 8
+#define SSP_MAX_CARRIERS 4
 #define SSP_EPH_DEGREE 10
 #define SSP_EPH_NCOEF 11
 #define SSP_BLOCK_ROWS 4
@@ -49,19 +50,22 @@ typedef struct {
     int32_t dof;
     int32_t integrity_flags;
     int32_t init_rejected;
+    int32_t n_carrier;
     double meas_t_s[SSP_N_MAX];
     double meas_pr_m[SSP_N_MAX];
     double meas_rr_mps[SSP_N_MAX];
-    float meas_freq_hz[SSP_N_MAX];
-    float meas_cn0_dbhz[SSP_N_MAX];
-    float meas_sigma_pr_m[SSP_N_MAX];
-    float meas_sigma_rr_mps[SSP_N_MAX];
+    float meas_n0_per_c_s[SSP_N_MAX];
     float meas_res_pr_m[SSP_N_MAX];
     float meas_res_rr_mps[SSP_N_MAX];
-    uint16_t meas_sv[SSP_N_MAX];
     uint8_t meas_pass[SSP_N_MAX];
     uint8_t meas_seg[SSP_N_MAX];
+    uint8_t meas_carrier[SSP_N_MAX];
     uint8_t meas_flags[SSP_N_MAX];
+    double carrier_hz[SSP_MAX_CARRIERS];
+    double carrier_pr_lin_m2hz[SSP_MAX_CARRIERS];
+    double carrier_pr_quad_hz[SSP_MAX_CARRIERS];
+    double carrier_rr_lin_m2ps2hz[SSP_MAX_CARRIERS];
+    double carrier_rr_quad_hz[SSP_MAX_CARRIERS];
     double eph_t0_s[SSP_MAX_SEGMENTS];
     double eph_t1_s[SSP_MAX_SEGMENTS];
     double eph_coef[SSP_MAX_SEGMENTS][3][SSP_EPH_NCOEF];
@@ -104,6 +108,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 119728 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 93264 at the default sizes on an LP64 target */
 
 #endif

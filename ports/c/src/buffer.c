@@ -7,6 +7,7 @@ SSP_API int ssp_buffer_reset(ssp_workspace_t *ws)
     int p;
     ws->n_meas = 0;
     ws->n_pass = 0;
+    ws->n_carrier = 0;
     for (p = 0; p < SSP_P_MAX; p++) {
         ws->pass_t0_s[p] = 0.0;
         ws->pass_n_pr[p] = 0;
@@ -17,11 +18,26 @@ SSP_API int ssp_buffer_reset(ssp_workspace_t *ws)
     return ssp_eph_reset(ws);
 }
 
+/* the carrier table's entry of freq_hz, added when new; -1 when the table is full */
+static int carrier_index(ssp_workspace_t *ws, double freq_hz)
+{
+    int k;
+    for (k = 0; k < ws->n_carrier; k++)
+        if (ws->carrier_hz[k] == freq_hz)
+            return k;
+    k = ws->n_carrier;
+    if (k >= SSP_MAX_CARRIERS)
+        return -1;
+    ws->carrier_hz[k] = freq_hz;
+    ws->n_carrier = k + 1;
+    return k;
+}
+
 SSP_API int ssp_buffer_push(ssp_workspace_t *ws, const ssp_settings_t *st, double t_s, int sv, int pass_idx,
                             double pr_m, int has_pr, double dopp_hz, int has_dopp, double cn0_dbhz, int has_cn0,
                             double freq_hz)
 {
-    int n = ws->n_meas, j, seg;
+    int n = ws->n_meas, j, seg, carrier;
     if (n >= SSP_N_MAX)
         return SSP_BUFFER_FULL;
     if (pass_idx < 0 || pass_idx >= SSP_P_MAX)
@@ -42,22 +58,24 @@ SSP_API int ssp_buffer_push(ssp_workspace_t *ws, const ssp_settings_t *st, doubl
         return SSP_TIME_NOT_MONOTONIC;
     /* rows of one epoch are adjacent: one satellite twice at once is a re-sent row */
     for (j = n - 1; j >= 0 && ws->meas_t_s[j] == t_s; j--)
-        if (ws->meas_sv[j] == sv)
+        if (ssp_row_sv(ws, j) == sv)
             return SSP_DUPLICATE_ROW;
     seg = ssp_eph_find(ws, sv, t_s);
     if (seg < 0)
         return SSP_NO_EPHEMERIS;
+    carrier = carrier_index(ws, freq_hz);
+    if (carrier < 0)
+        return SSP_CARRIER_TABLE_FULL;
     if (ws->pass_n_pr[pass_idx] + ws->pass_n_rr[pass_idx] == 0)
         ws->pass_t0_s[pass_idx] = t_s;
     ws->meas_t_s[n] = t_s;
-    ws->meas_sv[n] = (uint16_t)sv;
     ws->meas_pass[n] = (uint8_t)pass_idx;
     ws->meas_seg[n] = (uint8_t)seg;
     ws->meas_pr_m[n] = has_pr ? pr_m : 0.0;
     /* the range-rate in double precision from the carrier as given */
     ws->meas_rr_mps[n] = has_dopp ? -SSP_C_MPS / freq_hz * dopp_hz : 0.0;
-    ws->meas_cn0_dbhz[n] = (float)(has_cn0 ? cn0_dbhz : 0.0);
-    ws->meas_freq_hz[n] = (float)freq_hz;
+    ws->meas_n0_per_c_s[n] = (float)(has_cn0 ? ssp_n0_per_c_s(cn0_dbhz) : 0.0);
+    ws->meas_carrier[n] = (uint8_t)carrier;
     ws->meas_flags[n] = (uint8_t)((has_pr ? SSP_HAS_PR : 0u) | (has_dopp ? SSP_HAS_DOPP : 0u)
                                   | (has_cn0 ? SSP_HAS_CN0 : 0u));
     if (has_pr)

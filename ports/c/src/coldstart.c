@@ -38,7 +38,7 @@ static int sv_seen_before(const ssp_workspace_t *ws, int i)
 {
     int j;
     for (j = 0; j < i; j++)
-        if (ws->meas_sv[j] == ws->meas_sv[i])
+        if (ssp_row_sv(ws, j) == ssp_row_sv(ws, i))
             return 1;
     return 0;
 }
@@ -50,7 +50,7 @@ static int longest_doppler_pass(const ssp_workspace_t *ws, int sv)
     for (p = 0; p < ws->n_pass; p++) {
         int count = 0;
         for (j = 0; j < ws->n_meas; j++)
-            if (ws->meas_sv[j] == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP))
+            if (ssp_row_sv(ws, j) == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP))
                 count += 1;
         if (count > best_count) {
             best_p = p;
@@ -61,18 +61,18 @@ static int longest_doppler_pass(const ssp_workspace_t *ws, int sv)
 }
 
 /* row i's zero-clock residuals into its pass's scan sums (relative to the pass's first one) */
-static void scan_add(const ssp_workspace_t *ws, double *pr_sums, double *rr_sums, int i, double rng, double rate)
+static void scan_add(const ssp_workspace_t *ws, const ssp_settings_t *st, double *pr_sums, double *rr_sums, int i,
+                     double rng, double rate)
 {
     unsigned f = ws->meas_flags[i];
     int p = ws->meas_pass[i], q = p * PR_STRIDE, r = p * RR_STRIDE;
     if (f & SSP_HAS_PR) {
-        double res = ws->meas_pr_m[i] - rng, dt, sg, w;
+        double res = ws->meas_pr_m[i] - rng, dt, w;
         if (pr_sums[q + N_PR] == 0.0)
             pr_sums[q + REF_PR] = res;
         res -= pr_sums[q + REF_PR];
         dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
-        sg = ws->meas_sigma_pr_m[i];
-        w = 1.0 / (sg * sg);
+        w = 1.0 / ssp_pr_variance(ws, st, i);
         pr_sums[q + N_PR] += 1.0;
         pr_sums[q + S_PR] += res;
         pr_sums[q + S_DT] += dt;
@@ -84,12 +84,11 @@ static void scan_add(const ssp_workspace_t *ws, double *pr_sums, double *rr_sums
         pr_sums[q + WRDT] += w * res * dt;
     }
     if (f & SSP_HAS_DOPP) {
-        double res = ws->meas_rr_mps[i] - rate, sg, w;
+        double res = ws->meas_rr_mps[i] - rate, w;
         if (rr_sums[r + N_RR] == 0.0)
             rr_sums[r + REF_RR] = res;
         res -= rr_sums[r + REF_RR];
-        sg = ws->meas_sigma_rr_mps[i];
-        w = 1.0 / (sg * sg);
+        w = 1.0 / ssp_rr_variance(ws, st, i);
         rr_sums[r + N_RR] += 1.0;
         rr_sums[r + S_RR] += res;
         rr_sums[r + W_RR] += w;
@@ -114,7 +113,7 @@ static double scan_chi2(ssp_workspace_t *ws, const ssp_settings_t *st, double rx
         int m = ssp_block_len(ws, i0, stride), j;
         ssp_model_block(ws, i0, stride, m, rx, ry, rz, &site);
         for (j = 0; j < m; j++)
-            scan_add(ws, pr_sums, rr_sums, i0 + j * stride, ws->block_scratch[0 * SSP_BLOCK_ROWS + j],
+            scan_add(ws, st, pr_sums, rr_sums, i0 + j * stride, ws->block_scratch[0 * SSP_BLOCK_ROWS + j],
                      ws->block_scratch[1 * SSP_BLOCK_ROWS + j]);
         i0 += m * stride;
     }
@@ -167,10 +166,10 @@ static int cold_start_candidates(ssp_workspace_t *ws, const ssp_settings_t *st)
             break;
         if (sv_seen_before(ws, i))
             continue;
-        sv = ws->meas_sv[i];
+        sv = ssp_row_sv(ws, i);
         p = longest_doppler_pass(ws, sv);
         for (j = i; j < ws->n_meas; j++) {
-            if (ws->meas_sv[j] == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP)) {
+            if (ssp_row_sv(ws, j) == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP)) {
                 double r_j = ws->meas_rr_mps[j];
                 if (fabs(r_j) < best_rr) {
                     best_rr = fabs(r_j);
@@ -181,13 +180,13 @@ static int cold_start_candidates(ssp_workspace_t *ws, const ssp_settings_t *st)
         if (best < 0)
             continue;
         for (j = best - 1; j >= 0; j--)
-            if (ws->meas_sv[j] == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP)
+            if (ssp_row_sv(ws, j) == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP)
                 && ws->meas_t_s[j] < ws->meas_t_s[best]) {
                 prev = j;
                 break;
             }
         for (j = best + 1; j < ws->n_meas; j++)
-            if (ws->meas_sv[j] == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP)
+            if (ssp_row_sv(ws, j) == sv && ws->meas_pass[j] == p && (ws->meas_flags[j] & SSP_HAS_DOPP)
                 && ws->meas_t_s[j] > ws->meas_t_s[best]) {
                 nxt = j;
                 break;

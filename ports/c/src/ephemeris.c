@@ -150,6 +150,9 @@ SSP_API int ssp_eph_find(const ssp_workspace_t *ws, int sv, double t)
 
 SSP_API int ssp_eph_reset(ssp_workspace_t *ws)
 {
+    /* a row's satellite and orbit are its segment's: not while rows refer to them */
+    if (ws->n_meas > 0)
+        return SSP_EPHEMERIS_IN_USE;
     ws->n_seg = 0;
     return SSP_CONVERGED;
 }

@@ -207,18 +207,26 @@ SSP_API double ssp_chip_rate_for(double freq_hz)
     return freq_hz < 1.3e9 ? 10.23e6 : 1.023e6;
 }
 
-SSP_API double ssp_dll_sigma_m(double cn0_dbhz, double chip_rate_cps, double bw_hz, double spacing_chip,
-                               double t_coh_s)
+/* code tracking (non-coherent early-minus-late DLL, Kaplan & Hegarty 8.57) noise as a polynomial
+ * in u = N0 / C: sigma^2 = lin u (1 + quad u) */
+SSP_API void ssp_dll_variance_coefficients(double chip_rate_cps, double bw_hz, double spacing_chip, double t_coh_s,
+                                           double *lin, double *quad)
 {
-    /* non-coherent early-minus-late DLL (Kaplan & Hegarty 8.57) */
-    double cn0 = pow(10.0, cn0_dbhz / 10.0);
-    double var_chip2 = bw_hz * spacing_chip / (2.0 * cn0) * (1.0 + 2.0 / (t_coh_s * cn0 * (2.0 - spacing_chip)));
-    return SSP_C_MPS / chip_rate_cps * sqrt(var_chip2);
+    double chip_m = SSP_C_MPS / chip_rate_cps;
+    *lin = chip_m * chip_m * bw_hz * spacing_chip / 2.0;
+    *quad = 2.0 / (t_coh_s * (2.0 - spacing_chip));
 }
 
-SSP_API double ssp_fll_sigma_mps(double cn0_dbhz, double freq_hz, double bw_hz, double t_coh_s)
+/* FLL noise as range-rate, the same form */
+SSP_API void ssp_fll_variance_coefficients(double freq_hz, double bw_hz, double t_coh_s, double *lin, double *quad)
 {
-    double cn0 = pow(10.0, cn0_dbhz / 10.0);
-    double sigma_hz = sqrt(4.0 * bw_hz / cn0 * (1.0 + 1.0 / (t_coh_s * cn0))) / (2.0 * SSP_PI * t_coh_s);
-    return sigma_hz * SSP_C_MPS / freq_hz;
+    double lam_m = SSP_C_MPS / freq_hz;
+    double k = lam_m / (2.0 * SSP_PI * t_coh_s);
+    *lin = 4.0 * bw_hz * k * k;
+    *quad = 1.0 / t_coh_s;
+}
+
+SSP_API double ssp_n0_per_c_s(double cn0_dbhz)
+{
+    return pow(10.0, -cn0_dbhz / 10.0);
 }

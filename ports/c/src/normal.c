@@ -37,12 +37,12 @@ static void add_outer(ssp_mat_t *m, int b, const double h[5], const double w[5])
 }
 
 /* one used observation: its chi-square term, and by mode its terms of the normal equations
- * (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2) */
+ * (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2 = var) */
 static double observe(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int mode, int b, const double h[5], double res,
-                      double sig)
+                      double var)
 {
     if (mode != SSP_ACC_COST) {
-        double w = mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / (sig * sig);
+        double w = mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var;
         double wh[5];
         int a;
         for (a = 0; a < 5; a++)
@@ -54,13 +54,13 @@ static double observe(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int mode, in
         rhs[b + 1] += wh[4] * res;
         add_outer(nmat, b, h, wh);
         if (mode == SSP_ACC_SANDWICH) {
-            double w_aux = sig * sig, wa[5];
+            double w_aux = var, wa[5];
             for (a = 0; a < 5; a++)
                 wa[a] = w_aux * h[a];
             add_outer(aux, b, h, wa);
         }
     }
-    return (res / sig) * (res / sig);
+    return res * res / var;
 }
 
 static void symmetrize(ssp_mat_t *mat, int n)
@@ -222,7 +222,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                     double h[5];
                     h[0] = BLK(ws, BLK_GX, j); h[1] = BLK(ws, BLK_GY, j); h[2] = BLK(ws, BLK_GZ, j);
                     h[3] = 1.0; h[4] = dt;
-                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ws->meas_sigma_pr_m[i]);
+                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ssp_pr_variance(ws, st, i));
                     cost_unw += res * res;
                 }
             }
@@ -233,7 +233,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                     double h[5];
                     h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
                     h[3] = 0.0; h[4] = 1.0;
-                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ws->meas_sigma_rr_mps[i]);
+                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ssp_rr_variance(ws, st, i));
                     cost_unw += res * res;
                 }
             }
@@ -244,7 +244,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         /* height pseudo-measurement: d h / d r is the local up vector */
         double res = st->height_aid_m - site.h, h[5];
         h[0] = site.up[0]; h[1] = site.up[1]; h[2] = site.up[2]; h[3] = 0.0; h[4] = 0.0;
-        chi2 += observe(nmat, rhs, aux, mode, 3, h, res, st->height_aid_sigma_m);
+        chi2 += observe(nmat, rhs, aux, mode, 3, h, res, st->height_aid_sigma_m * st->height_aid_sigma_m);
         cost_unw += res * res;
     }
     if (st->clock_prior)

@@ -1,5 +1,5 @@
 /* Settings check and the preparation every solve starts with (firmware_ref/kernels/prepare.py):
- * sigmas per row, the pass table's pinned flags, the active state size, the observation counts. */
+ * the carriers' noise models, the pass table's pinned flags, the active state size, the observation counts. */
 #include <math.h>
 
 #include "ssp_internal.h"
@@ -11,6 +11,34 @@ SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots)
            && !(st->clock_prior && st->solver == SSP_SOLVER_GN) ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
 }
 
+/* row i's variance of one observable: its carrier's tracking noise at its C/N0, lin u (1 + quad u)
+ * with u = N0 / C (or the fixed sigma squared), times its pass's scale squared; no power or root */
+static inline double row_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i, const double *pass_scale,
+                                  const double *lin, const double *quad, double sigma)
+{
+    double s = pass_scale[ws->meas_pass[i]], v;
+    if (st->weight_mode == SSP_WEIGHT_CN0 && (ws->meas_flags[i] & SSP_HAS_CN0)) {
+        int k = ws->meas_carrier[i];
+        double u = ws->meas_n0_per_c_s[i];
+        v = lin[k] * u * (1.0 + quad[k] * u);
+    } else {
+        v = sigma * sigma;
+    }
+    return v * (s * s);
+}
+
+SSP_API double ssp_pr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i)
+{
+    return row_variance(ws, st, i, ws->pass_scale_pr, ws->carrier_pr_lin_m2hz, ws->carrier_pr_quad_hz,
+                        st->sigma_pr_m);
+}
+
+SSP_API double ssp_rr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i)
+{
+    return row_variance(ws, st, i, ws->pass_scale_rr, ws->carrier_rr_lin_m2ps2hz, ws->carrier_rr_quad_hz,
+                        st->sigma_rr_mps);
+}
+
 /* seconds from the first to the last row of pass p when one satellite made all its rows;
  * infinity when several did */
 static double single_satellite_span(const ssp_workspace_t *ws, int p)
@@ -19,9 +47,9 @@ static double single_satellite_span(const ssp_workspace_t *ws, int p)
     int sv = -1, i;
     for (i = 0; i < ws->n_meas; i++) {
         if (ws->meas_pass[i] == p) {
-            if (sv >= 0 && ws->meas_sv[i] != sv)
+            if (sv >= 0 && ssp_row_sv(ws, i) != sv)
                 return INFINITY;
-            sv = ws->meas_sv[i];
+            sv = ssp_row_sv(ws, i);
             t_last = ws->meas_t_s[i];
         }
     }
@@ -31,22 +59,18 @@ static double single_satellite_span(const ssp_workspace_t *ws, int p)
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
     int s = ssp_settings_check(st, SSP_MAX_ITER);
-    int n_obs = 0, n_unknown = 3, undetermined = 0, i, p;
+    int n_obs = 0, n_unknown = 3, undetermined = 0, i, p, k;
     if (s != SSP_CONVERGED)
         return s;
+    for (k = 0; k < ws->n_carrier; k++) {
+        double f = ws->carrier_hz[k];
+        ssp_dll_variance_coefficients(ssp_chip_rate_for(f), st->dll_bw_hz, st->dll_spacing_chip, st->t_coh_s,
+                                      &ws->carrier_pr_lin_m2hz[k], &ws->carrier_pr_quad_hz[k]);
+        ssp_fll_variance_coefficients(f, st->fll_bw_hz, st->t_coh_s, &ws->carrier_rr_lin_m2ps2hz[k],
+                                      &ws->carrier_rr_quad_hz[k]);
+    }
     for (i = 0; i < ws->n_meas; i++) {
         unsigned flags = ws->meas_flags[i];
-        double sig_pr, sig_rr;
-        if (st->weight_mode == SSP_WEIGHT_CN0 && (flags & SSP_HAS_CN0)) {
-            double f = ws->meas_freq_hz[i], cn0 = ws->meas_cn0_dbhz[i];
-            sig_pr = ssp_dll_sigma_m(cn0, ssp_chip_rate_for(f), st->dll_bw_hz, st->dll_spacing_chip, st->t_coh_s);
-            sig_rr = ssp_fll_sigma_mps(cn0, f, st->fll_bw_hz, st->t_coh_s);
-        } else {
-            sig_pr = st->sigma_pr_m;
-            sig_rr = st->sigma_rr_mps;
-        }
-        ws->meas_sigma_pr_m[i] = (float)(sig_pr * ws->pass_scale_pr[ws->meas_pass[i]]);
-        ws->meas_sigma_rr_mps[i] = (float)(sig_rr * ws->pass_scale_rr[ws->meas_pass[i]]);
         if ((flags & SSP_HAS_PR) && !(flags & SSP_EXCL_PR))
             n_obs += 1;
         if ((flags & SSP_HAS_DOPP) && !(flags & SSP_EXCL_RR))

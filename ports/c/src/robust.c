@@ -6,47 +6,58 @@
 
 #define KEEP_INPUT_FLAGS (SSP_HAS_PR | SSP_HAS_DOPP | SSP_HAS_CN0)
 
-/* |res / sigma| of row i's pseudorange (use_pr) or range-rate, in double precision */
-static double z_of(const ssp_workspace_t *ws, int i, int use_pr)
+/* (res / sigma)^2 of row i's pseudorange (use_pr) or range-rate, in double precision */
+static double z2_of(const ssp_workspace_t *ws, const ssp_settings_t *st, int i, int use_pr)
 {
-    if (use_pr)
-        return fabs((double)ws->meas_res_pr_m[i] / (double)ws->meas_sigma_pr_m[i]);
-    return fabs((double)ws->meas_res_rr_mps[i] / (double)ws->meas_sigma_rr_mps[i]);
+    double res;
+    if (use_pr) {
+        res = ws->meas_res_pr_m[i];
+        return res * res / ssp_pr_variance(ws, st, i);
+    }
+    res = ws->meas_res_rr_mps[i];
+    return res * res / ssp_rr_variance(ws, st, i);
 }
 
-/* z_of an included observation of one type in pass pass_idx (-1: any), else -1 */
-static double abs_z(const ssp_workspace_t *ws, int i, int use_pr, int pass_idx)
+/* |res / sigma| */
+static double z_of(const ssp_workspace_t *ws, const ssp_settings_t *st, int i, int use_pr)
+{
+    return sqrt(z2_of(ws, st, i, use_pr));
+}
+
+/* z2_of an included observation of one type in pass pass_idx (-1: any), else -1 */
+static double abs_z2(const ssp_workspace_t *ws, const ssp_settings_t *st, int i, int use_pr, int pass_idx)
 {
     unsigned f = ws->meas_flags[i];
     int used;
     if (pass_idx >= 0 && ws->meas_pass[i] != pass_idx)
         return -1.0;
     used = use_pr ? (f & SSP_HAS_PR) && !(f & SSP_EXCL_PR) : (f & SSP_HAS_DOPP) && !(f & SSP_EXCL_RR);
-    return used ? z_of(ws, i, use_pr) : -1.0;
+    return used ? z2_of(ws, st, i, use_pr) : -1.0;
 }
 
 /* 1.4826 * median |res / sigma| (at least 1), the median by bisection on its value: no scratch
- * of N_MAX entries, no reordering */
-static double robust_scale(const ssp_workspace_t *ws, int use_pr, int pass_idx)
+ * of N_MAX entries, no reordering; rows compared squared (no root per row and step) */
+static double robust_scale(const ssp_workspace_t *ws, const ssp_settings_t *st, int use_pr, int pass_idx)
 {
     int m = 0, k, i, it;
-    double hi = 0.0, lo = 0.0;
+    double hi2 = 0.0, lo = 0.0, hi;
     for (i = 0; i < ws->n_meas; i++) {
-        double z = abs_z(ws, i, use_pr, pass_idx);
-        if (z >= 0.0) {
+        double z2 = abs_z2(ws, st, i, use_pr, pass_idx);
+        if (z2 >= 0.0) {
             m += 1;
-            hi = ssp_max(hi, z);
+            hi2 = ssp_max(hi2, z2);
         }
     }
     if (m == 0)
         return 1.0;
     k = m / 2;
+    hi = sqrt(hi2);
     for (it = 0; it < SSP_MEDIAN_BISECTIONS; it++) {
-        double mid = 0.5 * (lo + hi);
+        double mid = 0.5 * (lo + hi), mid2 = mid * mid;
         int count = 0;
         for (i = 0; i < ws->n_meas; i++) {
-            double z = abs_z(ws, i, use_pr, pass_idx);
-            if (0.0 <= z && z <= mid)
+            double z2 = abs_z2(ws, st, i, use_pr, pass_idx);
+            if (0.0 <= z2 && z2 <= mid2)
                 count += 1;
         }
         if (count >= k + 1)
@@ -79,7 +90,7 @@ SSP_API int ssp_reweight_passes(ssp_workspace_t *ws, const ssp_settings_t *st, i
         return s;
     ssp_accumulate(ws, st, ws->x, SSP_ACC_COST, ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
     for (p = 0; p < ws->n_pass; p++) {
-        double k_pr = robust_scale(ws, 1, p), k_rr = robust_scale(ws, 0, p);
+        double k_pr = robust_scale(ws, st, 1, p), k_rr = robust_scale(ws, st, 0, p);
         if (k_pr > st->reweight_ratio) {
             ws->pass_scale_pr[p] = k_pr;
             changed = 1;
@@ -126,15 +137,15 @@ SSP_API int ssp_fault_exclusion(ssp_workspace_t *ws, const ssp_settings_t *st, i
         double chi2, cost, thr_pr, thr_rr, limit;
         int changed = 0, p;
         ssp_accumulate(ws, st, ws->x, SSP_ACC_COST, ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
-        thr_pr = st->fde_k * robust_scale(ws, 1, -1);
-        thr_rr = st->fde_k * robust_scale(ws, 0, -1);
+        thr_pr = st->fde_k * robust_scale(ws, st, 1, -1);
+        thr_rr = st->fde_k * robust_scale(ws, st, 0, -1);
         limit = st->fde_max_fraction * n_obs;
         for (i = 0; i < ws->n_meas; i++) {
             unsigned f = ws->meas_flags[i];
             if (f & SSP_HAS_PR)
-                changed += review(ws, i, SSP_EXCL_PR, z_of(ws, i, 1), thr_pr, limit);
+                changed += review(ws, i, SSP_EXCL_PR, z_of(ws, st, i, 1), thr_pr, limit);
             if (f & SSP_HAS_DOPP)
-                changed += review(ws, i, SSP_EXCL_RR, z_of(ws, i, 0), thr_rr, limit);
+                changed += review(ws, i, SSP_EXCL_RR, z_of(ws, st, i, 0), thr_rr, limit);
         }
         if (changed == 0)
             break;

@@ -18,6 +18,8 @@ typedef double ssp_mat_t[SSP_N_STATE];   /* a row of an N_STATE x N_STATE matrix
 
 /* ephemeris.c */
 SSP_API int ssp_finite(double v);
+/* a row's satellite: its segment's */
+static inline int ssp_row_sv(const ssp_workspace_t *ws, int i) { return ws->eph_sv[ws->meas_seg[i]]; }
 SSP_API void ssp_eph_state(const ssp_workspace_t *ws, int seg, double t, double out[6]);
 SSP_API void ssp_eph_normalised_time(double t0, double t1, double t, double *u, double *inv_half);
 /* position, velocity, acceleration, jerk per axis (out[0..11] as px py pz vx ... jz) */
@@ -34,11 +36,14 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
 SSP_API void ssp_tropo_delay_and_rate(double zenith_m, double dzenith_dh, const double up[3], const double u[3],
                                       const double vr[3], double inv_rho, double inv_r, double out[8]);
 SSP_API double ssp_chip_rate_for(double freq_hz);
-SSP_API double ssp_dll_sigma_m(double cn0_dbhz, double chip_rate_cps, double bw_hz, double spacing_chip,
-                               double t_coh_s);
-SSP_API double ssp_fll_sigma_mps(double cn0_dbhz, double freq_hz, double bw_hz, double t_coh_s);
+SSP_API void ssp_dll_variance_coefficients(double chip_rate_cps, double bw_hz, double spacing_chip, double t_coh_s,
+                                           double *lin, double *quad);
+SSP_API void ssp_fll_variance_coefficients(double freq_hz, double bw_hz, double t_coh_s, double *lin, double *quad);
+SSP_API double ssp_n0_per_c_s(double cn0_dbhz);
 /* prepare.c */
 SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots);
+SSP_API double ssp_pr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i);
+SSP_API double ssp_rr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i);
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st);
 SSP_API int ssp_clock_link(const ssp_workspace_t *ws, const ssp_settings_t *st, int p);
 /* normal.c */
