@@ -95,10 +95,13 @@ def cmd_scenario(args) -> int:
 
     try:
         overrides = {"rate_hz": args.rate, "oscillator": args.oscillator, "environment": args.environment,
-                     "signal": args.signal, "n_passes": args.passes, "mask_deg": args.mask}
+                     "signal": args.signal, "n_passes": args.passes, "mask_deg": args.mask, "utc0_h": args.utc_hour}
         if args.tle:
             overrides.update(constellation="tle", tle=_read_tle(args.tle), min_max_elevation_deg=0.0)
         sc = scenario(args.name, args.errors, **overrides)
+        if args.iono is not None:
+            sc = replace(sc, errors=replace(sc.errors, iono_level=args.iono))
+            sc.validate()
         if any(v is not None for v in (args.lat, args.lon, args.h)):
             lat, lon, h = sc.user_lla
             sc = replace(sc, user_lla=(args.lat if args.lat is not None else lat,
@@ -121,6 +124,38 @@ def cmd_scenario(args) -> int:
         print(f"  pass {p.pass_id}: sv {p.sv}, {p.t_rise_s:.0f}-{p.t_set_s:.0f} s, max elevation "
               f"{p.max_elevation_deg:.1f} deg, {p.n_rows} rows above the tracking threshold", file=sys.stderr)
     print(f"wrote {out} ({len(ses.meas)} rows) and {truth_path}")
+    return 0
+
+
+def cmd_iono(args) -> int:
+    from .ionosphere import LEVELS, broadcast_coefficients, broadcast_removal
+    from .scenarios import MONTREAL
+
+    if args.seeds < 1:
+        return _fail(f"--seeds must be at least 1, got {args.seeds}")
+    sites = ([(lat, args.lon if args.lon is not None else 0.0) for lat in args.lat] if args.lat
+             else [MONTREAL[:2], (0.0, 0.0), (30.0, 0.0), (60.0, 0.0)])
+    for lat, lon in sites:
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):
+            return _fail(f"site {lat}, {lon}: latitude must be in [-90, 90] and longitude in [-180, 360]")
+    rows = [broadcast_removal(lv, lat, lon, range(args.seeds)) for lv in (args.level or list(LEVELS))
+            for lat, lon in sites]
+    if args.json:
+        for r in rows:
+            r["alpha"], r["beta"] = (list(v) for v in broadcast_coefficients(r["level"]))
+        print(json.dumps(rows, indent=1))
+        return 0
+    print("truth ionosphere levels (vertical TEC at the anomaly crests by day / night floor) and their "
+          "broadcast Klobuchar sets:")
+    for lv in args.level or list(LEVELS):
+        a, b = broadcast_coefficients(lv)
+        print(f"  {lv:8s} {LEVELS[lv].day_tecu:5.1f} / {LEVELS[lv].night_tecu:4.1f} TECU ({LEVELS[lv].description}); "
+              f"alpha {' '.join(f'{v:.4e}' for v in a)}  beta {' '.join(f'{v:.4e}' for v in b)}")
+    print(f"slant delay at GPS L1 over a day ({args.seeds} days of weather), before and after the broadcast set:")
+    print(f"{'level':8s} {'lat':>6s} {'lon':>7s} {'rms':>7s} {'after':>7s} {'removed':>8s} {'mean after':>10s}")
+    for r in rows:
+        print(f"{r['level']:8s} {r['lat_deg']:6.1f} {r['lon_deg']:7.1f} {r['rms_m']:6.2f}m {r['rms_after_m']:6.2f}m "
+              f"{100 * r['removed']:7.1f}% {r['mean_after_m']:9.2f}m")
     return 0
 
 
@@ -280,6 +315,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--environment", help="outdoor, window or indoor")
     s.add_argument("--signal", choices=("X1", "X5"), help="carrier (default X1)")
     s.add_argument("--tle", type=Path, help="a TLE file: the satellite is propagated with SGP4 instead")
+    s.add_argument("--iono", metavar="LEVEL",
+                   help="ionosphere: residual (default: a constant 7.5 TECU standing for what a broadcast "
+                        "model leaves) or a day level, quiet, typical or active: the whole truth "
+                        "ionosphere, that day's weather from the seed ('ssp-emu iono' shows them)")
+    s.add_argument("--utc-hour", type=float, metavar="H",
+                   help="UTC hour of day at t = 0 (the truth ionosphere's local time; default 0)")
+    io = sub.add_parser("iono", help="the truth ionosphere's day levels and what their broadcast "
+                                     "(Klobuchar) sets remove over a day")
+    io.add_argument("--level", choices=("quiet", "typical", "active"), action="append",
+                    help="day level (repeatable; default all three)")
+    io.add_argument("--lat", type=float, action="append", help="site latitude [deg] (repeatable; "
+                    "default Montreal, 0, 30, 60)")
+    io.add_argument("--lon", type=float, default=None, help="site longitude [deg] for --lat (default 0)")
+    io.add_argument("--seeds", type=int, default=20, help="days of weather (seeds) per site (default 20)")
+    io.add_argument("--json", action="store_true", help="JSON on stdout")
     t = sub.add_parser("table1", help="the paper's Table 1 from the orbit models, beside the paper's values")
     t.add_argument("--json", action="store_true", help="JSON on stdout")
     t.add_argument("--no-sampling", action="store_true", help="closed forms only (skip the propagation)")
@@ -322,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     commands = {"list": cmd_list, "scenario": cmd_scenario, "table1": cmd_table1, "plot": cmd_plot,
-                "budget": cmd_budget, "stream": cmd_stream}
+                "budget": cmd_budget, "stream": cmd_stream, "iono": cmd_iono}
     return commands[args.cmd](args)
 
 

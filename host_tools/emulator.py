@@ -32,6 +32,8 @@ from firmware_ref.settings import DEFAULTS as SOLVER_DEFAULTS
 
 from .clock import bias_drift_m, oscillator, simulate_clock
 from .ephemeris import EphemerisError, fit_orbit
+from .ionosphere import LEVELS as IONO_LEVELS
+from .ionosphere import TruthIonosphere, broadcast_coefficients
 from .link import ENVIRONMENTS, Receiver, cn0_dbhz, fading_db
 from .observables import Atmosphere, exact_observables
 from .orbits import CircularOrbit, TleOrbit, find_passes
@@ -61,8 +63,12 @@ class Errors:
     # truth zenith delay = standard atmosphere x (1 + N(0, this)): 2 % is ~5 cm, the usual error
     # of a standard-atmosphere model (mostly the wet part)
     tropo_scale_sigma: float = 0.02
-    # vertical TEC left after the receiver's broadcast ionosphere model (not emulated: a typical
-    # 15 TECU day, half removed by a Klobuchar-class model); the solver has no model of its own
+    # the ionosphere: "residual" stands for what a broadcast model leaves, a constant vertical TEC
+    # vtec_tecu (the solver has no model of its own yet); a day level of host_tools.ionosphere
+    # ("quiet", "typical", "active") is the whole truth ionosphere at the pierce point, with that
+    # day's weather drawn from the seed, and the Klobuchar set broadcast for it (Session.broadcast_iono;
+    # on a typical day it removes 56-59 % of the RMS slant delay, docs/emulator.md)
+    iono_level: str = "residual"
     vtec_tecu: float = 7.5
     eph_pos_sigma_m: float = 0.5        # per axis: constant + once-per-revolution terms
     # per axis, a constant broadcast velocity error beyond the position error's own rate (0: none;
@@ -99,6 +105,8 @@ class Scenario:
     iov_node_offset_deg: float = 5.0    # pulsar-iov geometry relative to the user's meridian
     iov_arg_lat_deg: float = 25.0
     tle: tuple[str, str] | None = None
+    utc0_h: float = 0.0                # UTC hour of day at t = 0 (the truth ionosphere's local time); a
+                                       # TLE scenario takes its epoch's
     oscillator_scale: float = 1.0      # multiplies the oscillator's Allan deviation (campaign sweeps)
     fll_bw_hz: float = SOLVER_DEFAULTS["fll_bw_hz"]   # the receiver's FLL: Doppler noise ~ sqrt(bandwidth)
 
@@ -119,6 +127,9 @@ class Scenario:
             (0.0 < self.oscillator_scale <= 1e4, f"oscillator_scale {self.oscillator_scale} is outside (0, 1e4]"),
             (1e-3 <= self.fll_bw_hz <= 1e3, f"fll_bw_hz {self.fll_bw_hz} is outside [1e-3, 1e3]"),
             (self.errors.eph_vel_sigma_mps >= 0.0, f"eph_vel_sigma_mps {self.errors.eph_vel_sigma_mps} < 0"),
+            (self.errors.iono_level in ("residual", *IONO_LEVELS),
+             f"unknown ionosphere level {self.errors.iono_level!r}; known: residual, {', '.join(IONO_LEVELS)}"),
+            (0.0 <= self.utc0_h < 24.0, f"utc0_h {self.utc0_h} is outside [0, 24)"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -162,6 +173,8 @@ class Session:
     clock_bias_m: np.ndarray
     clock_drift_mps: np.ndarray
     budget: dict
+    # the Klobuchar set (alpha, beta) broadcast for a truth-ionosphere day; None for "residual"
+    broadcast_iono: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
     def truth(self) -> dict:
         """The truth sidecar of spec/measurement-log-v1.md."""
@@ -235,6 +248,14 @@ def _epochs(p, rate_hz: float, max_window_s: float) -> np.ndarray:
     return np.arange(k0, k1 + 1) / rate_hz
 
 
+def _utc0_s(sc) -> float:
+    """UTC seconds of day at t = 0: a TLE's epoch, else the scenario's utc0_h."""
+    if sc.constellation != "tle":
+        return 3600.0 * sc.utc0_h
+    jd = TleOrbit(*sc.tle).epoch_jd
+    return 86400.0 * ((jd - 0.5) % 1.0)
+
+
 def _epoch_utc(sc) -> str | None:
     """The UTC instant of t = 0: a TLE's epoch (its orbit is propagated from there); None for the
     modelled constellations, which have no calendar."""
@@ -259,8 +280,8 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     over days; ``emulate`` hands in the scenario's own choice). Pass ids are the list's indices."""
     sc.validate()
     err = sc.errors
-    streams = dict(zip(("clock", "noise", "atmo", "eph", "satclk", "mp", "fade", "init"),
-                       (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8))))
+    streams = dict(zip(("clock", "noise", "atmo", "eph", "satclk", "mp", "fade", "init", "iono"),
+                       (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9))))
     user = lla_to_ecef(*sc.user_lla)
     freq = SIGNALS[sc.signal]
     env = ENVIRONMENTS[sc.environment]
@@ -268,6 +289,11 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     osc = oscillator(sc.oscillator).scaled(sc.oscillator_scale)
 
     tropo_scale = 1.0 + streams["atmo"].normal(0.0, err.tropo_scale_sigma) if err.troposphere else 0.0
+    truth_iono, broadcast = None, None
+    if err.ionosphere and err.iono_level != "residual":
+        truth_iono = TruthIonosphere.draw(err.iono_level, streams["iono"], sc.user_lla[0], sc.user_lla[1],
+                                          _utc0_s(sc))
+        broadcast = broadcast_coefficients(err.iono_level)
     budget = {
         "oscillator": {"name": osc.name, "h0": osc.h0, "h_2": osc.h_2, "wander": err.clock_wander,
                        "description": osc.description},
@@ -275,7 +301,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
                            "dll_spacing_chip": SOLVER_DEFAULTS["dll_spacing_chip"],
                            "fll_bw_hz": sc.fll_bw_hz, "t_coh_s": SOLVER_DEFAULTS["t_coh_s"]},
         "troposphere": {"on": err.troposphere, "truth_scale_of_standard": tropo_scale},
-        "ionosphere": {"on": err.ionosphere, "vtec_tecu": err.vtec_tecu if err.ionosphere else 0.0},
+        "ionosphere": _iono_budget(err, truth_iono, broadcast),
         "ephemeris": {"on": err.ephemeris, "pos_sigma_m_per_axis": err.eph_pos_sigma_m,
                       "extra_vel_sigma_mps_per_axis": err.eph_vel_sigma_mps},
         "sat_clock": {"on": err.sat_clock, "sigma_m": err.sat_clock_sigma_m,
@@ -303,8 +329,8 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     for k, sv, orbit, p, t in per_pass:
         altitude = _altitude_m(orbit)
         atm = Atmosphere(tropo_scale=tropo_scale,
-                         vtec_tecu=err.vtec_tecu if err.ionosphere else 0.0,
-                         sat_altitude_m=altitude, freq_hz=freq)
+                         vtec_tecu=err.vtec_tecu if err.ionosphere and truth_iono is None else 0.0,
+                         sat_altitude_m=altitude, freq_hz=freq, ionosphere=truth_iono)
         ob = exact_observables(orbit, user, t, atm)
         idx = np.searchsorted(t_all, t)
         # the receiver keeps its clock within a millisecond by whole-millisecond jumps when it
@@ -374,4 +400,20 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
         cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq), ephemeris=Ephemeris.concat(segments),
         epoch_utc=_epoch_utc(sc))
     return Session(sc, seed, meas, user, passes, cat["el"], cat["spr"], cat["srr"], cat["bias"],
-                   cat["drift"], budget)
+                   cat["drift"], budget, broadcast)
+
+
+def _iono_budget(err: Errors, truth: TruthIonosphere | None, broadcast) -> dict:
+    """The ionosphere's entry of the error budget (truth sidecar)."""
+    if not err.ionosphere:
+        return {"on": False, "level": err.iono_level, "vtec_tecu": 0.0}
+    if truth is None:
+        return {"on": True, "level": "residual", "vtec_tecu": err.vtec_tecu}
+    lv = truth.level
+    return {"on": True, "level": lv.name, "day_tecu": lv.day_tecu, "night_tecu": lv.night_tecu,
+            "weather": {"level_factor": truth.level_factor, "peak_shift_h": truth.peak_shift_h,
+                        "gradient_per_1000km": [1e6 * g for g in truth.gradient_per_m],
+                        "waves": [{"amplitude": w[0], "k_north_per_m": w[1], "k_east_per_m": w[2],
+                                   "omega_radps": w[3], "phase_rad": w[4]} for w in truth.waves]},
+            "utc0_s": truth.utc0_s,
+            "broadcast_klobuchar": {"alpha": list(broadcast[0]), "beta": list(broadcast[1])}}

@@ -7,8 +7,10 @@ of the solved paths (a seven-point stencil), and the satellite state handed to t
 ECEF state at transmit time in the ECEF frame of transmit time.
 
 Propagation delays ride on the same geometry: the troposphere (the Saastamoinen zenith delay of
-``firmware_ref.kernels.models`` times a truth scale factor, the same mapping) and the ionosphere above the
-satellite's shell (``ionosphere_delay_m``), each with its numerically differentiated rate.
+``firmware_ref.kernels.models`` times a truth scale factor, the same mapping) and the ionosphere below the
+satellite (``ionosphere_delay_m``: a constant vertical TEC, or the day's truth ionosphere of
+``host_tools.ionosphere`` at the pierce point), each with its numerically differentiated rate (for the
+truth ionosphere that rate includes the pierce point's motion through the day's gradients).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.kernels.models import tropo_mapping, tropo_zenith_m
 
+from .ionosphere import EARTH_RADIUS_M, IONO_K, IONO_SHELL_M, TECU, TruthIonosphere
 from .orbits import ecef_to_eci_position, eci_to_ecef
 
 LIGHT_TIME_ITER = 12   # plenty: the fixed point contracts by v/c ~ 3e-5 per iteration
@@ -29,10 +32,7 @@ DERIV_STEP_S = 1.0     # seven-point stencil step: truncation h^6 / 140 times th
                        # derivative (2 s left +-9e-6 m/s around an ISS pass's closest approach, a
                        # systematic that moved the exact-data fix 3.8 cm; 1 s leaves 1e-7), and
                        # SGP4's ~1e-6 m position noise gives ~7e-6 m/s of white noise in the rate
-EARTH_RADIUS_M = 6371e3
-IONO_SHELL_M = 350e3     # thin-shell height for the obliquity factor, and the F2 peak
 IONO_TOPSIDE_SCALE_M = 100e3  # Chapman scale height of the topside, for the fraction below the orbit
-IONO_K = 40.3            # group delay = 40.3 TEC / f^2 [m, TEC in electrons / m^2]
 
 
 @dataclass
@@ -55,13 +55,15 @@ class Observables:
 @dataclass(frozen=True)
 class Atmosphere:
     """Truth atmosphere: tropo_scale multiplies the standard-atmosphere zenith delay (0 = none);
-    vtec_tecu is the vertical total electron content (0 = none); sat_altitude_m sets how much of it
-    lies below the satellite; freq_hz the carrier."""
+    the ionosphere is ``ionosphere`` (the day's truth) when given, else a constant vertical total
+    electron content vtec_tecu (0 = none); sat_altitude_m sets how much of it lies below the
+    satellite; freq_hz the carrier."""
 
     tropo_scale: float = 0.0
     vtec_tecu: float = 0.0
     sat_altitude_m: float = 520e3
     freq_hz: float = 1593.3225e6
+    ionosphere: TruthIonosphere | None = None
 
 
 def iono_fraction_below(altitude_m: float) -> float:
@@ -71,14 +73,18 @@ def iono_fraction_below(altitude_m: float) -> float:
     return math.exp(-math.exp(-z))
 
 
-def ionosphere_delay_m(sin_el, atm: Atmosphere):
-    """Slant ionospheric group delay [m]: 40.3 VTEC F(h_sat) / f^2 times the thin-shell obliquity."""
+def ionosphere_delay_m(lat_deg, lon_deg, az_rad, sin_el, t_s, atm: Atmosphere):
+    """Slant ionospheric group delay [m]: 40.3 VTEC F(h_sat) / f^2 times the thin-shell obliquity,
+    VTEC at the pierce point of the truth ionosphere or the constant vtec_tecu."""
+    below = iono_fraction_below(atm.sat_altitude_m)
+    el = np.arcsin(np.clip(sin_el, -1.0, 1.0))
+    if atm.ionosphere is not None:
+        return atm.ionosphere.slant_delay_m(lat_deg, lon_deg, az_rad, el, t_s, atm.freq_hz, below)
     if atm.vtec_tecu == 0.0:
         return np.zeros_like(sin_el)
     cos_el = np.sqrt(np.clip(1.0 - sin_el**2, 0.0, 1.0))
     obliq = 1.0 / np.sqrt(1.0 - (EARTH_RADIUS_M * cos_el / (EARTH_RADIUS_M + IONO_SHELL_M)) ** 2)
-    tec = atm.vtec_tecu * 1e16 * iono_fraction_below(atm.sat_altitude_m)
-    return IONO_K * tec / atm.freq_hz**2 * obliq
+    return IONO_K * atm.vtec_tecu * TECU * below / atm.freq_hz**2 * obliq
 
 
 def _light_time(orbit, user_ecef: np.ndarray, t_rx: np.ndarray):
@@ -102,14 +108,17 @@ def _paths(orbit, user_ecef, t_rx, atm: Atmosphere):
     los_e = np.stack([c * los_i[:, 0] + s * los_i[:, 1], -s * los_i[:, 0] + c * los_i[:, 1],
                       los_i[:, 2]], axis=-1)
     lat, lon, h = geodetic_from_ecef(*map(float, user_ecef))
-    up = np.array(enu_basis(lat, lon)[6:9])
+    basis = enu_basis(lat, lon)
+    east, north, up = np.array(basis[0:3]), np.array(basis[3:6]), np.array(basis[6:9])
     sin_el = los_e @ up / np.linalg.norm(los_e, axis=-1)
+    az = np.arctan2(los_e @ east, los_e @ north)
     if atm.tropo_scale != 0.0:
         zen = atm.tropo_scale * tropo_zenith_m(lat, h)
         trop = np.array([zen * tropo_mapping(v)[0] for v in sin_el])
     else:
         trop = np.zeros_like(rng)
-    return rng, trop, ionosphere_delay_m(sin_el, atm), np.arcsin(sin_el), tau
+    iono = ionosphere_delay_m(math.degrees(lat), math.degrees(lon), az, sin_el, t_rx, atm)
+    return rng, trop, iono, np.arcsin(sin_el), tau
 
 
 STENCIL = ((-3, -1.0), (-2, 9.0), (-1, -45.0), (1, 45.0), (2, -9.0), (3, 1.0))  # / (60 h)

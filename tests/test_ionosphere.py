@@ -1,0 +1,96 @@
+"""The emulator's truth ionosphere, its broadcast (Klobuchar) sets, and the rows it delays."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from firmware_ref.constants import C_MPS
+from host_tools import ionosphere as io
+from host_tools.emulator import Errors, ScenarioError, emulate
+from host_tools.observables import iono_fraction_below
+from host_tools.scenarios import MONTREAL, scenario
+
+
+def test_pierce_point_geometry():
+    """At the zenith the pierce point is the site and the obliquity 1; at 10 deg elevation the
+    shell at 350 km is crossed 11.0 deg of arc away, at an obliquity of 2.79 (the thin shell's
+    1 / cos of the zenith angle there, asin(R cos E / (R + h)))."""
+    lat, lon, ob = io.pierce_point(45.0, -73.0, 0.3, math.pi / 2)
+    assert lat == pytest.approx(45.0, abs=1e-9) and lon == pytest.approx(-73.0, abs=1e-9) and ob == pytest.approx(1.0)
+    lat, lon, ob = io.pierce_point(0.0, 0.0, 0.0, math.radians(10.0))        # due north
+    zen = math.asin(6371.0 / 6721.0 * math.cos(math.radians(10.0)))
+    assert lat == pytest.approx(80.0 - math.degrees(zen), abs=1e-9) and abs(lon) < 1e-9
+    assert ob == pytest.approx(1.0 / math.cos(zen)) and 2.7 < ob < 2.9
+
+
+def test_klobuchar_form():
+    """The broadcast model's fixed points: at night 5 ns times the slant factor; at the zenith
+    F = 1 + 16 (0.53 - 0.5)^3; at 14:00 local time at the pierce point 5 ns + AMP."""
+    alpha, beta = (1e-8, 0.0, 0.0, 0.0), (1e5, 0.0, 0.0, 0.0)
+    f_zen = 1.0 + 16.0 * 0.03**3
+    night = io.klobuchar_delay_s(alpha, beta, 0.0, 0.0, 0.0, math.pi / 2, 2.0 * 3600.0)
+    assert night == pytest.approx(5e-9 * f_zen, rel=1e-12)
+    noon = io.klobuchar_delay_s(alpha, beta, 0.0, 0.0, 0.0, math.pi / 2, 14.0 * 3600.0)
+    assert noon == pytest.approx((5e-9 + 1e-8) * f_zen, rel=1e-12)
+    low = io.klobuchar_delay_s(alpha, beta, 0.0, 0.0, 0.0, math.radians(10.0), 2.0 * 3600.0)
+    assert low / night == pytest.approx((1.0 + 16.0 * (0.53 - 10.0 / 180.0) ** 3) / f_zen)
+
+
+def test_broadcast_sets_fit_their_climatology_and_remove_about_half_of_a_typical_day():
+    """Each level's set fits the level's mean better than the set it starts from; on a typical day
+    it removes about half of the RMS slant delay (the day's weather is what it cannot know), on a
+    quiet one little (its 5 ns night floor is 9 TECU, above the quiet night's 3)."""
+    for name, lv in io.LEVELS.items():
+        lat, lt = np.meshgrid(io.FIT_LAT_DEG, io.FIT_LT_H, indexing="ij")
+        target = io.IONO_K * io.climatology_tecu(lv, lat, lt) * io.TECU / io.FREQ_L1_HZ**2 / C_MPS
+        a, b = io.broadcast_coefficients(name)
+        fitted = io.klobuchar_vertical_s(a, b, lat / 180.0, lt * 3600.0) - target
+        start = io.klobuchar_vertical_s([v * lv.day_tecu / 20.0 for v in io._ALPHA0], io._BETA0,
+                                        lat / 180.0, lt * 3600.0) - target
+        assert np.sqrt(np.mean(fitted**2)) < np.sqrt(np.mean(start**2)), name
+    typical = io.broadcast_removal("typical", *MONTREAL[:2], range(10))
+    assert 0.40 < typical["removed"] < 0.70 and abs(typical["mean_after_m"]) < 0.5
+    assert io.broadcast_removal("quiet", *MONTREAL[:2], range(10))["removed"] < 0.3
+
+
+def test_weather_differs_by_seed_and_the_gradient_moves_the_delay_across_a_pass():
+    a = io.TruthIonosphere.draw("typical", np.random.default_rng(1), 45.0, -73.0)
+    b = io.TruthIonosphere.draw("typical", np.random.default_rng(2), 45.0, -73.0)
+    assert a.level_factor != b.level_factor and a.gradient_per_m != b.gradient_per_m
+    assert a == io.TruthIonosphere.draw("typical", np.random.default_rng(1), 45.0, -73.0)
+    # 1,000 km north and south of the site at one instant: the gradient and waves, not the clock
+    v = a.vtec_tecu(np.array([36.0, 45.0, 54.0]), -73.0, 3600.0)
+    assert np.all(v > 0) and np.ptp(v) > 0.05 * v[1]
+    with pytest.raises(ValueError, match="unknown ionosphere level 'stormy'"):
+        io.TruthIonosphere.draw("stormy", np.random.default_rng(1), 0.0, 0.0)
+
+
+def test_emulated_rows_carry_the_truth_delay_on_code_and_its_advance_on_carrier():
+    """With only the ionosphere on, a row's pseudorange less the geometric range is the truth's
+    slant delay below the satellite; its range-rate less the geometric rate is minus that delay's
+    rate (phase advance); the broadcast set is the level's."""
+    base = scenario("iov-outdoor", utc0_h=18.0)
+    only_iono = replace(Errors.none(), ionosphere=True, iono_level="typical")
+    ses = emulate(replace(base, errors=only_iono), 3)
+    geo = emulate(replace(base, errors=Errors.none()), 3)
+    assert ses.broadcast_iono == io.broadcast_coefficients("typical") and geo.broadcast_iono is None
+    d_pr = ses.meas.pr_m - geo.meas.pr_m
+    d_rr = -C_MPS / ses.meas.freq_hz * (ses.meas.dopp_hz - geo.meas.dopp_hz)
+    truth = io.TruthIonosphere.draw("typical", np.random.default_rng(
+        np.random.SeedSequence(3).spawn(9)[8]), *MONTREAL[:2], 18.0 * 3600.0)
+    assert ses.budget["ionosphere"]["weather"]["level_factor"] == truth.level_factor
+    assert 1.0 < d_pr.min() and d_pr.max() < 40.0                 # metres at X1, below 520 km
+    # the delay's rate from the rows' own delays (central differences at 1 Hz) against the carrier's
+    rate = np.gradient(d_pr, ses.meas.t_rx_s)
+    assert np.abs(d_rr[5:-5] + rate[5:-5]).max() < 2e-3 * np.abs(rate).max() + 1e-4
+    assert 0.75 < iono_fraction_below(520e3) < 0.9
+
+
+def test_bad_ionosphere_settings_are_named():
+    with pytest.raises(ScenarioError, match="unknown ionosphere level 'stormy'; known: residual, quiet"):
+        scenario("iov-outdoor").__class__.validate(
+            replace(scenario("iov-outdoor"), errors=replace(Errors(), iono_level="stormy")))
+    with pytest.raises(ScenarioError, match="utc0_h 24.0 is outside"):
+        scenario("iov-outdoor", utc0_h=24.0)
