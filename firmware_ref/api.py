@@ -16,7 +16,7 @@ from .constants import FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
 from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
-from .settings import make_settings
+from .settings import IONO_KEYS, SettingsError, klobuchar_settings, make_settings, validate
 from .status import MESSAGES, Status
 
 
@@ -47,6 +47,9 @@ class Measurements:
     row_labels: list[str] | None = None
     ephemeris: Ephemeris | None = None
     epoch_utc: str | None = None    # ISO 8601 UTC instant of t_rx_s = 0 (to the receiver clock's offset), if known
+    # the broadcast ionosphere the receiver was given: (alpha0..3, beta0..3, GPS second of day at
+    # t_rx_s = 0), the Klobuchar set (settings.klobuchar_settings); the solver applies it
+    iono_klobuchar: tuple[float, ...] | None = None
 
     def __len__(self) -> int:
         return int(np.asarray(self.t_rx_s).shape[0])
@@ -64,12 +67,12 @@ class Measurements:
                             pick(self.sat_vel_mps), self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
                             self.freq_hz[idx], labels,
                             None if self.ephemeris is None else self.ephemeris.covering(self.sv[idx], self.t_rx_s[idx]),
-                            self.epoch_utc)
+                            self.epoch_utc, self.iono_klobuchar)
 
     @classmethod
     def from_columns(cls, t_rx_s, sv, sat_pos_m=None, sat_vel_mps=None, pr_m=None, dopp_hz=None,
                      pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None, ephemeris=None,
-                     epoch_utc=None) -> Measurements:
+                     epoch_utc=None, iono_klobuchar=None) -> Measurements:
         """Build from array-likes; absent optional columns become NaN / pass 0 / X1."""
         t = np.asarray(t_rx_s, dtype=float)
         n = t.shape[0]
@@ -93,6 +96,7 @@ class Measurements:
             row_labels=row_labels,
             ephemeris=ephemeris,
             epoch_utc=epoch_utc,
+            iono_klobuchar=None if iono_klobuchar is None else tuple(float(v) for v in iono_klobuchar),
         )
 
 
@@ -214,11 +218,15 @@ class SspSolver:
     ROW_FIT_ROUNDS = 2
 
     def __init__(self, n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None,
-                 **settings):
+                 ignore_broadcast_iono: bool = False, **settings):
         self.n_max = n_max
         self.k_max = k_max
         self.ws, self._out = wsp.allocate_with_views(n_max, k_max, max_segments)
         self.st = make_settings(**settings)
+        # load() applies the broadcast ionosphere the measurements carry unless told not to or
+        # given the ionosphere settings explicitly
+        self._own_iono = ignore_broadcast_iono or any(k.startswith("iono_") for k in settings)
+        self._base_iono = {k: self.st[k] for k in IONO_KEYS}
         self._pass_ids: list[int] = []
         self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
         self.ephemeris: Ephemeris | None = None     # the table load() put into the workspace
@@ -349,8 +357,10 @@ class SspSolver:
         bad segment or row and field. Every column is checked (length, shape, type, finiteness)
         before a kernel sees it; a failed load leaves the solver empty, so a later solve() has
         nothing stale to solve. Without ``meas.ephemeris`` the table is fitted from the rows'
-        satellite states, their transmit times from ``receiver_ecef`` (or a rough light time)."""
+        satellite states, their transmit times from ``receiver_ecef`` (or a rough light time). A
+        broadcast ionosphere the measurements carry (``iono_klobuchar``) is applied (see __init__)."""
         self.reset()
+        self._apply_broadcast_iono(meas.iono_klobuchar)
         n = _check_columns(meas)
         if n > self.n_max:
             raise InputError(f"{n} measurement rows exceed the buffer (N_MAX = {self.n_max})")
@@ -426,6 +436,19 @@ class SspSolver:
             used += int(v.total_iterations[0])
         v.init_rejected[0], v.total_iterations[0], v.n_candidates[0] = rejected, used, candidates
         return self._solution(Status(code))
+
+    def _apply_broadcast_iono(self, iono_klobuchar) -> None:
+        """The ionosphere settings for the next rows: the measurements' broadcast set, or the
+        constructor's (with ignore_broadcast_iono, explicit iono_* settings, or no set)."""
+        values = self._base_iono
+        if iono_klobuchar is not None and not self._own_iono:
+            try:
+                values = klobuchar_settings(iono_klobuchar[:4], iono_klobuchar[4:8], iono_klobuchar[8])
+                validate(values)
+            except (SettingsError, IndexError) as exc:
+                raise InputError(f"the measurements' broadcast ionosphere (iono_klobuchar): {exc}") from None
+        for k, v in values.items():
+            self.st[k] = v
 
     def _solve_once(self, init_ecef) -> int:
         if init_ecef is None:

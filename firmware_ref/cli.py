@@ -94,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"fixed range-rate sigma for every row (default: from C/N0, else "
                         f"{DEFAULTS['sigma_rr_mps']} m/s)")
     p.add_argument("--no-tropo", action="store_true", help="no troposphere model (pre-corrected data)")
+    p.add_argument("--no-iono", action="store_true",
+                   help="ignore the log's broadcast ionosphere ('# iono_klobuchar:' line; applied by default)")
     p.add_argument("--height-aid", metavar="H,SIGMA",
                    help="add a height pseudo-measurement: ellipsoidal height H [m] with sigma SIGMA [m] "
                         "(a user on the ground or on a known floor); off unless given")
@@ -144,12 +146,22 @@ def _truth_for(log: Path) -> dict | None:
         return None
 
 
-def _report(log: Path, sol, truth: dict | None, ephemeris) -> str:
+def _iono_note(meas, solver, args) -> str:
+    """What the solve did about the ionosphere, for the report."""
+    if solver.st["iono_model"]:
+        return "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
+    if meas.iono_klobuchar is not None and args.no_iono:
+        return "not modelled (--no-iono: the log's broadcast set ignored)"
+    return "not modelled (the log carries no broadcast set)"
+
+
+def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
     out = [f"ssp-solve: {log}: {sol.n_used} rows ({sol.n_pr} pseudoranges, {sol.n_rr} Dopplers), "
            f"{len(sol.clocks)} pass(es)"]
     if ephemeris is not None:
         fitted = ephemeris.summary()[len("ephemeris: "):]
         out.append(f"ephemeris   fitted to the log's satellite states: {fitted}")
+    out.append(f"ionosphere  {iono}")
     starts = (f"; {sol.total_iterations} over {sol.n_candidates} cold-start candidates"
               if sol.n_candidates else "")
     out.append(f"status      {sol.status.name.lower()} ({sol.iterations} iterations{starts}): "
@@ -257,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         init = _parse_init(args.init) if args.init else None
         settings = _settings_from(args)
-        solver = SspSolver(args.n_max, args.k_max, args.max_segments, **settings)
+        solver = SspSolver(args.n_max, args.k_max, args.max_segments, ignore_broadcast_iono=args.no_iono, **settings)
         meas = read_log(args.log, max_rows=solver.n_max, max_passes=solver.k_max + 1)
         solver.load(meas)
         sol = solver.solve(init)
@@ -281,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         aid = (f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)\n"
                if settings.get("use_height_aid") else "")
-        _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris))
+        _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris, _iono_note(meas, solver, args)))
     if args.plot is not None:
         if not sol.status.has_estimate:
             print(f"ssp-solve: no plot: {sol.status.name.lower()} gives no estimate", file=sys.stderr)

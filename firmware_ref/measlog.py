@@ -23,6 +23,7 @@ OPTIONAL = ("pass", "cn0_dbhz", "freq_hz")
 COLUMNS = ("t_rx_s", "sv", "pass", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
            "sat_vz_mps", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz")
 EPOCH_KEY = "epoch_utc"   # '# epoch_utc: 2008-09-20T12:25:40.104Z': the UTC instant of t_rx_s = 0
+IONO_KEY = "iono_klobuchar"  # '# iono_klobuchar: a0 a1 a2 a3 b0 b1 b2 b3 tod0_s': the broadcast ionosphere
 PASS_GAP_S = 300.0  # without a pass column, a gap longer than this starts a new pass
 EMPTY_ALLOWED = ("pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass")
 
@@ -106,6 +107,28 @@ def parse_epoch_utc(text: str, where: str) -> str:
     return text
 
 
+def parse_iono_klobuchar(text: str, where: str) -> tuple[float, ...]:
+    """Nine numbers: the Klobuchar set's alpha0..3 and beta0..3 and the GPS second of day at
+    t_rx_s = 0, each within what the GPS navigation message can carry; LogError otherwise."""
+    from .settings import SettingsError, klobuchar_settings, validate
+
+    parts = text.split()
+    try:
+        values = tuple(float(v) for v in parts)
+    except ValueError:
+        raise LogError(f"{where}: {IONO_KEY} must be nine numbers (alpha0..3 beta0..3 tod0_s), got {text!r}") from None
+    if len(values) != 9 or not all(math.isfinite(v) for v in values):
+        raise LogError(f"{where}: {IONO_KEY} must be nine finite numbers (alpha0..3 beta0..3 tod0_s), "
+                       f"got {len(values)}: {text!r}")
+    if not 0.0 <= values[8] < 86400.0:
+        raise LogError(f"{where}: {IONO_KEY}: tod0_s {values[8]!r} is not a second of day in [0, 86400)")
+    try:
+        validate(klobuchar_settings(values[:4], values[4:8], values[8]))
+    except SettingsError as exc:
+        raise LogError(f"{where}: {IONO_KEY}: {exc}") from None
+    return values
+
+
 def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | None = None) -> Measurements:
     """Read a v1 log into ``Measurements`` (row labels 'FILE:LINE'). With ``max_rows`` (the
     solver's N_MAX) or ``max_passes`` (K_MAX + 1), a log beyond either is refused at the row that
@@ -117,11 +140,14 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
     passes: set[int] = set()
     prev_t = -math.inf
     epoch_utc = None
+    iono = None
     for lineno, line in _lines(path):
         if line.lstrip().startswith("#"):
             key, _, value = line.lstrip()[1:].partition(":")
             if key.strip() == EPOCH_KEY:
                 epoch_utc = parse_epoch_utc(value.strip(), f"{path}:{lineno}")
+            elif key.strip() == IONO_KEY:
+                iono = parse_iono_klobuchar(value.strip(), f"{path}:{lineno}")
             continue
         if not line.strip():
             continue
@@ -203,6 +229,7 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
         freq_hz=freq,
         row_labels=labels,
         epoch_utc=epoch_utc,
+        iono_klobuchar=iono,
     )
 
 
@@ -219,6 +246,8 @@ def write_log(path: str | Path, meas: Measurements, comments: list[str] | None =
     with Path(path).open("w", encoding="utf-8", newline="") as fh:
         if meas.epoch_utc is not None:
             fh.write(f"# {EPOCH_KEY}: {meas.epoch_utc}\n")
+        if meas.iono_klobuchar is not None:
+            fh.write(f"# {IONO_KEY}: {' '.join(repr(float(v)) for v in meas.iono_klobuchar)}\n")
         for c in comments or []:
             fh.write(f"# {c}\n")
         w = csv.writer(fh, lineterminator="\n")

@@ -26,6 +26,9 @@ WEIGHT_CN0 = 1    # rows with C/N0 use the DLL/FLL tracking-noise formulas, othe
 SHORT_PASS_REFUSE = 0     # the solve returns PASS_UNDETERMINED
 SHORT_PASS_PIN_DRIFT = 1  # the pass's drift is held at 0 (its bias, if any, is still estimated)
 
+IONO_NONE = 0       # no ionosphere model
+IONO_KLOBUCHAR = 1  # the broadcast Klobuchar set (kernels/ionosphere.py), scaled below the satellite
+
 SETTINGS_DTYPE = np.dtype([
     ("solver", np.int64),
     ("max_iter", np.int64),
@@ -69,6 +72,16 @@ SETTINGS_DTYPE = np.dtype([
     ("clock_q_rw_m2ps3", np.float64),    # its random-walk-FM density c^2 2 pi^2 h-2 [m^2/s^3] (drift random walk)
     ("clock_step_m", np.float64),     # the receiver steps its clock by whole multiples of this between passes
                                       # (c x 1 ms: it keeps its bias within a millisecond); 0: it never steps
+    ("iono_model", np.int64),         # the ionosphere: IONO_NONE, or IONO_KLOBUCHAR with the broadcast set below
+    ("iono_alpha0", np.float64),      # Klobuchar amplitude terms [s, s/sc, s/sc^2, s/sc^3] (sc: semicircle)
+    ("iono_alpha1", np.float64),
+    ("iono_alpha2", np.float64),
+    ("iono_alpha3", np.float64),
+    ("iono_beta0", np.float64),       # Klobuchar period terms [s, s/sc, s/sc^2, s/sc^3]
+    ("iono_beta1", np.float64),
+    ("iono_beta2", np.float64),
+    ("iono_beta3", np.float64),
+    ("iono_tod0_s", np.float64),      # GPS seconds of day at receiver time 0 (the model's local time)
 ], align=True)
 
 DEFAULTS = {
@@ -111,6 +124,10 @@ DEFAULTS = {
     "clock_q_white_m2ps": 3.6e-3,     # the "ocxo" class (h0 8e-20, h-2 4e-23): host_tools.clock, clock_prior_q()
     "clock_q_rw_m2ps3": 7.1e-5,
     "clock_step_m": 299792.458,       # c x 1 ms
+    "iono_model": IONO_NONE,
+    "iono_alpha0": 0.0, "iono_alpha1": 0.0, "iono_alpha2": 0.0, "iono_alpha3": 0.0,
+    "iono_beta0": 0.0, "iono_beta1": 0.0, "iono_beta2": 0.0, "iono_beta3": 0.0,
+    "iono_tod0_s": 0.0,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -152,6 +169,14 @@ RANGES = {
     "clock_q_white_m2ps": (1e-12, 1e12),
     "clock_q_rw_m2ps3": (1e-20, 1e12),
     "clock_step_m": (0.0, 1e12),
+    "iono_model": (IONO_NONE, IONO_KLOBUCHAR),
+    # what the GPS navigation message can carry: 8-bit signed terms of scale 2^-30, 2^-27, 2^-24,
+    # 2^-24 s (alpha) and 2^11, 2^14, 2^16, 2^16 s (beta), per power of the semicircle
+    "iono_alpha0": (-2.0**-23, 2.0**-23), "iono_alpha1": (-2.0**-20, 2.0**-20),
+    "iono_alpha2": (-2.0**-17, 2.0**-17), "iono_alpha3": (-2.0**-17, 2.0**-17),
+    "iono_beta0": (-2.0**18, 2.0**18), "iono_beta1": (-2.0**21, 2.0**21),
+    "iono_beta2": (-2.0**23, 2.0**23), "iono_beta3": (-2.0**23, 2.0**23),
+    "iono_tod0_s": (0.0, 86400.0),
 }
 # pairs that must be ordered: (low key, high key)
 ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))
@@ -185,6 +210,20 @@ def validate(values: dict) -> None:
     if values.get("clock_prior") and values.get("solver") == SOLVER_GN:
         raise SettingsError("setting 'clock_prior' = 1 needs the weighted solver (solver = 1, LM): the "
                             "prior is a weighted pseudo-observation, which unweighted Gauss-Newton cannot weigh")
+
+
+IONO_KEYS = ("iono_model", "iono_alpha0", "iono_alpha1", "iono_alpha2", "iono_alpha3", "iono_beta0", "iono_beta1",
+             "iono_beta2", "iono_beta3", "iono_tod0_s")
+
+
+def klobuchar_settings(alpha, beta, tod0_s: float) -> dict:
+    """The settings that apply a broadcast Klobuchar set (alpha, beta: four terms each, as GPS
+    broadcasts them) with receiver time 0 at GPS second of day tod0_s."""
+    alpha, beta = [float(v) for v in alpha], [float(v) for v in beta]
+    if len(alpha) != 4 or len(beta) != 4:
+        raise SettingsError(f"a Klobuchar set has four alpha and four beta terms, got {len(alpha)} and {len(beta)}")
+    return {"iono_model": IONO_KLOBUCHAR, **{f"iono_alpha{k}": v for k, v in enumerate(alpha)},
+            **{f"iono_beta{k}": v for k, v in enumerate(beta)}, "iono_tod0_s": float(tod0_s) % 86400.0}
 
 
 def make_settings(**overrides) -> np.record:

@@ -74,17 +74,19 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("meas_seg", u1, (n_max,)),          # the ephemeris segment covering the row's time tag
         ("meas_carrier", u1, (n_max,)),      # index into the carrier table
         ("meas_flags", u1, (n_max,)),        # HAS_PR | HAS_DOPP | HAS_CN0 | EXCL_PR | EXCL_RR
-        # -- carrier table: each carrier's frequency as pushed, and its tracking-noise model from
-        #    the settings (prepare): variance = lin u (1 + quad u) with u = N0 / C
+        # -- carrier table: each carrier's frequency as pushed, its tracking-noise model from the
+        #    settings (prepare): variance = lin u (1 + quad u) with u = N0 / C, and its ionosphere scale
         ("carrier_hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_pr_lin_m2hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_pr_quad_hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_rr_lin_m2ps2hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_rr_quad_hz", f8, (sizes.MAX_CARRIERS,)),
+        ("carrier_iono_scale", f8, (sizes.MAX_CARRIERS,)),   # (f_L1 / f)^2: the model's L1 delay on it
         # -- ephemeris table: per segment, ECEF position = sum_k c[axis, k] T_k(u) over [t0, t1]
         ("eph_t0_s", f8, (n_seg,)),
         ("eph_t1_s", f8, (n_seg,)),
         ("eph_coef", f8, (n_seg, 3, sizes.EPH_NCOEF)),
+        ("eph_iono_share", f8, (n_seg,)),     # share of the ionosphere below the satellite (eph_push)
         ("eph_sv", u2, (n_seg,)),
         # -- the row loop's block scratch (normal.model_block): BLOCK_COLS columns of BLOCK_ROWS
         ("block_scratch", f8, (sizes.BLOCK_COLS * sizes.BLOCK_ROWS,)),
@@ -171,8 +173,8 @@ def footprint_bytes(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
 
 # Unpadded bytes per unit of each size, read off the field list above.
 BYTES_PER_ROW = 3 * 8 + 3 * 4 + 4 * 1                     # 3 doubles, 3 floats, 4 bytes
-BYTES_PER_CARRIER = 5 * 8                                 # frequency and tracking-noise model
-BYTES_PER_SEGMENT = 2 * 8 + 3 * sizes.EPH_NCOEF * 8 + 2   # span, coefficients, satellite
+BYTES_PER_CARRIER = 6 * 8                                 # frequency, tracking-noise model, ionosphere scale
+BYTES_PER_SEGMENT = 3 * 8 + 3 * sizes.EPH_NCOEF * 8 + 2   # span, coefficients, ionosphere share, satellite
 BYTES_PER_STATE = 6 * 8                                   # state-sized vectors
 BYTES_PER_STATE2 = 4 * 8                                  # state x state matrices
 BYTES_PER_PASS = 3 * 8 + 2 * 4 + 2 * 1

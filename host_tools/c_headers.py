@@ -28,6 +28,7 @@ from firmware_ref.kernels import (
     ephemeris,
     estimators,
     geometry,
+    ionosphere,
     models,
     normal,
     prepare,
@@ -123,7 +124,7 @@ def settings_header() -> str:
     lines = [_banner(), "#ifndef SSP_SETTINGS_H", "#define SSP_SETTINGS_H", "#include <stddef.h>",
              "#include <stdint.h>", ""]
     for name in ("SOLVER_GN", "SOLVER_LM", "WEIGHT_FIXED", "WEIGHT_CN0", "SHORT_PASS_REFUSE",
-                 "SHORT_PASS_PIN_DRIFT"):
+                 "SHORT_PASS_PIN_DRIFT", "IONO_NONE", "IONO_KLOBUCHAR"):
         lines.append(f"#define SSP_{name} {getattr(settings, name)}")
     lines += ["", "/* field order and types of settings.SETTINGS_DTYPE */", "typedef struct {"]
     for name in dt.names:
@@ -175,6 +176,8 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(models, "STD_PRESSURE_HPA", "STD_TEMPERATURE_C", "STD_HUMIDITY", "TROPO_MAX_HEIGHT_M", "TROPO_MIN_HEIGHT_M",
         "INV_C")
     add(prepare, "PASS_MIN_EXTRA_OBS")
+    add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M")
+    add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", prefix="IONO_")
     add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH")
     add(estimators, "COST_REL_EPS")
     add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY")

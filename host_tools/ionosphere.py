@@ -25,12 +25,10 @@ from functools import cache
 import numpy as np
 
 from firmware_ref.constants import C_MPS
+from firmware_ref.kernels.ionosphere import EARTH_RADIUS_M, FREQ_L1_HZ, IONO_SHELL_M
 
-IONO_SHELL_M = 350e3          # thin-shell height of the pierce point (and the F2 peak)
-EARTH_RADIUS_M = 6371e3
 IONO_K = 40.3                 # group delay = 40.3 TEC / f^2 [m, TEC in electrons / m^2]
 TECU = 1e16                   # electrons / m^2
-FREQ_L1_HZ = 1575.42e6        # the Klobuchar model's delay is for GPS L1
 # the geomagnetic dipole of the truth (IGRF-13, 2020: 80.65 N, 72.68 W); Klobuchar's own
 # approximation uses 78.3 N, 291.0 E and a flat-Earth pierce point
 DIPOLE_LAT_DEG, DIPOLE_LON_DEG = 80.65, -72.68
@@ -154,6 +152,21 @@ class TruthIonosphere:
         plat, plon, obliq = pierce_point(lat_deg, lon_deg, az_rad, el_rad)
         tec = self.vtec_tecu(plat, plon, t_s) * TECU * fraction_below
         return IONO_K * tec / freq_hz**2 * obliq
+
+
+@dataclass(frozen=True)
+class KlobucharTruth:
+    """A truth ionosphere that is the broadcast model itself (the host's independent evaluation,
+    klobuchar_delay_s): for exact-data checks that the solver's model is right."""
+
+    alpha: tuple[float, ...]
+    beta: tuple[float, ...]
+    utc0_s: float = 0.0
+
+    def slant_delay_m(self, lat_deg: float, lon_deg: float, az_rad, el_rad, t_s, freq_hz: float,
+                      fraction_below: float = 1.0):
+        d = klobuchar_delay_s(self.alpha, self.beta, lat_deg, lon_deg, az_rad, el_rad, self.utc0_s + np.asarray(t_s))
+        return d * C_MPS * (FREQ_L1_HZ / freq_hz) ** 2 * fraction_below
 
 
 def _wrap_deg(d):

@@ -22,9 +22,10 @@ import numpy as np
 
 from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.kernels.ionosphere import share_below
 from firmware_ref.kernels.models import tropo_mapping, tropo_zenith_m
 
-from .ionosphere import EARTH_RADIUS_M, IONO_K, IONO_SHELL_M, TECU, TruthIonosphere
+from .ionosphere import EARTH_RADIUS_M, IONO_K, IONO_SHELL_M, TECU, KlobucharTruth, TruthIonosphere
 from .orbits import ecef_to_eci_position, eci_to_ecef
 
 LIGHT_TIME_ITER = 12   # plenty: the fixed point contracts by v/c ~ 3e-5 per iteration
@@ -32,7 +33,6 @@ DERIV_STEP_S = 1.0     # seven-point stencil step: truncation h^6 / 140 times th
                        # derivative (2 s left +-9e-6 m/s around an ISS pass's closest approach, a
                        # systematic that moved the exact-data fix 3.8 cm; 1 s leaves 1e-7), and
                        # SGP4's ~1e-6 m position noise gives ~7e-6 m/s of white noise in the rate
-IONO_TOPSIDE_SCALE_M = 100e3  # Chapman scale height of the topside, for the fraction below the orbit
 
 
 @dataclass
@@ -63,14 +63,13 @@ class Atmosphere:
     vtec_tecu: float = 0.0
     sat_altitude_m: float = 520e3
     freq_hz: float = 1593.3225e6
-    ionosphere: TruthIonosphere | None = None
+    ionosphere: TruthIonosphere | KlobucharTruth | None = None
 
 
 def iono_fraction_below(altitude_m: float) -> float:
-    """Share of the vertical TEC below ``altitude_m`` for a Chapman layer peaking at 350 km:
-    the cumulative of exp(1 - z - e^-z) is exp(-e^-z), z = (h - h_peak) / H."""
-    z = (altitude_m - IONO_SHELL_M) / IONO_TOPSIDE_SCALE_M
-    return math.exp(-math.exp(-z))
+    """Share of the vertical TEC below ``altitude_m`` (a Chapman layer peaking at 350 km; the
+    solver's broadcast model scales by the same share: kernels/ionosphere.share_below)."""
+    return float(share_below(altitude_m))
 
 
 def ionosphere_delay_m(lat_deg, lon_deg, az_rad, sin_el, t_s, atm: Atmosphere):

@@ -332,6 +332,26 @@ def build_set(small: bool = False) -> dict:
         g["cases"].append(_case("lm-k2-clock-prior", "three passes (k = 2), consecutive clocks linked",
                                 _inputs(three, 4), near, ["k2", "multi-pass", "clock-prior"], g))
         groups.append(g)
+    if not small:
+        from firmware_ref.settings import klobuchar_settings
+
+        from .ionosphere import broadcast_coefficients
+
+        day = replace(scenario("iov-outdoor", utc0_h=18.0), errors=replace(scenario("iov-outdoor").errors,
+                                                                          iono_level="typical"))
+        iono_x1 = emulate(day, 1).meas
+        iono_x5 = emulate(replace(day, signal="X5"), 1).meas
+        for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
+            g = _group(f"{sname}-iono", f"{sname.upper()} with the broadcast (Klobuchar) ionosphere of a typical day, "
+                       "an afternoon pass whose truth is that day's ionosphere",
+                       {"solver": solver, "fde": 0, "reweight": 0,
+                        **klobuchar_settings(*broadcast_coefficients("typical"), 18.0 * 3600.0)})
+            g["cases"].append(_case(f"{sname}-iono-x1", "X1, the model's delay on code and advance on carrier",
+                                    _inputs(iono_x1, step), near, ["ionosphere", "k0"], g))
+            if solver == SOLVER_LM:
+                g["cases"].append(_case("lm-iono-x5", "X5: the model scaled by (f_L1 / f)^2",
+                                        _inputs(iono_x5, step), near, ["ionosphere", "x5"], g))
+            groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)
     g = _group("lm-robust", "LM with fault exclusion and per-pass weighting (the defaults)", {"solver": SOLVER_LM})

@@ -17,8 +17,13 @@ cols = exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 5.0), bias_m=2
 cols["pr_m"] = cols["pr_m"] + rng.normal(0.0, 2.0, cols["pr_m"].shape)
 cols["dopp_hz"] = cols["dopp_hz"] + rng.normal(0.0, 0.1, cols["dopp_hz"].shape)
 cols["cn0_dbhz"] = np.full(cols["pr_m"].shape, 44.0)
-s = SspSolver()
-s.load(stack(cols))
-sol = s.solve(USER_ECEF + np.array([2000.0, -1500.0, 800.0]))
-print(json.dumps({"status": int(sol.status), "iterations": sol.iterations,
-                  "state": s.ws.x[:5].tolist(), "cov_diag": np.diag(sol.cov_state).tolist()}))
+out = {}
+# as given, and with the broadcast ionosphere model on (a typical day's Klobuchar set)
+for name, extra in (("plain", {}), ("iono", {"iono_model": 1, "iono_alpha0": 8.9e-9, "iono_alpha2": -5.9e-8,
+                                             "iono_beta0": 88204.0, "iono_beta2": -371889.0, "iono_tod0_s": 64800.0})):
+    s = SspSolver(**extra)
+    s.load(stack(cols))
+    sol = s.solve(USER_ECEF + np.array([2000.0, -1500.0, 800.0]))
+    out[name] = {"status": int(sol.status), "iterations": sol.iterations, "state": s.ws.x[:5].tolist(),
+                 "cov_diag": np.diag(sol.cov_state).tolist()}
+print(json.dumps(out))

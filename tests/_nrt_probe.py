@@ -35,8 +35,11 @@ allocates(1)
 out = {"control_ten": count(allocates, 10)}   # proves the counters count
 parts = [exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 1.0), pass_id=0, bias_m=10.0),
          exact_rows(iov_orbit(), USER_ECEF, np.arange(41620.0, 41820.0, 1.0), pass_id=1, drift_mps=3.0)]
-for solver in (0, 1):
-    s = SspSolver(solver=solver)
+# the broadcast ionosphere model on (the typical day's Klobuchar set) runs the same path too
+IONO = {"iono_model": 1, "iono_alpha0": 8.9e-9, "iono_alpha2": -5.9e-8, "iono_beta0": 88204.0,
+        "iono_beta2": -371889.0, "iono_tod0_s": 64800.0}
+for solver, extra in ((0, {}), (1, {}), ("1-iono", IONO)):
+    s = SspSolver(solver=1 if solver == "1-iono" else solver, **extra)
     s.load(stack(*parts))
     drive_cold(s.ws, s.st, 1)               # compile + warm up
     x0, y0, z0 = USER_ECEF + 3000.0

@@ -39,13 +39,17 @@ def visible_windows(orbit, user_ecef, t_end_s, mask_deg=10.0, step_s=10.0):
 
 
 def exact_rows(orbit, user_ecef, t, sv=1, pass_id=0, bias_m=0.0, drift_mps=0.0, t0=None,
-               with_pr=True, with_dopp=True, with_tropo=False, freq_hz=FREQ_X1_HZ):
+               with_pr=True, with_dopp=True, with_tropo=False, freq_hz=FREQ_X1_HZ, ionosphere=None):
     """Columns of exact measurements with a constant clock (bias + drift (t - t0)), and the
-    ephemeris table fitted to the orbit over the rows' span (key ``ephemeris``)."""
+    ephemeris table fitted to the orbit over the rows' span (key ``ephemeris``); with an
+    ``ionosphere`` (host_tools.observables.Atmosphere's), its delay on code and advance on carrier."""
     t = np.asarray(t, dtype=float)
-    ob = exact_observables(orbit, user_ecef, t, Atmosphere(tropo_scale=1.0 if with_tropo else 0.0))
+    atm = Atmosphere(tropo_scale=1.0 if with_tropo else 0.0, freq_hz=freq_hz, ionosphere=ionosphere,
+                     sat_altitude_m=getattr(orbit, "a_m", WGS84_A_M + 520e3) - 6371e3)
+    ob = exact_observables(orbit, user_ecef, t, atm)
     t0 = t[0] if t0 is None else t0
-    rng, rate = ob.range_m + ob.tropo_m, ob.range_rate_mps + ob.tropo_rate_mps
+    rng = ob.range_m + ob.tropo_m + ob.iono_m
+    rate = ob.range_rate_mps + ob.tropo_rate_mps - ob.iono_rate_mps
     pr = rng + bias_m + drift_mps * (t - t0) if with_pr else np.full(t.shape, np.nan)
     dopp = -(rate + drift_mps) * freq_hz / C_MPS if with_dopp else np.full(t.shape, np.nan)
     n = t.shape[0]

@@ -210,6 +210,6 @@ def test_footprint_cli_for_any_sizes(capsys):
 
     assert main(["--footprint", "--n-max", "1024", "--k-max", "4"]) == 0
     out = capsys.readouterr().out
-    assert f"**{wsp.footprint_bytes(1024, 4)}**" in out and "40 N_MAX" in out and "282 MAX_SEGMENTS" in out
+    assert f"**{wsp.footprint_bytes(1024, 4)}**" in out and "40 N_MAX" in out and "290 MAX_SEGMENTS" in out
     assert main(["--footprint", "--n-max", "0"]) == 2
     assert "n_max >= 1" in capsys.readouterr().err

@@ -94,3 +94,89 @@ def test_bad_ionosphere_settings_are_named():
             replace(scenario("iov-outdoor"), errors=replace(Errors(), iono_level="stormy")))
     with pytest.raises(ScenarioError, match="utc0_h 24.0 is outside"):
         scenario("iov-outdoor", utc0_h=24.0)
+
+
+def _klobuchar_solver(ses_alpha, ses_beta, utc0_s, **kw):
+    from firmware_ref.api import SspSolver
+    from firmware_ref.settings import klobuchar_settings
+
+    return SspSolver(**{**klobuchar_settings(ses_alpha, ses_beta, utc0_s), **kw})
+
+
+@pytest.mark.parametrize("level,utc0_h,freq", [("typical", 18.0, "X1"), ("active", 20.0, "X5"), ("quiet", 3.0, "X1")])
+def test_the_solver_s_broadcast_model_is_the_broadcast_model(level, utc0_h, freq):
+    """Exact rows delayed by the broadcast model itself (the host's own evaluation, with the
+    emulator's geometry) solve to millimetres with the solver's model on, and to metres without
+    it: the solver's model, its share below the satellite, its carrier scaling and its rate are
+    right."""
+    from scenarios import USER_ECEF, exact_rows, iov_orbit
+
+    from firmware_ref.api import Measurements, SspSolver
+    from firmware_ref.constants import FREQ_X1_HZ, FREQ_X5_HZ
+
+    alpha, beta = io.broadcast_coefficients(level)
+    truth = io.KlobucharTruth(alpha, beta, utc0_h * 3600.0)
+    f = FREQ_X1_HZ if freq == "X1" else FREQ_X5_HZ
+    rows = exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 2.0), bias_m=3e4, drift_mps=-2.0,
+                      freq_hz=f, ionosphere=truth)
+    meas = Measurements.from_columns(**rows)
+    with_model = _klobuchar_solver(alpha, beta, utc0_h * 3600.0, use_tropo=0)
+    with_model.load(meas)
+    good = with_model.solve(USER_ECEF + 300.0)
+    without = SspSolver(use_tropo=0)
+    without.load(meas)
+    bad = without.solve(USER_ECEF + 300.0)
+    assert good.status == bad.status == 0
+    assert np.linalg.norm(good.ecef_m - USER_ECEF) < 1e-3      # measured 3-4e-5 m (LM step tolerance)
+    assert np.linalg.norm(bad.ecef_m - USER_ECEF) > 1.0
+
+
+def test_a_typical_day_with_its_broadcast_set_loses_most_of_the_ionosphere_s_error():
+    """iov-outdoor with the typical day's truth and every other source on, 10 seeds: the solver
+    applies the set the session carries (Measurements.iono_klobuchar) unless told not to, and the
+    median horizontal error falls to well under half (measured over seeds 1-20: 59.6 -> 11.9 m,
+    afternoon pass)."""
+    from firmware_ref.api import SspSolver, enu_error
+
+    sc = scenario("iov-outdoor", utc0_h=18.0)
+    sc = replace(sc, errors=replace(sc.errors, iono_level="typical"))
+    with_set, without = SspSolver(), SspSolver(ignore_broadcast_iono=True)
+    h = {True: [], False: []}
+    for seed in range(1, 11):
+        ses = emulate(sc, seed)
+        assert len(ses.meas.iono_klobuchar) == 9
+        for solver, key in ((with_set, True), (without, False)):
+            solver.load(ses.meas)
+            sol = solver.solve(None)
+            e = enu_error(sol.ecef_m, ses.user_ecef) if sol.status >= 0 else (np.inf, np.inf)
+            h[key].append(float(np.hypot(e[0], e[1])))
+    assert with_set.st["iono_model"] == 1 and without.st["iono_model"] == 0
+    assert np.median(h[True]) < 0.4 * np.median(h[False]) and np.median(h[True]) < 20.0
+
+
+def test_the_broadcast_set_travels_in_the_log_and_bad_ones_are_named(tmp_path):
+    from firmware_ref.measlog import LogError, read_log, write_log
+    from firmware_ref.settings import SettingsError, make_settings
+
+    sc = scenario("iov-outdoor", utc0_h=18.0)
+    ses = emulate(replace(sc, errors=replace(sc.errors, iono_level="active")), 2)
+    path = tmp_path / "a.csv"
+    write_log(path, ses.meas)
+    back = read_log(path)
+    assert back.iono_klobuchar == ses.meas.iono_klobuchar
+    assert back.iono_klobuchar[:8] == (*io.broadcast_coefficients("active")[0], *io.broadcast_coefficients("active")[1])
+    assert back.iono_klobuchar[8] == 18.0 * 3600.0
+    text = path.read_text()
+    for bad, msg in (("1 2 3", "must be nine finite numbers"), ("a b c d e f g h i", "must be nine numbers"),
+                     ("1e-3 0 0 0 0 0 0 0 0", "'iono_alpha0' = 0.001 is outside"),
+                     ("0 0 0 0 0 0 0 0 90000", "tod0_s 90000.0 is not a second of day")):
+        lines = text.splitlines()
+        lines[0] = f"# iono_klobuchar: {bad}"
+        path.write_text("\n".join(lines) + "\n")
+        with pytest.raises(LogError, match=f"a.csv:1: iono_klobuchar.*{msg}"):
+            read_log(path)
+    with pytest.raises(SettingsError, match="'iono_beta2' = 1000000000.0 is outside"):
+        make_settings(iono_beta2=1e9)
+    with pytest.raises(SettingsError, match="four alpha and four beta"):
+        from firmware_ref.settings import klobuchar_settings
+        klobuchar_settings((1.0,), (2.0,), 0.0)

@@ -15,6 +15,8 @@ import numba
 
 from .. import status as st_codes
 from ..sizes import EPH_MAX_SPAN_S, EPH_NCOEF
+from .ionosphere import EARTH_RADIUS_M as IONO_EARTH_RADIUS_M
+from .ionosphere import share_below
 
 SAT_RADIUS_MIN_M = 6.2e6    # a satellite below this radius is impossible input
 SAT_RADIUS_MAX_M = 1.0e8
@@ -176,6 +178,11 @@ def eph_push(ws, sv, t0, t1, coef):
     ws.eph_t0_s[slot] = t0
     ws.eph_t1_s[slot] = t1
     ws.eph_sv[slot] = sv
+    # the satellite's altitude at the segment's middle sets its share of the ionosphere
+    px, _vx = _at_node(coef, 0, 1)
+    py, _vy = _at_node(coef, 1, 1)
+    pz, _vz = _at_node(coef, 2, 1)
+    ws.eph_iono_share[slot] = share_below(math.sqrt(px * px + py * py + pz * pz) - IONO_EARTH_RADIUS_M)
     if slot == n:
         ws.n_seg = n + 1
     return st_codes.CONVERGED

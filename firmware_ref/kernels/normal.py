@@ -12,16 +12,18 @@ import math
 
 import numba
 
-from ..settings import SOLVER_GN
+from ..settings import IONO_KLOBUCHAR, SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
-from .models import predict_motion, tropo_delay_and_rate, tropo_zenith_m
+from .ionosphere import row_iono
+from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
-BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
+(BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ,
+ BLK_UDX, BLK_UDY, BLK_UDZ) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -109,14 +111,22 @@ def site(rx, ry, rz, use_tropo):
 def row_model_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz,
                      inv_r):
     """One row's modelled pseudorange less the clock (range + troposphere) [m] and range-rate
-    less the drift [m/s], with their gradients with respect to r: (range, rate, d range / d r [3],
-    d rate / d r [3]), from the satellite's motion at t_rx (ephemeris.eph_motion) and the site
-    terms of site(). No branches: the troposphere is evaluated always (zero when zenith is 0)."""
+    less the drift [m/s], with their gradients with respect to r, and the line of sight's rate:
+    (range, rate, d range / d r [3], d rate / d r [3], d u / d t [3]), from the satellite's motion
+    at t_rx (ephemeris.eph_motion) and the site terms of site(). No branches: the troposphere is
+    evaluated always (zero when zenith is 0)."""
     rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict_motion(
         px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+    inv_rho = 1.0 / rho
     trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
-        zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, 1.0 / rho, inv_r)
-    return rho + trop, rr + trop_rate, grx + tgx, gry + tgy, grz + tgz, hx + thx, hy + thy, hz + thz
+        zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, inv_rho, inv_r)
+    # the line of sight's rate: the satellite is seen at t - tau(t), so it appears to move at
+    # v (1 - d tau / dt) = v (1 - rho_dot / c) (2e-5 of the rate: 2e-6 m/s of an active day's
+    # ionosphere rate at X5, measured, 4 mm of fix)
+    uv = ux * vrx + uy * vry + uz * vrz
+    k = (1.0 - rr * INV_C) * inv_rho
+    return (rho + trop, rr + trop_rate, grx + tgx, gry + tgy, grz + tgz, hx + thx, hy + thy, hz + thz,
+            (vrx - uv * ux) * k, (vry - uv * uy) * k, (vrz - uv * uz) * k)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -154,7 +164,7 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
     cx, cy, cz = eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1), eph_axis_coef(ws.eph_coef, g, 2)
     for j in range(m):
         px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
-        rng, rate, grx, gry, grz, hx, hy, hz = row_model_motion(
+        rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz = row_model_motion(
             px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
         blk[BLK_RNG + j] = rng
         blk[BLK_RATE + j] = rate
@@ -164,6 +174,18 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
         blk[BLK_HX + j] = hx
         blk[BLK_HY + j] = hy
         blk[BLK_HZ + j] = hz
+        blk[BLK_UDX + j] = udx
+        blk[BLK_UDY + j] = udy
+        blk[BLK_UDZ + j] = udz
+
+
+@numba.njit(cache=True, error_model="numpy")
+def iono_site(rx, ry, rz):
+    """The receiver's geodetic latitude and longitude in semicircles and its east and north unit
+    vectors (the broadcast ionosphere model's inputs)."""
+    lat, lon, _h = geodetic_from_ecef(rx, ry, rz)
+    b_ = enu_basis(lat, lon)
+    return lat / math.pi, lon / math.pi, (b_[0], b_[1], b_[2], b_[3], b_[4], b_[5])
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -194,6 +216,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     pr_m, rr_mps = ws.meas_pr_m, ws.meas_rr_mps
     res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
     blk = ws.block_scratch
+    iono = st.iono_model == IONO_KLOBUCHAR
+    lat_sc, lon_sc, en = iono_site(rx, ry, rz) if iono else (0.0, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     i0 = 0
     while i0 < ws.n_meas:
         m = block_len(ws, i0, 1)
@@ -204,16 +228,28 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             bi = 3 + 2 * p
             dt = t_s[i] - t0_s[p]
             f = flags[i]
+            rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
+            gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
+            if iono:
+                d, d_rate, dgx, dgy, dgz = row_iono(
+                    st, lat_sc, lon_sc, en[0], en[1], en[2], en[3], en[4], en[5], upx, upy, upz, gx, gy, gz,
+                    blk[BLK_UDX + j], blk[BLK_UDY + j], blk[BLK_UDZ + j], rng, t_s[i],
+                    ws.carrier_iono_scale[ws.meas_carrier[i]] * ws.eph_iono_share[ws.meas_seg[i]])
+                # code delayed, carrier advanced
+                rng += d
+                rate -= d_rate
+                gx += dgx
+                gy += dgy
+                gz += dgz
             # excluded observations keep their residual (for the report) and contribute nothing
             if f & HAS_PR:
-                res = pr_m[i] - (blk[BLK_RNG + j] + x[bi] + x[bi + 1] * dt)
+                res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
                 res_pr[i] = res
                 if not f & EXCL_PR:
-                    chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j],
-                                     1.0, dt, res, pr_variance(ws, st, i))
+                    chi2 += _observe(nmat, rhs, aux, mode, bi, gx, gy, gz, 1.0, dt, res, pr_variance(ws, st, i))
                     cost_unw += res * res
             if f & HAS_DOPP:
-                res = rr_mps[i] - (blk[BLK_RATE + j] + x[bi + 1])
+                res = rr_mps[i] - (rate + x[bi + 1])
                 res_rr[i] = res
                 if not f & EXCL_RR:
                     chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j],

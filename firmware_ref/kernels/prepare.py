@@ -10,6 +10,7 @@ from .. import status as st_codes
 from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
 from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
 from .ephemeris import row_sv
+from .ionosphere import FREQ_L1_HZ
 from .models import chip_rate_for, dll_variance_coefficients, fll_variance_coefficients
 
 PASS_MIN_EXTRA_OBS = 3      # a pass must carry this many observations beyond its own clock unknowns:
@@ -49,7 +50,12 @@ def settings_check(st, max_iter_slots):
           and _in(st.height_min_m, b.height_min_m) and _in(st.height_max_m, b.height_max_m)
           and _in(st.init_fallback, b.init_fallback) and _in(st.clock_prior, b.clock_prior)
           and _in(st.clock_q_white_m2ps, b.clock_q_white_m2ps) and _in(st.clock_q_rw_m2ps3, b.clock_q_rw_m2ps3)
-          and _in(st.clock_step_m, b.clock_step_m)
+          and _in(st.clock_step_m, b.clock_step_m) and _in(st.iono_model, b.iono_model)
+          and _in(st.iono_alpha0, b.iono_alpha0) and _in(st.iono_alpha1, b.iono_alpha1)
+          and _in(st.iono_alpha2, b.iono_alpha2) and _in(st.iono_alpha3, b.iono_alpha3)
+          and _in(st.iono_beta0, b.iono_beta0) and _in(st.iono_beta1, b.iono_beta1)
+          and _in(st.iono_beta2, b.iono_beta2) and _in(st.iono_beta3, b.iono_beta3)
+          and _in(st.iono_tod0_s, b.iono_tod0_s)
           and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m
           and not (st.clock_prior and st.solver == SOLVER_GN))
     return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
@@ -71,6 +77,7 @@ def prepare(ws, st):
         lin, quad = fll_variance_coefficients(f, st.fll_bw_hz, st.t_coh_s)
         ws.carrier_rr_lin_m2ps2hz[k] = lin
         ws.carrier_rr_quad_hz[k] = quad
+        ws.carrier_iono_scale[k] = (FREQ_L1_HZ / f) ** 2
     n_obs = 0
     for i in range(ws.n_meas):
         flags = ws.meas_flags[i]

@@ -25,6 +25,14 @@
 #define SSP_TROPO_MIN_HEIGHT_M (-0x1.f400000000000p+9)  /* firmware_ref.kernels.models.TROPO_MIN_HEIGHT_M = -1000.0 */
 #define SSP_INV_C (0x1.ca726eb25f9dbp-29)  /* firmware_ref.kernels.models.INV_C = 3.3356409519815204e-09 */
 #define SSP_PASS_MIN_EXTRA_OBS 3  /* firmware_ref.kernels.prepare.PASS_MIN_EXTRA_OBS = 3 */
+#define SSP_IONO_SHELL_M (0x1.55cc000000000p+18)  /* firmware_ref.kernels.ionosphere.IONO_SHELL_M = 350000.0 */
+#define SSP_IONO_TOPSIDE_SCALE_M (0x1.86a0000000000p+16)  /* firmware_ref.kernels.ionosphere.IONO_TOPSIDE_SCALE_M = 100000.0 */
+#define SSP_IONO_FREQ_L1_HZ (0x1.779c018000000p+30)  /* firmware_ref.kernels.ionosphere.FREQ_L1_HZ = 1575420000.0 */
+#define SSP_IONO_EARTH_RADIUS_M (0x1.84dae00000000p+22)  /* firmware_ref.kernels.ionosphere.EARTH_RADIUS_M = 6371000.0 */
+#define SSP_IONO_NIGHT_S (0x1.5798ee2308c3ap-28)  /* firmware_ref.kernels.ionosphere.NIGHT_S = 5e-09 */
+#define SSP_IONO_PER_MIN_S (0x1.1940000000000p+16)  /* firmware_ref.kernels.ionosphere.PER_MIN_S = 72000.0 */
+#define SSP_IONO_PHI_I_MAX_SC (0x1.a9fbe76c8b439p-2)  /* firmware_ref.kernels.ionosphere.PHI_I_MAX_SC = 0.416 */
+#define SSP_IONO_DAY_X_MAX (0x1.91eb851eb851fp+0)  /* firmware_ref.kernels.ionosphere.DAY_X_MAX = 1.57 */
 #define SSP_ACC_COST 0  /* firmware_ref.kernels.normal.ACC_COST = 0 */
 #define SSP_ACC_UNWEIGHTED 1  /* firmware_ref.kernels.normal.ACC_UNWEIGHTED = 1 */
 #define SSP_ACC_WEIGHTED 2  /* firmware_ref.kernels.normal.ACC_WEIGHTED = 2 */

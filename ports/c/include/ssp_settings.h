@@ -12,6 +12,8 @@
 #define SSP_WEIGHT_CN0 1
 #define SSP_SHORT_PASS_REFUSE 0
 #define SSP_SHORT_PASS_PIN_DRIFT 1
+#define SSP_IONO_NONE 0
+#define SSP_IONO_KLOBUCHAR 1
 
 /* field order and types of settings.SETTINGS_DTYPE */
 typedef struct {
@@ -52,6 +54,16 @@ typedef struct {
     double clock_q_white_m2ps;
     double clock_q_rw_m2ps3;
     double clock_step_m;
+    int64_t iono_model;
+    double iono_alpha0;
+    double iono_alpha1;
+    double iono_alpha2;
+    double iono_alpha3;
+    double iono_beta0;
+    double iono_beta1;
+    double iono_beta2;
+    double iono_beta3;
+    double iono_tod0_s;
 } ssp_settings_t;
 
 #define SSP_DEFAULT_SOLVER 1  /* range [0, 1] */
@@ -91,6 +103,16 @@ typedef struct {
 #define SSP_DEFAULT_CLOCK_Q_WHITE_M2PS 0x1.d7dbf487fcb92p-9  /* range [1e-12, 1000000000000.0] */
 #define SSP_DEFAULT_CLOCK_Q_RW_M2PS3 0x1.29cbab649d389p-14  /* range [1e-20, 1000000000000.0] */
 #define SSP_DEFAULT_CLOCK_STEP_M 0x1.24c41d4fdf3b6p+18  /* range [0.0, 1000000000000.0] */
+#define SSP_DEFAULT_IONO_MODEL 0  /* range [0, 1] */
+#define SSP_DEFAULT_IONO_ALPHA0 0x0.0p+0  /* range [-1.1920928955078125e-07, 1.1920928955078125e-07] */
+#define SSP_DEFAULT_IONO_ALPHA1 0x0.0p+0  /* range [-9.5367431640625e-07, 9.5367431640625e-07] */
+#define SSP_DEFAULT_IONO_ALPHA2 0x0.0p+0  /* range [-7.62939453125e-06, 7.62939453125e-06] */
+#define SSP_DEFAULT_IONO_ALPHA3 0x0.0p+0  /* range [-7.62939453125e-06, 7.62939453125e-06] */
+#define SSP_DEFAULT_IONO_BETA0 0x0.0p+0  /* range [-262144.0, 262144.0] */
+#define SSP_DEFAULT_IONO_BETA1 0x0.0p+0  /* range [-2097152.0, 2097152.0] */
+#define SSP_DEFAULT_IONO_BETA2 0x0.0p+0  /* range [-8388608.0, 8388608.0] */
+#define SSP_DEFAULT_IONO_BETA3 0x0.0p+0  /* range [-8388608.0, 8388608.0] */
+#define SSP_DEFAULT_IONO_TOD0_S 0x0.0p+0  /* range [0.0, 86400.0] */
 
 static inline void ssp_settings_defaults(ssp_settings_t *st)
 {
@@ -131,6 +153,16 @@ static inline void ssp_settings_defaults(ssp_settings_t *st)
     st->clock_q_white_m2ps = SSP_DEFAULT_CLOCK_Q_WHITE_M2PS;
     st->clock_q_rw_m2ps3 = SSP_DEFAULT_CLOCK_Q_RW_M2PS3;
     st->clock_step_m = SSP_DEFAULT_CLOCK_STEP_M;
+    st->iono_model = SSP_DEFAULT_IONO_MODEL;
+    st->iono_alpha0 = SSP_DEFAULT_IONO_ALPHA0;
+    st->iono_alpha1 = SSP_DEFAULT_IONO_ALPHA1;
+    st->iono_alpha2 = SSP_DEFAULT_IONO_ALPHA2;
+    st->iono_alpha3 = SSP_DEFAULT_IONO_ALPHA3;
+    st->iono_beta0 = SSP_DEFAULT_IONO_BETA0;
+    st->iono_beta1 = SSP_DEFAULT_IONO_BETA1;
+    st->iono_beta2 = SSP_DEFAULT_IONO_BETA2;
+    st->iono_beta3 = SSP_DEFAULT_IONO_BETA3;
+    st->iono_tod0_s = SSP_DEFAULT_IONO_TOD0_S;
 }
 
 /* every field inside its documented range (settings.RANGES) and the ordered pairs in order; NaN fails */
@@ -174,13 +206,23 @@ static inline int ssp_settings_in_range(const ssp_settings_t *st)
         && st->clock_q_white_m2ps >= 0x1.19799812dea11p-40 && st->clock_q_white_m2ps <= 0x1.d1a94a2000000p+39
         && st->clock_q_rw_m2ps3 >= 0x1.79ca10c924223p-67 && st->clock_q_rw_m2ps3 <= 0x1.d1a94a2000000p+39
         && st->clock_step_m >= 0x0.0p+0 && st->clock_step_m <= 0x1.d1a94a2000000p+39
+        && st->iono_model >= 0 && st->iono_model <= 1
+        && st->iono_alpha0 >= -0x1.0000000000000p-23 && st->iono_alpha0 <= 0x1.0000000000000p-23
+        && st->iono_alpha1 >= -0x1.0000000000000p-20 && st->iono_alpha1 <= 0x1.0000000000000p-20
+        && st->iono_alpha2 >= -0x1.0000000000000p-17 && st->iono_alpha2 <= 0x1.0000000000000p-17
+        && st->iono_alpha3 >= -0x1.0000000000000p-17 && st->iono_alpha3 <= 0x1.0000000000000p-17
+        && st->iono_beta0 >= -0x1.0000000000000p+18 && st->iono_beta0 <= 0x1.0000000000000p+18
+        && st->iono_beta1 >= -0x1.0000000000000p+21 && st->iono_beta1 <= 0x1.0000000000000p+21
+        && st->iono_beta2 >= -0x1.0000000000000p+23 && st->iono_beta2 <= 0x1.0000000000000p+23
+        && st->iono_beta3 >= -0x1.0000000000000p+23 && st->iono_beta3 <= 0x1.0000000000000p+23
+        && st->iono_tod0_s >= 0x0.0p+0 && st->iono_tod0_s <= 0x1.5180000000000p+16
         && st->freq_min_hz < st->freq_max_hz
         && st->height_min_m < st->height_max_m;
 }
 
 /* name, byte offset and kind (1 integer, 0 double) of every field: for a host that sets fields by name */
 typedef struct { const char *name; size_t offset; int is_int; } ssp_settings_field_t;
-#define SSP_SETTINGS_N_FIELDS 37
+#define SSP_SETTINGS_N_FIELDS 47
 static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"solver", offsetof(ssp_settings_t, solver), 1},
     {"max_iter", offsetof(ssp_settings_t, max_iter), 1},
@@ -219,6 +261,16 @@ static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"clock_q_white_m2ps", offsetof(ssp_settings_t, clock_q_white_m2ps), 0},
     {"clock_q_rw_m2ps3", offsetof(ssp_settings_t, clock_q_rw_m2ps3), 0},
     {"clock_step_m", offsetof(ssp_settings_t, clock_step_m), 0},
+    {"iono_model", offsetof(ssp_settings_t, iono_model), 1},
+    {"iono_alpha0", offsetof(ssp_settings_t, iono_alpha0), 0},
+    {"iono_alpha1", offsetof(ssp_settings_t, iono_alpha1), 0},
+    {"iono_alpha2", offsetof(ssp_settings_t, iono_alpha2), 0},
+    {"iono_alpha3", offsetof(ssp_settings_t, iono_alpha3), 0},
+    {"iono_beta0", offsetof(ssp_settings_t, iono_beta0), 0},
+    {"iono_beta1", offsetof(ssp_settings_t, iono_beta1), 0},
+    {"iono_beta2", offsetof(ssp_settings_t, iono_beta2), 0},
+    {"iono_beta3", offsetof(ssp_settings_t, iono_beta3), 0},
+    {"iono_tod0_s", offsetof(ssp_settings_t, iono_tod0_s), 0},
 };
 
 #endif

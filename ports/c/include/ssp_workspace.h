@@ -21,7 +21,7 @@
 #define SSP_EPH_DEGREE 10
 #define SSP_EPH_NCOEF 11
 #define SSP_BLOCK_ROWS 4
-#define SSP_BLOCK_COLS 8
+#define SSP_BLOCK_COLS 11
 
 #define SSP_STATE_POS_ECEF_M 0  /* size 3; pass p's clocks at +2p */
 #define SSP_STATE_CLOCK_BIAS_M 3  /* size 1; pass p's clocks at +2p */
@@ -66,9 +66,11 @@ typedef struct {
     double carrier_pr_quad_hz[SSP_MAX_CARRIERS];
     double carrier_rr_lin_m2ps2hz[SSP_MAX_CARRIERS];
     double carrier_rr_quad_hz[SSP_MAX_CARRIERS];
+    double carrier_iono_scale[SSP_MAX_CARRIERS];
     double eph_t0_s[SSP_MAX_SEGMENTS];
     double eph_t1_s[SSP_MAX_SEGMENTS];
     double eph_coef[SSP_MAX_SEGMENTS][3][SSP_EPH_NCOEF];
+    double eph_iono_share[SSP_MAX_SEGMENTS];
     uint16_t eph_sv[SSP_MAX_SEGMENTS];
     double block_scratch[SSP_BLOCK_COLS * SSP_BLOCK_ROWS];
     double pass_t0_s[SSP_P_MAX];
@@ -108,6 +110,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 93264 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 93472 at the default sizes on an LP64 target */
 
 #endif

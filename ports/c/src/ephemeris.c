@@ -134,6 +134,14 @@ SSP_API int ssp_eph_push(ssp_workspace_t *ws, int sv, double t0, double t1, cons
     ws->eph_t0_s[slot] = t0;
     ws->eph_t1_s[slot] = t1;
     ws->eph_sv[slot] = (uint16_t)sv;
+    {
+        /* the satellite's altitude at the segment's middle sets its share of the ionosphere */
+        double px, py, pz, vx, vy, vz;
+        at_node(coef, 0, 1, &px, &vx);
+        at_node(coef, 1, 1, &py, &vy);
+        at_node(coef, 2, 1, &pz, &vz);
+        ws->eph_iono_share[slot] = ssp_iono_share_below(sqrt(px * px + py * py + pz * pz) - SSP_IONO_EARTH_RADIUS_M);
+    }
     if (slot == n)
         ws->n_seg = n + 1;
     return SSP_CONVERGED;

@@ -5,7 +5,6 @@
 
 #include "ssp_internal.h"
 
-#define SSP_PI 3.141592653589793
 
 SSP_API double ssp_tropo_zenith_m(double lat, double h)
 {

@@ -8,11 +8,11 @@
 #include "ssp_internal.h"
 
 /* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j */
-enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ };
+enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_UDX, BLK_UDY, BLK_UDZ };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
 
-#if SSP_BLOCK_COLS != 8
-#error "the block scratch holds the eight columns above"
+#if SSP_BLOCK_COLS != 11
+#error "the block scratch holds the eleven columns above"
 #endif
 
 /* upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1) */
@@ -106,10 +106,14 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
     for (j = 0; j < m; j++)
         ssp_eph_normalised_time(ws->eph_t0_s[g], ws->eph_t1_s[g], ws->meas_t_s[i + j * stride], &u[j], &inv_half);
     for (j = 0; j < m; j++) {
-        double mot[12], p[14], t[8];
+        double mot[12], p[14], t[8], inv_rho, uv, k;
         ssp_eph_motion(ws->eph_coef[g][0], ws->eph_coef[g][1], ws->eph_coef[g][2], u[j], inv_half, mot);
         ssp_predict_motion(mot, rx, ry, rz, p);
-        ssp_tropo_delay_and_rate(site->zenith, site->dzen_dh, site->up, &p[8], &p[11], 1.0 / p[0], site->inv_r, t);
+        inv_rho = 1.0 / p[0];
+        ssp_tropo_delay_and_rate(site->zenith, site->dzen_dh, site->up, &p[8], &p[11], inv_rho, site->inv_r, t);
+        /* the line of sight's rate: the satellite appears to move at v (1 - rho_dot / c) */
+        uv = p[8] * p[11] + p[9] * p[12] + p[10] * p[13];
+        k = (1.0 - p[1] * SSP_INV_C) * inv_rho;
         BLK(ws, BLK_RNG, j) = p[0] + t[0];
         BLK(ws, BLK_RATE, j) = p[1] + t[1];
         BLK(ws, BLK_GX, j) = p[2] + t[2];
@@ -118,6 +122,24 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
         BLK(ws, BLK_HX, j) = p[5] + t[5];
         BLK(ws, BLK_HY, j) = p[6] + t[6];
         BLK(ws, BLK_HZ, j) = p[7] + t[7];
+        BLK(ws, BLK_UDX, j) = (p[11] - uv * p[8]) * k;
+        BLK(ws, BLK_UDY, j) = (p[12] - uv * p[9]) * k;
+        BLK(ws, BLK_UDZ, j) = (p[13] - uv * p[10]) * k;
+    }
+}
+
+/* the receiver's latitude and longitude in semicircles, its east and north (the ionosphere's) */
+static void iono_site(double rx, double ry, double rz, ssp_iono_site_t *is)
+{
+    double lat, lon, h, e[9];
+    int a;
+    ssp_geodetic_from_ecef(rx, ry, rz, &lat, &lon, &h);
+    ssp_enu_basis(lat, lon, e);
+    is->lat_sc = lat / SSP_PI;
+    is->lon_sc = lon / SSP_PI;
+    for (a = 0; a < 3; a++) {
+        is->east[a] = e[a];
+        is->north[a] = e[3 + a];
     }
 }
 
@@ -194,7 +216,9 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
 {
     int ns = ws->n_state, build = mode != SSP_ACC_COST, with_aux = mode == SSP_ACC_SANDWICH;
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
+    int iono = st->iono_model == SSP_IONO_KLOBUCHAR;
     ssp_site_t site;
+    ssp_iono_site_t is = {0.0, 0.0, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
     int a, c, i0 = 0;
     if (build) {
         for (a = 0; a < ns; a++) {
@@ -207,27 +231,47 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         }
     }
     ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
+    if (iono)
+        iono_site(rx, ry, rz, &is);
     while (i0 < ws->n_meas) {
         int m = ssp_block_len(ws, i0, 1), j;
         ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site);
         for (j = 0; j < m; j++) {
             int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p;
             double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
+            double rng = BLK(ws, BLK_RNG, j), rate = BLK(ws, BLK_RATE, j), g[3];
             unsigned f = ws->meas_flags[i];
+            g[0] = BLK(ws, BLK_GX, j);
+            g[1] = BLK(ws, BLK_GY, j);
+            g[2] = BLK(ws, BLK_GZ, j);
+            if (iono) {
+                double ud[3], io[5];
+                ud[0] = BLK(ws, BLK_UDX, j);
+                ud[1] = BLK(ws, BLK_UDY, j);
+                ud[2] = BLK(ws, BLK_UDZ, j);
+                ssp_row_iono(st, &is, site.up, g, ud, rng, ws->meas_t_s[i],
+                             ws->carrier_iono_scale[ws->meas_carrier[i]] * ws->eph_iono_share[ws->meas_seg[i]], io);
+                /* code delayed, carrier advanced */
+                rng += io[0];
+                rate -= io[1];
+                g[0] += io[2];
+                g[1] += io[3];
+                g[2] += io[4];
+            }
             /* excluded observations keep their residual (for the report) and contribute nothing */
             if (f & SSP_HAS_PR) {
-                double res = ws->meas_pr_m[i] - (BLK(ws, BLK_RNG, j) + x[bi] + x[bi + 1] * dt);
+                double res = ws->meas_pr_m[i] - (rng + x[bi] + x[bi + 1] * dt);
                 ws->meas_res_pr_m[i] = (float)res;
                 if (!(f & SSP_EXCL_PR)) {
                     double h[5];
-                    h[0] = BLK(ws, BLK_GX, j); h[1] = BLK(ws, BLK_GY, j); h[2] = BLK(ws, BLK_GZ, j);
+                    h[0] = g[0]; h[1] = g[1]; h[2] = g[2];
                     h[3] = 1.0; h[4] = dt;
                     chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ssp_pr_variance(ws, st, i));
                     cost_unw += res * res;
                 }
             }
             if (f & SSP_HAS_DOPP) {
-                double res = ws->meas_rr_mps[i] - (BLK(ws, BLK_RATE, j) + x[bi + 1]);
+                double res = ws->meas_rr_mps[i] - (rate + x[bi + 1]);
                 ws->meas_res_rr_mps[i] = (float)res;
                 if (!(f & SSP_EXCL_RR)) {
                     double h[5];

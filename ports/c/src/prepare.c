@@ -68,6 +68,7 @@ SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
                                       &ws->carrier_pr_lin_m2hz[k], &ws->carrier_pr_quad_hz[k]);
         ssp_fll_variance_coefficients(f, st->fll_bw_hz, st->t_coh_s, &ws->carrier_rr_lin_m2ps2hz[k],
                                       &ws->carrier_rr_quad_hz[k]);
+        ws->carrier_iono_scale[k] = (SSP_IONO_FREQ_L1_HZ / f) * (SSP_IONO_FREQ_L1_HZ / f);
     }
     for (i = 0; i < ws->n_meas; i++) {
         unsigned flags = ws->meas_flags[i];

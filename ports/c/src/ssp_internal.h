@@ -8,6 +8,8 @@
 
 typedef double ssp_mat_t[SSP_N_STATE];   /* a row of an N_STATE x N_STATE matrix */
 
+#define SSP_PI 3.141592653589793        /* math.pi */
+
 /* Deliberate model errors for the mutation check (a correct port builds with 0): the vector
  * check must fail on each, naming the case and field. */
 #ifndef SSP_MUTATION
@@ -40,6 +42,12 @@ SSP_API void ssp_dll_variance_coefficients(double chip_rate_cps, double bw_hz, d
                                            double *lin, double *quad);
 SSP_API void ssp_fll_variance_coefficients(double freq_hz, double bw_hz, double t_coh_s, double *lin, double *quad);
 SSP_API double ssp_n0_per_c_s(double cn0_dbhz);
+/* ionosphere.c */
+typedef struct { double lat_sc, lon_sc, east[3], north[3]; } ssp_iono_site_t;
+SSP_API double ssp_iono_share_below(double altitude_m);
+/* out: delay [m], its rate [m/s], its gradient with respect to r [3] */
+SSP_API void ssp_row_iono(const ssp_settings_t *st, const ssp_iono_site_t *is, const double up[3], const double g[3],
+                          const double ud[3], double rho, double t_s, double scale, double out[5]);
 /* prepare.c */
 SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots);
 SSP_API double ssp_pr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i);

@@ -14,6 +14,7 @@
 #include "../src/ephemeris.c"
 #include "../src/estimators.c"
 #include "../src/geometry.c"
+#include "../src/ionosphere.c"
 #include "../src/linalg.c"
 #include "../src/models.c"
 #include "../src/normal.c"

@@ -46,6 +46,16 @@
 #define SSP_VEC_GN_DEFAULT_CLOCK_Q_WHITE_M2PS 0.0036
 #define SSP_VEC_GN_DEFAULT_CLOCK_Q_RW_M2PS3 7.1e-05
 #define SSP_VEC_GN_DEFAULT_CLOCK_STEP_M 299792.458
+#define SSP_VEC_GN_DEFAULT_IONO_MODEL 0
+#define SSP_VEC_GN_DEFAULT_IONO_ALPHA0 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_ALPHA1 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_ALPHA2 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_ALPHA3 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_BETA0 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_BETA1 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_BETA2 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_BETA3 0.0
+#define SSP_VEC_GN_DEFAULT_IONO_TOD0_S 0.0
 
 /* case gn-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_gn_iov_mid_n_rows = 23;

@@ -1,0 +1,133 @@
+"""The broadcast ionosphere model: the Klobuchar set (alpha, beta) a receiver is given, applied to
+each row's code (a delay) and carrier (an advance: minus the delay's rate), scaled to the part of the
+ionosphere below a LEO satellite and to the row's carrier.
+
+The model is IS-GPS-200's (20.3.3.5.2.5): angles in semicircles, the pierce point at 350 km by its
+flat approximation, the geomagnetic latitude of the 78.3 N / 291 E dipole, the obliquity
+F = 1 + 16 (0.53 - E)^3, and the vertical delay 5 ns + AMP (1 - x^2/2 + x^4/24) by day (|x| < 1.57),
+5 ns by night; it gives the L1 delay of the whole ionosphere. For a row on carrier f from a
+satellite at altitude h it is scaled by (f_L1 / f)^2 and by the share of a Chapman layer (peak
+350 km, topside scale height 100 km) below h: 83 % at 520 km.
+
+Its rate and its gradient with respect to the receiver position follow by the chain rule through
+the elevation and azimuth (their rates from the line of sight's, their gradients from
+d u / d r = -(I - u u^T) / rho) and, for the rate, the local time at the pierce point. The line of
+sight is the row model's range gradient (parallel to -u, up to the troposphere's share of it,
+which tilts the line by ~2e-5 rad: ~0.1 mm of delay), its rate the model's (normal.model_block).
+"""
+
+import math
+
+import numba
+
+from ..constants import C_MPS
+
+FREQ_L1_HZ = 1575.42e6        # the model's delay is for GPS L1
+IONO_SHELL_M = 350e3          # the layer's peak (and the thin shell of the truth's pierce point)
+IONO_TOPSIDE_SCALE_M = 100e3  # Chapman scale height of the topside
+EARTH_RADIUS_M = 6371e3       # mean radius: satellite altitude for the share below it
+NIGHT_S = 5e-9                # the model's constant night delay
+PER_MIN_S = 72000.0           # the shortest period of the daytime cosine
+PHI_I_MAX_SC = 0.416          # the pierce point's latitude is clipped to +-75 deg
+DAY_X_MAX = 1.57              # |x| below this: daytime
+
+
+@numba.njit(cache=True, error_model="numpy")
+def share_below(altitude_m):
+    """Share of the vertical TEC below ``altitude_m`` for a Chapman layer: the cumulative of
+    exp(1 - z - e^-z) is exp(-e^-z), z = (h - h_peak) / H."""
+    return math.exp(-math.exp(-(altitude_m - IONO_SHELL_M) / IONO_TOPSIDE_SCALE_M))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _poly3(c0, c1, c2, c3, p):
+    """c0 + c1 p + c2 p^2 + c3 p^3 and its derivative."""
+    return c0 + p * (c1 + p * (c2 + p * c3)), c1 + p * (2.0 * c2 + p * 3.0 * c3)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def klobuchar(st, lat_sc, lon_sc, s_el, ue, un, tod_s):
+    """The L1 slant delay [m] for a line of sight with up, east and north components (s_el, ue,
+    un), and its linear response to the line of sight: (D, K_E, K_A, K_T) with
+    dD = K_E dE + K_A dA + K_T dt (E elevation, A azimuth, both in radians; t time [s])."""
+    h = math.sqrt(ue * ue + un * un)
+    cos_a, sin_a = (un / h, ue / h) if h > 0.0 else (1.0, 0.0)
+    el = math.asin(max(-1.0, min(1.0, s_el))) / math.pi
+    # pierce point (semicircles); d(.) / dE_sc and d(.) / dA for the chain rule
+    psi = 0.0137 / (el + 0.11) - 0.022
+    dpsi_de = -0.0137 / ((el + 0.11) * (el + 0.11))
+    phi_i = lat_sc + psi * cos_a
+    dphi_de, dphi_da = dpsi_de * cos_a, -psi * sin_a
+    if phi_i > PHI_I_MAX_SC or phi_i < -PHI_I_MAX_SC:
+        phi_i = PHI_I_MAX_SC if phi_i > 0.0 else -PHI_I_MAX_SC
+        dphi_de, dphi_da = 0.0, 0.0
+    c_phi, s_phi = math.cos(phi_i * math.pi), math.sin(phi_i * math.pi)
+    lam_i = lon_sc + psi * sin_a / c_phi
+    k_lam = psi * sin_a * math.pi * s_phi / (c_phi * c_phi)     # d lam_i / d phi_i
+    dlam_de = dpsi_de * sin_a / c_phi + k_lam * dphi_de
+    dlam_da = psi * cos_a / c_phi + k_lam * dphi_da
+    arg = (lam_i - 1.617) * math.pi
+    phi_m = phi_i + 0.064 * math.cos(arg)
+    k_m = -0.064 * math.pi * math.sin(arg)                        # d phi_m / d lam_i
+    dm_de, dm_da = dphi_de + k_m * dlam_de, dphi_da + k_m * dlam_da
+    t = (4.32e4 * lam_i + tod_s) % 86400.0
+    # amplitude and period of the daytime term, each clipped (a clipped term has no slope)
+    amp, damp = _poly3(st.iono_alpha0, st.iono_alpha1, st.iono_alpha2, st.iono_alpha3, phi_m)
+    if amp < 0.0:
+        amp, damp = 0.0, 0.0
+    per, dper = _poly3(st.iono_beta0, st.iono_beta1, st.iono_beta2, st.iono_beta3, phi_m)
+    if per < PER_MIN_S:
+        per, dper = PER_MIN_S, 0.0
+    x = 2.0 * math.pi * (t - 50400.0) / per
+    # d x / d phi_m and d x / d lam_i (through the local time t)
+    dx_dm = -x * dper / per
+    dx_dlam = 2.0 * math.pi * 4.32e4 / per
+    v, dv_dm, dv_dx = NIGHT_S, 0.0, 0.0
+    if abs(x) < DAY_X_MAX:
+        g = 1.0 - x * x / 2.0 + x * x * x * x / 24.0
+        v = NIGHT_S + amp * g
+        dv_dm = damp * g
+        dv_dx = amp * (-x + x * x * x / 6.0)
+    q = 0.53 - el
+    f = 1.0 + 16.0 * (q * q * q)
+    df_de = -48.0 * (q * q)
+    dv_de = dv_dm * dm_de + dv_dx * (dx_dm * dm_de + dx_dlam * dlam_de)
+    dv_da = dv_dm * dm_da + dv_dx * (dx_dm * dm_da + dx_dlam * dlam_da)
+    dv_dt = dv_dx * 2.0 * math.pi / per
+    d = C_MPS * f * v
+    # E in radians = pi E_sc
+    k_e = C_MPS * (df_de * v + f * dv_de) / math.pi
+    k_a = C_MPS * f * dv_da
+    return d, k_e, k_a, C_MPS * f * dv_dt
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def row_iono(st, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, gx, gy, gz, udx, udy, udz, rho, t_s,
+             scale):
+    """A row's ionospheric code delay [m], its rate [m/s] and its gradient with respect to the
+    receiver position, at the row's carrier and satellite altitude (scale = (f_L1 / f)^2 times the
+    share below the satellite), from the row model's range gradient g (parallel to -u), the line
+    of sight's rate du/dt and the range rho. East, north and up are the receiver's basis."""
+    inv = 1.0 / math.sqrt(gx * gx + gy * gy + gz * gz)
+    ux, uy, uz = -gx * inv, -gy * inv, -gz * inv
+    s_el = ux * upx + uy * upy + uz * upz
+    ue = ux * ex + uy * ey + uz * ez
+    un = ux * nx + uy * ny + uz * nz
+    h2 = ue * ue + un * un
+    if h2 <= 0.0:
+        h2 = 1e-30
+    cos_el = math.sqrt(h2)
+    d, k_e, k_a, k_t = klobuchar(st, lat_sc, lon_sc, s_el, ue, un, st.iono_tod0_s + t_s)
+    ds_dt = udx * upx + udy * upy + udz * upz
+    de_dt = udx * ex + udy * ey + udz * ez
+    dn_dt = udx * nx + udy * ny + udz * nz
+    el_rate = ds_dt / cos_el
+    az_rate = (un * de_dt - ue * dn_dt) / h2
+    rate = k_e * el_rate + k_a * az_rate + k_t
+    # d E / d r = -(up - u s_el) / (rho cos E); d A / d r = -(un e - ue n) / (rho cos^2 E)
+    a_e = -k_e / (rho * cos_el)
+    a_a = -k_a / (rho * h2)
+    dx = a_e * (upx - ux * s_el) + a_a * (un * ex - ue * nx)
+    dy = a_e * (upy - uy * s_el) + a_a * (un * ey - ue * ny)
+    dz = a_e * (upz - uz * s_el) + a_a * (un * ez - ue * nz)
+    return scale * d, scale * rate, scale * dx, scale * dy, scale * dz
