@@ -113,6 +113,11 @@ def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float =
     t0 = time.perf_counter()
     if reset:
         send([reset_frame()])
+    if meas.iono_klobuchar is not None:
+        # the broadcast ionosphere, its time of day moved to the stream's time tags (relative to
+        # the first row)
+        ion = meas.iono_klobuchar
+        send(codec.encode_iono(ion[:4], ion[4:8], ion[8] + float(meas.t_rx_s[0]), 0))
     pending = list(segments)
     for k, (t_rel, group) in enumerate(frames):
         while pending and pending[0][0] <= t_rel:
@@ -260,7 +265,7 @@ def replay(bus: can.BusABC, path: Path, speed: float = 0.0) -> StreamStats:
     first = None
     for msg in can.LogReader(str(path)):
         if msg.arbitration_id not in (codec.ID_MEAS_C, codec.ID_MEAS_FD, codec.ID_EPH_C, codec.ID_EPH_FD) and \
-                not (codec.ID_CTRL_RESET <= msg.arbitration_id <= codec.ID_CTRL_SETTINGS):
+                not (codec.ID_CTRL_FIRST <= msg.arbitration_id <= codec.ID_CTRL_LAST):
             continue
         if speed > 0.0:
             first = msg.timestamp if first is None else first

@@ -399,7 +399,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
         sat_vel_mps=cat["vel"].reshape(-1, 3), pr_m=cat["pr"], dopp_hz=cat["dopp"],
         cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq), ephemeris=Ephemeris.concat(segments),
         epoch_utc=_epoch_utc(sc),
-        iono_klobuchar=None if broadcast is None else (*broadcast[0], *broadcast[1], _utc0_s(sc) % 86400.0))
+        iono_klobuchar=None if broadcast is None else (*broadcast[0], *broadcast[1], round(_utc0_s(sc) % 86400.0, 3)))
     return Session(sc, seed, meas, user, passes, cat["el"], cat["spr"], cat["srr"], cat["bias"],
                    cat["drift"], budget, broadcast)
 

@@ -212,9 +212,19 @@ FIT_LT_H = np.arange(0.0, 24.0, 0.25)
 
 @cache
 def broadcast_coefficients(level: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """(alpha [s, s/sc, s/sc^2, s/sc^3], beta [s, s/sc, ...]) of the Klobuchar set that fits the
-    level's climatology in L1 vertical delay over FIT_LAT_DEG x FIT_LT_H, by Levenberg-Marquardt on
-    the 8 terms (numpy, finite-difference Jacobian)."""
+    """(alpha [s, s/sc, s/sc^2, s/sc^3], beta [s, s/sc, ...]) broadcast for the level: the
+    Klobuchar set fitted to its climatology (fitted_coefficients), each term on its 8-bit step of
+    the GPS navigation message, as CTRL_ION carries it (codec.quantise_iono)."""
+    from firmware_ref.can.codec import quantise_iono
+
+    return quantise_iono(*fitted_coefficients(level))
+
+
+@cache
+def fitted_coefficients(level: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(alpha, beta) of the Klobuchar set that fits the level's climatology in L1 vertical delay
+    over FIT_LAT_DEG x FIT_LT_H, by Levenberg-Marquardt on the 8 terms (numpy, finite-difference
+    Jacobian)."""
     lv = LEVELS[level]
     lat, lt = np.meshgrid(FIT_LAT_DEG, FIT_LT_H, indexing="ij")
     target = IONO_K * climatology_tecu(lv, lat, lt) * TECU / FREQ_L1_HZ**2 / C_MPS

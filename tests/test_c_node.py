@@ -126,6 +126,21 @@ def test_c_node_answers_as_the_reference_node(lib, name, fd):
 
 
 @pytest.mark.parametrize("fd", [False, True])
+def test_c_node_applies_the_broadcast_ionosphere_as_the_reference_node(lib, fd):
+    """A typical day's session: its CTRL_ION set reaches both nodes, both apply it, the answers
+    agree (and differ from a solve without the set by metres)."""
+    from dataclasses import replace
+
+    sc = scenario("iov-outdoor", utc0_h=18.0)
+    meas = emulate(replace(sc, errors=replace(sc.errors, iono_level="typical")), 5).meas
+    ref, ref_sol, cnode, c_sol = run_both(lib, meas, fd)
+    assert ref.solver.st["iono_model"] == 1 and ref_sol["STATUS"] >= 0
+    assert_same(ref, ref_sol, cnode, c_sol)
+    plain, plain_sol, _c, _s = run_both(lib, replace(meas, iono_klobuchar=None), fd)
+    assert abs(plain_sol["POS_X"] - ref_sol["POS_X"]) + abs(plain_sol["POS_Y"] - ref_sol["POS_Y"]) > 1.0
+
+
+@pytest.mark.parametrize("fd", [False, True])
 def test_c_node_counts_faults_as_the_reference_node(lib, fd):
     meas = emulate(scenario("iov-outdoor"), 1).meas
     ref, ref_sol, cnode, c_sol = run_both(lib, meas, fd, faults="drop=0.03,dup=0.03,reorder=0.03,corrupt=0.03,burst=4",

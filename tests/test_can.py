@@ -17,6 +17,7 @@ from canhelp import node_with_ephemeris, virtual_node
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from firmware_ref.api import SspSolver
 from firmware_ref.can import codec
 from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
@@ -363,3 +364,42 @@ def test_stream_cli_refuses_multicast_and_bad_input(tmp_path):
     p = run("iov-outdoor", "--speed", "0", "--record", str(tmp_path / "x.db"), "--no-solve")
     assert p.returncode == 2 and "sqlite" in p.stderr
     assert Path(tmp_path).exists()
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_the_broadcast_ionosphere_travels_in_ctrl_ion_and_the_node_applies_it(fd):
+    """A typical day's session: the stream sends its Klobuchar set as two CTRL_ION frames (the
+    terms on the navigation message's 8-bit steps, the time of day moved to the stream's time
+    tags); the node applies it and answers as the offline solve of the same rows does; a lone half,
+    a mismatched half and a time of day outside the day are not applied."""
+    from dataclasses import replace
+
+    sc = scenario("iov-outdoor", utc0_h=18.0)
+    ses = emulate(replace(sc, errors=replace(sc.errors, iono_level="typical")), 4)
+    offline = SspSolver()
+    offline.load(ses.meas)
+    want = offline.solve(None)
+    assert offline.st["iono_model"] == 1
+    node, _col, stats, answer = run_virtual(ses.meas, fd, f"ion-{fd}")
+    st = node.solver.st
+    ion = ses.meas.iono_klobuchar
+    assert st["iono_model"] == 1 and [st[f"iono_alpha{k}"] for k in range(4)] == list(ion[:4])
+    assert [st[f"iono_beta{k}"] for k in range(4)] == list(ion[4:8])
+    assert st["iono_tod0_s"] == pytest.approx((ion[8] + ses.meas.t_rx_s[0]) % 86400.0, abs=5e-4)
+    assert node.counters.frames_control == 4 and node.counters.frames_control_rejected == 0   # reset, 2 halves, solve
+    sol = node.solutions[-1]
+    assert sol.status == want.status and np.linalg.norm(np.array(sol.ecef_m) - want.ecef_m) < 0.05
+    # halves that do not make a set
+    lone = ReferenceNode(None)
+    frames = codec.encode_iono(ion[:4], ion[4:8], 100.0, 3)
+    other = codec.encode_iono(ion[:4], ion[4:8], 100.0, 4)
+    for arb, data in (frames[0], other[1]):
+        lone.on_message_received(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    assert lone.solver.st["iono_model"] == 0 and lone.counters.frames_control == 2
+    bad = bytearray(frames[0][1])
+    msg = codec.message("CTRL_ION")
+    bad = msg.encode({**msg.decode(bytes(bad)), "TOD0": 90000.0})
+    lone.on_message_received(can.Message(arbitration_id=codec.ID_CTRL_ION, data=bad, is_extended_id=False))
+    assert lone.counters.frames_control_rejected == 1 and lone.solver.st["iono_model"] == 0
+    with pytest.raises(codec.FrameError, match="ALPHA0 = 1e-06 does not fit"):
+        codec.quantise_iono((1e-6, 0, 0, 0), (0, 0, 0, 0))

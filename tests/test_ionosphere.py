@@ -134,7 +134,7 @@ def test_the_solver_s_broadcast_model_is_the_broadcast_model(level, utc0_h, freq
 def test_a_typical_day_with_its_broadcast_set_loses_most_of_the_ionosphere_s_error():
     """iov-outdoor with the typical day's truth and every other source on, 10 seeds: the solver
     applies the set the session carries (Measurements.iono_klobuchar) unless told not to, and the
-    median horizontal error falls to well under half (measured over seeds 1-20: 59.6 -> 11.9 m,
+    median horizontal error falls to well under half (measured over seeds 1-20: 59.6 -> 10.2 m,
     afternoon pass)."""
     from firmware_ref.api import SspSolver, enu_error
 

@@ -30,6 +30,8 @@ ID_CTRL_RESET = 0x080
 ID_CTRL_SOLVE = 0x081
 ID_CTRL_SET_INIT = 0x082
 ID_CTRL_SETTINGS = 0x083
+ID_CTRL_ION = 0x084
+ID_CTRL_FIRST, ID_CTRL_LAST = ID_CTRL_RESET, ID_CTRL_ION   # the configuration frames' id range
 ID_MEAS_C = 0x100
 ID_MEAS_FD = 0x101
 ID_EPH_C = 0x110
@@ -177,6 +179,41 @@ def encode_group(values: dict, fd: bool) -> list[tuple[int, bytes]]:
         return frames
     except (cantools.database.EncodeError, KeyError, ValueError) as exc:
         raise FrameError(f"measurement group seq {values.get('SEQ')}: cannot encode: {exc}") from None
+
+
+ION_ALPHA = ("ALPHA0", "ALPHA1", "ALPHA2", "ALPHA3")
+ION_BETA = ("BETA0", "BETA1", "BETA2", "BETA3")
+
+
+def quantise_iono(alpha, beta) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A Klobuchar set as CTRL_ION carries it: each term rounded to its 8-bit step of the GPS
+    navigation message (2^-30 ... 2^16; the DBC's scales), the same doubles the decoder gives;
+    FrameError when a term does not fit."""
+    msg = message("CTRL_ION")
+    out = []
+    for names, values in ((ION_ALPHA, alpha), (ION_BETA, beta)):
+        terms = []
+        for name, v in zip(names, values, strict=True):
+            sig = msg.get_signal_by_name(name)
+            raw = round(float(v) / sig.scale)
+            if not -128 <= raw <= 127:
+                raise FrameError(f"Klobuchar term {name} = {v!r} does not fit CTRL_ION's 8 bits of {sig.scale!r}")
+            terms.append(raw * sig.scale)
+        out.append(tuple(terms))
+    return out[0], out[1]
+
+
+def encode_iono(alpha, beta, tod0_s: float, seq: int) -> list[tuple[int, bytes]]:
+    """The two CTRL_ION frames of a broadcast set (the terms already on their steps, quantise_iono)
+    with time tag 0 at GPS second of day tod0_s; FrameError when a value does not fit."""
+    msg = message("CTRL_ION")
+    head = {"SEQ": seq & 0xF, "TOD0": round(float(tod0_s) % 86400.0, 3)}
+    try:
+        return [(ID_CTRL_ION, bytes(msg.encode({"MUX": mux, **head, **dict(zip(names, values, strict=True))},
+                                                strict=True)))
+                for mux, names, values in ((0, ION_ALPHA, alpha), (1, ION_BETA, beta))]
+    except (cantools.database.EncodeError, KeyError, ValueError) as exc:
+        raise FrameError(f"CTRL_ION seq {seq}: cannot encode: {exc}") from None
 
 
 def decode(arbitration_id: int, data: bytes) -> dict:

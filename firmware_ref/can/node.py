@@ -23,7 +23,16 @@ from dataclasses import dataclass, field
 import can
 
 from ..api import SspSolver, ecef_to_lla, lla_to_ecef
-from ..settings import SOLVER_GN, SOLVER_LM, WEIGHT_CN0, WEIGHT_FIXED, SettingsError, as_dict, validate
+from ..settings import (
+    SOLVER_GN,
+    SOLVER_LM,
+    WEIGHT_CN0,
+    WEIGHT_FIXED,
+    SettingsError,
+    as_dict,
+    klobuchar_settings,
+    validate,
+)
 from ..status import Status
 from . import codec
 
@@ -157,6 +166,7 @@ class ReferenceNode(can.Listener):
         self.slots: dict[int, dict[int, bytes]] = {}     # seq -> {mux: data}, insertion ordered
         self.eph_slots: dict[tuple[int, int], dict[int, bytes]] = {}   # (frame id, seq) -> {mux: data}
         self.eph_seqs: set[int] = set()                  # segment SEQs taken (accepted or refused)
+        self.ion_halves: dict[int, tuple] = {}           # CTRL_ION mux -> ((seq, tod0), terms) held
         self.pending: list[tuple[float, int, dict]] = []  # (t_rx, unwrapped seq, values)
         self.recent: dict[int, float] = {}                # unwrapped seq -> t_rx of accepted groups
         self.last_pass: int | None = None
@@ -224,7 +234,7 @@ class ReferenceNode(can.Listener):
             self.counters.frames_ephemeris += 1
             self._segment_frame(fid, count, int(values["MUX"]), int(values["SEQ"]), bytes(msg.data))
             return
-        if codec.ID_CTRL_RESET <= fid <= codec.ID_CTRL_SETTINGS:
+        if codec.ID_CTRL_FIRST <= fid <= codec.ID_CTRL_LAST:
             self._control(fid, codec.decode(fid, msg.data))   # ControlRejected when refused
             self.counters.frames_control += 1
             return
@@ -257,6 +267,8 @@ class ReferenceNode(can.Listener):
             self.init_ecef = lla_to_ecef(lat, lon, h)
         elif fid == codec.ID_CTRL_SETTINGS:
             self._settings(v)
+        elif fid == codec.ID_CTRL_ION:
+            self._ionosphere(v)
 
     # -- groups --------------------------------------------------------------------------------
     def _arrived(self, useq: int) -> bool:
@@ -427,6 +439,24 @@ class ReferenceNode(can.Listener):
             self.solver.st[key] = value
         self.solve_at_pass_end = bool(v["SOLVE_AT_PASS_END"])
         self.solve_every = int(v["SOLVE_EVERY"])
+
+    def _ionosphere(self, v: dict) -> None:
+        """One half of CTRL_ION (alpha or beta): held until the other half of the same SEQ and
+        TOD0 comes, then the set replaces the solver's ionosphere settings (a half that does not
+        match replaces the held one). A time of day outside the day refuses the frame."""
+        tod0 = float(v["TOD0"])
+        if not 0.0 <= tod0 < 86400.0:
+            raise ControlRejected(f"CTRL_ION time of day {tod0:g} s is outside [0, 86400)")
+        mux = int(v["MUX"])
+        names = codec.ION_ALPHA if mux == 0 else codec.ION_BETA
+        key = (int(v["SEQ"]), tod0)
+        self.ion_halves = {m: h for m, h in self.ion_halves.items() if h[0] == key}
+        self.ion_halves[mux] = (key, tuple(float(v[n]) for n in names))
+        if len(self.ion_halves) == 2:
+            alpha, beta = self.ion_halves[0][1], self.ion_halves[1][1]
+            for name, value in klobuchar_settings(alpha, beta, tod0).items():
+                self.solver.st[name] = value
+            self.ion_halves = {}
 
     # -- solving -------------------------------------------------------------------------------
     def poll(self) -> None:

@@ -45,6 +45,7 @@ static void reset_state(node_t *n)
     n->last_flushed_t = -INFINITY;
     n->dirty = 0;
     n->n_pass_ids = 0;
+    n->ion_held[0] = n->ion_held[1] = 0;
     ssp_buffer_reset(n->ws);
 }
 
@@ -610,6 +611,49 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         n->have_init = 1;
         return 1;
     }
+    if (fid == SSP_DBC_CTRL_ION_FRAME_ID) {
+        /* one half of the broadcast ionosphere: held until the other half of the same SEQ and
+         * time of day comes (a half that does not match replaces the held one), then applied */
+        struct ssp_dbc_ctrl_ion_t v;
+        double tod0;
+        int mux, k;
+        ssp_dbc_ctrl_ion_unpack(&v, data, SSP_DBC_CTRL_ION_LENGTH);
+        tod0 = ssp_dbc_ctrl_ion_tod0_decode(v.tod0);
+        if (!(0.0 <= tod0 && tod0 < 86400.0))
+            return 0;
+        mux = v.mux;
+        for (k = 0; k < 2; k++)
+            if (n->ion_held[k] && (n->ion_seq[k] != v.seq || n->ion_tod0[k] != tod0))
+                n->ion_held[k] = 0;
+        n->ion_held[mux] = 1;
+        n->ion_seq[mux] = v.seq;
+        n->ion_tod0[mux] = tod0;
+        if (mux == 0) {
+            n->ion_terms[0][0] = ssp_dbc_ctrl_ion_alpha0_decode(v.alpha0);
+            n->ion_terms[0][1] = ssp_dbc_ctrl_ion_alpha1_decode(v.alpha1);
+            n->ion_terms[0][2] = ssp_dbc_ctrl_ion_alpha2_decode(v.alpha2);
+            n->ion_terms[0][3] = ssp_dbc_ctrl_ion_alpha3_decode(v.alpha3);
+        } else {
+            n->ion_terms[1][0] = ssp_dbc_ctrl_ion_beta0_decode(v.beta0);
+            n->ion_terms[1][1] = ssp_dbc_ctrl_ion_beta1_decode(v.beta1);
+            n->ion_terms[1][2] = ssp_dbc_ctrl_ion_beta2_decode(v.beta2);
+            n->ion_terms[1][3] = ssp_dbc_ctrl_ion_beta3_decode(v.beta3);
+        }
+        if (n->ion_held[0] && n->ion_held[1]) {
+            n->st.iono_model = SSP_IONO_KLOBUCHAR;
+            n->st.iono_alpha0 = n->ion_terms[0][0];
+            n->st.iono_alpha1 = n->ion_terms[0][1];
+            n->st.iono_alpha2 = n->ion_terms[0][2];
+            n->st.iono_alpha3 = n->ion_terms[0][3];
+            n->st.iono_beta0 = n->ion_terms[1][0];
+            n->st.iono_beta1 = n->ion_terms[1][1];
+            n->st.iono_beta2 = n->ion_terms[1][2];
+            n->st.iono_beta3 = n->ion_terms[1][3];
+            n->st.iono_tod0_s = tod0;
+            n->ion_held[0] = n->ion_held[1] = 0;
+        }
+        return 1;
+    }
     {
         /* CTRL_SETTINGS: the whole frame through the settings' range check, or nothing of it */
         struct ssp_dbc_ctrl_settings_t v;
@@ -639,6 +683,7 @@ static size_t expected_length(uint32_t id)
     case SSP_DBC_CTRL_SOLVE_FRAME_ID: return SSP_DBC_CTRL_SOLVE_LENGTH;
     case SSP_DBC_CTRL_SET_INIT_FRAME_ID: return SSP_DBC_CTRL_SET_INIT_LENGTH;
     case SSP_DBC_CTRL_SETTINGS_FRAME_ID: return SSP_DBC_CTRL_SETTINGS_LENGTH;
+    case SSP_DBC_CTRL_ION_FRAME_ID: return SSP_DBC_CTRL_ION_LENGTH;
     case SSP_DBC_MEAS_C_FRAME_ID: return SSP_DBC_MEAS_C_LENGTH;
     case SSP_DBC_MEAS_FD_FRAME_ID: return SSP_DBC_MEAS_FD_LENGTH;
     case SSP_DBC_EPH_C_FRAME_ID: return SSP_DBC_EPH_C_LENGTH;
@@ -694,7 +739,7 @@ void node_frame(node_t *n, uint32_t id, int is_special, const uint8_t *data, siz
         }
         n->c.frames_ephemeris += 1;
         segment_frame(n, id, count, mux, seq, data, len);
-    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_SETTINGS_FRAME_ID) {
+    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_ION_FRAME_ID) {
         if (control(n, id, data))
             n->c.frames_control += 1;
         else
