@@ -22,6 +22,10 @@ def _add(sc: Scenario) -> None:
 _add(Scenario("iov-outdoor", "Pulsar-0 (520 km, 97 deg), a 61 deg pass over Montreal, roof antenna, "
               "1 Hz, premium OCXO (the paper's live-sky setting)", environment="outdoor",
               oscillator="ocxo-good", **_IOV))
+_add(Scenario("iov-outdoor-typical", "iov-outdoor on a typical day: the whole truth ionosphere (30 / 6 TECU, that "
+              "day's weather from the seed) and the Klobuchar set broadcast for it, which the solver applies; "
+              "the pass at 19:10 local time", environment="outdoor", oscillator="ocxo-good",
+              errors=Errors(iono_level="typical"), **_IOV))
 _add(Scenario("iov-outdoor-ocxo", "iov-outdoor with a standard OCXO", environment="outdoor",
               oscillator="ocxo", **_IOV))
 _add(Scenario("iov-outdoor-tcxo", "iov-outdoor with a typical TCXO: its wander moves a single-pass fix by "

@@ -50,6 +50,17 @@ def test_reference_device_meets_the_shipped_budgets(reference_report):
         assert key in r.stats
 
 
+def test_a_typical_day_with_its_broadcast_set_meets_its_budgets():
+    """The day's truth ionosphere: the stream carries the broadcast set (CTRL_ION), the node applies
+    it, and the fix meets the tighter limits of [iov-outdoor-typical]."""
+    budgets = load_budgets(BUDGETS, "iov-outdoor-typical")
+    assert budgets["horizontal_error_m"] < SHIPPED["horizontal_error_m"]
+    dut = ReferenceDut(False)
+    r = run(dut, budgets, scenario="iov-outdoor-typical", seed=1)
+    assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
+    assert r.stats["horizontal_error_m"] < 30.0
+
+
 def test_reference_fd_with_all_faults_meets_the_budgets():
     r = run(ReferenceDut(True), SHIPPED, scenario="iov-outdoor", seed=2, fd=True, faults=FaultSpec.parse(ALL_FAULTS))
     assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
