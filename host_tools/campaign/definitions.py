@@ -213,20 +213,26 @@ def _seeds(o: dict) -> list[int]:
     return list(range(o["seed"] * 10_000, o["seed"] * 10_000 + o["seeds"]))
 
 
-TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0), ("indoor", "iov-indoor", "cold", 0.0),
-                ("indoor", "iov-indoor", "offset", 1000.0)]
+# (the paper's case, scenario, initialisation, prior offset); the typical day's outdoor case is the
+# same pass with the whole truth ionosphere and its broadcast set, beside the residual's
+TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0), ("outdoor", "iov-outdoor-typical", "cold", 0.0),
+                ("indoor", "iov-indoor", "cold", 0.0), ("indoor", "iov-indoor", "offset", 1000.0)]
+TABLE4_BUDGETS = ("iov-outdoor", "iov-outdoor-typical")   # the outdoor cases' error budgets
 
 
 def _table4_chunks(o: dict) -> list[Chunk]:
     out = []
-    for label, name, init, off in TABLE4_CASES:
+    for _label, name, init, off in TABLE4_CASES:
         out += _seed_chunks(f"{name}-{init}", name, _seeds(o), 10, init=init, init_offset_m=off,
-                            label=f"{label}|{init}")
-    # error budget of the outdoor case: each source alone over the first seeds
-    for src in ERROR_SOURCES:
-        alone = {s: s == src for s in ERROR_SOURCES}
-        out += _seed_chunks(f"budget-{src}", "iov-outdoor", _seeds(o)[: o["budget_seeds"]], 10,
-                            error_overrides=alone, label=f"budget|{src}")
+                            label=f"{name}|{init}")
+    # error budgets of the outdoor cases: each source alone over the first seeds (the typical day's
+    # ionosphere alone is its truth with the broadcast set applied)
+    for name in TABLE4_BUDGETS:
+        prefix = "budget" if name == "iov-outdoor" else f"budget-{name}"
+        for src in ERROR_SOURCES:
+            alone = {s: s == src for s in ERROR_SOURCES}
+            out += _seed_chunks(f"{prefix}-{src}", name, _seeds(o)[: o["budget_seeds"]], 10,
+                                error_overrides=alone, label=f"budget|{name}|{src}")
     return out
 
 
@@ -245,32 +251,37 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
         by.setdefault(r["label"], []).append(r)
     rows, summary = [], {}
     for label, name, init, _off in TABLE4_CASES:
-        rs = by.get(f"{label}|{init}", [])
+        rs = by.get(f"{name}|{init}", [])
         st = _axis_stats(rs)
         summary[f"{name}|{init}"] = {"runs": len(rs), **st,
                                      "median_sigma_h_m": pct([r["sigma_h_m"] for r in rs], 50)}
         paper = PAPER_TABLE4[label]
         init_txt = "cold start" if init == "cold" else f"prior {_off / 1000:g} km off"
-        rows.append([f"{label} ({init_txt})", len(rs)]
+        day = ", typical day, broadcast set" if name.endswith("-typical") else ""
+        rows.append([f"{label}{day} ({init_txt})", len(rs)]
                     + [f"{fmt_m(st[k]['abs50'])} / {fmt_m(st[k]['abs68'])} ({paper[k]:+.2f})"
                        for k in ("east", "north", "up", "h", "3d")]
                     + [fmt_m(summary[f"{name}|{init}"]["median_sigma_h_m"])])
-    brows = []
-    for src in ERROR_SOURCES:
-        rs = by.get(f"budget|{src}", [])
-        if rs:
-            h = [r["h_m"] for r in rs]
-            brows.append([src, len(rs), fmt_m(pct(h, 50)), fmt_m(pct(h, 68)), fmt_m(pct(h, 95))])
+    budgets = []
+    for name in TABLE4_BUDGETS:
+        brows = []
+        for src in ERROR_SOURCES:
+            rs = by.get(f"budget|{name}|{src}", [])
+            if rs:
+                h = [r["h_m"] for r in rs]
+                brows.append([src, len(rs), fmt_m(pct(h, 50)), fmt_m(pct(h, 68)), fmt_m(pct(h, 95))])
+        budgets += [f"Error budget of {name}, horizontal error [m] with each source alone ({o['budget_seeds']} seeds):",
+                    md_table(["source alone", "runs", "h50", "h68", "h95"], brows),
+                    budget_md(scenario(name), "cold start")]
     write_summary(summary, out)
-    _scatter_plot({lab: by.get(f"{lab}|{ini}", []) for lab, _n, ini, _ in TABLE4_CASES[:2]}, out / "table4_scatter.png")
+    _scatter_plot({lab: by.get(f"{name}|{ini}", []) for lab, name, ini, _ in (TABLE4_CASES[0], TABLE4_CASES[2])},
+                  out / "table4_scatter.png")
     return "\n\n".join([
         f"### Table 4: Pulsar-0, one pass over Montreal, {o['seeds']} seeds",
         "Each cell: median |error| / 68th percentile |error| [m] over the seeds (the paper's single signed "
         "value in brackets).",
         md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h (CRB) [m]"], rows),
-        f"Error budget of the outdoor case, horizontal error [m] with each source alone ({o['budget_seeds']} seeds):",
-        md_table(["source alone", "runs", "h50", "h68", "h95"], brows),
-        budget_md(scenario("iov-outdoor"), "cold start"),
+        *budgets,
         "![Table 4 scatter](table4_scatter.png)"])
 
 
