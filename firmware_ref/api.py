@@ -341,7 +341,7 @@ class SspSolver:
             return (f"t_rx_s {row['t_rx_s']!r} is earlier than the previous row's "
                     f"{float(self.ws.meas_t_s[n - 1])!r}")
         if code == Status.DUPLICATE_ROW:
-            return f"sv {row['sv']} at t_rx_s {row['t_rx_s']!r} is already in the buffer"
+            return f"sv {row['sv']} at t_rx_s {row['t_rx_s']!r} on {row['freq_hz']!r} Hz is already in the buffer"
         if code == Status.NO_EPHEMERIS:
             return f"no ephemeris segment of sv {row['sv']} covers t_rx_s {row['t_rx_s']!r}"
         if code == Status.BUFFER_FULL:

@@ -23,7 +23,7 @@ INVALID_INPUT = -12     # non-finite or impossible measurement field
 INVALID_SETTINGS = -13  # a setting outside its documented range
 TIME_NOT_MONOTONIC = -14  # a time tag earlier than the previous row
 PASS_UNDETERMINED = -15  # a pass's rows cannot determine its own clock (too few, too short a span)
-DUPLICATE_ROW = -16     # the satellite and time tag of a row already in the buffer
+DUPLICATE_ROW = -16     # the satellite, carrier and time tag of a row already in the buffer
 NO_EPHEMERIS = -17      # no ephemeris segment of the row's satellite covers its time tag
 EPHEMERIS_OVERLAP = -18  # a segment overlapping one of the same satellite already in the table
 EPHEMERIS_FULL = -19    # a segment beyond the table's MAX_SEGMENTS
@@ -78,7 +78,8 @@ MESSAGES = {
     Status.INVALID_INPUT: "invalid measurement: non-finite or impossible value",
     Status.INVALID_SETTINGS: "invalid solver settings",
     Status.TIME_NOT_MONOTONIC: "time tag earlier than the previous measurement",
-    Status.DUPLICATE_ROW: "a measurement of the same satellite at the same time tag is already in the buffer",
+    Status.DUPLICATE_ROW: "a measurement of the same satellite on the same carrier at the same time tag is already "
+                          "in the buffer",
     Status.NO_EPHEMERIS: "no ephemeris segment of the row's satellite covers its time tag (send the segment "
                          "before the measurements)",
     Status.EPHEMERIS_OVERLAP: "an ephemeris segment overlaps one of the same satellite already held",

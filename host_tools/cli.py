@@ -313,7 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--passes", type=int, help="number of consecutive passes (1..5)")
     s.add_argument("--oscillator", help="receiver oscillator class (see 'ssp-emu list')")
     s.add_argument("--environment", help="outdoor, window or indoor")
-    s.add_argument("--signal", choices=("X1", "X5"), help="carrier (default X1)")
+    s.add_argument("--signal", choices=("X1", "X5", "X1+X5"),
+                   help="carrier (default X1); X1+X5: both at every epoch, each with its own C/N0, noise and "
+                        "ionospheric delay, X5's code with the satellite's inter-frequency bias")
     s.add_argument("--tle", type=Path, help="a TLE file: the satellite is propagated with SGP4 instead")
     s.add_argument("--iono", metavar="LEVEL",
                    help="ionosphere: residual (default: a constant 7.5 TECU standing for what a broadcast "

@@ -78,6 +78,9 @@ class Errors:
     sat_clock_drift_sigma_mps: float = 2e-4
     nlos_mean_m: float = 15.0           # NLOS pseudorange excess, exponential
     multipath_rr_sigma_mps: float = 0.3
+    # X1 + X5: the satellite's X5 code delay less its X1 one (a per-satellite constant, as GPS's
+    # TGD: a few ns), drawn once per satellite; on with sat_clock
+    ifb_sigma_m: float = 1.0
 
     @classmethod
     def none(cls) -> Errors:
@@ -121,7 +124,8 @@ class Scenario:
             (-5.0 <= self.mask_deg < 90.0, f"mask {self.mask_deg} deg is outside [-5, 90)"),
             (self.environment in ENVIRONMENTS, f"unknown environment {self.environment!r}; known: "
                                                f"{', '.join(ENVIRONMENTS)}"),
-            (self.signal in SIGNALS, f"unknown signal {self.signal!r}; known: X1, X5"),
+            (self.signal in SIGNALS or self.signal == "X1+X5",
+             f"unknown signal {self.signal!r}; known: X1, X5, X1+X5 (both at every epoch)"),
             (self.constellation in ("pulsar-iov", "pulsar-foc", "gps", "tle"),
              f"unknown constellation {self.constellation!r}"),
             (0.0 < self.oscillator_scale <= 1e4, f"oscillator_scale {self.oscillator_scale} is outside (0, 1e4]"),
@@ -248,6 +252,11 @@ def _epochs(p, rate_hz: float, max_window_s: float) -> np.ndarray:
     return np.arange(k0, k1 + 1) / rate_hz
 
 
+def _signals(sc) -> tuple[str, ...]:
+    """The signals the receiver tracks: one, or X1 and X5 at every epoch."""
+    return ("X1", "X5") if sc.signal == "X1+X5" else (sc.signal,)
+
+
 def _utc0_s(sc) -> float:
     """UTC seconds of day at t = 0: a TLE's epoch, else the scenario's utc0_h."""
     if sc.constellation != "tle":
@@ -280,10 +289,10 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     over days; ``emulate`` hands in the scenario's own choice). Pass ids are the list's indices."""
     sc.validate()
     err = sc.errors
-    streams = dict(zip(("clock", "noise", "atmo", "eph", "satclk", "mp", "fade", "init", "iono"),
-                       (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9))))
+    streams = dict(zip(("clock", "noise", "atmo", "eph", "satclk", "mp", "fade", "init", "iono", "ifb", "x5"),
+                       (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(11))))
     user = lla_to_ecef(*sc.user_lla)
-    freq = SIGNALS[sc.signal]
+    freq = SIGNALS[_signals(sc)[0]]
     env = ENVIRONMENTS[sc.environment]
     rx = Receiver()
     osc = oscillator(sc.oscillator).scaled(sc.oscillator_scale)
@@ -323,7 +332,8 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     bias_all, drift_all = bias_drift_m(x, y)
 
     cols = {k: [] for k in ("t", "sv", "pass", "pos", "vel", "pr", "dopp", "cn0", "el", "spr", "srr",
-                            "bias", "drift")}
+                            "bias", "drift", "freq")}
+    ifb_by_sv: dict[int, float] = {}
     passes = []
     segments = []
     for k, sv, orbit, p, t in per_pass:
@@ -337,19 +347,9 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
         # (re)acquires: hours of free-running TCXO would otherwise drift by seconds
         jump_m = C_MPS * 1e-3 * round(x[idx[0]] / 1e-3)
         bias, drift = bias_all[idx] - jump_m, drift_all[idx]
-        # 2. C/N0 and the tracking threshold
         fade = fading_db(env, t, streams["fade"] if err.fading else None)
-        cn0 = cn0_dbhz(ob.elevation_rad, altitude, rx, env, fade, sc.signal)
-        keep = cn0 >= rx.tracking_threshold_dbhz
-        # 3. tracking noise from C/N0, the same formulas the solver weights with
-        spr = np.array([dll_sigma_m(c, chip_rate_for(freq), SOLVER_DEFAULTS["dll_bw_hz"],
-                                    SOLVER_DEFAULTS["dll_spacing_chip"], SOLVER_DEFAULTS["t_coh_s"])
-                        for c in cn0])
-        srr = np.array([fll_sigma_mps(c, freq, sc.fll_bw_hz, SOLVER_DEFAULTS["t_coh_s"]) for c in cn0])
-        noise = streams["noise"]
-        n_pr = noise.standard_normal(t.size) * spr if err.tracking_noise else 0.0
-        n_rr = noise.standard_normal(t.size) * srr if err.tracking_noise else 0.0
-        # 4. satellite clock residual and ephemeris error (what the broadcast gets wrong)
+        # satellite clock residual and ephemeris error (what the broadcast gets wrong): common to
+        # every signal of the satellite
         if err.sat_clock:
             sc_rng = streams["satclk"]
             sb, sd = sc_rng.normal(0, err.sat_clock_sigma_m), sc_rng.normal(0, err.sat_clock_drift_sigma_mps)
@@ -358,35 +358,63 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
             sat_clk, sat_clk_rate = 0.0, 0.0
         eph_err = (EphemerisError.draw(streams["eph"], err.eph_pos_sigma_m, err.eph_vel_sigma_mps, orbit,
                                        float(t[0])) if err.ephemeris else None)
-        de, dv = eph_err(t - ob.range_m / C_MPS) if eph_err else (0.0, 0.0)   # at transmit time
-        # 5. multipath / NLOS outliers
-        mp_pr = np.zeros(t.size)
-        mp_rr = np.zeros(t.size)
-        if err.multipath and env.outlier_prob > 0.0:
-            mp = streams["mp"]
-            hit = mp.random(t.size) < env.outlier_prob
-            mp_pr[hit] = mp.exponential(err.nlos_mean_m, hit.sum())
-            hit_rr = mp.random(t.size) < env.outlier_prob
-            mp_rr[hit_rr] = mp.normal(0.0, err.multipath_rr_sigma_mps, hit_rr.sum())
-        pr = ob.range_m + ob.tropo_m + ob.iono_m + bias + sat_clk + n_pr + mp_pr
-        rr = ob.range_rate_mps + ob.tropo_rate_mps - ob.iono_rate_mps + drift + sat_clk_rate + n_rr + mp_rr
-        dopp = -rr * freq / C_MPS
+        keep_any = np.zeros(t.size, bool)
+        n_rows = 0
+        for j_sig, signal in enumerate(_signals(sc)):
+            f_sig = SIGNALS[signal]
+            if j_sig > 0:
+                ob = exact_observables(orbit, user, t, replace(atm, freq_hz=f_sig))
+            # the first signal draws from the streams it always had, the second from its own
+            noise = streams["noise"] if j_sig == 0 else streams["x5"]
+            mp = streams["mp"] if j_sig == 0 else streams["x5"]
+            # inter-frequency code bias of the satellite's second signal (its code delays differ; with
+            # the satellite clock's residual, what the satellite's broadcast gets wrong)
+            ifb = 0.0
+            if j_sig > 0 and err.sat_clock:
+                if sv not in ifb_by_sv:
+                    ifb_by_sv[sv] = float(streams["ifb"].normal(0.0, err.ifb_sigma_m))
+                ifb = ifb_by_sv[sv]
+            # 2. C/N0 and the tracking threshold
+            cn0 = cn0_dbhz(ob.elevation_rad, altitude, rx, env, fade, signal)
+            keep = cn0 >= rx.tracking_threshold_dbhz
+            # 3. tracking noise from C/N0, the same formulas the solver weights with
+            spr = np.array([dll_sigma_m(c, chip_rate_for(f_sig), SOLVER_DEFAULTS["dll_bw_hz"],
+                                        SOLVER_DEFAULTS["dll_spacing_chip"], SOLVER_DEFAULTS["t_coh_s"])
+                            for c in cn0])
+            srr = np.array([fll_sigma_mps(c, f_sig, sc.fll_bw_hz, SOLVER_DEFAULTS["t_coh_s"]) for c in cn0])
+            n_pr = noise.standard_normal(t.size) * spr if err.tracking_noise else 0.0
+            n_rr = noise.standard_normal(t.size) * srr if err.tracking_noise else 0.0
+            de, dv = eph_err(t - ob.range_m / C_MPS) if eph_err else (0.0, 0.0)   # at transmit time
+            # 5. multipath / NLOS outliers
+            mp_pr = np.zeros(t.size)
+            mp_rr = np.zeros(t.size)
+            if err.multipath and env.outlier_prob > 0.0:
+                hit = mp.random(t.size) < env.outlier_prob
+                mp_pr[hit] = mp.exponential(err.nlos_mean_m, hit.sum())
+                hit_rr = mp.random(t.size) < env.outlier_prob
+                mp_rr[hit_rr] = mp.normal(0.0, err.multipath_rr_sigma_mps, hit_rr.sum())
+            pr = ob.range_m + ob.tropo_m + ob.iono_m + bias + sat_clk + ifb + n_pr + mp_pr
+            rr = ob.range_rate_mps + ob.tropo_rate_mps - ob.iono_rate_mps + drift + sat_clk_rate + n_rr + mp_rr
+            dopp = -rr * f_sig / C_MPS
+            for name, val in (("t", t), ("pr", pr), ("dopp", dopp), ("cn0", np.round(cn0, 2)),
+                              ("el", np.degrees(ob.elevation_rad)), ("spr", spr), ("srr", srr),
+                              ("bias", bias), ("drift", drift)):
+                cols[name].append(np.asarray(val)[keep])
+            cols["sv"].append(np.full(keep.sum(), sv))
+            cols["pass"].append(np.full(keep.sum(), k))
+            cols["freq"].append(np.full(keep.sum(), f_sig))
+            cols["pos"].append((ob.sat_pos_m + de)[keep])
+            cols["vel"].append((ob.sat_vel_mps + dv)[keep])
+            keep_any |= keep
+            n_rows += int(keep.sum())
         pt = PassTruth(k, sv, p.t_rise_s, p.t_set_s, p.max_elevation_deg)
-        if keep.any():
-            first = np.argmax(keep)
+        if keep_any.any():
+            first = np.argmax(keep_any)
             pt.t0_s, pt.bias_m, pt.drift_mps = float(t[first]), float(bias[first]), float(drift[first])
-        pt.n_rows = int(keep.sum())
+        pt.n_rows = n_rows
         passes.append(pt)
-        for name, val in (("t", t), ("pr", pr), ("dopp", dopp), ("cn0", np.round(cn0, 2)),
-                          ("el", np.degrees(ob.elevation_rad)), ("spr", spr), ("srr", srr),
-                          ("bias", bias), ("drift", drift)):
-            cols[name].append(np.asarray(val)[keep])
-        cols["sv"].append(np.full(keep.sum(), sv))
-        cols["pass"].append(np.full(keep.sum(), k))
-        cols["pos"].append((ob.sat_pos_m + de)[keep])
-        cols["vel"].append((ob.sat_vel_mps + dv)[keep])
-        if keep.any():
-            segments.append(fit_orbit(sv, orbit, float(t[keep][0]), float(t[keep][-1]), eph_err))
+        if keep_any.any():
+            segments.append(fit_orbit(sv, orbit, float(t[keep_any][0]), float(t[keep_any][-1]), eph_err))
 
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
     if cat["t"].size == 0:
@@ -397,7 +425,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     meas = Measurements.from_columns(
         t_rx_s=cat["t"], sv=cat["sv"], pass_id=cat["pass"], sat_pos_m=cat["pos"].reshape(-1, 3),
         sat_vel_mps=cat["vel"].reshape(-1, 3), pr_m=cat["pr"], dopp_hz=cat["dopp"],
-        cn0_dbhz=cat["cn0"], freq_hz=np.full(cat["t"].size, freq), ephemeris=Ephemeris.concat(segments),
+        cn0_dbhz=cat["cn0"], freq_hz=cat["freq"], ephemeris=Ephemeris.concat(segments),
         epoch_utc=_epoch_utc(sc),
         iono_klobuchar=None if broadcast is None else (*broadcast[0], *broadcast[1], round(_utc0_s(sc) % 86400.0, 3)))
     return Session(sc, seed, meas, user, passes, cat["el"], cat["spr"], cat["srr"], cat["bias"],

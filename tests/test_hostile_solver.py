@@ -254,7 +254,8 @@ def test_the_damping_ceiling_is_not_called_an_iteration_cap():
 
 
 def test_a_repeated_row_is_refused(log):
-    """One satellite measured twice at one time tag (a re-sent stream) would count twice."""
+    """One satellite measured twice at one time tag on one carrier (a re-sent stream) would count
+    twice; on two carriers it is two measurements."""
     s = SspSolver()
     s.load(log.select(np.arange(10)))      # the table fitted to the first rows
     e = s.ephemeris
@@ -267,4 +268,7 @@ def test_a_repeated_row_is_refused(log):
     assert s.push(**args) == Status.CONVERGED
     assert s.push(**args) == Status.DUPLICATE_ROW and "already in the buffer" in s.last_refusal
     assert s.push(**{**args, "sv": 2}) == Status.CONVERGED          # another satellite at that epoch
-    assert int(s.ws.n_meas) == 2
+    assert s.push(**{**args, "freq_hz": 1190.51625e6}) == Status.CONVERGED   # the same one on X5
+    assert s.push(**{**args, "freq_hz": 1190.51625e6}) == Status.DUPLICATE_ROW
+    assert "on 1190516250.0 Hz is already in the buffer" in s.last_refusal
+    assert int(s.ws.n_meas) == 3

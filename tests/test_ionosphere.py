@@ -180,3 +180,42 @@ def test_the_broadcast_set_travels_in_the_log_and_bad_ones_are_named(tmp_path):
     with pytest.raises(SettingsError, match="four alpha and four beta"):
         from firmware_ref.settings import klobuchar_settings
         klobuchar_settings((1.0,), (2.0,), 0.0)
+
+
+def test_x1_and_x5_together_are_two_measurements_of_one_epoch():
+    """--signal X1+X5: every epoch of the X1 session and, where X5 is tracked, its X5 row: the X1
+    rows are the single-signal session's, byte for byte; X5 carries the ionosphere (f1/f5)^2 times
+    and the satellite's inter-frequency code bias; the solver takes both (one satellite on two
+    carriers at one epoch is no duplicate) and solves."""
+    from firmware_ref.api import SspSolver
+    from firmware_ref.constants import FREQ_X1_HZ, FREQ_X5_HZ
+
+    sc = scenario("iov-outdoor", utc0_h=18.0)
+    sc = replace(sc, errors=replace(sc.errors, iono_level="typical"))
+    one = emulate(sc, 2).meas
+    both = emulate(replace(sc, signal="X1+X5"), 2).meas
+    x1 = both.freq_hz == FREQ_X1_HZ
+    assert np.array_equal(both.pr_m[x1], one.pr_m) and np.array_equal(both.dopp_hz[x1], one.dopp_hz)
+    assert (both.freq_hz == FREQ_X5_HZ).sum() > 0.9 * len(one)
+    # code minus the geometry of the same epoch: X5 - X1 is the ionosphere's (f1/f5)^2 - 1 share
+    # plus the bias and noise; it grows with the delay (low elevation)
+    exact = replace(sc, errors=replace(Errors.none(), ionosphere=True, iono_level="typical"), signal="X1+X5")
+    ex = emulate(exact, 2).meas
+    d1 = ex.pr_m[ex.freq_hz == FREQ_X1_HZ]
+    d5 = ex.pr_m[ex.freq_hz == FREQ_X5_HZ]
+    n = min(d1.size, d5.size)
+    g = (FREQ_X1_HZ / FREQ_X5_HZ) ** 2
+    t1 = ex.t_rx_s[ex.freq_hz == FREQ_X1_HZ][:n]
+    t5 = ex.t_rx_s[ex.freq_hz == FREQ_X5_HZ][:n]
+    same = t1 == t5
+    delay1 = d1[:n] - emulate(replace(exact, errors=Errors.none(), signal="X1"), 2).meas.pr_m[:n]
+    assert np.allclose((d5[:n] - d1[:n])[same], ((g - 1.0) * delay1)[same], atol=1e-6)
+    # with the satellite's biases on, X5's code carries its constant inter-frequency bias besides
+    biased = emulate(replace(exact, errors=replace(exact.errors, sat_clock=True)), 2).meas
+    b1, b5 = biased.pr_m[biased.freq_hz == FREQ_X1_HZ][:n], biased.pr_m[biased.freq_hz == FREQ_X5_HZ][:n]
+    ifb = (b5 - b1 - (d5[:n] - d1[:n]))[same]
+    assert np.ptp(ifb) < 1e-6 and 1e-3 < abs(ifb[0]) < 5.0
+    s = SspSolver()
+    s.load(both)
+    sol = s.solve(None)
+    assert sol.status >= 0 and int(s.ws.n_meas) == len(both) and int(s.ws.n_carrier) == 2

@@ -56,11 +56,12 @@ def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_
         return st_codes.INVALID_INPUT
     if n > 0 and t_s < ws.meas_t_s[n - 1]:
         return st_codes.TIME_NOT_MONOTONIC
-    # rows of one epoch are adjacent (time order): one satellite measured twice at once is a
-    # repeat (a re-sent stream), and would count its information twice
+    # rows of one epoch are adjacent (time order): one satellite measured twice at once on one
+    # carrier is a repeat (a re-sent stream), and would count its information twice (two carriers
+    # of one satellite are two measurements)
     j = n - 1
     while j >= 0 and ws.meas_t_s[j] == t_s:
-        if row_sv(ws, j) == sv:
+        if row_sv(ws, j) == sv and ws.carrier_hz[ws.meas_carrier[j]] == freq_hz:
             return st_codes.DUPLICATE_ROW
         j -= 1
     seg = eph_find(ws, sv, t_s)

@@ -56,9 +56,9 @@ SSP_API int ssp_buffer_push(ssp_workspace_t *ws, const ssp_settings_t *st, doubl
         return SSP_INVALID_INPUT;
     if (n > 0 && t_s < ws->meas_t_s[n - 1])
         return SSP_TIME_NOT_MONOTONIC;
-    /* rows of one epoch are adjacent: one satellite twice at once is a re-sent row */
+    /* rows of one epoch are adjacent: one satellite twice at once on one carrier is a re-sent row */
     for (j = n - 1; j >= 0 && ws->meas_t_s[j] == t_s; j--)
-        if (ssp_row_sv(ws, j) == sv)
+        if (ssp_row_sv(ws, j) == sv && ws->carrier_hz[ws->meas_carrier[j]] == freq_hz)
             return SSP_DUPLICATE_ROW;
     seg = ssp_eph_find(ws, sv, t_s);
     if (seg < 0)
