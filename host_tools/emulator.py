@@ -100,7 +100,7 @@ class Scenario:
     mask_deg: float = 10.0
     environment: str = "outdoor"
     oscillator: str = "tcxo"
-    signal: str = "X1"
+    signal: str = "X1"                 # "X1", "X5", or "X1+X5": both at every epoch
     min_max_elevation_deg: float = 0.0  # first pass chosen must culminate above this
     search_s: float = 2 * 86400.0       # how far ahead passes are looked for
     max_window_s: float = 0.0           # > 0: keep only this much of each pass around culmination
@@ -385,7 +385,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
             n_pr = noise.standard_normal(t.size) * spr if err.tracking_noise else 0.0
             n_rr = noise.standard_normal(t.size) * srr if err.tracking_noise else 0.0
             de, dv = eph_err(t - ob.range_m / C_MPS) if eph_err else (0.0, 0.0)   # at transmit time
-            # 5. multipath / NLOS outliers
+            # 4. multipath / NLOS outliers
             mp_pr = np.zeros(t.size)
             mp_rr = np.zeros(t.size)
             if err.multipath and env.outlier_prob > 0.0:
