@@ -185,11 +185,7 @@ def klobuchar_delay_s(alpha, beta, lat_deg: float, lon_deg: float, az_rad, el_ra
     phi_m = phi_i + 0.064 * np.cos((lam_i - 1.617) * math.pi)
     t = np.mod(4.32e4 * lam_i + np.asarray(gps_tod_s, float), 86400.0)
     f = 1.0 + 16.0 * (0.53 - el) ** 3
-    amp = np.maximum(sum(a * phi_m**n for n, a in enumerate(alpha)), 0.0)
-    per = np.maximum(sum(b * phi_m**n for n, b in enumerate(beta)), 72000.0)
-    x = 2.0 * math.pi * (t - 50400.0) / per
-    day = np.where(np.abs(x) < 1.57, amp * (1.0 - x**2 / 2.0 + x**4 / 24.0), 0.0)
-    return f * (5e-9 + day)
+    return f * klobuchar_vertical_s(alpha, beta, phi_m, t)
 
 
 def klobuchar_vertical_s(alpha, beta, geomag_lat_semicircles, local_time_s):

@@ -46,11 +46,11 @@ def _poly3(c0, c1, c2, c3, p):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def klobuchar(st, lat_sc, lon_sc, s_el, ue, un, tod_s):
+def klobuchar(st, lat_sc, lon_sc, s_el, ue, un, h, tod_s):
     """The L1 slant delay [m] for a line of sight with up, east and north components (s_el, ue,
-    un), and its linear response to the line of sight: (D, K_E, K_A, K_T) with
-    dD = K_E dE + K_A dA + K_T dt (E elevation, A azimuth, both in radians; t time [s])."""
-    h = math.sqrt(ue * ue + un * un)
+    un; h = sqrt(ue^2 + un^2), the caller's), and its linear response to the line of sight:
+    (D, K_E, K_A, K_T) with dD = K_E dE + K_A dA + K_T dt (E elevation, A azimuth, both in
+    radians; t time [s])."""
     cos_a, sin_a = (un / h, ue / h) if h > 0.0 else (1.0, 0.0)
     el = math.asin(max(-1.0, min(1.0, s_el))) / math.pi
     # pierce point (semicircles); d(.) / dE_sc and d(.) / dA for the chain rule
@@ -114,10 +114,13 @@ def row_iono(st, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, gx, gy, 
     ue = ux * ex + uy * ey + uz * ez
     un = ux * nx + uy * ny + uz * nz
     h2 = ue * ue + un * un
+    h = math.sqrt(h2)           # cos E: the azimuth's and the elevation rate's, computed once
     if h2 <= 0.0:
         h2 = 1e-30
-    cos_el = math.sqrt(h2)
-    d, k_e, k_a, k_t = klobuchar(st, lat_sc, lon_sc, s_el, ue, un, st.iono_tod0_s + t_s)
+        cos_el = math.sqrt(h2)
+    else:
+        cos_el = h
+    d, k_e, k_a, k_t = klobuchar(st, lat_sc, lon_sc, s_el, ue, un, h, st.iono_tod0_s + t_s)
     ds_dt = udx * upx + udy * upy + udz * upz
     de_dt = udx * ex + udy * ey + udz * ez
     dn_dt = udx * nx + udy * ny + udz * nz

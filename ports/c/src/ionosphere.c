@@ -18,11 +18,11 @@ static void poly3(double c0, double c1, double c2, double c3, double p, double *
 }
 
 /* the L1 slant delay [m] and its response to the line of sight: out = (D, K_E, K_A, K_T) with
- * dD = K_E dE + K_A dA + K_T dt (E, A in radians) */
+ * dD = K_E dE + K_A dA + K_T dt (E, A in radians); h = sqrt(ue^2 + un^2), the caller's */
 static void klobuchar(const ssp_settings_t *st, double lat_sc, double lon_sc, double s_el, double ue, double un,
-                      double tod_s, double out[4])
+                      double h, double tod_s, double out[4])
 {
-    double h = sqrt(ue * ue + un * un), cos_a = 1.0, sin_a = 0.0, el, psi, dpsi_de, phi_i, dphi_de, dphi_da;
+    double cos_a = 1.0, sin_a = 0.0, el, psi, dpsi_de, phi_i, dphi_de, dphi_da;
     double c_phi, s_phi, lam_i, k_lam, dlam_de, dlam_da, arg, phi_m, k_m, dm_de, dm_da, t, amp, damp, per, dper;
     double x, dx_dm, dx_dlam, v = SSP_IONO_NIGHT_S, dv_dm = 0.0, dv_dx = 0.0, q, f, df_de, dv_de, dv_da, dv_dt;
     if (h > 0.0) {
@@ -95,11 +95,13 @@ SSP_API void ssp_row_iono(const ssp_settings_t *st, const ssp_iono_site_t *is, c
     double s_el = ux * up[0] + uy * up[1] + uz * up[2];
     double ue = ux * e[0] + uy * e[1] + uz * e[2];
     double un = ux * n[0] + uy * n[1] + uz * n[2];
-    double h2 = ue * ue + un * un, cos_el, k[4], ds_dt, de_dt, dn_dt, el_rate, az_rate, rate, a_e, a_a;
-    if (h2 <= 0.0)
+    double h2 = ue * ue + un * un, h = sqrt(h2), cos_el = h, k[4], ds_dt, de_dt, dn_dt, el_rate, az_rate, rate;
+    double a_e, a_a;
+    if (h2 <= 0.0) {
         h2 = 1e-30;
-    cos_el = sqrt(h2);
-    klobuchar(st, is->lat_sc, is->lon_sc, s_el, ue, un, st->iono_tod0_s + t_s, k);
+        cos_el = sqrt(h2);
+    }
+    klobuchar(st, is->lat_sc, is->lon_sc, s_el, ue, un, h, st->iono_tod0_s + t_s, k);
     ds_dt = ud[0] * up[0] + ud[1] * up[1] + ud[2] * up[2];
     de_dt = ud[0] * e[0] + ud[1] * e[1] + ud[2] * e[2];
     dn_dt = ud[0] * n[0] + ud[1] * n[1] + ud[2] * n[2];
