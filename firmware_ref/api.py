@@ -225,7 +225,7 @@ class SspSolver:
         self.st = make_settings(**settings)
         # load() applies the broadcast ionosphere the measurements carry unless told not to or
         # given the ionosphere settings explicitly
-        self._own_iono = ignore_broadcast_iono or any(k.startswith("iono_") for k in settings)
+        self._own_iono = ignore_broadcast_iono or any(k in IONO_KEYS for k in settings)
         self._base_iono = {k: self.st[k] for k in IONO_KEYS}
         self._pass_ids: list[int] = []
         self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
@@ -362,7 +362,8 @@ class SspSolver:
         self.reset()
         self._apply_broadcast_iono(meas.iono_klobuchar)
         n = _check_columns(meas)
-        if n > self.n_max:
+        if n > self.n_max * (2 if self.st["iono_free"] else 1):
+            # (ionosphere-free pairs take one buffer row each: the kernel says BUFFER_FULL by row)
             raise InputError(f"{n} measurement rows exceed the buffer (N_MAX = {self.n_max})")
         eph = meas.ephemeris
         if eph is None:

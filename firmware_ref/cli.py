@@ -96,6 +96,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-tropo", action="store_true", help="no troposphere model (pre-corrected data)")
     p.add_argument("--no-iono", action="store_true",
                    help="ignore the log's broadcast ionosphere ('# iono_klobuchar:' line; applied by default)")
+    p.add_argument("--no-iono-free", action="store_true",
+                   help="keep a satellite's rows on two carriers at one epoch (X1 and X5) as two rows; by default "
+                        "each such pair becomes one ionosphere-free row")
+    p.add_argument("--clock-q", metavar="WHITE,RW",
+                   help="the receiver's oscillator, c^2 h0 / 2 [m^2/s] and c^2 2 pi^2 h-2 [m^2/s^3] (e.g. a premium "
+                        "OCXO 3.6e-7,7.1e-8): its wander within a pass joins the covariance (consider_clock)")
     p.add_argument("--height-aid", metavar="H,SIGMA",
                    help="add a height pseudo-measurement: ellipsoidal height H [m] with sigma SIGMA [m] "
                         "(a user on the ground or on a known floor); off unless given")
@@ -127,6 +133,14 @@ def _settings_from(args) -> dict:
         except ValueError:
             raise InputError(f"--height-aid wants H,SIGMA (metres), got {args.height_aid!r}") from None
         s.update(use_height_aid=1, height_aid_m=h, height_aid_sigma_m=sig)
+    if args.no_iono_free:
+        s["iono_free"] = 0
+    if args.clock_q:
+        try:
+            q1, q2 = (float(v) for v in args.clock_q.split(","))
+        except ValueError:
+            raise InputError(f"--clock-q wants WHITE,RW (m^2/s, m^2/s^3), got {args.clock_q!r}") from None
+        s.update(consider_clock=1, clock_q_white_m2ps=q1, clock_q_rw_m2ps3=q2)
     if args.sigma_pr is not None or args.sigma_rr is not None:
         s["weight_mode"] = WEIGHT_FIXED
         if args.sigma_pr is not None:
@@ -148,11 +162,14 @@ def _truth_for(log: Path) -> dict | None:
 
 def _iono_note(meas, solver, args) -> str:
     """What the solve did about the ionosphere, for the report."""
+    ws = solver.ws
+    n_free = int(np.count_nonzero(ws.carrier_pair_hz[ws.meas_carrier[: int(ws.n_meas)]] > 0.0))
+    pairs = f"{n_free} ionosphere-free rows (two carriers combined); the other rows: " if n_free else ""
     if solver.st["iono_model"]:
-        return "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
+        return pairs + "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
     if meas.iono_klobuchar is not None and args.no_iono:
-        return "not modelled (--no-iono: the log's broadcast set ignored)"
-    return "not modelled (the log carries no broadcast set)"
+        return pairs + "not modelled (--no-iono: the log's broadcast set ignored)"
+    return pairs + "not modelled (the log carries no broadcast set)"
 
 
 def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:

@@ -82,6 +82,15 @@ SETTINGS_DTYPE = np.dtype([
     ("iono_beta2", np.float64),
     ("iono_beta3", np.float64),
     ("iono_tod0_s", np.float64),      # GPS seconds of day at receiver time 0 (the model's local time)
+    ("iono_free", np.int64),          # rows of one satellite and epoch on two carriers pushed while this is 1
+                                      # are combined into one ionosphere-free row (kernels/buffer.py)
+    # the consider covariance (kernels/covariance.py): what the models leave out, as parameters the
+    # solve does not estimate but whose uncertainty its covariance carries
+    ("consider_tropo_rel", np.float64),  # 1-sigma relative error of the troposphere model's zenith delay
+    ("consider_iono_rel", np.float64),   # 1-sigma relative error of the broadcast ionosphere on the rows it delays
+    ("consider_clock", np.int64),        # 1: the clock's wander within each pass, the two-state random walk of
+                                         # clock_q_white_m2ps, clock_q_rw_m2ps3 (the receiver's oscillator)
+    ("consider_eph_m", np.float64),      # 1-sigma error per axis of the ephemeris's satellite position
 ], align=True)
 
 DEFAULTS = {
@@ -128,6 +137,13 @@ DEFAULTS = {
     "iono_alpha0": 0.0, "iono_alpha1": 0.0, "iono_alpha2": 0.0, "iono_alpha3": 0.0,
     "iono_beta0": 0.0, "iono_beta1": 0.0, "iono_beta2": 0.0, "iono_beta3": 0.0,
     "iono_tod0_s": 0.0,
+    "iono_free": 1,
+    # a standard atmosphere's zenith delay is good to ~2 % (5 cm of 2.3 m, the emulator's truth
+    # scatter); a Klobuchar set removes about half of a day's delay (ssp-emu iono: 53-56 %)
+    "consider_tropo_rel": 0.02,
+    "consider_iono_rel": 0.5,
+    "consider_clock": 0,
+    "consider_eph_m": 0.5,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -177,6 +193,11 @@ RANGES = {
     "iono_beta0": (-2.0**18, 2.0**18), "iono_beta1": (-2.0**21, 2.0**21),
     "iono_beta2": (-2.0**23, 2.0**23), "iono_beta3": (-2.0**23, 2.0**23),
     "iono_tod0_s": (0.0, 86400.0),
+    "iono_free": (0, 1),
+    "consider_tropo_rel": (0.0, 1.0),
+    "consider_iono_rel": (0.0, 2.0),
+    "consider_clock": (0, 1),
+    "consider_eph_m": (0.0, 1e3),
 }
 # pairs that must be ordered: (low key, high key)
 ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))

@@ -75,8 +75,14 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("meas_carrier", u1, (n_max,)),      # index into the carrier table
         ("meas_flags", u1, (n_max,)),        # HAS_PR | HAS_DOPP | HAS_CN0 | EXCL_PR | EXCL_RR
         # -- carrier table: each carrier's frequency as pushed, its tracking-noise model from the
-        #    settings (prepare): variance = lin u (1 + quad u) with u = N0 / C, and its ionosphere scale
+        #    settings (prepare): variance = lin u (1 + quad u) with u = N0 / C, and its ionosphere
+        #    scale. An entry with a second frequency holds the ionosphere-free combination of the two
+        #    (settings.iono_free; kernels/buffer.py), its rows' u the first frequency's.
         ("carrier_hz", f8, (sizes.MAX_CARRIERS,)),
+        ("carrier_pair_hz", f8, (sizes.MAX_CARRIERS,)),      # the combination's second frequency (0: none)
+        ("carrier_pair_u_ratio", f8, (sizes.MAX_CARRIERS,)),  # mean N0 / C of the second over the first
+        ("carrier_pair_count", f8, (sizes.MAX_CARRIERS,)),   # pairs with both C/N0s that made that mean
+        ("carrier_var_gain", f8, (sizes.MAX_CARRIERS,)),     # fixed sigmas' variance factor (1, or ga^2 + gb^2)
         ("carrier_pr_lin_m2hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_pr_quad_hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_rr_lin_m2ps2hz", f8, (sizes.MAX_CARRIERS,)),
@@ -173,7 +179,7 @@ def footprint_bytes(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
 
 # Unpadded bytes per unit of each size, read off the field list above.
 BYTES_PER_ROW = 3 * 8 + 3 * 4 + 4 * 1                     # 3 doubles, 3 floats, 4 bytes
-BYTES_PER_CARRIER = 6 * 8                                 # frequency, tracking-noise model, ionosphere scale
+BYTES_PER_CARRIER = 10 * 8                                # frequencies, noise models, ionosphere scale, pairing
 BYTES_PER_SEGMENT = 3 * 8 + 3 * sizes.EPH_NCOEF * 8 + 2   # span, coefficients, ionosphere share, satellite
 BYTES_PER_STATE = 6 * 8                                   # state-sized vectors
 BYTES_PER_STATE2 = 4 * 8                                  # state x state matrices

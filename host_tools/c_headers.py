@@ -171,7 +171,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(constants, "C_MPS", "OMEGA_E_RADPS", "WGS84_A_M", "WGS84_E2")
     add(sizes, "LIGHT_TIME_ITER", "EPH_MAX_SPAN_S")
     add(ephemeris, "SAT_RADIUS_MIN_M", "SAT_RADIUS_MAX_M", "SAT_SPEED_MAX_MPS", "SV_MAX", "SPAN_TOLERANCE")
-    add(buffer, "CN0_MAX_DBHZ")
+    add(buffer, "CN0_MAX_DBHZ", "IONO_FREE_MIN_SEPARATION")
     add(geometry, "GEODETIC_ITER")
     add(models, "STD_PRESSURE_HPA", "STD_TEMPERATURE_C", "STD_HUMIDITY", "TROPO_MAX_HEIGHT_M", "TROPO_MIN_HEIGHT_M",
         "INV_C")

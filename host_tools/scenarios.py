@@ -26,6 +26,9 @@ _add(Scenario("iov-outdoor-typical", "iov-outdoor on a typical day: the whole tr
               "day's weather from the seed) and the Klobuchar set broadcast for it, which the solver applies; "
               "the pass at 19:10 local time", environment="outdoor", oscillator="ocxo-good",
               errors=Errors(iono_level="typical"), **_IOV))
+_add(Scenario("iov-outdoor-dual", "iov-outdoor-typical on X1 and X5 at every epoch: the solver combines each "
+              "pair into one ionosphere-free row", environment="outdoor", oscillator="ocxo-good",
+              errors=Errors(iono_level="typical"), **{**_IOV, "signal": "X1+X5"}))
 _add(Scenario("iov-outdoor-ocxo", "iov-outdoor with a standard OCXO", environment="outdoor",
               oscillator="ocxo", **_IOV))
 _add(Scenario("iov-outdoor-tcxo", "iov-outdoor with a typical TCXO: its wander moves a single-pass fix by "

@@ -326,8 +326,9 @@ def build_set(small: bool = False) -> dict:
     if not small:
         from .clock import clock_prior_q, oscillator
 
-        g = _group("lm-clock-prior", "LM with the clock prior: three passes of one TCXO linked by its random walk",
-                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "clock_prior": 1,
+        g = _group("lm-clock-prior", "LM with the clock prior: three passes of one TCXO linked by its random walk, "
+                   "whose wander within each pass the covariance considers",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "clock_prior": 1, "consider_clock": 1,
                     **clock_prior_q(oscillator(scenario("iov-outdoor-3pass").oscillator))})
         g["cases"].append(_case("lm-k2-clock-prior", "three passes (k = 2), consecutive clocks linked",
                                 _inputs(three, 4), near, ["k2", "multi-pass", "clock-prior"], g))
@@ -341,6 +342,9 @@ def build_set(small: bool = False) -> dict:
                                                                           iono_level="typical"))
         iono_x1 = emulate(day, 1).meas
         iono_x5 = emulate(replace(day, signal="X5"), 1).meas
+        dual = emulate(replace(day, signal="X1+X5"), 1).meas
+        epochs = np.unique(dual.t_rx_s)[::step]     # whole epochs, so that the pairs stay pairs
+        dual = dual.select(np.flatnonzero(np.isin(dual.t_rx_s, epochs)))
         for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
             g = _group(f"{sname}-iono", f"{sname.upper()} with the broadcast (Klobuchar) ionosphere of a typical day, "
                        "an afternoon pass whose truth is that day's ionosphere",
@@ -351,6 +355,10 @@ def build_set(small: bool = False) -> dict:
             if solver == SOLVER_LM:
                 g["cases"].append(_case("lm-iono-x5", "X5: the model scaled by (f_L1 / f)^2",
                                         _inputs(iono_x5, step), near, ["ionosphere", "x5"], g))
+                g["cases"].append(_case("lm-iono-free-x1x5", "X1 and X5 at every epoch: each pair combined at push "
+                                        "into one ionosphere-free row (iono_free), rows without a partner keep the "
+                                        "broadcast model", _inputs(dual, 1), near,
+                                        ["ionosphere", "iono-free", "x5"], g))
             groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)

@@ -255,7 +255,7 @@ def test_the_damping_ceiling_is_not_called_an_iteration_cap():
 
 def test_a_repeated_row_is_refused(log):
     """One satellite measured twice at one time tag on one carrier (a re-sent stream) would count
-    twice; on two carriers it is two measurements."""
+    twice; on two carriers it is one ionosphere-free row (iono_free, the default) or two rows."""
     s = SspSolver()
     s.load(log.select(np.arange(10)))      # the table fitted to the first rows
     e = s.ephemeris
@@ -271,4 +271,7 @@ def test_a_repeated_row_is_refused(log):
     assert s.push(**{**args, "freq_hz": 1190.51625e6}) == Status.CONVERGED   # the same one on X5
     assert s.push(**{**args, "freq_hz": 1190.51625e6}) == Status.DUPLICATE_ROW
     assert "on 1190516250.0 Hz is already in the buffer" in s.last_refusal
+    assert int(s.ws.n_meas) == 2 and s.ws.carrier_pair_hz[s.ws.meas_carrier[0]] == 1190.51625e6
+    s.st["iono_free"] = 0
+    assert s.push(**{**args, "sv": 2, "freq_hz": 1190.51625e6}) == Status.CONVERGED
     assert int(s.ws.n_meas) == 3

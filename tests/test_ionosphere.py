@@ -1,5 +1,6 @@
 """The emulator's truth ionosphere, its broadcast (Klobuchar) sets, and the rows it delays."""
 
+import json
 import math
 from dataclasses import replace
 
@@ -215,7 +216,123 @@ def test_x1_and_x5_together_are_two_measurements_of_one_epoch():
     b1, b5 = biased.pr_m[biased.freq_hz == FREQ_X1_HZ][:n], biased.pr_m[biased.freq_hz == FREQ_X5_HZ][:n]
     ifb = (b5 - b1 - (d5[:n] - d1[:n]))[same]
     assert np.ptp(ifb) < 1e-6 and 1e-3 < abs(ifb[0]) < 5.0
-    s = SspSolver()
+    s = SspSolver(iono_free=0)
     s.load(both)
     sol = s.solve(None)
     assert sol.status >= 0 and int(s.ws.n_meas) == len(both) and int(s.ws.n_carrier) == 2
+
+
+def _dual_exact(level="active", seed=2):
+    """An iov-outdoor session on X1 and X5 whose only error is the truth ionosphere of a day."""
+    sc = replace(scenario("iov-outdoor", utc0_h=18.0), signal="X1+X5",
+                 errors=replace(Errors.none(), ionosphere=True, iono_level=level))
+    return emulate(sc, seed)
+
+
+def test_iono_free_pairs_cancel_the_ionosphere_and_take_one_row_each():
+    """With iono_free (the default), an X5 row whose satellite has an X1 row at its epoch joins it
+    as one ionosphere-free row: exact rows whose only error is an active day's ionosphere solve to
+    a tenth of a millimetre (the emulator's delay is first order, as the combination assumes),
+    against metres as two raw rows without a model. Rows without a partner stay single-carrier
+    rows, and a re-sent row of either carrier is still a duplicate."""
+    from firmware_ref.api import SspSolver, Status
+    from firmware_ref.constants import FREQ_X1_HZ, FREQ_X5_HZ
+
+    ses = _dual_exact()
+    meas = ses.meas
+    epochs_both = len(set(meas.t_rx_s[meas.freq_hz == FREQ_X1_HZ]) & set(meas.t_rx_s[meas.freq_hz == FREQ_X5_HZ]))
+    assert epochs_both > 100
+    combined, raw = SspSolver(use_tropo=0), SspSolver(use_tropo=0, iono_free=0)
+    errors = {}
+    for solver, key in ((combined, "if"), (raw, "raw")):
+        solver.load(meas)
+        sol = solver.solve(ses.user_ecef + 300.0)
+        assert sol.status == 0
+        errors[key] = float(np.linalg.norm(sol.ecef_m - ses.user_ecef))
+    assert errors["if"] < 1e-3 and errors["raw"] > 10.0       # measured 7.1e-5 m and 24 m
+    ws = combined.ws
+    assert int(ws.n_meas) == len(meas) - epochs_both and int(raw.ws.n_meas) == len(meas)
+    pair = [k for k in range(int(ws.n_carrier)) if ws.carrier_pair_hz[k] > 0.0]
+    assert len(pair) == 1 and ws.carrier_hz[pair[0]] == FREQ_X1_HZ and ws.carrier_pair_hz[pair[0]] == FREQ_X5_HZ
+    assert ws.carrier_iono_scale[pair[0]] == 0.0
+    # without the X5 rows of the first 20 epochs, their X1 rows stay X1 rows
+    early = np.unique(meas.t_rx_s)[20]
+    part = meas.select(~((meas.t_rx_s < early) & (meas.freq_hz == FREQ_X5_HZ)))
+    combined.load(part)
+    x1_alone = int(np.sum((part.t_rx_s < early) & (part.freq_hz == FREQ_X1_HZ)))
+    assert x1_alone == 20 and int(ws.n_meas) == len(part) - (epochs_both - x1_alone)
+    assert int(np.sum(ws.carrier_pair_hz[ws.meas_carrier[: int(ws.n_meas)]] == 0.0)) == x1_alone
+    last = len(meas) - 1
+    row = dict(t_rx_s=meas.t_rx_s[last], sv=meas.sv[last], pass_id=meas.pass_id[last], pr_m=meas.pr_m[last],
+               dopp_hz=meas.dopp_hz[last], cn0_dbhz=meas.cn0_dbhz[last])
+    for f in (FREQ_X1_HZ, FREQ_X5_HZ):
+        if np.any((meas.t_rx_s == row["t_rx_s"]) & (meas.freq_hz == f)):
+            assert combined.push(**row, freq_hz=f) == Status.DUPLICATE_ROW
+            assert "already in the buffer" in combined.last_refusal
+
+
+def test_iono_free_rows_are_weighted_by_both_signals_noise():
+    """The combined row's variance is g1^2 V1 + g5^2 V5, each signal's tracking noise at its own
+    C/N0; the row keeps one N0 / C (X1's) and the pair's mean N0 / C ratio stands in for X5's:
+    measured on iov-outdoor, the solver's sigmas are within 0.06 % (code) and 0.5 % (Doppler) of
+    the exact ones (the X5 - X1 C/N0 difference moves by a few tenths of a dB over a pass). With
+    fixed sigmas the row's are the combination's gain times the given ones."""
+    import firmware_ref.solver as kern
+    from firmware_ref.api import SspSolver
+    from firmware_ref.constants import FREQ_X1_HZ, FREQ_X5_HZ
+    from firmware_ref.kernels.models import iono_free_gains
+
+    sc = replace(scenario("iov-outdoor", utc0_h=18.0), signal="X1+X5",
+                 errors=replace(scenario("iov-outdoor").errors, iono_level="typical"))
+    ses = emulate(sc, 3)
+    meas = ses.meas
+    g1, g5 = iono_free_gains(FREQ_X1_HZ, FREQ_X5_HZ)
+    key = {(t, f): i for i, (t, f) in enumerate(zip(meas.t_rx_s, meas.freq_hz))}
+    for kw, exact_pr, exact_rr in (({}, ses.sigma_pr_m, ses.sigma_rr_mps),
+                                   ({"weight_mode": 0, "sigma_pr_m": 2.0, "sigma_rr_mps": 0.03},
+                                    np.full(len(meas), 2.0), np.full(len(meas), 0.03))):
+        solver = SspSolver(**kw)
+        solver.load(meas)
+        ws, st = solver.ws, solver.st
+        assert kern.prepare(ws, st) == 0
+        n = int(ws.n_meas)
+        sig_pr, sig_rr = np.zeros(n), np.zeros(n)
+        kern.row_sigmas(ws, st, sig_pr, sig_rr)
+        worst = 0.0
+        n_pairs = 0
+        for i in range(n):
+            if ws.carrier_pair_hz[ws.meas_carrier[i]] == 0.0:
+                continue
+            t = ws.meas_t_s[i]
+            a, b = key[(t, FREQ_X1_HZ)], key[(t, FREQ_X5_HZ)]
+            for got, exact in ((sig_pr[i], exact_pr), (sig_rr[i], exact_rr)):
+                want = math.hypot(g1 * exact[a], g5 * exact[b])
+                worst = max(worst, abs(got / want - 1.0))
+            n_pairs += 1
+        assert n_pairs > 100
+        assert worst < (0.01 if not kw else 1e-12), (kw, worst)
+
+
+
+def test_ssp_solve_combines_a_dual_frequency_log_and_says_so(tmp_path, capsys):
+    """ssp-solve on an X1 + X5 log: the report names the ionosphere-free rows; --no-iono-free keeps
+    the two carriers as rows; --clock-q states the oscillator (its wander joins the covariance:
+    sigma grows) and a malformed one is named."""
+    from firmware_ref.cli import main as solve_main
+    from firmware_ref.measlog import write_log
+
+    ses = emulate(scenario("iov-outdoor-dual"), 5)
+    log = tmp_path / "dual.csv"
+    write_log(log, ses.meas)
+    assert solve_main([str(log)]) in (0, 1)
+    out = capsys.readouterr().out
+    assert "454 ionosphere-free rows (two carriers combined)" in out
+    assert solve_main([str(log), "--no-iono-free"]) in (0, 1)
+    assert "ionosphere-free" not in capsys.readouterr().out
+    sig = {}
+    for extra in ([], ["--clock-q", "3.6e-7,7.1e-8"]):
+        assert solve_main([str(log), "--json", *extra]) in (0, 1)
+        sig[len(extra)] = json.loads(capsys.readouterr().out)["sigma_h_m"]
+    assert sig[2] > sig[0]
+    assert solve_main([str(log), "--clock-q", "fast"]) == 2
+    assert "--clock-q wants WHITE,RW" in capsys.readouterr().err

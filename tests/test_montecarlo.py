@@ -57,8 +57,9 @@ def campaign():
     rng = np.random.default_rng(20261212)
     results = {}
     for solver in (SOLVER_LM, SOLVER_GN):
+        # white noise alone: nothing for the covariance to consider (the ephemeris is exact)
         s = SspSolver(solver=solver, use_tropo=0, weight_mode=WEIGHT_FIXED, sigma_pr_m=SIGMA_PR_M,
-                      sigma_rr_mps=SIGMA_RR_MPS)
+                      sigma_rr_mps=SIGMA_RR_MPS, consider_eph_m=0.0)
         errs, formal = [], []
         for _ in range(RUNS):
             cols = dict(exact)

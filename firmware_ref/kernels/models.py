@@ -265,3 +265,14 @@ def fll_sigma_mps(cn0_dbhz, freq_hz, bw_hz, t_coh_s):
     lin, quad = fll_variance_coefficients(freq_hz, bw_hz, t_coh_s)
     u = n0_per_c_s(cn0_dbhz)
     return math.sqrt(lin * u * (1.0 + quad * u))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def iono_free_gains(f_a, f_b):
+    """(g_a, g_b) of the ionosphere-free combination g_a x_a - g_b x_b of one observable on
+    carriers f_a and f_b: g_a - g_b = 1 keeps the geometry, the clocks and the troposphere, and
+    g_a / f_a^2 = g_b / f_b^2 cancels the first-order ionosphere (its delay on code, its advance on
+    the carrier's rate alike)."""
+    a2, b2 = f_a * f_a, f_b * f_b
+    d = a2 - b2
+    return a2 / d, b2 / d

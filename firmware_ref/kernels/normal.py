@@ -23,7 +23,7 @@ from .prepare import clock_link, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
 (BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ,
- BLK_UDX, BLK_UDY, BLK_UDZ) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
+ BLK_UDX, BLK_UDY, BLK_UDZ, BLK_TROP, BLK_TROP_RATE) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -111,8 +111,9 @@ def site(rx, ry, rz, use_tropo):
 def row_model_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz,
                      inv_r):
     """One row's modelled pseudorange less the clock (range + troposphere) [m] and range-rate
-    less the drift [m/s], with their gradients with respect to r, and the line of sight's rate:
-    (range, rate, d range / d r [3], d rate / d r [3], d u / d t [3]), from the satellite's motion
+    less the drift [m/s], with their gradients with respect to r, the line of sight's rate and the
+    troposphere's own share: (range, rate, d range / d r [3], d rate / d r [3], d u / d t [3],
+    troposphere delay, its rate), from the satellite's motion
     at t_rx (ephemeris.eph_motion) and the site terms of site(). No branches: the troposphere is
     evaluated always (zero when zenith is 0)."""
     rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict_motion(
@@ -126,7 +127,7 @@ def row_model_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz,
     uv = ux * vrx + uy * vry + uz * vrz
     k = (1.0 - rr * INV_C) * inv_rho
     return (rho + trop, rr + trop_rate, grx + tgx, gry + tgy, grz + tgz, hx + thx, hy + thy, hz + thz,
-            (vrx - uv * ux) * k, (vry - uv * uy) * k, (vrz - uv * uz) * k)
+            (vrx - uv * ux) * k, (vry - uv * uy) * k, (vrz - uv * uz) * k, trop, trop_rate)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -164,7 +165,7 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
     cx, cy, cz = eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1), eph_axis_coef(ws.eph_coef, g, 2)
     for j in range(m):
         px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
-        rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz = row_model_motion(
+        rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz, trop, trop_rate = row_model_motion(
             px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
         blk[BLK_RNG + j] = rng
         blk[BLK_RATE + j] = rate
@@ -177,6 +178,8 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
         blk[BLK_UDX + j] = udx
         blk[BLK_UDY + j] = udy
         blk[BLK_UDZ + j] = udz
+        blk[BLK_TROP + j] = trop
+        blk[BLK_TROP_RATE + j] = trop_rate
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -186,6 +189,28 @@ def iono_site(rx, ry, rz):
     lat, lon, _h = geodetic_from_ecef(rx, ry, rz)
     b_ = enu_basis(lat, lon)
     return lat / math.pi, lon / math.pi, (b_[0], b_[1], b_[2], b_[3], b_[4], b_[5])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz):
+    """Row i's model (the block's row j after model_block) with the broadcast ionosphere when
+    ``iono``: (pseudorange less the clock, range-rate less the drift, the pseudorange's gradient
+    [3], the ionosphere's delay and rate as applied: code delayed, carrier advanced)."""
+    blk = ws.block_scratch
+    rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
+    gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
+    d, d_rate = 0.0, 0.0
+    if iono:
+        d, d_rate, dgx, dgy, dgz = row_iono(
+            st, lat_sc, lon_sc, en[0], en[1], en[2], en[3], en[4], en[5], upx, upy, upz, gx, gy, gz,
+            blk[BLK_UDX + j], blk[BLK_UDY + j], blk[BLK_UDZ + j], rng, ws.meas_t_s[i],
+            ws.carrier_iono_scale[ws.meas_carrier[i]] * ws.eph_iono_share[ws.meas_seg[i]])
+        rng += d
+        rate -= d_rate
+        gx += dgx
+        gy += dgy
+        gz += dgz
+    return rng, rate, gx, gy, gz, d, d_rate
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -228,19 +253,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             bi = 3 + 2 * p
             dt = t_s[i] - t0_s[p]
             f = flags[i]
-            rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
-            gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
-            if iono:
-                d, d_rate, dgx, dgy, dgz = row_iono(
-                    st, lat_sc, lon_sc, en[0], en[1], en[2], en[3], en[4], en[5], upx, upy, upz, gx, gy, gz,
-                    blk[BLK_UDX + j], blk[BLK_UDY + j], blk[BLK_UDZ + j], rng, t_s[i],
-                    ws.carrier_iono_scale[ws.meas_carrier[i]] * ws.eph_iono_share[ws.meas_seg[i]])
-                # code delayed, carrier advanced
-                rng += d
-                rate -= d_rate
-                gx += dgx
-                gy += dgy
-                gz += dgz
+            rng, rate, gx, gy, gz, _d, _d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz)
             # excluded observations keep their residual (for the report) and contribute nothing
             if f & HAS_PR:
                 res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)

@@ -11,7 +11,7 @@ from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
 from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
 from .ephemeris import row_sv
 from .ionosphere import FREQ_L1_HZ
-from .models import chip_rate_for, dll_variance_coefficients, fll_variance_coefficients
+from .models import chip_rate_for, dll_variance_coefficients, fll_variance_coefficients, iono_free_gains
 
 PASS_MIN_EXTRA_OBS = 3      # a pass must carry this many observations beyond its own clock unknowns:
                             # as many as the position has, so that it says something about the position
@@ -55,7 +55,9 @@ def settings_check(st, max_iter_slots):
           and _in(st.iono_alpha2, b.iono_alpha2) and _in(st.iono_alpha3, b.iono_alpha3)
           and _in(st.iono_beta0, b.iono_beta0) and _in(st.iono_beta1, b.iono_beta1)
           and _in(st.iono_beta2, b.iono_beta2) and _in(st.iono_beta3, b.iono_beta3)
-          and _in(st.iono_tod0_s, b.iono_tod0_s)
+          and _in(st.iono_tod0_s, b.iono_tod0_s) and _in(st.iono_free, b.iono_free)
+          and _in(st.consider_tropo_rel, b.consider_tropo_rel) and _in(st.consider_iono_rel, b.consider_iono_rel)
+          and _in(st.consider_clock, b.consider_clock) and _in(st.consider_eph_m, b.consider_eph_m)
           and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m
           and not (st.clock_prior and st.solver == SOLVER_GN))
     return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
@@ -70,14 +72,7 @@ def prepare(ws, st):
     if s != st_codes.CONVERGED:
         return s
     for k in range(ws.n_carrier):
-        f = ws.carrier_hz[k]
-        lin, quad = dll_variance_coefficients(chip_rate_for(f), st.dll_bw_hz, st.dll_spacing_chip, st.t_coh_s)
-        ws.carrier_pr_lin_m2hz[k] = lin
-        ws.carrier_pr_quad_hz[k] = quad
-        lin, quad = fll_variance_coefficients(f, st.fll_bw_hz, st.t_coh_s)
-        ws.carrier_rr_lin_m2ps2hz[k] = lin
-        ws.carrier_rr_quad_hz[k] = quad
-        ws.carrier_iono_scale[k] = (FREQ_L1_HZ / f) ** 2
+        _carrier_model(ws, st, k)
     n_obs = 0
     for i in range(ws.n_meas):
         flags = ws.meas_flags[i]
@@ -111,18 +106,56 @@ def prepare(ws, st):
     return st_codes.CONVERGED
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _carrier_model(ws, st, k):
+    """Carrier k's tracking-noise polynomials and ionosphere scale. An ionosphere-free pair's
+    (f_a, f_b: buffer._combine) variance is g_a^2 V_a(u) + g_b^2 V_b(kappa u), kappa the pair's
+    mean N0 / C ratio (carrier_pair_u_ratio): a polynomial of the same form in the row's u, so the
+    row loop treats it as one carrier. Its ionosphere scale is 0: the combination has none to
+    first order."""
+    f = ws.carrier_hz[k]
+    f_b = ws.carrier_pair_hz[k]
+    pr_lin, pr_quad = dll_variance_coefficients(chip_rate_for(f), st.dll_bw_hz, st.dll_spacing_chip, st.t_coh_s)
+    rr_lin, rr_quad = fll_variance_coefficients(f, st.fll_bw_hz, st.t_coh_s)
+    if f_b > 0.0:
+        g_a, g_b = iono_free_gains(f, f_b)
+        kappa = ws.carrier_pair_u_ratio[k] if ws.carrier_pair_count[k] > 0.0 else 1.0
+        b_lin, b_quad = dll_variance_coefficients(chip_rate_for(f_b), st.dll_bw_hz, st.dll_spacing_chip, st.t_coh_s)
+        pr_lin, pr_quad = _pair_polynomial(g_a, g_b, kappa, pr_lin, pr_quad, b_lin, b_quad)
+        b_lin, b_quad = fll_variance_coefficients(f_b, st.fll_bw_hz, st.t_coh_s)
+        rr_lin, rr_quad = _pair_polynomial(g_a, g_b, kappa, rr_lin, rr_quad, b_lin, b_quad)
+        ws.carrier_iono_scale[k] = 0.0
+        ws.carrier_var_gain[k] = g_a * g_a + g_b * g_b
+    else:
+        ws.carrier_iono_scale[k] = (FREQ_L1_HZ / f) ** 2
+        ws.carrier_var_gain[k] = 1.0
+    ws.carrier_pr_lin_m2hz[k] = pr_lin
+    ws.carrier_pr_quad_hz[k] = pr_quad
+    ws.carrier_rr_lin_m2ps2hz[k] = rr_lin
+    ws.carrier_rr_quad_hz[k] = rr_quad
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _pair_polynomial(g_a, g_b, kappa, a_lin, a_quad, b_lin, b_quad):
+    """(lin, quad) of g_a^2 a_lin u (1 + a_quad u) + g_b^2 b_lin kappa u (1 + b_quad kappa u)."""
+    lin = g_a * g_a * a_lin + g_b * g_b * b_lin * kappa
+    quad = (g_a * g_a * a_lin * a_quad + g_b * g_b * b_lin * b_quad * kappa * kappa) / lin
+    return lin, quad
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _row_variance(ws, st, i, pass_scale, lin, quad, sigma):
     """Row i's variance of one observable: its carrier's tracking noise at its C/N0, lin u
     (1 + quad u) with u = N0 / C (weight_mode WEIGHT_CN0, when the row has a C/N0) or the fixed
-    sigma squared, times its pass's scale squared."""
+    sigma squared (times the carrier's variance gain: an ionosphere-free pair's g_a^2 + g_b^2),
+    times its pass's scale squared."""
     s = pass_scale[ws.meas_pass[i]]
     if st.weight_mode == WEIGHT_CN0 and ws.meas_flags[i] & HAS_CN0:
         k = ws.meas_carrier[i]
         u = np.float64(ws.meas_n0_per_c_s[i])
         v = lin[k] * u * (1.0 + quad[k] * u)
     else:
-        v = sigma * sigma
+        v = sigma * sigma * ws.carrier_var_gain[ws.meas_carrier[i]]
     return v * (s * s)
 
 

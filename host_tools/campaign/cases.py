@@ -151,8 +151,10 @@ def error_config(sc: Scenario, init: str) -> dict:
         "noise model": f"DLL/FLL thermal noise from C/N0 (FLL {sc.fll_bw_hz:g} Hz); the solver weights with the same",
         "atmosphere": f"troposphere: standard model x (1 + N(0, {err.tropo_scale_sigma:g})), solver models it; "
                       + (f"ionosphere: {err.vtec_tecu:g} TECU residual, not modelled" if err.iono_level == "residual"
-                         else f"ionosphere: the {err.iono_level} day's truth (ssp-emu iono), its broadcast Klobuchar "
-                              "set applied by the solver")
+                         else f"ionosphere: the {err.iono_level} day's truth (ssp-emu iono), "
+                              + ("X1 + X5 pairs combined by the solver (ionosphere-free), the broadcast Klobuchar set "
+                                 "on rows without a partner" if sc.signal == "X1+X5"
+                                 else "its broadcast Klobuchar set applied by the solver"))
                       if err.ionosphere else "troposphere modelled; no ionosphere",
         "ephemeris": f"{err.eph_pos_sigma_m:g} m per axis (constant + once per revolution), "
                      f"sat clock {err.sat_clock_sigma_m:g} m" if err.ephemeris else "exact",

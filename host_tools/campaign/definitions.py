@@ -213,11 +213,12 @@ def _seeds(o: dict) -> list[int]:
     return list(range(o["seed"] * 10_000, o["seed"] * 10_000 + o["seeds"]))
 
 
-# (the paper's case, scenario, initialisation, prior offset); the typical day's outdoor case is the
-# same pass with the whole truth ionosphere and its broadcast set, beside the residual's
+# (the paper's case, scenario, initialisation, prior offset); the typical day's outdoor cases are the
+# same pass with the whole truth ionosphere: X1 with its broadcast set, and X1 + X5 combined
 TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0), ("outdoor", "iov-outdoor-typical", "cold", 0.0),
+                ("outdoor", "iov-outdoor-dual", "cold", 0.0),
                 ("indoor", "iov-indoor", "cold", 0.0), ("indoor", "iov-indoor", "offset", 1000.0)]
-TABLE4_BUDGETS = ("iov-outdoor", "iov-outdoor-typical")   # the outdoor cases' error budgets
+TABLE4_BUDGETS = ("iov-outdoor", "iov-outdoor-typical", "iov-outdoor-dual")   # the outdoor cases' error budgets
 
 
 def _table4_chunks(o: dict) -> list[Chunk]:
@@ -257,7 +258,8 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                                      "median_sigma_h_m": pct([r["sigma_h_m"] for r in rs], 50)}
         paper = PAPER_TABLE4[label]
         init_txt = "cold start" if init == "cold" else f"prior {_off / 1000:g} km off"
-        day = ", typical day, broadcast set" if name.endswith("-typical") else ""
+        day = {"iov-outdoor-typical": ", typical day, X1 with the broadcast set",
+               "iov-outdoor-dual": ", typical day, X1 + X5 ionosphere-free"}.get(name, "")
         rows.append([f"{label}{day} ({init_txt})", len(rs)]
                     + [f"{fmt_m(st[k]['abs50'])} / {fmt_m(st[k]['abs68'])} ({paper[k]:+.2f})"
                        for k in ("east", "north", "up", "h", "3d")]
@@ -274,7 +276,7 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                     md_table(["source alone", "runs", "h50", "h68", "h95"], brows),
                     budget_md(scenario(name), "cold start")]
     write_summary(summary, out)
-    _scatter_plot({lab: by.get(f"{name}|{ini}", []) for lab, name, ini, _ in (TABLE4_CASES[0], TABLE4_CASES[2])},
+    _scatter_plot({lab: by.get(f"{name}|{ini}", []) for lab, name, ini, _ in (TABLE4_CASES[0], TABLE4_CASES[3])},
                   out / "table4_scatter.png")
     return "\n\n".join([
         f"### Table 4: Pulsar-0, one pass over Montreal, {o['seeds']} seeds",

@@ -17,6 +17,7 @@
 #define SSP_SV_MAX 65535  /* firmware_ref.kernels.ephemeris.SV_MAX = 65535 */
 #define SSP_SPAN_TOLERANCE (0x1.12e0be826d695p-30)  /* firmware_ref.kernels.ephemeris.SPAN_TOLERANCE = 1e-09 */
 #define SSP_CN0_MAX_DBHZ (0x1.4000000000000p+6)  /* firmware_ref.kernels.buffer.CN0_MAX_DBHZ = 80.0 */
+#define SSP_IONO_FREE_MIN_SEPARATION (0x1.999999999999ap-4)  /* firmware_ref.kernels.buffer.IONO_FREE_MIN_SEPARATION = 0.1 */
 #define SSP_GEODETIC_ITER 6  /* firmware_ref.kernels.geometry.GEODETIC_ITER = 6 */
 #define SSP_STD_PRESSURE_HPA (0x1.faa0000000000p+9)  /* firmware_ref.kernels.models.STD_PRESSURE_HPA = 1013.25 */
 #define SSP_STD_TEMPERATURE_C (0x1.e000000000000p+3)  /* firmware_ref.kernels.models.STD_TEMPERATURE_C = 15.0 */

@@ -229,3 +229,12 @@ SSP_API double ssp_n0_per_c_s(double cn0_dbhz)
 {
     return pow(10.0, -cn0_dbhz / 10.0);
 }
+
+/* (g_a, g_b) of the ionosphere-free combination g_a x_a - g_b x_b on carriers f_a and f_b
+ * (models.py iono_free_gains): g_a - g_b = 1, and the first-order ionosphere cancels */
+SSP_API void ssp_iono_free_gains(double f_a, double f_b, double *g_a, double *g_b)
+{
+    double a2 = f_a * f_a, b2 = f_b * f_b, d = a2 - b2;
+    *g_a = a2 / d;
+    *g_b = b2 / d;
+}

@@ -8,11 +8,12 @@
 #include "ssp_internal.h"
 
 /* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j */
-enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_UDX, BLK_UDY, BLK_UDZ };
+enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_UDX, BLK_UDY, BLK_UDZ, BLK_TROP,
+       BLK_TROP_RATE };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
 
-#if SSP_BLOCK_COLS != 11
-#error "the block scratch holds the eleven columns above"
+#if SSP_BLOCK_COLS != 13
+#error "the block scratch holds the thirteen columns above"
 #endif
 
 /* upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1) */
@@ -125,6 +126,8 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
         BLK(ws, BLK_UDX, j) = (p[11] - uv * p[8]) * k;
         BLK(ws, BLK_UDY, j) = (p[12] - uv * p[9]) * k;
         BLK(ws, BLK_UDZ, j) = (p[13] - uv * p[10]) * k;
+        BLK(ws, BLK_TROP, j) = t[0];
+        BLK(ws, BLK_TROP_RATE, j) = t[1];
     }
 }
 
@@ -140,6 +143,134 @@ static void iono_site(double rx, double ry, double rz, ssp_iono_site_t *is)
     for (a = 0; a < 3; a++) {
         is->east[a] = e[a];
         is->north[a] = e[3 + a];
+    }
+}
+
+/* row i's model (the block's row j) with the broadcast ionosphere when iono (normal.py row_model):
+ * out = pseudorange less the clock, range-rate less the drift, the pseudorange's gradient [3], the
+ * ionosphere's delay and rate as applied (code delayed, carrier advanced) */
+static void row_model(ssp_workspace_t *ws, const ssp_settings_t *st, int j, int i, int iono,
+                      const ssp_iono_site_t *is, const ssp_site_t *site, double out[7])
+{
+    out[0] = BLK(ws, BLK_RNG, j);
+    out[1] = BLK(ws, BLK_RATE, j);
+    out[2] = BLK(ws, BLK_GX, j);
+    out[3] = BLK(ws, BLK_GY, j);
+    out[4] = BLK(ws, BLK_GZ, j);
+    out[5] = 0.0;
+    out[6] = 0.0;
+    if (iono) {
+        double ud[3], io[5];
+        ud[0] = BLK(ws, BLK_UDX, j);
+        ud[1] = BLK(ws, BLK_UDY, j);
+        ud[2] = BLK(ws, BLK_UDZ, j);
+        ssp_row_iono(st, is, site->up, &out[2], ud, out[0], ws->meas_t_s[i],
+                     ws->carrier_iono_scale[ws->meas_carrier[i]] * ws->eph_iono_share[ws->meas_seg[i]], io);
+        out[0] += io[0];
+        out[1] -= io[1];
+        out[2] += io[2];
+        out[3] += io[3];
+        out[4] += io[4];
+        out[5] = io[0];
+        out[6] = io[1];
+    }
+}
+
+/* entry k of the pass's earlier observations' weighted covariance with one at tau (covariance.py
+ * _wander_earlier) */
+static double wander_earlier(const double *sums, int k, int is_code, double tau, double q1, double q2)
+{
+    return is_code ? q2 * (tau * sums[k] - sums[k + 5]) + q1 * sums[k + 10] : q2 * sums[k];
+}
+
+/* one observation's share of the clock wander's J^T W Sigma W J (covariance.py _clock_wander) */
+static void clock_wander(ssp_mat_t *middle, double *sums, int p, int b, int is_code, double tau, double w,
+                         const double h[5], double q1, double q2)
+{
+    int o = p * 15, e, c;
+    double k_self = is_code ? q2 * tau * tau * tau / 3.0 + q1 * tau : q2 * tau;
+    for (e = 0; e < 5; e++) {
+        double a_e = w * h[e], v_e = wander_earlier(sums, o + e, is_code, tau, q1, q2);
+        int ia = e < 3 ? e : b + e - 3;
+        for (c = 0; c < 5; c++) {
+            double a_c = w * h[c], v_c = wander_earlier(sums, o + c, is_code, tau, q1, q2);
+            int ic = c < 3 ? c : b + c - 3;
+            middle[ia][ic] += a_e * v_c + v_e * a_c + a_e * a_c * k_self;
+        }
+    }
+    for (e = 0; e < 5; e++) {
+        double a_e = w * h[e];
+        if (is_code) {
+            sums[o + e] += a_e * 0.5 * tau * tau;
+            sums[o + 5 + e] += a_e * tau * tau * tau / 6.0;
+            sums[o + 10 + e] += a_e * tau;
+        } else {
+            sums[o + e] += a_e * tau;
+            sums[o + 5 + e] += a_e * 0.5 * tau * tau;
+        }
+    }
+}
+
+SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int kind,
+                               int use_clock)
+{
+    /* one pass over the rows for the consider covariance (covariance.py _consider_pass): the
+     * troposphere's and ionosphere's g rows into ws->cov and the clock's wander into middle, or
+     * each pass's N_p columns into ws->chol */
+    double rx = ws->x[0], ry = ws->x[1], rz = ws->x[2];
+    double *sums = &ws->chol[0][0];
+    double q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
+    int iono = st->iono_model == SSP_IONO_KLOBUCHAR, gn = st->solver == SSP_SOLVER_GN, i0 = 0, k;
+    ssp_site_t site;
+    ssp_iono_site_t is = {0.0, 0.0, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
+    ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
+    if (iono)
+        iono_site(rx, ry, rz, &is);
+    for (k = 0; k < 15 * ws->n_pass; k++)
+        sums[k] = 0.0;
+    while (i0 < ws->n_meas) {
+        int m = ssp_block_len(ws, i0, 1), j;
+        ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site);
+        for (j = 0; j < m; j++) {
+            int i = i0 + j, p = ws->meas_pass[i], b = 3 + 2 * p, obs, e;
+            unsigned f = ws->meas_flags[i];
+            double tau = ws->meas_t_s[i] - ws->pass_t0_s[p], mod[7];
+            row_model(ws, st, j, i, iono, &is, &site, mod);
+            for (obs = 0; obs < 2; obs++) {
+                double w, h[5], d_tropo, d_iono;
+                if (obs == 0) {
+                    if (!((f & SSP_HAS_PR) && !(f & SSP_EXCL_PR)))
+                        continue;
+                    w = gn ? 1.0 : 1.0 / ssp_pr_variance(ws, st, i);
+                    h[0] = mod[2]; h[1] = mod[3]; h[2] = mod[4]; h[3] = 1.0; h[4] = tau;
+                    d_tropo = BLK(ws, BLK_TROP, j);
+                    d_iono = mod[5];
+                } else {
+                    if (!((f & SSP_HAS_DOPP) && !(f & SSP_EXCL_RR)))
+                        continue;
+                    w = gn ? 1.0 : 1.0 / ssp_rr_variance(ws, st, i);
+                    h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
+                    h[3] = 0.0; h[4] = 1.0;
+                    d_tropo = BLK(ws, BLK_TROP_RATE, j);
+                    d_iono = -mod[6];
+                }
+                if (kind == SSP_CONSIDER_EPH) {
+                    int kk;
+                    for (e = 0; e < 5; e++)
+                        for (kk = 0; kk < 3; kk++)
+                            sums[p * 15 + e * 3 + kk] -= w * h[e] * h[kk];
+                    continue;
+                }
+                for (e = 0; e < 5; e++) {
+                    int ia = e < 3 ? e : b + e - 3;
+                    ws->cov[0][ia] += w * d_tropo * h[e];
+                    ws->cov[1 + p][ia] += w * d_iono * h[e];
+                }
+                if (use_clock)
+                    clock_wander(middle, sums, p, b, obs == 0, tau, w, h, q1, q2);
+            }
+        }
+        i0 += m;
     }
 }
 
@@ -239,25 +370,14 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         for (j = 0; j < m; j++) {
             int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p;
             double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
-            double rng = BLK(ws, BLK_RNG, j), rate = BLK(ws, BLK_RATE, j), g[3];
+            double mod[7], rng, rate, g[3];
             unsigned f = ws->meas_flags[i];
-            g[0] = BLK(ws, BLK_GX, j);
-            g[1] = BLK(ws, BLK_GY, j);
-            g[2] = BLK(ws, BLK_GZ, j);
-            if (iono) {
-                double ud[3], io[5];
-                ud[0] = BLK(ws, BLK_UDX, j);
-                ud[1] = BLK(ws, BLK_UDY, j);
-                ud[2] = BLK(ws, BLK_UDZ, j);
-                ssp_row_iono(st, &is, site.up, g, ud, rng, ws->meas_t_s[i],
-                             ws->carrier_iono_scale[ws->meas_carrier[i]] * ws->eph_iono_share[ws->meas_seg[i]], io);
-                /* code delayed, carrier advanced */
-                rng += io[0];
-                rate -= io[1];
-                g[0] += io[2];
-                g[1] += io[3];
-                g[2] += io[4];
-            }
+            row_model(ws, st, j, i, iono, &is, &site, mod);
+            rng = mod[0];
+            rate = mod[1];
+            g[0] = mod[2];
+            g[1] = mod[3];
+            g[2] = mod[4];
             /* excluded observations keep their residual (for the report) and contribute nothing */
             if (f & SSP_HAS_PR) {
                 double res = ws->meas_pr_m[i] - (rng + x[bi] + x[bi + 1] * dt);

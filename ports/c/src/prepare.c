@@ -12,7 +12,8 @@ SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots)
 }
 
 /* row i's variance of one observable: its carrier's tracking noise at its C/N0, lin u (1 + quad u)
- * with u = N0 / C (or the fixed sigma squared), times its pass's scale squared; no power or root */
+ * with u = N0 / C (or the fixed sigma squared times the carrier's variance gain), times its pass's
+ * scale squared; no power or root */
 static inline double row_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i, const double *pass_scale,
                                   const double *lin, const double *quad, double sigma)
 {
@@ -22,7 +23,7 @@ static inline double row_variance(const ssp_workspace_t *ws, const ssp_settings_
         double u = ws->meas_n0_per_c_s[i];
         v = lin[k] * u * (1.0 + quad[k] * u);
     } else {
-        v = sigma * sigma;
+        v = sigma * sigma * ws->carrier_var_gain[ws->meas_carrier[i]];
     }
     return v * (s * s);
 }
@@ -56,20 +57,53 @@ static double single_satellite_span(const ssp_workspace_t *ws, int p)
     return t_last - ws->pass_t0_s[p];
 }
 
+/* (lin, quad) of g_a^2 a_lin u (1 + a_quad u) + g_b^2 b_lin kappa u (1 + b_quad kappa u) */
+static void pair_polynomial(double g_a, double g_b, double kappa, double a_lin, double a_quad, double b_lin,
+                            double b_quad, double *lin, double *quad)
+{
+    double l = g_a * g_a * a_lin + g_b * g_b * b_lin * kappa;
+    *quad = (g_a * g_a * a_lin * a_quad + g_b * g_b * b_lin * b_quad * kappa * kappa) / l;
+    *lin = l;
+}
+
+/* carrier k's tracking-noise polynomials and ionosphere scale; an ionosphere-free pair's from both
+ * carriers' and the pair's mean N0 / C ratio (prepare.py _carrier_model) */
+static void carrier_model(ssp_workspace_t *ws, const ssp_settings_t *st, int k)
+{
+    double f = ws->carrier_hz[k], f_b = ws->carrier_pair_hz[k];
+    double pr_lin, pr_quad, rr_lin, rr_quad;
+    ssp_dll_variance_coefficients(ssp_chip_rate_for(f), st->dll_bw_hz, st->dll_spacing_chip, st->t_coh_s, &pr_lin,
+                                  &pr_quad);
+    ssp_fll_variance_coefficients(f, st->fll_bw_hz, st->t_coh_s, &rr_lin, &rr_quad);
+    if (f_b > 0.0) {
+        double g_a, g_b, b_lin, b_quad;
+        double kappa = ws->carrier_pair_count[k] > 0.0 ? ws->carrier_pair_u_ratio[k] : 1.0;
+        ssp_iono_free_gains(f, f_b, &g_a, &g_b);
+        ssp_dll_variance_coefficients(ssp_chip_rate_for(f_b), st->dll_bw_hz, st->dll_spacing_chip, st->t_coh_s,
+                                      &b_lin, &b_quad);
+        pair_polynomial(g_a, g_b, kappa, pr_lin, pr_quad, b_lin, b_quad, &pr_lin, &pr_quad);
+        ssp_fll_variance_coefficients(f_b, st->fll_bw_hz, st->t_coh_s, &b_lin, &b_quad);
+        pair_polynomial(g_a, g_b, kappa, rr_lin, rr_quad, b_lin, b_quad, &rr_lin, &rr_quad);
+        ws->carrier_iono_scale[k] = 0.0;
+        ws->carrier_var_gain[k] = g_a * g_a + g_b * g_b;
+    } else {
+        ws->carrier_iono_scale[k] = (SSP_IONO_FREQ_L1_HZ / f) * (SSP_IONO_FREQ_L1_HZ / f);
+        ws->carrier_var_gain[k] = 1.0;
+    }
+    ws->carrier_pr_lin_m2hz[k] = pr_lin;
+    ws->carrier_pr_quad_hz[k] = pr_quad;
+    ws->carrier_rr_lin_m2ps2hz[k] = rr_lin;
+    ws->carrier_rr_quad_hz[k] = rr_quad;
+}
+
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
     int s = ssp_settings_check(st, SSP_MAX_ITER);
     int n_obs = 0, n_unknown = 3, undetermined = 0, i, p, k;
     if (s != SSP_CONVERGED)
         return s;
-    for (k = 0; k < ws->n_carrier; k++) {
-        double f = ws->carrier_hz[k];
-        ssp_dll_variance_coefficients(ssp_chip_rate_for(f), st->dll_bw_hz, st->dll_spacing_chip, st->t_coh_s,
-                                      &ws->carrier_pr_lin_m2hz[k], &ws->carrier_pr_quad_hz[k]);
-        ssp_fll_variance_coefficients(f, st->fll_bw_hz, st->t_coh_s, &ws->carrier_rr_lin_m2ps2hz[k],
-                                      &ws->carrier_rr_quad_hz[k]);
-        ws->carrier_iono_scale[k] = (SSP_IONO_FREQ_L1_HZ / f) * (SSP_IONO_FREQ_L1_HZ / f);
-    }
+    for (k = 0; k < ws->n_carrier; k++)
+        carrier_model(ws, st, k);
     for (i = 0; i < ws->n_meas; i++) {
         unsigned flags = ws->meas_flags[i];
         if ((flags & SSP_HAS_PR) && !(flags & SSP_EXCL_PR))

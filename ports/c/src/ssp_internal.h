@@ -42,6 +42,7 @@ SSP_API void ssp_dll_variance_coefficients(double chip_rate_cps, double bw_hz, d
                                            double *lin, double *quad);
 SSP_API void ssp_fll_variance_coefficients(double freq_hz, double bw_hz, double t_coh_s, double *lin, double *quad);
 SSP_API double ssp_n0_per_c_s(double cn0_dbhz);
+SSP_API void ssp_iono_free_gains(double f_a, double f_b, double *g_a, double *g_b);
 /* ionosphere.c */
 typedef struct { double lat_sc, lon_sc, east[3], north[3]; } ssp_iono_site_t;
 SSP_API double ssp_iono_share_below(double altitude_m);
@@ -63,6 +64,9 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2, double *cost);
 SSP_API double ssp_radius(const double *x);
+enum { SSP_CONSIDER_BIASES = 0, SSP_CONSIDER_EPH = 1 };   /* what ssp_consider_pass sums */
+SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int kind,
+                               int use_clock);
 /* linalg.c */
 SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel_tol);
 SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);

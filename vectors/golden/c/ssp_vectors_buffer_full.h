@@ -56,6 +56,11 @@
 #define SSP_VEC_BUFFER_FULL_IONO_BETA2 0.0
 #define SSP_VEC_BUFFER_FULL_IONO_BETA3 0.0
 #define SSP_VEC_BUFFER_FULL_IONO_TOD0_S 0.0
+#define SSP_VEC_BUFFER_FULL_IONO_FREE 1
+#define SSP_VEC_BUFFER_FULL_CONSIDER_TROPO_REL 0.02
+#define SSP_VEC_BUFFER_FULL_CONSIDER_IONO_REL 0.5
+#define SSP_VEC_BUFFER_FULL_CONSIDER_CLOCK 0
+#define SSP_VEC_BUFFER_FULL_CONSIDER_EPH_M 0.5
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

@@ -56,6 +56,11 @@
 #define SSP_VEC_FAILURES_IONO_BETA2 0.0
 #define SSP_VEC_FAILURES_IONO_BETA3 0.0
 #define SSP_VEC_FAILURES_IONO_TOD0_S 0.0
+#define SSP_VEC_FAILURES_IONO_FREE 1
+#define SSP_VEC_FAILURES_CONSIDER_TROPO_REL 0.02
+#define SSP_VEC_FAILURES_CONSIDER_IONO_REL 0.5
+#define SSP_VEC_FAILURES_CONSIDER_CLOCK 0
+#define SSP_VEC_FAILURES_CONSIDER_EPH_M 0.5
 
 /* case fail-singular: every row from a motionless satellite (constant segments); expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

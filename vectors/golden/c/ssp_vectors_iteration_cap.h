@@ -56,6 +56,11 @@
 #define SSP_VEC_ITERATION_CAP_IONO_BETA2 0.0
 #define SSP_VEC_ITERATION_CAP_IONO_BETA3 0.0
 #define SSP_VEC_ITERATION_CAP_IONO_TOD0_S 0.0
+#define SSP_VEC_ITERATION_CAP_IONO_FREE 1
+#define SSP_VEC_ITERATION_CAP_CONSIDER_TROPO_REL 0.02
+#define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_REL 0.5
+#define SSP_VEC_ITERATION_CAP_CONSIDER_CLOCK 0
+#define SSP_VEC_ITERATION_CAP_CONSIDER_EPH_M 0.5
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;

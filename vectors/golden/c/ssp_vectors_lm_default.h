@@ -56,6 +56,11 @@
 #define SSP_VEC_LM_DEFAULT_IONO_BETA2 0.0
 #define SSP_VEC_LM_DEFAULT_IONO_BETA3 0.0
 #define SSP_VEC_LM_DEFAULT_IONO_TOD0_S 0.0
+#define SSP_VEC_LM_DEFAULT_IONO_FREE 1
+#define SSP_VEC_LM_DEFAULT_CONSIDER_TROPO_REL 0.02
+#define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_REL 0.5
+#define SSP_VEC_LM_DEFAULT_CONSIDER_CLOCK 0
+#define SSP_VEC_LM_DEFAULT_CONSIDER_EPH_M 0.5
 
 /* case lm-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_lm_iov_mid_n_rows = 23;

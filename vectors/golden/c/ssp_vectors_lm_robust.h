@@ -56,6 +56,11 @@
 #define SSP_VEC_LM_ROBUST_IONO_BETA2 0.0
 #define SSP_VEC_LM_ROBUST_IONO_BETA3 0.0
 #define SSP_VEC_LM_ROBUST_IONO_TOD0_S 0.0
+#define SSP_VEC_LM_ROBUST_IONO_FREE 1
+#define SSP_VEC_LM_ROBUST_CONSIDER_TROPO_REL 0.02
+#define SSP_VEC_LM_ROBUST_CONSIDER_IONO_REL 0.5
+#define SSP_VEC_LM_ROBUST_CONSIDER_CLOCK 0
+#define SSP_VEC_LM_ROBUST_CONSIDER_EPH_M 0.5
 
 /* case lm-robust-outliers: every ninth pseudorange 100 m off; expected status converged */
 static const int ssp_vec_lm_robust_outliers_n_rows = 23;

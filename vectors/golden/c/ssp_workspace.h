@@ -21,7 +21,7 @@
 #define SSP_EPH_DEGREE 10
 #define SSP_EPH_NCOEF 11
 #define SSP_BLOCK_ROWS 4
-#define SSP_BLOCK_COLS 11
+#define SSP_BLOCK_COLS 13
 
 #define SSP_STATE_POS_ECEF_M 0  /* size 3; pass p's clocks at +2p */
 #define SSP_STATE_CLOCK_BIAS_M 3  /* size 1; pass p's clocks at +2p */
@@ -62,6 +62,10 @@ typedef struct {
     uint8_t meas_carrier[SSP_N_MAX];
     uint8_t meas_flags[SSP_N_MAX];
     double carrier_hz[SSP_MAX_CARRIERS];
+    double carrier_pair_hz[SSP_MAX_CARRIERS];
+    double carrier_pair_u_ratio[SSP_MAX_CARRIERS];
+    double carrier_pair_count[SSP_MAX_CARRIERS];
+    double carrier_var_gain[SSP_MAX_CARRIERS];
     double carrier_pr_lin_m2hz[SSP_MAX_CARRIERS];
     double carrier_pr_quad_hz[SSP_MAX_CARRIERS];
     double carrier_rr_lin_m2ps2hz[SSP_MAX_CARRIERS];
@@ -110,6 +114,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 93472 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 93664 at the default sizes on an LP64 target */
 
 #endif
