@@ -163,8 +163,13 @@ def _truth_for(log: Path) -> dict | None:
 def _iono_note(meas, solver, args) -> str:
     """What the solve did about the ionosphere, for the report."""
     ws = solver.ws
-    n_free = int(np.count_nonzero(ws.carrier_pair_hz[ws.meas_carrier[: int(ws.n_meas)]] > 0.0))
-    pairs = f"{n_free} ionosphere-free rows (two carriers combined); the other rows: " if n_free else ""
+    n = int(ws.n_meas)
+    n_free = int(np.count_nonzero(ws.carrier_pair_hz[ws.meas_carrier[:n]] > 0.0))
+    n_left = int(np.count_nonzero(ws.meas_flags[:n] & wsp.UNPAIRED))
+    pairs = ""
+    if n_free:
+        pairs = (f"{n_free} ionosphere-free rows (two carriers combined), {n_left} left out (their other "
+                 "carrier missing); the other rows: ")
     if solver.st["iono_model"]:
         return pairs + "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
     if meas.iono_klobuchar is not None and args.no_iono:

@@ -21,6 +21,8 @@ HAS_DOPP = 2
 HAS_CN0 = 4
 EXCL_PR = 8      # excluded by fault detection (reported, not used)
 EXCL_RR = 16
+UNPAIRED = 32    # a single-carrier row of a satellite whose other rows are ionosphere-free pairs: its
+                 # observables left out (prepare, with iono_free), the row kept and counted
 
 
 def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> np.dtype:
@@ -73,7 +75,7 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("meas_pass", u1, (n_max,)),
         ("meas_seg", u1, (n_max,)),          # the ephemeris segment covering the row's time tag
         ("meas_carrier", u1, (n_max,)),      # index into the carrier table
-        ("meas_flags", u1, (n_max,)),        # HAS_PR | HAS_DOPP | HAS_CN0 | EXCL_PR | EXCL_RR
+        ("meas_flags", u1, (n_max,)),        # HAS_PR | HAS_DOPP | HAS_CN0 | EXCL_PR | EXCL_RR | UNPAIRED
         # -- carrier table: each carrier's frequency as pushed, its tracking-noise model from the
         #    settings (prepare): variance = lin u (1 + quad u) with u = N0 / C, and its ionosphere
         #    scale. An entry with a second frequency holds the ionosphere-free combination of the two

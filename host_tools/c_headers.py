@@ -91,7 +91,7 @@ def workspace_header() -> str:
     for name, idx, size in sizes.STATE_TABLE:
         lines.append(f"#define SSP_STATE_{name.upper()} {idx}  /* size {size}; pass p's clocks at +2p */")
     lines.append("")
-    for flag in ("HAS_PR", "HAS_DOPP", "HAS_CN0", "EXCL_PR", "EXCL_RR"):
+    for flag in ("HAS_PR", "HAS_DOPP", "HAS_CN0", "EXCL_PR", "EXCL_RR", "UNPAIRED"):
         lines.append(f"#define SSP_{flag} {getattr(workspace, flag)}u  /* meas_flags bit */")
     lines += ["", "/* field order, sizes and padding match workspace_dtype() (numpy align=True) */",
               "typedef struct {"]

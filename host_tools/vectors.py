@@ -344,7 +344,11 @@ def build_set(small: bool = False) -> dict:
         iono_x5 = emulate(replace(day, signal="X5"), 1).meas
         dual = emulate(replace(day, signal="X1+X5"), 1).meas
         epochs = np.unique(dual.t_rx_s)[::step]     # whole epochs, so that the pairs stay pairs
-        dual = dual.select(np.flatnonzero(np.isin(dual.t_rx_s, epochs)))
+        # three partners lost (X5 at the 3rd and 4th epochs, X1 at the 10th): those rows are left out
+        keep = np.isin(dual.t_rx_s, epochs)
+        keep &= ~(np.isin(dual.t_rx_s, epochs[2:4]) & (dual.freq_hz < 1.3e9))
+        keep &= ~((dual.t_rx_s == epochs[9]) & (dual.freq_hz > 1.3e9))
+        dual = dual.select(np.flatnonzero(keep))
         for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
             g = _group(f"{sname}-iono", f"{sname.upper()} with the broadcast (Klobuchar) ionosphere of a typical day, "
                        "an afternoon pass whose truth is that day's ionosphere",
@@ -356,8 +360,8 @@ def build_set(small: bool = False) -> dict:
                 g["cases"].append(_case("lm-iono-x5", "X5: the model scaled by (f_L1 / f)^2",
                                         _inputs(iono_x5, step), near, ["ionosphere", "x5"], g))
                 g["cases"].append(_case("lm-iono-free-x1x5", "X1 and X5 at every epoch: each pair combined at push "
-                                        "into one ionosphere-free row (iono_free), rows without a partner keep the "
-                                        "broadcast model", _inputs(dual, 1), near,
+                                        "into one ionosphere-free row (iono_free); three partners lost, so three "
+                                        "single-carrier rows are left out (UNPAIRED)", _inputs(dual, 1), near,
                                         ["ionosphere", "iono-free", "x5"], g))
             groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)

@@ -61,6 +61,18 @@ def test_a_typical_day_with_its_broadcast_set_meets_its_budgets():
     assert r.stats["horizontal_error_m"] < 30.0
 
 
+def test_x1_and_x5_through_the_bus_meet_the_dual_budgets_with_the_chi_square_test_held():
+    """Both signals through the bus (FD, every fault on): the node combines the pairs and leaves
+    out the rows whose partner was lost, the fix meets [iov-outdoor-dual] and the chi-square test
+    passes (that table does not allow it to fail)."""
+    budgets = load_budgets(BUDGETS, "iov-outdoor-dual")
+    assert budgets["allow_integrity_fail"] is False and budgets["horizontal_error_m"] < 50.0
+    r = run(ReferenceDut(True), budgets, scenario="iov-outdoor-dual", seed=3, fd=True,
+            faults=FaultSpec.parse(ALL_FAULTS))
+    assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
+    assert r.stats["chi2_pass"] is True and r.stats["measurements_rejected"] > 0
+
+
 def test_reference_fd_with_all_faults_meets_the_budgets():
     r = run(ReferenceDut(True), SHIPPED, scenario="iov-outdoor", seed=2, fd=True, faults=FaultSpec.parse(ALL_FAULTS))
     assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]

@@ -234,9 +234,11 @@ def test_iono_free_pairs_cancel_the_ionosphere_and_take_one_row_each():
     as one ionosphere-free row: exact rows whose only error is an active day's ionosphere solve to
     a tenth of a millimetre (the emulator's delay is first order, as the combination assumes),
     against metres as two raw rows without a model. Rows without a partner stay single-carrier
-    rows, and a re-sent row of either carrier is still a duplicate."""
+    rows, left out at the solve when their satellite has pairs; a re-sent row of either carrier is
+    still a duplicate."""
     from firmware_ref.api import SspSolver, Status
     from firmware_ref.constants import FREQ_X1_HZ, FREQ_X5_HZ
+    from firmware_ref.workspace import UNPAIRED
 
     ses = _dual_exact()
     meas = ses.meas
@@ -262,6 +264,13 @@ def test_iono_free_pairs_cancel_the_ionosphere_and_take_one_row_each():
     x1_alone = int(np.sum((part.t_rx_s < early) & (part.freq_hz == FREQ_X1_HZ)))
     assert x1_alone == 20 and int(ws.n_meas) == len(part) - (epochs_both - x1_alone)
     assert int(np.sum(ws.carrier_pair_hz[ws.meas_carrier[: int(ws.n_meas)]] == 0.0)) == x1_alone
+    # ... and at the solve they are left out (their satellite's other rows are pairs: the whole
+    # delay they carry would bias the fix), counted and reported, not lost silently
+    sol = combined.solve(ses.user_ecef + 300.0)
+    assert sol.status == 0 and np.linalg.norm(sol.ecef_m - ses.user_ecef) < 1e-3
+    left_out = (ws.meas_flags[: int(ws.n_meas)] & UNPAIRED) != 0
+    assert int(left_out.sum()) == x1_alone and sol.n_pr == int(ws.n_meas) - x1_alone
+    assert np.isnan(combined.residuals()["res_pr_m"][left_out]).all()
     last = len(meas) - 1
     row = dict(t_rx_s=meas.t_rx_s[last], sv=meas.sv[last], pass_id=meas.pass_id[last], pr_m=meas.pr_m[last],
                dopp_hz=meas.dopp_hz[last], cn0_dbhz=meas.cn0_dbhz[last])
@@ -326,7 +335,7 @@ def test_ssp_solve_combines_a_dual_frequency_log_and_says_so(tmp_path, capsys):
     write_log(log, ses.meas)
     assert solve_main([str(log)]) in (0, 1)
     out = capsys.readouterr().out
-    assert "454 ionosphere-free rows (two carriers combined)" in out
+    assert "454 ionosphere-free rows (two carriers combined), 0 left out" in out
     assert solve_main([str(log), "--no-iono-free"]) in (0, 1)
     assert "ionosphere-free" not in capsys.readouterr().out
     sig = {}

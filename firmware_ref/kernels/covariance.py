@@ -102,11 +102,6 @@ def _covariance(ws, st):
     return st_codes.CONVERGED
 
 
-# what _consider_middle does in its row passes
-_CONSIDER_BIASES = 0   # the troposphere's and the broadcast ionosphere's relative errors, the clock's wander
-_CONSIDER_EPH = 1      # the ephemeris's position error
-
-
 @numba.njit(cache=True, error_model="numpy")
 def _consider_middle(ws, st, middle):
     """Add to middle (the sandwich's J^T W Sigma W J) what the models leave out; returns whether
@@ -136,25 +131,29 @@ def _consider_middle(ws, st, middle):
     use_tropo = st.consider_tropo_rel > 0.0 and st.use_tropo == 1
     use_iono = iono and st.consider_iono_rel > 0.0
     use_clock = st.consider_clock == 1 and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0)
-    added = False
-    if use_tropo or use_iono or use_clock:
-        g = ws.cov
-        for j in range(1 + n_pass):
+    use_eph = st.consider_eph_m > 0.0
+    biases = use_tropo or use_iono or use_clock
+    if not (biases or use_eph):
+        return False
+    g = ws.cov
+    for j in range(1 + n_pass):
+        for a in range(ns):
+            g[j, a] = 0.0
+    # one pass over the rows, or two when the clock's running sums take the scratch the
+    # ephemeris's would use
+    _consider_pass(ws, st, middle, biases, use_clock, use_eph and not use_clock)
+    if use_eph and use_clock:
+        _consider_pass(ws, st, middle, False, False, True)
+    for j in range(1 + n_pass):
+        if j == 0:
+            sig = st.consider_tropo_rel if use_tropo else 0.0
+        else:
+            sig = st.consider_iono_rel if use_iono else 0.0
+        if sig > 0.0:
             for a in range(ns):
-                g[j, a] = 0.0
-        _consider_pass(ws, st, middle, _CONSIDER_BIASES, use_clock)
-        for j in range(1 + n_pass):
-            if j == 0:
-                sig = st.consider_tropo_rel if use_tropo else 0.0
-            else:
-                sig = st.consider_iono_rel if use_iono else 0.0
-            if sig > 0.0:
-                for a in range(ns):
-                    for c in range(ns):
-                        middle[a, c] += sig * sig * g[j, a] * g[j, c]
-        added = True
-    if st.consider_eph_m > 0.0:
-        _consider_pass(ws, st, middle, _CONSIDER_EPH, False)
+                for c in range(ns):
+                    middle[a, c] += sig * sig * g[j, a] * g[j, c]
+    if use_eph:
         nb = ws.chol.reshape(ws.chol.size)
         v2 = st.consider_eph_m * st.consider_eph_m
         for p in range(n_pass):
@@ -165,15 +164,14 @@ def _consider_middle(ws, st, middle):
                     for f in range(5):
                         ic = f if f < 3 else b + f - 3
                         middle[ia, ic] += v2 * nb[p * 15 + e * 3 + k] * nb[p * 15 + f * 3 + k]
-        added = True
-    return added
+    return True
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _consider_pass(ws, st, middle, kind, use_clock):
-    """One pass over the rows for _consider_middle: kind _CONSIDER_BIASES sums the troposphere's
-    and ionosphere's g rows into ws.cov and (use_clock) adds the clock's wander to middle; kind
-    _CONSIDER_EPH sums each pass's N_p columns into ws.chol."""
+def _consider_pass(ws, st, middle, biases, use_clock, eph):
+    """One pass over the rows for _consider_middle: with biases, the troposphere's and
+    ionosphere's g rows into ws.cov and (use_clock) the clock's wander into middle; with eph, each
+    pass's N_p columns into ws.chol (not with use_clock: its running sums are there)."""
     n_pass = ws.n_pass
     x = ws.x
     rx, ry, rz = x[0], x[1], x[2]
@@ -211,10 +209,11 @@ def _consider_pass(ws, st, middle, kind, use_clock):
                     w = 1.0 if gn else 1.0 / rr_variance(ws, st, i)
                     h = (blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j], 0.0, 1.0)
                     d_tropo, d_iono = blk[BLK_TROP_RATE + j], -d_rate
-                if kind == _CONSIDER_EPH:
+                if eph:
                     for e in range(5):
                         for k in range(3):
                             sums[p * 15 + e * 3 + k] -= w * h[e] * h[k]
+                if not biases:
                     continue
                 for e in range(5):
                     ia = e if e < 3 else b + e - 3

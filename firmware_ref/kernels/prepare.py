@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import status as st_codes
 from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
-from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
+from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR, UNPAIRED
 from .ephemeris import row_sv
 from .ionosphere import FREQ_L1_HZ
 from .models import chip_rate_for, dll_variance_coefficients, fll_variance_coefficients, iono_free_gains
@@ -71,8 +71,12 @@ def prepare(ws, st):
     s = settings_check(st, ws.iter_cost.shape[0])
     if s != st_codes.CONVERGED:
         return s
+    pairs = False
     for k in range(ws.n_carrier):
         _carrier_model(ws, st, k)
+        pairs = pairs or ws.carrier_pair_hz[k] > 0.0
+    if pairs and st.iono_free:
+        _leave_out_unpaired(ws)
     n_obs = 0
     for i in range(ws.n_meas):
         flags = ws.meas_flags[i]
@@ -104,6 +108,33 @@ def prepare(ws, st):
     if undetermined:
         return st_codes.PASS_UNDETERMINED
     return st_codes.CONVERGED
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _leave_out_unpaired(ws):
+    """Single-carrier rows of an ephemeris segment (a satellite) that also has ionosphere-free rows
+    lose their observables (flag UNPAIRED; pass counters adjusted): their partner never came (a
+    lost frame, the other signal below its threshold), and the whole slant delay they carry, or
+    the broadcast model's half of it, would bias a fix whose other rows have none (measured through
+    the bus with 5 % of the groups dropped: median 20 m against 7 m), as RTKLIB leaves out a
+    satellite without both signals. Satellites without any pair keep their rows. Idempotent."""
+    for g in range(ws.n_seg):
+        paired = False
+        for i in range(ws.n_meas):
+            if ws.meas_seg[i] == g and ws.carrier_pair_hz[ws.meas_carrier[i]] > 0.0:
+                paired = True
+                break
+        if not paired:
+            continue
+        for i in range(ws.n_meas):
+            f = ws.meas_flags[i]
+            if ws.meas_seg[i] == g and ws.carrier_pair_hz[ws.meas_carrier[i]] == 0.0 and f & (HAS_PR | HAS_DOPP):
+                p = ws.meas_pass[i]
+                if f & HAS_PR:
+                    ws.pass_n_pr[p] -= 1
+                if f & HAS_DOPP:
+                    ws.pass_n_rr[p] -= 1
+                ws.meas_flags[i] = (f & ~(HAS_PR | HAS_DOPP | EXCL_PR | EXCL_RR) & 0xFF) | UNPAIRED
 
 
 @numba.njit(cache=True, error_model="numpy")

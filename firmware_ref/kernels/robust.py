@@ -7,14 +7,14 @@ import numba
 import numpy as np
 
 from .. import status as st_codes
-from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR
+from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR, UNPAIRED
 from .estimators import _iterate
 from .normal import ACC_COST, accumulate
 from .prepare import pr_variance, prepare, rr_variance
 
 REINCLUDE_FRACTION = 0.8    # fault exclusion: an excluded observation returns below 0.8 x threshold
 MEDIAN_BISECTIONS = 40      # robust scale: bisection steps of the median (2^-40 of the range)
-KEEP_INPUT_FLAGS = HAS_PR | HAS_DOPP | HAS_CN0   # what clearing the exclusions leaves of a row's flags
+KEEP_INPUT_FLAGS = HAS_PR | HAS_DOPP | HAS_CN0 | UNPAIRED   # what clearing the exclusions leaves of a row's flags
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -181,10 +181,12 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
     return "\n\n".join([
         f"### Table 3: horizontal error, FOC constellation ({n_sats} satellites, {o['days']:g} days)",
         md_table(["latitude", "configuration", "solves", "1-sigma (68 %) [m]", "paper", "2-sigma (95 %) [m]",
-                  "paper", "formal sigma_h (CRB) median [m]", "no estimate"], rows),
-        "The formal sigma_h is the solver's covariance with the C/N0 weights: the Cramér-Rao bound of "
-        "white tracking noise (tests/test_montecarlo.py checks it against the truth's bound); what the "
-        "errors exceed it by is the systematic part of the budget below.",
+                  "paper", "formal sigma_h median [m]", "no estimate"], rows),
+        "The formal sigma_h is the solver's covariance: the C/N0 weights' Cramér-Rao bound of white "
+        "tracking noise (tests/test_montecarlo.py checks it against the truth's bound) plus what the "
+        "models leave out by default (the troposphere's 2 % and the ephemeris's 0.5 m, the consider "
+        "covariance; the clock's wander is not considered, the oscillator not being stated); what the "
+        "errors exceed it by is the rest of the budget below.",
         "Single-pass error against the pass's maximum elevation (all latitudes):\n\n"
         + md_table(["max elevation", "passes", "h50 [m]", "h68 [m]", "h95 [m]"], el_rows),
         budget_md(sc, "cold start (no prior): the two mirror-point candidates across the ground track from the "
@@ -281,8 +283,10 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
     return "\n\n".join([
         f"### Table 4: Pulsar-0, one pass over Montreal, {o['seeds']} seeds",
         "Each cell: median |error| / 68th percentile |error| [m] over the seeds (the paper's single signed "
-        "value in brackets).",
-        md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h (CRB) [m]"], rows),
+        "value in brackets). The formal sigma_h carries the tracking noise and what the models leave out by "
+        "default (troposphere, ephemeris, broadcast ionosphere: the consider covariance), not the clock's "
+        "wander (the oscillator is not stated to the solver here).",
+        md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h [m]"], rows),
         *budgets,
         "![Table 4 scatter](table4_scatter.png)"])
 

@@ -44,29 +44,32 @@ static void integrity(ssp_workspace_t *ws, const double e[9], double var_e, doub
  * anything was added */
 static int consider_middle(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle)
 {
-    int ns = ws->n_state, n_pass = ws->n_pass, j, a, c, p, k, e, f, added = 0;
+    int ns = ws->n_state, n_pass = ws->n_pass, j, a, c, p, k, e, f;
     int iono = st->iono_model == SSP_IONO_KLOBUCHAR;
     int use_tropo = st->consider_tropo_rel > 0.0 && st->use_tropo == 1;
     int use_iono = iono && st->consider_iono_rel > 0.0;
     int use_clock = st->consider_clock == 1 && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
-    if (use_tropo || use_iono || use_clock) {
-        for (j = 0; j < 1 + n_pass; j++)
+    int use_eph = st->consider_eph_m > 0.0;
+    int biases = use_tropo || use_iono || use_clock;
+    if (!(biases || use_eph))
+        return 0;
+    for (j = 0; j < 1 + n_pass; j++)
+        for (a = 0; a < ns; a++)
+            ws->cov[j][a] = 0.0;
+    /* one pass over the rows, or two when the clock's running sums take the ephemeris's scratch */
+    ssp_consider_pass(ws, st, middle, biases, use_clock, use_eph && !use_clock);
+    if (use_eph && use_clock)
+        ssp_consider_pass(ws, st, middle, 0, 0, 1);
+    for (j = 0; j < 1 + n_pass; j++) {
+        double sig = j == 0 ? (use_tropo ? st->consider_tropo_rel : 0.0) : (use_iono ? st->consider_iono_rel : 0.0);
+        if (sig > 0.0)
             for (a = 0; a < ns; a++)
-                ws->cov[j][a] = 0.0;
-        ssp_consider_pass(ws, st, middle, SSP_CONSIDER_BIASES, use_clock);
-        for (j = 0; j < 1 + n_pass; j++) {
-            double sig = j == 0 ? (use_tropo ? st->consider_tropo_rel : 0.0) : (use_iono ? st->consider_iono_rel : 0.0);
-            if (sig > 0.0)
-                for (a = 0; a < ns; a++)
-                    for (c = 0; c < ns; c++)
-                        middle[a][c] += sig * sig * ws->cov[j][a] * ws->cov[j][c];
-        }
-        added = 1;
+                for (c = 0; c < ns; c++)
+                    middle[a][c] += sig * sig * ws->cov[j][a] * ws->cov[j][c];
     }
-    if (st->consider_eph_m > 0.0) {
+    if (use_eph) {
         const double *nb = &ws->chol[0][0];
         double v2 = st->consider_eph_m * st->consider_eph_m;
-        ssp_consider_pass(ws, st, middle, SSP_CONSIDER_EPH, 0);
         for (p = 0; p < n_pass; p++) {
             int b = 3 + 2 * p;
             for (k = 0; k < 3; k++)
@@ -78,9 +81,8 @@ static int consider_middle(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_ma
                     }
                 }
         }
-        added = 1;
     }
-    return added;
+    return 1;
 }
 
 SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)

@@ -211,12 +211,12 @@ static void clock_wander(ssp_mat_t *middle, double *sums, int p, int b, int is_c
     }
 }
 
-SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int kind,
-                               int use_clock)
+SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int biases,
+                               int use_clock, int eph)
 {
-    /* one pass over the rows for the consider covariance (covariance.py _consider_pass): the
-     * troposphere's and ionosphere's g rows into ws->cov and the clock's wander into middle, or
-     * each pass's N_p columns into ws->chol */
+    /* one pass over the rows for the consider covariance (covariance.py _consider_pass): with
+     * biases, the troposphere's and ionosphere's g rows into ws->cov and (use_clock) the clock's
+     * wander into middle; with eph, each pass's N_p columns into ws->chol */
     double rx = ws->x[0], ry = ws->x[1], rz = ws->x[2];
     double *sums = &ws->chol[0][0];
     double q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
@@ -254,13 +254,14 @@ SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ss
                     d_tropo = BLK(ws, BLK_TROP_RATE, j);
                     d_iono = -mod[6];
                 }
-                if (kind == SSP_CONSIDER_EPH) {
+                if (eph) {
                     int kk;
                     for (e = 0; e < 5; e++)
                         for (kk = 0; kk < 3; kk++)
                             sums[p * 15 + e * 3 + kk] -= w * h[e] * h[kk];
-                    continue;
                 }
+                if (!biases)
+                    continue;
                 for (e = 0; e < 5; e++) {
                     int ia = e < 3 ? e : b + e - 3;
                     ws->cov[0][ia] += w * d_tropo * h[e];

@@ -96,14 +96,45 @@ static void carrier_model(ssp_workspace_t *ws, const ssp_settings_t *st, int k)
     ws->carrier_rr_quad_hz[k] = rr_quad;
 }
 
+/* single-carrier rows of a segment that also has ionosphere-free rows lose their observables
+ * (prepare.py _leave_out_unpaired) */
+static void leave_out_unpaired(ssp_workspace_t *ws)
+{
+    int g, i;
+    for (g = 0; g < ws->n_seg; g++) {
+        int paired = 0;
+        for (i = 0; i < ws->n_meas && !paired; i++)
+            paired = ws->meas_seg[i] == g && ws->carrier_pair_hz[ws->meas_carrier[i]] > 0.0;
+        if (!paired)
+            continue;
+        for (i = 0; i < ws->n_meas; i++) {
+            unsigned f = ws->meas_flags[i];
+            if (ws->meas_seg[i] == g && ws->carrier_pair_hz[ws->meas_carrier[i]] == 0.0
+                && (f & (SSP_HAS_PR | SSP_HAS_DOPP))) {
+                int p = ws->meas_pass[i];
+                if (f & SSP_HAS_PR)
+                    ws->pass_n_pr[p] -= 1;
+                if (f & SSP_HAS_DOPP)
+                    ws->pass_n_rr[p] -= 1;
+                ws->meas_flags[i] = (uint8_t)((f & ~(unsigned)(SSP_HAS_PR | SSP_HAS_DOPP | SSP_EXCL_PR | SSP_EXCL_RR))
+                                              | SSP_UNPAIRED);
+            }
+        }
+    }
+}
+
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
     int s = ssp_settings_check(st, SSP_MAX_ITER);
-    int n_obs = 0, n_unknown = 3, undetermined = 0, i, p, k;
+    int n_obs = 0, n_unknown = 3, undetermined = 0, i, p, k, pairs = 0;
     if (s != SSP_CONVERGED)
         return s;
-    for (k = 0; k < ws->n_carrier; k++)
+    for (k = 0; k < ws->n_carrier; k++) {
         carrier_model(ws, st, k);
+        pairs = pairs || ws->carrier_pair_hz[k] > 0.0;
+    }
+    if (pairs && st->iono_free)
+        leave_out_unpaired(ws);
     for (i = 0; i < ws->n_meas; i++) {
         unsigned flags = ws->meas_flags[i];
         if ((flags & SSP_HAS_PR) && !(flags & SSP_EXCL_PR))

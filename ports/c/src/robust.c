@@ -4,7 +4,7 @@
 
 #include "ssp_internal.h"
 
-#define KEEP_INPUT_FLAGS (SSP_HAS_PR | SSP_HAS_DOPP | SSP_HAS_CN0)
+#define KEEP_INPUT_FLAGS (SSP_HAS_PR | SSP_HAS_DOPP | SSP_HAS_CN0 | SSP_UNPAIRED)
 
 /* (res / sigma)^2 of row i's pseudorange (use_pr) or range-rate, in double precision */
 static double z2_of(const ssp_workspace_t *ws, const ssp_settings_t *st, int i, int use_pr)

@@ -64,9 +64,8 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2, double *cost);
 SSP_API double ssp_radius(const double *x);
-enum { SSP_CONSIDER_BIASES = 0, SSP_CONSIDER_EPH = 1 };   /* what ssp_consider_pass sums */
-SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int kind,
-                               int use_clock);
+SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int biases,
+                               int use_clock, int eph);
 /* linalg.c */
 SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel_tol);
 SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);

@@ -32,6 +32,7 @@
 #define SSP_HAS_CN0 4u  /* meas_flags bit */
 #define SSP_EXCL_PR 8u  /* meas_flags bit */
 #define SSP_EXCL_RR 16u  /* meas_flags bit */
+#define SSP_UNPAIRED 32u  /* meas_flags bit */
 
 /* field order, sizes and padding match workspace_dtype() (numpy align=True) */
 typedef struct {
