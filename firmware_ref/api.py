@@ -141,6 +141,8 @@ class Solution:
     init_rejected: bool = False                # the given start's fit failed; this is the cold start's
     excluded_pr_rows: list[int] = field(default_factory=list)   # fault detection's exclusions
     excluded_rr_rows: list[int] = field(default_factory=list)
+    n_iono_free: int = 0       # rows that are a satellite's two carriers combined (settings.iono_free)
+    n_unpaired: int = 0        # single-carrier rows left out: their satellite has combined rows
 
     @property
     def cov_ecef_m2(self) -> np.ndarray | None:
@@ -165,6 +167,8 @@ class Solution:
             "sigma_v_m": f(self.sigma_v_m),
             "n_used": self.n_used,
             "n_rejected": self.n_rejected,
+            "n_iono_free": self.n_iono_free,
+            "n_unpaired": self.n_unpaired,
             "rms_pr_m": f(self.rms_pr_m),
             "rms_rr_mps": f(self.rms_rr_mps),
             "chi2": f(self.chi2),
@@ -486,6 +490,7 @@ class SspSolver:
         integrity = int(v.integrity_flags[0])
         ambiguous = status == Status.AMBIGUOUS
         excluded = np.flatnonzero(flags & (wsp.EXCL_PR | wsp.EXCL_RR)).tolist() if n_excluded else []
+        n_iono_free = int(np.count_nonzero(v.carrier_pair_hz[v.meas_carrier[: flags.size]] > 0.0))
         return Solution(
             status=status,
             iterations=int(v.iterations[0]),
@@ -512,6 +517,8 @@ class SspSolver:
             chi2_test_passed=not (integrity & 1) if ok else None,
             horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
             weak_geometry=bool(integrity & 2) if ok else None,
+            n_iono_free=n_iono_free,
+            n_unpaired=int(np.count_nonzero(flags & wsp.UNPAIRED)),
             excluded_pr_rows=[i for i in excluded if flags[i] & wsp.EXCL_PR],
             excluded_rr_rows=[i for i in excluded if flags[i] & wsp.EXCL_RR],
             init_rejected=bool(v.init_rejected[0]),

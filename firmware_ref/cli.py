@@ -160,16 +160,12 @@ def _truth_for(log: Path) -> dict | None:
         return None
 
 
-def _iono_note(meas, solver, args) -> str:
+def _iono_note(meas, solver, sol, args) -> str:
     """What the solve did about the ionosphere, for the report."""
-    ws = solver.ws
-    n = int(ws.n_meas)
-    n_free = int(np.count_nonzero(ws.carrier_pair_hz[ws.meas_carrier[:n]] > 0.0))
-    n_left = int(np.count_nonzero(ws.meas_flags[:n] & wsp.UNPAIRED))
     pairs = ""
-    if n_free:
-        pairs = (f"{n_free} ionosphere-free rows (two carriers combined), {n_left} left out (their other "
-                 "carrier missing); the other rows: ")
+    if sol.n_iono_free:
+        pairs = (f"{sol.n_iono_free} ionosphere-free rows (two carriers combined), {sol.n_unpaired} left out (their "
+                 "other carrier missing); the other rows: ")
     if solver.st["iono_model"]:
         return pairs + "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
     if meas.iono_klobuchar is not None and args.no_iono:
@@ -315,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         aid = (f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)\n"
                if settings.get("use_height_aid") else "")
-        _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris, _iono_note(meas, solver, args)))
+        iono = _iono_note(meas, solver, sol, args)
+        _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris, iono))
     if args.plot is not None:
         if not sol.status.has_estimate:
             print(f"ssp-solve: no plot: {sol.status.name.lower()} gives no estimate", file=sys.stderr)

@@ -178,7 +178,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(prepare, "PASS_MIN_EXTRA_OBS")
     add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M")
     add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", prefix="IONO_")
-    add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH")
+    add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH", "ACC_CONSIDER")
     add(estimators, "COST_REL_EPS")
     add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY")
     add(robust, "REINCLUDE_FRACTION", "MEDIAN_BISECTIONS")

@@ -8,7 +8,7 @@ import numba
 import numpy as np
 
 from firmware_ref.api import SspSolver, enu_error
-from firmware_ref.kernels.covariance import _clock_wander
+from firmware_ref.kernels.consider import _clock_wander
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from host_tools.clock import clock_prior_q, oscillator
 from host_tools.emulator import emulate

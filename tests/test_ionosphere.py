@@ -270,6 +270,7 @@ def test_iono_free_pairs_cancel_the_ionosphere_and_take_one_row_each():
     assert sol.status == 0 and np.linalg.norm(sol.ecef_m - ses.user_ecef) < 1e-3
     left_out = (ws.meas_flags[: int(ws.n_meas)] & UNPAIRED) != 0
     assert int(left_out.sum()) == x1_alone and sol.n_pr == int(ws.n_meas) - x1_alone
+    assert sol.n_unpaired == x1_alone and sol.n_iono_free == int(ws.n_meas) - x1_alone
     assert np.isnan(combined.residuals()["res_pr_m"][left_out]).all()
     last = len(meas) - 1
     row = dict(t_rx_s=meas.t_rx_s[last], sv=meas.sv[last], pass_id=meas.pass_id[last], pr_m=meas.pr_m[last],
@@ -341,7 +342,9 @@ def test_ssp_solve_combines_a_dual_frequency_log_and_says_so(tmp_path, capsys):
     sig = {}
     for extra in ([], ["--clock-q", "3.6e-7,7.1e-8"]):
         assert solve_main([str(log), "--json", *extra]) in (0, 1)
-        sig[len(extra)] = json.loads(capsys.readouterr().out)["sigma_h_m"]
+        out = json.loads(capsys.readouterr().out)
+        assert out["n_iono_free"] == 454 and out["n_unpaired"] == 0
+        sig[len(extra)] = out["sigma_h_m"]
     assert sig[2] > sig[0]
     assert solve_main([str(log), "--clock-q", "fast"]) == 2
     assert "--clock-q wants WHITE,RW" in capsys.readouterr().err

@@ -15,6 +15,7 @@ import numba
 from ..settings import IONO_KLOBUCHAR, SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
+from .consider import consider_begin, consider_observation
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import row_iono
@@ -30,6 +31,8 @@ ACC_COST = 0        # residuals and cost only
 ACC_UNWEIGHTED = 1  # J^T J, J^T r (Gauss-Newton)
 ACC_WEIGHTED = 2    # J^T W J, J^T W r (Levenberg-Marquardt, covariance)
 ACC_SANDWICH = 3    # J^T J, J^T r and J^T Sigma J (Gauss-Newton covariance)
+ACC_CONSIDER = 4    # a flag on ACC_WEIGHTED or ACC_SANDWICH: the consider covariance's sums too (consider.py),
+                    # into aux beside GN's J^T Sigma J
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -223,6 +226,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     minimises: 0.5 * sum(res^2) for Gauss-Newton (unweighted), 0.5 * chi2 for LM.
     """
     ns = ws.n_state
+    considered = mode & ACC_CONSIDER != 0
+    mode = mode & ~ACC_CONSIDER
     build = mode != ACC_COST
     with_aux = mode == ACC_SANDWICH
     if build:
@@ -232,6 +237,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                 nmat[a, c] = 0.0
                 if with_aux:
                     aux[a, c] = 0.0
+    if considered:
+        consider_begin(ws, aux)
     rx, ry, rz = x[0], x[1], x[2]
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
@@ -253,21 +260,29 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             bi = 3 + 2 * p
             dt = t_s[i] - t0_s[p]
             f = flags[i]
-            rng, rate, gx, gy, gz, _d, _d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz)
+            rng, rate, gx, gy, gz, d, d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz)
             # excluded observations keep their residual (for the report) and contribute nothing
             if f & HAS_PR:
                 res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
                 res_pr[i] = res
                 if not f & EXCL_PR:
-                    chi2 += _observe(nmat, rhs, aux, mode, bi, gx, gy, gz, 1.0, dt, res, pr_variance(ws, st, i))
+                    var = pr_variance(ws, st, i)
+                    chi2 += _observe(nmat, rhs, aux, mode, bi, gx, gy, gz, 1.0, dt, res, var)
                     cost_unw += res * res
+                    if considered:
+                        consider_observation(ws, st, aux, p, bi, True, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
+                                             (gx, gy, gz, 1.0, dt), blk[BLK_TROP + j], d)
             if f & HAS_DOPP:
                 res = rr_mps[i] - (rate + x[bi + 1])
                 res_rr[i] = res
                 if not f & EXCL_RR:
-                    chi2 += _observe(nmat, rhs, aux, mode, bi, blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j],
-                                     0.0, 1.0, res, rr_variance(ws, st, i))
+                    var = rr_variance(ws, st, i)
+                    hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
+                    chi2 += _observe(nmat, rhs, aux, mode, bi, hx, hy, hz, 0.0, 1.0, res, var)
                     cost_unw += res * res
+                    if considered:
+                        consider_observation(ws, st, aux, p, bi, False, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
+                                             (hx, hy, hz, 0.0, 1.0), blk[BLK_TROP_RATE + j], -d_rate)
         i0 += m
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)

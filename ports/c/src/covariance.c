@@ -40,66 +40,28 @@ static void integrity(ssp_workspace_t *ws, const double e[9], double var_e, doub
     ws->hor_error_bound_m = SSP_K_MD * major * inflate;
 }
 
-/* add to middle what the models leave out (covariance.py _consider_middle); returns whether
- * anything was added */
-static int consider_middle(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle)
-{
-    int ns = ws->n_state, n_pass = ws->n_pass, j, a, c, p, k, e, f;
-    int iono = st->iono_model == SSP_IONO_KLOBUCHAR;
-    int use_tropo = st->consider_tropo_rel > 0.0 && st->use_tropo == 1;
-    int use_iono = iono && st->consider_iono_rel > 0.0;
-    int use_clock = st->consider_clock == 1 && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
-    int use_eph = st->consider_eph_m > 0.0;
-    int biases = use_tropo || use_iono || use_clock;
-    if (!(biases || use_eph))
-        return 0;
-    for (j = 0; j < 1 + n_pass; j++)
-        for (a = 0; a < ns; a++)
-            ws->cov[j][a] = 0.0;
-    /* one pass over the rows, or two when the clock's running sums take the ephemeris's scratch */
-    ssp_consider_pass(ws, st, middle, biases, use_clock, use_eph && !use_clock);
-    if (use_eph && use_clock)
-        ssp_consider_pass(ws, st, middle, 0, 0, 1);
-    for (j = 0; j < 1 + n_pass; j++) {
-        double sig = j == 0 ? (use_tropo ? st->consider_tropo_rel : 0.0) : (use_iono ? st->consider_iono_rel : 0.0);
-        if (sig > 0.0)
-            for (a = 0; a < ns; a++)
-                for (c = 0; c < ns; c++)
-                    middle[a][c] += sig * sig * ws->cov[j][a] * ws->cov[j][c];
-    }
-    if (use_eph) {
-        const double *nb = &ws->chol[0][0];
-        double v2 = st->consider_eph_m * st->consider_eph_m;
-        for (p = 0; p < n_pass; p++) {
-            int b = 3 + 2 * p;
-            for (k = 0; k < 3; k++)
-                for (e = 0; e < 5; e++) {
-                    int ia = e < 3 ? e : b + e - 3;
-                    for (f = 0; f < 5; f++) {
-                        int ic = f < 3 ? f : b + f - 3;
-                        middle[ia][ic] += v2 * nb[p * 15 + e * 3 + k] * nb[p * 15 + f * 3 + k];
-                    }
-                }
-        }
-    }
-    return 1;
-}
-
 SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
     /* LM: (J^T W J)^-1; GN: the sandwich (J^T J)^-1 J^T Sigma J (J^T J)^-1; what the models leave
      * out joins the sandwich's middle (consider_middle) */
     int ns = ws->n_state, s, a, c, p, i, npr = 0, nrr = 0, gn = st->solver == SSP_SOLVER_GN, sandwich;
+    int tropo, iono, clock, eph, considered;
     double chi2, cost, spr = 0.0, srr = 0.0, lat, lon, h, e[9], var_e, var_n, var_u;
-    ssp_accumulate(ws, st, ws->x, gn ? SSP_ACC_SANDWICH : SSP_ACC_WEIGHTED, ws->normal,
-                   ws->rhs, ws->normal_trial, &chi2, &cost);
+    ssp_consider_flags(st, &tropo, &iono, &clock, &eph);
+    considered = tropo || iono || clock || eph;
+    /* normal_trial: GN's J^T Sigma J, and what is considered (the sandwich's middle) */
+    ssp_accumulate(ws, st, ws->x, (gn ? SSP_ACC_SANDWICH : SSP_ACC_WEIGHTED) | (considered ? SSP_ACC_CONSIDER : 0),
+                   ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
     ws->chi2 = chi2;
     ws->cost = cost;
-    if (!gn)
-        for (a = 0; a < ns; a++)
-            for (c = 0; c < ns; c++)
-                ws->normal_trial[a][c] = ws->normal[a][c];
-    sandwich = consider_middle(ws, st, ws->normal_trial) || gn;
+    if (considered) {
+        ssp_consider_finish(ws, st, ws->normal, ws->normal_trial);
+        if (!gn)
+            for (a = 0; a < ns; a++)
+                for (c = 0; c < ns; c++)
+                    ws->normal_trial[a][c] += ws->normal[a][c];
+    }
+    sandwich = considered || gn;
     s = ssp_cholesky(ws->normal, ws->chol, ns, st->pivot_rel_tol);
     if (s != SSP_CONVERGED)
         return s;

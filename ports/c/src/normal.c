@@ -176,105 +176,6 @@ static void row_model(ssp_workspace_t *ws, const ssp_settings_t *st, int j, int 
     }
 }
 
-/* entry k of the pass's earlier observations' weighted covariance with one at tau (covariance.py
- * _wander_earlier) */
-static double wander_earlier(const double *sums, int k, int is_code, double tau, double q1, double q2)
-{
-    return is_code ? q2 * (tau * sums[k] - sums[k + 5]) + q1 * sums[k + 10] : q2 * sums[k];
-}
-
-/* one observation's share of the clock wander's J^T W Sigma W J (covariance.py _clock_wander) */
-static void clock_wander(ssp_mat_t *middle, double *sums, int p, int b, int is_code, double tau, double w,
-                         const double h[5], double q1, double q2)
-{
-    int o = p * 15, e, c;
-    double k_self = is_code ? q2 * tau * tau * tau / 3.0 + q1 * tau : q2 * tau;
-    for (e = 0; e < 5; e++) {
-        double a_e = w * h[e], v_e = wander_earlier(sums, o + e, is_code, tau, q1, q2);
-        int ia = e < 3 ? e : b + e - 3;
-        for (c = 0; c < 5; c++) {
-            double a_c = w * h[c], v_c = wander_earlier(sums, o + c, is_code, tau, q1, q2);
-            int ic = c < 3 ? c : b + c - 3;
-            middle[ia][ic] += a_e * v_c + v_e * a_c + a_e * a_c * k_self;
-        }
-    }
-    for (e = 0; e < 5; e++) {
-        double a_e = w * h[e];
-        if (is_code) {
-            sums[o + e] += a_e * 0.5 * tau * tau;
-            sums[o + 5 + e] += a_e * tau * tau * tau / 6.0;
-            sums[o + 10 + e] += a_e * tau;
-        } else {
-            sums[o + e] += a_e * tau;
-            sums[o + 5 + e] += a_e * 0.5 * tau * tau;
-        }
-    }
-}
-
-SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int biases,
-                               int use_clock, int eph)
-{
-    /* one pass over the rows for the consider covariance (covariance.py _consider_pass): with
-     * biases, the troposphere's and ionosphere's g rows into ws->cov and (use_clock) the clock's
-     * wander into middle; with eph, each pass's N_p columns into ws->chol */
-    double rx = ws->x[0], ry = ws->x[1], rz = ws->x[2];
-    double *sums = &ws->chol[0][0];
-    double q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
-    int iono = st->iono_model == SSP_IONO_KLOBUCHAR, gn = st->solver == SSP_SOLVER_GN, i0 = 0, k;
-    ssp_site_t site;
-    ssp_iono_site_t is = {0.0, 0.0, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
-    ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
-    if (iono)
-        iono_site(rx, ry, rz, &is);
-    for (k = 0; k < 15 * ws->n_pass; k++)
-        sums[k] = 0.0;
-    while (i0 < ws->n_meas) {
-        int m = ssp_block_len(ws, i0, 1), j;
-        ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site);
-        for (j = 0; j < m; j++) {
-            int i = i0 + j, p = ws->meas_pass[i], b = 3 + 2 * p, obs, e;
-            unsigned f = ws->meas_flags[i];
-            double tau = ws->meas_t_s[i] - ws->pass_t0_s[p], mod[7];
-            row_model(ws, st, j, i, iono, &is, &site, mod);
-            for (obs = 0; obs < 2; obs++) {
-                double w, h[5], d_tropo, d_iono;
-                if (obs == 0) {
-                    if (!((f & SSP_HAS_PR) && !(f & SSP_EXCL_PR)))
-                        continue;
-                    w = gn ? 1.0 : 1.0 / ssp_pr_variance(ws, st, i);
-                    h[0] = mod[2]; h[1] = mod[3]; h[2] = mod[4]; h[3] = 1.0; h[4] = tau;
-                    d_tropo = BLK(ws, BLK_TROP, j);
-                    d_iono = mod[5];
-                } else {
-                    if (!((f & SSP_HAS_DOPP) && !(f & SSP_EXCL_RR)))
-                        continue;
-                    w = gn ? 1.0 : 1.0 / ssp_rr_variance(ws, st, i);
-                    h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
-                    h[3] = 0.0; h[4] = 1.0;
-                    d_tropo = BLK(ws, BLK_TROP_RATE, j);
-                    d_iono = -mod[6];
-                }
-                if (eph) {
-                    int kk;
-                    for (e = 0; e < 5; e++)
-                        for (kk = 0; kk < 3; kk++)
-                            sums[p * 15 + e * 3 + kk] -= w * h[e] * h[kk];
-                }
-                if (!biases)
-                    continue;
-                for (e = 0; e < 5; e++) {
-                    int ia = e < 3 ? e : b + e - 3;
-                    ws->cov[0][ia] += w * d_tropo * h[e];
-                    ws->cov[1 + p][ia] += w * d_iono * h[e];
-                }
-                if (use_clock)
-                    clock_wander(middle, sums, p, b, obs == 0, tau, w, h, q1, q2);
-            }
-        }
-        i0 += m;
-    }
-}
-
 static void pin_one(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int k, int ns, int with_aux)
 {
     int a;
@@ -346,12 +247,15 @@ static double clock_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, c
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2_out, double *cost_out)
 {
-    int ns = ws->n_state, build = mode != SSP_ACC_COST, with_aux = mode == SSP_ACC_SANDWICH;
+    int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux;
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
     int iono = st->iono_model == SSP_IONO_KLOBUCHAR;
     ssp_site_t site;
     ssp_iono_site_t is = {0.0, 0.0, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
     int a, c, i0 = 0;
+    mode &= ~SSP_ACC_CONSIDER;
+    build = mode != SSP_ACC_COST;
+    with_aux = mode == SSP_ACC_SANDWICH;
     if (build) {
         for (a = 0; a < ns; a++) {
             rhs[a] = 0.0;
@@ -362,6 +266,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
             }
         }
     }
+    if (considered)
+        ssp_consider_begin(ws, aux);
     ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
     if (iono)
         iono_site(rx, ry, rz, &is);
@@ -384,22 +290,28 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                 double res = ws->meas_pr_m[i] - (rng + x[bi] + x[bi + 1] * dt);
                 ws->meas_res_pr_m[i] = (float)res;
                 if (!(f & SSP_EXCL_PR)) {
-                    double h[5];
+                    double h[5], var = ssp_pr_variance(ws, st, i);
                     h[0] = g[0]; h[1] = g[1]; h[2] = g[2];
                     h[3] = 1.0; h[4] = dt;
-                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ssp_pr_variance(ws, st, i));
+                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, var);
                     cost_unw += res * res;
+                    if (considered)
+                        ssp_consider_observation(ws, st, aux, p, bi, 1, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
+                                                 h, BLK(ws, BLK_TROP, j), mod[5]);
                 }
             }
             if (f & SSP_HAS_DOPP) {
                 double res = ws->meas_rr_mps[i] - (rate + x[bi + 1]);
                 ws->meas_res_rr_mps[i] = (float)res;
                 if (!(f & SSP_EXCL_RR)) {
-                    double h[5];
+                    double h[5], var = ssp_rr_variance(ws, st, i);
                     h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
                     h[3] = 0.0; h[4] = 1.0;
-                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, ssp_rr_variance(ws, st, i));
+                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, var);
                     cost_unw += res * res;
+                    if (considered)
+                        ssp_consider_observation(ws, st, aux, p, bi, 0, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
+                                                 h, BLK(ws, BLK_TROP_RATE, j), -mod[6]);
                 }
             }
         }

@@ -64,8 +64,13 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2, double *cost);
 SSP_API double ssp_radius(const double *x);
-SSP_API void ssp_consider_pass(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int biases,
-                               int use_clock, int eph);
+/* consider.c */
+SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono, int *clock, int *eph);
+SSP_API void ssp_consider_begin(ssp_workspace_t *ws, ssp_mat_t *middle);
+SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int p, int b,
+                                      int is_code, double tau, double w, const double h[5], double d_tropo,
+                                      double d_iono);
+SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, ssp_mat_t *middle);
 /* linalg.c */
 SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel_tol);
 SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);

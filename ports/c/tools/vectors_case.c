@@ -10,6 +10,7 @@
 #define SSP_API static
 #include "../src/buffer.c"
 #include "../src/coldstart.c"
+#include "../src/consider.c"
 #include "../src/covariance.c"
 #include "../src/ephemeris.c"
 #include "../src/estimators.c"

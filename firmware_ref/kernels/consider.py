@@ -1,0 +1,146 @@
+"""The consider covariance: what the models leave out, carried by the covariance.
+
+The troposphere model's zenith error, the broadcast ionosphere's error, the ephemeris's position
+error and the clock's wander within a pass are biases over a pass (or correlated errors), not
+white noise: the estimate absorbs part of each, so the residuals and the chi-square test cannot
+see them, and no white weight makes the error bound cover them. The covariance carries them as
+parameters the solve does not estimate, in the middle of the sandwich N^-1 (M + J^T W Sigma_c W J)
+N^-1 (covariance.py), the estimate unchanged. Their sums ride along the covariance's own pass over
+the rows (normal.accumulate with ACC_CONSIDER): no extra model evaluation.
+
+- The troposphere's relative zenith error (consider_tropo_rel), one parameter for all rows:
+  g = J^T W d with d the model's slant delay on code, its rate on Doppler; middle += sigma^2 g g^T.
+- The broadcast ionosphere's relative error per pass (consider_iono_rel, with iono_model): d the
+  model's delay on code, minus its rate on Doppler (zero on ionosphere-free rows).
+- The receiver clock's wander within each pass (consider_clock): the two-state random walk
+  (clock_q_white_m2ps, clock_q_rw_m2ps3) from the pass's first row, whose constant bias and drift
+  the pass's states absorb. Its covariance between rows is exact and separable in time (a drift W
+  with Cov(W_s, W_t) = q2 s, the bias X its integral plus the white-FM walk, s <= t: Cov(X_s, W_t)
+  = q2 s^2 / 2, Cov(W_s, X_t) = q2 (t s - s^2 / 2), Cov(X_s, X_t) = q2 (s^2 t / 2 - s^3 / 6) + q1 s),
+  so one pass in time order with three running sums per pass gives J^T W Sigma W J without the
+  N x N matrix.
+- The ephemeris's position error per pass (consider_eph_m per axis, constant over the pass): an
+  offset of the satellite moves its rows as the opposite offset of the receiver does, so g_k =
+  -N_p e_k with N_p the pass's share of the normal matrix: its clock entries are the normal
+  matrix's own, its 3 x 3 position block is summed here.
+
+Scratch, free while the covariance is formed: ws.cov (the g rows, 1 + n_pass <= N_STATE) and
+ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 5, the position block).
+"""
+
+import numba
+
+from ..settings import IONO_KLOBUCHAR
+
+SUMS_PER_PASS = 24     # 3 x 5 running sums, 3 x 3 position block; 24 (K_MAX + 1) <= N_STATE^2
+_EPH = 15              # where a pass's position block starts in its sums
+
+
+@numba.njit(cache=True, error_model="numpy")
+def consider_flags(st):
+    """(troposphere, ionosphere, clock, ephemeris): which considered terms the settings ask for."""
+    tropo = st.consider_tropo_rel > 0.0 and st.use_tropo == 1
+    iono = st.iono_model == IONO_KLOBUCHAR and st.consider_iono_rel > 0.0
+    clock = st.consider_clock == 1 and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0)
+    return tropo, iono, clock, st.consider_eph_m > 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def consider_begin(ws, middle):
+    """Zero the g rows, the sums and the middle before the pass over the rows."""
+    ns = ws.n_state
+    for j in range(1 + ws.n_pass):
+        for a in range(ns):
+            ws.cov[j, a] = 0.0
+    sums = ws.chol.reshape(ws.chol.size)
+    for k in range(SUMS_PER_PASS * ws.n_pass):
+        sums[k] = 0.0
+    for a in range(ns):
+        for c in range(ns):
+            middle[a, c] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def consider_observation(ws, st, middle, p, b, is_code, tau, w, h, d_tropo, d_iono):
+    """One used observation's share: h its five partials (position, its pass's bias and drift at
+    b, b + 1), w its weight (1 for Gauss-Newton), tau its time in its pass, d_tropo and d_iono
+    what the troposphere's and the ionosphere's model put on it."""
+    g = ws.cov
+    sums = ws.chol.reshape(ws.chol.size)
+    o = p * SUMS_PER_PASS
+    for e in range(5):
+        ia = e if e < 3 else b + e - 3
+        g[0, ia] += w * d_tropo * h[e]
+        g[1 + p, ia] += w * d_iono * h[e]
+    for a in range(3):
+        for k in range(3):
+            sums[o + _EPH + a * 3 + k] += w * h[a] * h[k]
+    if st.consider_clock == 1:
+        _clock_wander(middle, sums, o, b, is_code, tau, w, h, st.clock_q_white_m2ps, st.clock_q_rw_m2ps3)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _wander_earlier(sums, k, is_code, tau, q1, q2):
+    """Entry k of the pass's earlier observations' weighted covariance with one at tau (code: the
+    bias walk, else the drift), from the running sums C1, C2, C3 at k, k + 5, k + 10."""
+    if is_code:
+        return q2 * (tau * sums[k] - sums[k + 5]) + q1 * sums[k + 10]
+    return q2 * sums[k]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _clock_wander(middle, sums, o, b, is_code, tau, w, h, q1, q2):
+    """One observation's share of the clock wander's J^T W Sigma W J: its covariance with every
+    earlier observation of its pass through the running sums C1, C2, C3 (sums[o + 5 c + e]), with
+    itself, then its own terms into the sums."""
+    k_self = q2 * tau * tau * tau / 3.0 + q1 * tau if is_code else q2 * tau
+    for e in range(5):
+        a_e = w * h[e]
+        v_e = _wander_earlier(sums, o + e, is_code, tau, q1, q2)
+        ia = e if e < 3 else b + e - 3
+        for c in range(5):
+            a_c = w * h[c]
+            v_c = _wander_earlier(sums, o + c, is_code, tau, q1, q2)
+            ic = c if c < 3 else b + c - 3
+            middle[ia, ic] += a_e * v_c + v_e * a_c + a_e * a_c * k_self
+    for e in range(5):
+        a_e = w * h[e]
+        if is_code:
+            sums[o + e] += a_e * 0.5 * tau * tau
+            sums[o + 5 + e] += a_e * tau * tau * tau / 6.0
+            sums[o + 10 + e] += a_e * tau
+        else:
+            sums[o + e] += a_e * tau
+            sums[o + 5 + e] += a_e * 0.5 * tau * tau
+
+
+@numba.njit(cache=True, error_model="numpy")
+def consider_finish(ws, st, nmat, middle):
+    """After the pass (nmat the symmetric normal matrix): the troposphere's and ionosphere's
+    sigma^2 g g^T and the ephemeris's terms into middle (the clock's are there already)."""
+    ns = ws.n_state
+    tropo, iono, _clock, eph = consider_flags(st)
+    g = ws.cov
+    for j in range(1 + ws.n_pass):
+        if j == 0:
+            sig = st.consider_tropo_rel if tropo else 0.0
+        else:
+            sig = st.consider_iono_rel if iono else 0.0
+        if sig > 0.0:
+            for a in range(ns):
+                for c in range(ns):
+                    middle[a, c] += sig * sig * g[j, a] * g[j, c]
+    if eph:
+        sums = ws.chol.reshape(ws.chol.size)
+        v2 = st.consider_eph_m * st.consider_eph_m
+        for p in range(ws.n_pass):
+            o = p * SUMS_PER_PASS + _EPH
+            b = 3 + 2 * p
+            for k in range(3):
+                # g_k = N_p e_k: the pass's position block, and its clock entries (nmat's own)
+                gk = (sums[o + k], sums[o + 3 + k], sums[o + 6 + k], nmat[b, k], nmat[b + 1, k])
+                for e in range(5):
+                    ia = e if e < 3 else b + e - 3
+                    for f in range(5):
+                        ic = f if f < 3 else b + f - 3
+                        middle[ia, ic] += v2 * gk[e] * gk[f]
