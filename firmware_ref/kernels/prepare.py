@@ -116,8 +116,9 @@ def _leave_out_unpaired(ws):
     lose their observables (flag UNPAIRED; pass counters adjusted): their partner never came (a
     lost frame, the other signal below its threshold), and the whole slant delay they carry, or
     the broadcast model's half of it, would bias a fix whose other rows have none (measured through
-    the bus with 5 % of the groups dropped: median 20 m against 7 m), as RTKLIB leaves out a
-    satellite without both signals. Satellites without any pair keep their rows. Idempotent."""
+    the bus with every fault on, 5 % of the groups lost: median 20 m kept against 6.1 m left out),
+    as RTKLIB leaves out a satellite without both signals. Satellites without any pair keep their
+    rows. Idempotent."""
     for g in range(ws.n_seg):
         paired = False
         for i in range(ws.n_meas):
