@@ -84,7 +84,7 @@ SETTINGS_DTYPE = np.dtype([
     ("iono_tod0_s", np.float64),      # GPS seconds of day at receiver time 0 (the model's local time)
     ("iono_free", np.int64),          # rows of one satellite and epoch on two carriers pushed while this is 1
                                       # are combined into one ionosphere-free row (kernels/buffer.py)
-    # the consider covariance (kernels/covariance.py): what the models leave out, as parameters the
+    # the consider covariance (kernels/consider.py): what the models leave out, as parameters the
     # solve does not estimate but whose uncertainty its covariance carries
     ("consider_tropo_rel", np.float64),  # 1-sigma relative error of the troposphere model's zenith delay
     ("consider_iono_rel", np.float64),   # 1-sigma relative error of the broadcast ionosphere on the rows it delays

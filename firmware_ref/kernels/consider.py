@@ -94,17 +94,18 @@ def _clock_wander(middle, sums, o, b, is_code, tau, w, h, q1, q2):
     earlier observation of its pass through the running sums C1, C2, C3 (sums[o + 5 c + e]), with
     itself, then its own terms into the sums."""
     k_self = q2 * tau * tau * tau / 3.0 + q1 * tau if is_code else q2 * tau
+    # the observation's weighted partials and its covariance with the earlier ones, once
+    a = (w * h[0], w * h[1], w * h[2], w * h[3], w * h[4])
+    v = (_wander_earlier(sums, o, is_code, tau, q1, q2), _wander_earlier(sums, o + 1, is_code, tau, q1, q2),
+         _wander_earlier(sums, o + 2, is_code, tau, q1, q2), _wander_earlier(sums, o + 3, is_code, tau, q1, q2),
+         _wander_earlier(sums, o + 4, is_code, tau, q1, q2))
     for e in range(5):
-        a_e = w * h[e]
-        v_e = _wander_earlier(sums, o + e, is_code, tau, q1, q2)
         ia = e if e < 3 else b + e - 3
         for c in range(5):
-            a_c = w * h[c]
-            v_c = _wander_earlier(sums, o + c, is_code, tau, q1, q2)
             ic = c if c < 3 else b + c - 3
-            middle[ia, ic] += a_e * v_c + v_e * a_c + a_e * a_c * k_self
+            middle[ia, ic] += a[e] * v[c] + v[e] * a[c] + a[e] * a[c] * k_self
     for e in range(5):
-        a_e = w * h[e]
+        a_e = a[e]
         if is_code:
             sums[o + e] += a_e * 0.5 * tau * tau
             sums[o + 5 + e] += a_e * tau * tau * tau / 6.0

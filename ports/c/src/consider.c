@@ -45,18 +45,21 @@ static void clock_wander(ssp_mat_t *middle, double *sums, int o, int b, int is_c
                          const double h[5], double q1, double q2)
 {
     int e, c;
-    double k_self = is_code ? q2 * tau * tau * tau / 3.0 + q1 * tau : q2 * tau;
+    double k_self = is_code ? q2 * tau * tau * tau / 3.0 + q1 * tau : q2 * tau, a[5], v[5];
+    /* the observation's weighted partials and its covariance with the earlier ones, once */
     for (e = 0; e < 5; e++) {
-        double a_e = w * h[e], v_e = wander_earlier(sums, o + e, is_code, tau, q1, q2);
+        a[e] = w * h[e];
+        v[e] = wander_earlier(sums, o + e, is_code, tau, q1, q2);
+    }
+    for (e = 0; e < 5; e++) {
         int ia = e < 3 ? e : b + e - 3;
         for (c = 0; c < 5; c++) {
-            double a_c = w * h[c], v_c = wander_earlier(sums, o + c, is_code, tau, q1, q2);
             int ic = c < 3 ? c : b + c - 3;
-            middle[ia][ic] += a_e * v_c + v_e * a_c + a_e * a_c * k_self;
+            middle[ia][ic] += a[e] * v[c] + v[e] * a[c] + a[e] * a[c] * k_self;
         }
     }
     for (e = 0; e < 5; e++) {
-        double a_e = w * h[e];
+        double a_e = a[e];
         if (is_code) {
             sums[o + e] += a_e * 0.5 * tau * tau;
             sums[o + 5 + e] += a_e * tau * tau * tau / 6.0;
