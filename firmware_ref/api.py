@@ -107,6 +107,8 @@ class PassClock:
     drift_mps: float | None
     bias_pinned: bool
     t0_s: float
+    iono_scale: float | None = None        # the pass's estimated ionosphere scale (iono_estimate)
+    iono_scale_sigma: float | None = None  # its formal 1-sigma
 
 
 @dataclass
@@ -161,7 +163,8 @@ class Solution:
             "ecef_m": None if self.ecef_m is None else [float(v) for v in self.ecef_m],
             "lla": None if self.lla is None else [float(v) for v in self.lla],
             "clock": [{"pass": c.pass_id, "bias_m": f(c.bias_m), "drift_mps": f(c.drift_mps),
-                       "bias_pinned": c.bias_pinned} for c in self.clocks],
+                       "bias_pinned": c.bias_pinned, "iono_scale": f(c.iono_scale),
+                       "iono_scale_sigma": f(c.iono_scale_sigma)} for c in self.clocks],
             "cov_ecef_m2": None if self.cov_state is None else self.cov_ecef_m2.tolist(),
             "sigma_h_m": f(self.sigma_h_m),
             "sigma_v_m": f(self.sigma_v_m),
@@ -226,10 +229,14 @@ class SspSolver:
         self.n_max = n_max
         self.k_max = k_max
         self.ws, self._out = wsp.allocate_with_views(n_max, k_max, max_segments)
-        self.st = make_settings(**settings)
         # load() applies the broadcast ionosphere the measurements carry unless told not to or
         # given the ionosphere settings explicitly
         self._own_iono = ignore_broadcast_iono or any(k in IONO_KEYS for k in settings)
+        if settings.get("iono_estimate") and "iono_model" not in settings:
+            # a scale needs a shape: without a broadcast set, Klobuchar's zero set, its constant night
+            # delay (5 ns at L1: 1.5 m vertical) on the obliquity factor
+            settings = {**klobuchar_settings((0.0,) * 4, (0.0,) * 4, 0.0), **settings}
+        self.st = make_settings(**settings)
         self._base_iono = {k: self.st[k] for k in IONO_KEYS}
         self._pass_ids: list[int] = []
         self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
@@ -469,12 +476,17 @@ class SspSolver:
         x = v.x.tolist()
         bias_pinned, drift_pinned = v.pass_bias_pinned.tolist(), v.pass_drift_pinned.tolist()
         t0 = v.pass_t0_s.tolist()
+        estimated = ok and bool(self.st.iono_estimate)
+        ns = sizes.n_state(n_pass, self.st.iono_estimate)
+        cov = v.cov[:ns, :ns].copy() if ok else None
+        scale = [sizes.iono_index(n_pass, p) for p in range(n_pass)]
         clocks = [PassClock(pass_id=pid,
                             bias_m=x[sizes.bias_index(p)] if ok and not bias_pinned[p] else None,
                             drift_mps=x[sizes.drift_index(p)] if ok else None,
-                            bias_pinned=bool(bias_pinned[p]), t0_s=t0[p])
+                            bias_pinned=bool(bias_pinned[p]), t0_s=t0[p],
+                            iono_scale=x[scale[p]] if estimated else None,
+                            iono_scale_sigma=math.sqrt(max(cov[scale[p], scale[p]], 0.0)) if estimated else None)
                   for p, pid in enumerate(self._pass_ids)]
-        ns = sizes.n_state(n_pass)
         flags = v.meas_flags[:int(v.n_meas[0])]
         n_excluded = int(v.n_excluded[0])
         if ok:
@@ -499,7 +511,7 @@ class SspSolver:
             ecef_m=v.x[:3].copy() if ok else None,
             lla=ecef_to_lla(v.x[:3]) if ok else None,
             clocks=clocks,
-            cov_state=v.cov[:ns, :ns].copy() if ok else None,
+            cov_state=cov,
             sigma_h_m=float(v.sigma_h_m[0]) if ok else None,
             sigma_v_m=float(v.sigma_v_m[0]) if ok else None,
             n_used=int(v.n_meas[0]),

@@ -99,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-iono-free", action="store_true",
                    help="keep a satellite's rows on two carriers at one epoch (X1 and X5) as two rows; by default "
                         "each such pair becomes one ionosphere-free row")
+    p.add_argument("--iono-estimate", action="store_true",
+                   help="estimate a scale of the model ionosphere per pass from the pass itself (code and "
+                        "Doppler see it with opposite signs): of the log's broadcast set, or without one of a "
+                        "constant vertical delay; a state per pass, up to 3 passes (LM only)")
     p.add_argument("--clock-q", metavar="WHITE,RW",
                    help="the receiver's oscillator, c^2 h0 / 2 [m^2/s] and c^2 2 pi^2 h-2 [m^2/s^3] (e.g. a premium "
                         "OCXO 3.6e-7,7.1e-8): its wander within a pass joins the covariance (consider_clock)")
@@ -135,6 +139,8 @@ def _settings_from(args) -> dict:
         s.update(use_height_aid=1, height_aid_m=h, height_aid_sigma_m=sig)
     if args.no_iono_free:
         s["iono_free"] = 0
+    if args.iono_estimate:
+        s["iono_estimate"] = 1
     if args.clock_q:
         try:
             q1, q2 = (float(v) for v in args.clock_q.split(","))
@@ -166,6 +172,12 @@ def _iono_note(meas, solver, sol, args) -> str:
     if sol.n_iono_free:
         pairs = (f"{sol.n_iono_free} ionosphere-free rows (two carriers combined), {sol.n_unpaired} left out (their "
                  "other carrier missing); the other rows: ")
+    if solver.st["iono_estimate"]:
+        scales = ", ".join(f"{c.iono_scale:.3f} +- {c.iono_scale_sigma:.3f}" for c in sol.clocks
+                           if c.iono_scale is not None) or "none (no estimate)"
+        model = ("the log's broadcast Klobuchar set" if meas.iono_klobuchar is not None and not args.no_iono
+                 else "a constant vertical delay (Klobuchar's 5 ns night term, 1.5 m at L1)")
+        return pairs + f"{model} times a scale per pass, estimated (--iono-estimate): {scales}"
     if solver.st["iono_model"]:
         return pairs + "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
     if meas.iono_klobuchar is not None and args.no_iono:

@@ -8,7 +8,8 @@ The workspace (``workspace.py``) is allocated from these numbers once and never 
 N_MAX = 2048          # measurement rows the buffer holds
 K_MAX = 4             # passes beyond the first (so up to K_MAX + 1 clock segments)
 P_MAX = K_MAX + 1     # clock segments (passes)
-N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass
+N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass (and with iono_estimate an ionosphere
+                         # scale per pass after them, as far as N_STATE holds: up to 3 passes)
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
 MAX_CARRIERS = 4      # distinct carrier frequencies the buffer holds (X1, X5 and two more)
@@ -44,6 +45,9 @@ MAX_SEGMENTS = max_segments(K_MAX)
 
 # State layout table: (name, first index, size). The C header generator and the Python indices
 # are both derived from it; pass p's clock states sit at CLOCK0 + 2p (bias) and CLOCK0 + 2p + 1.
+# With settings.iono_estimate, pass p's ionosphere scale follows every pass's clocks, at
+# CLOCK0 + 2 n_passes + p (iono_index): the state array is not made larger for it, so a solve whose
+# state would not fit N_STATE is refused (STATE_FULL).
 STATE_TABLE = (
     ("pos_ecef_m", 0, 3),
     ("clock_bias_m", 3, 1),      # pass 0; pass p at 3 + 2p
@@ -63,6 +67,12 @@ def drift_index(pass_idx: int) -> int:
     return CLOCK0 + 2 * pass_idx + 1
 
 
-def n_state(n_passes: int) -> int:
-    """Active state size for ``n_passes`` clock segments: 3 + 2 * n_passes (= 5 + 2k)."""
-    return 3 + 2 * n_passes
+def iono_index(n_passes: int, pass_idx: int) -> int:
+    """State index of pass ``pass_idx``'s ionosphere scale (settings.iono_estimate)."""
+    return CLOCK0 + 2 * n_passes + pass_idx
+
+
+def n_state(n_passes: int, iono_estimate: int = 0) -> int:
+    """Active state size for ``n_passes`` clock segments: 3 + 2 * n_passes (= 5 + 2k), plus one
+    ionosphere scale per pass with ``iono_estimate``."""
+    return 3 + (2 + (1 if iono_estimate else 0)) * n_passes

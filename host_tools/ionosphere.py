@@ -157,16 +157,18 @@ class TruthIonosphere:
 @dataclass(frozen=True)
 class KlobucharTruth:
     """A truth ionosphere that is the broadcast model itself (the host's independent evaluation,
-    klobuchar_delay_s): for exact-data checks that the solver's model is right."""
+    klobuchar_delay_s): for exact-data checks that the solver's model is right. ``scale`` times
+    it: the model's shape, not its size (what the solver's iono_estimate recovers)."""
 
     alpha: tuple[float, ...]
     beta: tuple[float, ...]
     utc0_s: float = 0.0
+    scale: float = 1.0
 
     def slant_delay_m(self, lat_deg: float, lon_deg: float, az_rad, el_rad, t_s, freq_hz: float,
                       fraction_below: float = 1.0):
         d = klobuchar_delay_s(self.alpha, self.beta, lat_deg, lon_deg, az_rad, el_rad, self.utc0_s + np.asarray(t_s))
-        return d * C_MPS * (FREQ_L1_HZ / freq_hz) ** 2 * fraction_below
+        return self.scale * d * C_MPS * (FREQ_L1_HZ / freq_hz) ** 2 * fraction_below
 
 
 def _wrap_deg(d):

@@ -364,6 +364,22 @@ def build_set(small: bool = False) -> dict:
                                         "single-carrier rows are left out (UNPAIRED)", _inputs(dual, 1), near,
                                         ["ionosphere", "iono-free", "x5"], g))
             groups.append(g)
+        g = _group("lm-iono-estimate", "LM estimating a scale of the model ionosphere per pass (iono_estimate): "
+                   "the typical day's broadcast set, then the zero set (Klobuchar's constant night delay)",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "iono_estimate": 1,
+                    **klobuchar_settings(*broadcast_coefficients("typical"), 18.0 * 3600.0)})
+        g["cases"].append(_case("lm-iono-estimate-x1", "X1 on the afternoon pass, the set's scale estimated",
+                                _inputs(iono_x1, step), near, ["ionosphere", "iono-estimate", "k0"], g))
+        groups.append(g)
+        g = _group("lm-iono-estimate-night", "LM estimating each pass's scale of the zero set's constant night "
+                   "delay (iono_estimate, all coefficients 0)",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "iono_estimate": 1,
+                    **klobuchar_settings((0.0,) * 4, (0.0,) * 4, 0.0)})
+        g["cases"].append(_case("lm-iono-estimate-k2", "three passes (k = 2): 3 + 3 x 3 = 12 states",
+                                _inputs(three, 4), near, ["ionosphere", "iono-estimate", "k2", "multi-pass"], g))
+        g["cases"].append(_case("fail-state-full", "five passes: 3 + 3 x 5 = 18 states do not fit N_STATE = 13",
+                                _inputs(five, 1), near, ["state-full"], g, trace=False))
+        groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)
     g = _group("lm-robust", "LM with fault exclusion and per-pass weighting (the defaults)", {"solver": SOLVER_LM})

@@ -18,8 +18,8 @@ from host_tools.scenarios import scenario
 @numba.njit(cache=True)
 def _wander_sums(middle, sums, tau, is_code, w, h, q1, q2):
     for i in range(tau.shape[0]):
-        _clock_wander(middle, sums, 0, 3, is_code[i], tau[i], w[i], (h[i, 0], h[i, 1], h[i, 2], h[i, 3], h[i, 4]),
-                      q1, q2)
+        _clock_wander(middle, sums, 0, 3, 5, 6, is_code[i], tau[i], w[i],
+                      (h[i, 0], h[i, 1], h[i, 2], h[i, 3], h[i, 4], h[i, 5]), q1, q2)
 
 
 def _two_state_cov(s, code_s, t, code_t, q1, q2):
@@ -39,16 +39,17 @@ def _two_state_cov(s, code_s, t, code_t, q1, q2):
 def test_the_clock_wander_s_running_sums_are_the_dense_product():
     """J^T W Sigma W J of the two-state random walk, summed in one pass in time order with three
     running sums, equals the dense N x N product (ties in time included), and the covariance
-    formulas are the random walk's (checked against 20,000 simulated walks)."""
+    formulas are the random walk's (checked against 20,000 simulated walks). Six partials: an
+    ionosphere scale's (iono_estimate) beside position, bias and drift."""
     rng = np.random.default_rng(1)
     n = 40
     tau = np.sort(rng.uniform(0.0, 500.0, n))
     tau[7] = tau[6]
     is_code = rng.integers(0, 2, n).astype(np.bool_)
     w = rng.uniform(0.5, 2.0, n)
-    h = rng.normal(size=(n, 5))
+    h = rng.normal(size=(n, 6))
     q1, q2 = 3e-3, 7e-5
-    middle, sums = np.zeros((5, 5)), np.zeros(15)
+    middle, sums = np.zeros((6, 6)), np.zeros(18)
     _wander_sums(middle, sums, tau, is_code, w, h, q1, q2)
     sigma = np.array([[_two_state_cov(tau[i], is_code[i], tau[k], is_code[k], q1, q2) for k in range(n)]
                       for i in range(n)])

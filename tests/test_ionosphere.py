@@ -132,6 +132,65 @@ def test_the_solver_s_broadcast_model_is_the_broadcast_model(level, utc0_h, freq
     assert np.linalg.norm(bad.ecef_m - USER_ECEF) > 1.0
 
 
+@pytest.mark.parametrize("set_name,scale", [("typical", 1.6), ("zero", 2.3)])
+def test_a_pass_s_ionosphere_scale_is_estimated_to_the_truth_s(set_name, scale):
+    """Exact rows delayed by the model's shape times a scale the solver is not told (the broadcast
+    set's, and the zero set's constant night delay): with iono_estimate the fix is exact and the
+    scale is the truth's; without, the fix is metres off. (The scale's prior is made weak here: at
+    its default sigma of 1 it pulls the exact fix by ~0.1 m towards the model as given.)"""
+    from scenarios import USER_ECEF, exact_rows, iov_orbit
+
+    from firmware_ref.api import Measurements
+    from firmware_ref.constants import FREQ_X1_HZ
+
+    alpha, beta = io.broadcast_coefficients("typical") if set_name == "typical" else ((0.0,) * 4, (0.0,) * 4)
+    truth = io.KlobucharTruth(alpha, beta, 18.0 * 3600.0, scale=scale)
+    rows = exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 2.0), bias_m=3e4, drift_mps=-2.0,
+                      freq_hz=FREQ_X1_HZ, ionosphere=truth)
+    meas = Measurements.from_columns(**rows)
+    fixes = {}
+    for estimate in (1, 0):
+        solver = _klobuchar_solver(alpha, beta, 18.0 * 3600.0, use_tropo=0, iono_estimate=estimate,
+                                   iono_scale_sigma=1e3)
+        solver.load(meas)
+        fixes[estimate] = solver.solve(USER_ECEF + 300.0)
+    good, bad = fixes[1], fixes[0]
+    assert good.status == bad.status == 0
+    assert np.linalg.norm(good.ecef_m - USER_ECEF) < 1e-3
+    assert abs(good.clocks[0].iono_scale - scale) < 1e-4 and 0.0 < good.clocks[0].iono_scale_sigma < 0.5
+    assert np.linalg.norm(bad.ecef_m - USER_ECEF) > 1.0 and bad.clocks[0].iono_scale is None
+    assert good.dof == bad.dof and good.to_json_dict()["clock"][0]["iono_scale"] == good.clocks[0].iono_scale
+
+
+def test_the_ionosphere_scale_s_settings_and_state_limit_are_named():
+    """iono_estimate needs LM and a model to scale (SspSolver gives it the zero set when there is
+    no broadcast set); its scales fit N_STATE beside at most 3 passes' clocks (STATE_FULL)."""
+    from dataclasses import replace as dc_replace
+
+    from firmware_ref.api import SspSolver
+    from firmware_ref.settings import SettingsError, make_settings
+    from firmware_ref.status import Status
+
+    with pytest.raises(SettingsError, match="'iono_estimate' = 1 needs the weighted solver"):
+        make_settings(iono_estimate=1, solver=0, iono_model=1)
+    with pytest.raises(SettingsError, match="needs iono_model = 1"):
+        make_settings(iono_estimate=1)
+    with pytest.raises(SettingsError, match="'iono_scale_sigma' = 0.0 is outside"):
+        make_settings(iono_scale_sigma=0.0)
+    solver = SspSolver(iono_estimate=1)
+    assert solver.st["iono_model"] == 1 and solver.st["iono_alpha0"] == 0.0
+    ses = emulate(dc_replace(scenario("iov-outdoor-3pass"), n_passes=4, rate_hz=0.1), 1)
+    solver.load(ses.meas)
+    sol = solver.solve(None)
+    assert sol.status == Status.STATE_FULL and sol.ecef_m is None
+    assert "at most 3 passes" in sol.status.message
+    three = SspSolver(iono_estimate=1)
+    three.load(ses.meas.select(np.flatnonzero(ses.meas.pass_id != ses.meas.pass_id[-1])))
+    sol = three.solve(None)
+    assert sol.status >= 0 and len(sol.clocks) == 3 and sol.cov_state.shape == (12, 12)
+    assert all(c.iono_scale is not None for c in sol.clocks)
+
+
 def test_a_typical_day_with_its_broadcast_set_loses_most_of_the_ionosphere_s_error():
     """iov-outdoor with the typical day's truth and every other source on, 10 seeds: the solver
     applies the set the session carries (Measurements.iono_klobuchar) unless told not to, and the

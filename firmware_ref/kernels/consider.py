@@ -11,7 +11,8 @@ the rows (normal.accumulate with ACC_CONSIDER): no extra model evaluation.
 - The troposphere's relative zenith error (consider_tropo_rel), one parameter for all rows:
   g = J^T W d with d the model's slant delay on code, its rate on Doppler; middle += sigma^2 g g^T.
 - The broadcast ionosphere's relative error per pass (consider_iono_rel, with iono_model): d the
-  model's delay on code, minus its rate on Doppler (zero on ionosphere-free rows).
+  model's delay on code, minus its rate on Doppler (zero on ionosphere-free rows). Not with
+  iono_estimate: the pass's scale is then a state, its uncertainty in the covariance itself.
 - The receiver clock's wander within each pass (consider_clock): the two-state random walk
   (clock_q_white_m2ps, clock_q_rw_m2ps3) from the pass's first row, whose constant bias and drift
   the pass's states absorb. Its covariance between rows is exact and separable in time (a drift W
@@ -24,23 +25,26 @@ the rows (normal.accumulate with ACC_CONSIDER): no extra model evaluation.
   -N_p e_k with N_p the pass's share of the normal matrix: its clock entries are the normal
   matrix's own, its 3 x 3 position block is summed here.
 
+An observation touches six state entries with iono_estimate (its pass's ionosphere scale, the
+sixth), five without.
+
 Scratch, free while the covariance is formed: ws.cov (the g rows, 1 + n_pass <= N_STATE) and
-ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 5, the position block).
+ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 6, the position block).
 """
 
 import numba
 
 from ..settings import IONO_KLOBUCHAR
 
-SUMS_PER_PASS = 24     # 3 x 5 running sums, 3 x 3 position block; 24 (K_MAX + 1) <= N_STATE^2
-_EPH = 15              # where a pass's position block starts in its sums
+SUMS_PER_PASS = 27     # 3 x 6 running sums, 3 x 3 position block; 27 (K_MAX + 1) <= N_STATE^2
+_EPH = 18              # where a pass's position block starts in its sums
 
 
 @numba.njit(cache=True, error_model="numpy")
 def consider_flags(st):
     """(troposphere, ionosphere, clock, ephemeris): which considered terms the settings ask for."""
     tropo = st.consider_tropo_rel > 0.0 and st.use_tropo == 1
-    iono = st.iono_model == IONO_KLOBUCHAR and st.consider_iono_rel > 0.0
+    iono = st.iono_model == IONO_KLOBUCHAR and st.consider_iono_rel > 0.0 and st.iono_estimate == 0
     clock = st.consider_clock == 1 and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0)
     return tropo, iono, clock, st.consider_eph_m > 0.0
 
@@ -61,58 +65,68 @@ def consider_begin(ws, middle):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def consider_observation(ws, st, middle, p, b, is_code, tau, w, h, d_tropo, d_iono):
-    """One used observation's share: h its five partials (position, its pass's bias and drift at
-    b, b + 1), w its weight (1 for Gauss-Newton), tau its time in its pass, d_tropo and d_iono
-    what the troposphere's and the ionosphere's model put on it."""
+def consider_observation(ws, st, middle, p, b, is_code, tau, w, h, v, d_tropo, d_iono):
+    """One used observation's share: h its six partials (position, its pass's bias and drift at
+    b, b + 1, its ionosphere scale at v: zero and not summed without iono_estimate), w its weight
+    (1 for Gauss-Newton), tau its time in its pass, d_tropo and d_iono what the troposphere's and
+    the ionosphere's model put on it."""
     g = ws.cov
     sums = ws.chol.reshape(ws.chol.size)
     o = p * SUMS_PER_PASS
-    for e in range(5):
-        ia = e if e < 3 else b + e - 3
+    ne = 6 if st.iono_estimate == 1 else 5
+    for e in range(ne):
+        ia = _entry(e, b, v)
         g[0, ia] += w * d_tropo * h[e]
         g[1 + p, ia] += w * d_iono * h[e]
     for a in range(3):
         for k in range(3):
             sums[o + _EPH + a * 3 + k] += w * h[a] * h[k]
     if st.consider_clock == 1:
-        _clock_wander(middle, sums, o, b, is_code, tau, w, h, st.clock_q_white_m2ps, st.clock_q_rw_m2ps3)
+        _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, st.clock_q_white_m2ps, st.clock_q_rw_m2ps3)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _entry(e, b, v):
+    """State index of an observation's partial e: position 0-2, bias b, drift b + 1, scale v."""
+    if e < 3:
+        return e
+    return b + e - 3 if e < 5 else v
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _wander_earlier(sums, k, is_code, tau, q1, q2):
     """Entry k of the pass's earlier observations' weighted covariance with one at tau (code: the
-    bias walk, else the drift), from the running sums C1, C2, C3 at k, k + 5, k + 10."""
+    bias walk, else the drift), from the running sums C1, C2, C3 at k, k + 6, k + 12."""
     if is_code:
-        return q2 * (tau * sums[k] - sums[k + 5]) + q1 * sums[k + 10]
+        return q2 * (tau * sums[k] - sums[k + 6]) + q1 * sums[k + 12]
     return q2 * sums[k]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _clock_wander(middle, sums, o, b, is_code, tau, w, h, q1, q2):
-    """One observation's share of the clock wander's J^T W Sigma W J: its covariance with every
-    earlier observation of its pass through the running sums C1, C2, C3 (sums[o + 5 c + e]), with
-    itself, then its own terms into the sums."""
+def _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, q1, q2):
+    """One observation's share of the clock wander's J^T W Sigma W J over its ne partials: its
+    covariance with every earlier observation of its pass through the running sums C1, C2, C3
+    (sums[o + 6 c + e]), with itself, then its own terms into the sums."""
     k_self = q2 * tau * tau * tau / 3.0 + q1 * tau if is_code else q2 * tau
     # the observation's weighted partials and its covariance with the earlier ones, once
-    a = (w * h[0], w * h[1], w * h[2], w * h[3], w * h[4])
-    v = (_wander_earlier(sums, o, is_code, tau, q1, q2), _wander_earlier(sums, o + 1, is_code, tau, q1, q2),
-         _wander_earlier(sums, o + 2, is_code, tau, q1, q2), _wander_earlier(sums, o + 3, is_code, tau, q1, q2),
-         _wander_earlier(sums, o + 4, is_code, tau, q1, q2))
-    for e in range(5):
-        ia = e if e < 3 else b + e - 3
-        for c in range(5):
-            ic = c if c < 3 else b + c - 3
-            middle[ia, ic] += a[e] * v[c] + v[e] * a[c] + a[e] * a[c] * k_self
-    for e in range(5):
+    a = (w * h[0], w * h[1], w * h[2], w * h[3], w * h[4], w * h[5])
+    c_e = (_wander_earlier(sums, o, is_code, tau, q1, q2), _wander_earlier(sums, o + 1, is_code, tau, q1, q2),
+           _wander_earlier(sums, o + 2, is_code, tau, q1, q2), _wander_earlier(sums, o + 3, is_code, tau, q1, q2),
+           _wander_earlier(sums, o + 4, is_code, tau, q1, q2), _wander_earlier(sums, o + 5, is_code, tau, q1, q2))
+    for e in range(ne):
+        ia = _entry(e, b, v)
+        for c in range(ne):
+            ic = _entry(c, b, v)
+            middle[ia, ic] += a[e] * c_e[c] + c_e[e] * a[c] + a[e] * a[c] * k_self
+    for e in range(ne):
         a_e = a[e]
         if is_code:
             sums[o + e] += a_e * 0.5 * tau * tau
-            sums[o + 5 + e] += a_e * tau * tau * tau / 6.0
-            sums[o + 10 + e] += a_e * tau
+            sums[o + 6 + e] += a_e * tau * tau * tau / 6.0
+            sums[o + 12 + e] += a_e * tau
         else:
             sums[o + e] += a_e * tau
-            sums[o + 5 + e] += a_e * 0.5 * tau * tau
+            sums[o + 6 + e] += a_e * 0.5 * tau * tau
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -134,14 +148,16 @@ def consider_finish(ws, st, nmat, middle):
     if eph:
         sums = ws.chol.reshape(ws.chol.size)
         v2 = st.consider_eph_m * st.consider_eph_m
+        ne = 6 if st.iono_estimate == 1 else 5
         for p in range(ws.n_pass):
             o = p * SUMS_PER_PASS + _EPH
             b = 3 + 2 * p
+            v = 3 + 2 * ws.n_pass + p if ne == 6 else b
             for k in range(3):
-                # g_k = N_p e_k: the pass's position block, and its clock entries (nmat's own)
-                gk = (sums[o + k], sums[o + 3 + k], sums[o + 6 + k], nmat[b, k], nmat[b + 1, k])
-                for e in range(5):
-                    ia = e if e < 3 else b + e - 3
-                    for f in range(5):
-                        ic = f if f < 3 else b + f - 3
+                # g_k = N_p e_k: the pass's position block, and its clock and scale entries (nmat's own)
+                gk = (sums[o + k], sums[o + 3 + k], sums[o + 6 + k], nmat[b, k], nmat[b + 1, k], nmat[v, k])
+                for e in range(ne):
+                    ia = _entry(e, b, v)
+                    for f in range(ne):
+                        ic = _entry(f, b, v)
                         middle[ia, ic] += v2 * gk[e] * gk[f]

@@ -25,10 +25,13 @@ COST_REL_EPS = 1e-9
 def init_clocks(ws, st):
     """Clock states from the data at the current position: drift = mean range-rate residual,
     bias = mean pseudorange residual after the drift, per pass. Linear, so one pass over the data
-    spares the estimator iterations (and LM damping) on states it could solve exactly."""
+    spares the estimator iterations (and LM damping) on states it could solve exactly. The
+    ionosphere scales (iono_estimate) start at 1: the model as given."""
     for p in range(ws.n_pass):
         ws.x[3 + 2 * p] = 0.0
         ws.x[4 + 2 * p] = 0.0
+        if st.iono_estimate == 1:
+            ws.x[3 + 2 * ws.n_pass + p] = 1.0
     accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
     for p in range(ws.n_pass):
         s_rr = 0.0

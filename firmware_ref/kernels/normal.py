@@ -74,6 +74,21 @@ def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
         _add_outer(aux, b, h0, h1, h2, h3, h4, w_aux * h0, w_aux * h1, w_aux * h2, w_aux * h3, w_aux * h4)
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _add_column(nmat, rhs, b, v, h0, h1, h2, h3, h4, hv, res, var):
+    """A weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv),
+    beside the five _observe added: column v of the upper triangle, and rhs[v]. (LM only, by the
+    settings check: Gauss-Newton's sandwich never meets a scale.)"""
+    wv = hv / var
+    rhs[v] += wv * res
+    nmat[0, v] += wv * h0
+    nmat[1, v] += wv * h1
+    nmat[2, v] += wv * h2
+    nmat[b, v] += wv * h3
+    nmat[b + 1, v] += wv * h4
+    nmat[v, v] += wv * hv
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, var):
     """One observation that is used: its chi-square term (returned) and, by mode, its terms of the
@@ -195,10 +210,11 @@ def iono_site(rx, ry, rz):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz):
+def row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz, iono_scale):
     """Row i's model (the block's row j after model_block) with the broadcast ionosphere when
-    ``iono``: (pseudorange less the clock, range-rate less the drift, the pseudorange's gradient
-    [3], the ionosphere's delay and rate as applied: code delayed, carrier advanced)."""
+    ``iono``, times its pass's ``iono_scale`` (1 unless estimated): (pseudorange less the clock,
+    range-rate less the drift, the pseudorange's gradient [3], the ionosphere's delay and rate at
+    scale 1: code delayed, carrier advanced; they are the rows' partials of the scale)."""
     blk = ws.block_scratch
     rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
     gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
@@ -208,11 +224,11 @@ def row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz):
             st, lat_sc, lon_sc, en[0], en[1], en[2], en[3], en[4], en[5], upx, upy, upz, gx, gy, gz,
             blk[BLK_UDX + j], blk[BLK_UDY + j], blk[BLK_UDZ + j], rng, ws.meas_t_s[i],
             ws.carrier_iono_scale[ws.meas_carrier[i]] * ws.eph_iono_share[ws.meas_seg[i]])
-        rng += d
-        rate -= d_rate
-        gx += dgx
-        gy += dgy
-        gz += dgz
+        rng += iono_scale * d
+        rate -= iono_scale * d_rate
+        gx += iono_scale * dgx
+        gy += iono_scale * dgy
+        gz += iono_scale * dgz
     return rng, rate, gx, gy, gz, d, d_rate
 
 
@@ -249,6 +265,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
     blk = ws.block_scratch
     iono = st.iono_model == IONO_KLOBUCHAR
+    estimate = iono and st.iono_estimate == 1   # pass p's scale at x[v0 + p] (settings_check: LM only)
+    v0 = 3 + 2 * ws.n_pass
     lat_sc, lon_sc, en = iono_site(rx, ry, rz) if iono else (0.0, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     i0 = 0
     while i0 < ws.n_meas:
@@ -260,7 +278,9 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             bi = 3 + 2 * p
             dt = t_s[i] - t0_s[p]
             f = flags[i]
-            rng, rate, gx, gy, gz, d, d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz)
+            vi = v0 + p if estimate else bi
+            rng, rate, gx, gy, gz, d, d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz,
+                                                         x[vi] if estimate else 1.0)
             # excluded observations keep their residual (for the report) and contribute nothing
             if f & HAS_PR:
                 res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
@@ -269,9 +289,12 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                     var = pr_variance(ws, st, i)
                     chi2 += _observe(nmat, rhs, aux, mode, bi, gx, gy, gz, 1.0, dt, res, var)
                     cost_unw += res * res
+                    if estimate and build:
+                        _add_column(nmat, rhs, bi, vi, gx, gy, gz, 1.0, dt, d, res, var)
                     if considered:
                         consider_observation(ws, st, aux, p, bi, True, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
-                                             (gx, gy, gz, 1.0, dt), blk[BLK_TROP + j], d)
+                                             (gx, gy, gz, 1.0, dt, d if estimate else 0.0), vi,
+                                             blk[BLK_TROP + j], d)
             if f & HAS_DOPP:
                 res = rr_mps[i] - (rate + x[bi + 1])
                 res_rr[i] = res
@@ -280,9 +303,12 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                     hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
                     chi2 += _observe(nmat, rhs, aux, mode, bi, hx, hy, hz, 0.0, 1.0, res, var)
                     cost_unw += res * res
+                    if estimate and build:
+                        _add_column(nmat, rhs, bi, vi, hx, hy, hz, 0.0, 1.0, -d_rate, res, var)
                     if considered:
                         consider_observation(ws, st, aux, p, bi, False, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
-                                             (hx, hy, hz, 0.0, 1.0), blk[BLK_TROP_RATE + j], -d_rate)
+                                             (hx, hy, hz, 0.0, 1.0, -d_rate if estimate else 0.0), vi,
+                                             blk[BLK_TROP_RATE + j], -d_rate)
         i0 += m
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)
@@ -292,6 +318,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         cost_unw += res * res
     if st.clock_prior:
         chi2 += _clock_prior(ws, st, x, build, nmat, rhs)
+    if estimate:
+        chi2 += _iono_scale_prior(ws, st, x, v0, build, nmat, rhs)
     if build:
         _symmetrize(nmat, ns)
         if with_aux:
@@ -343,6 +371,23 @@ def _clock_prior(ws, st, x, build, nmat, rhs):
                 for c in range(r, 4):
                     nmat[i + r, i + c] += (w11 * h1[r] * h1[c] + w12 * (h1[r] * h2[c] + h2[r] * h1[c])
                                            + w22 * h2[r] * h2[c])
+    return chi2
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _iono_scale_prior(ws, st, x, v0, build, nmat, rhs):
+    """Each pass's ionosphere scale (settings.iono_estimate) observed as 1, the model as given,
+    with sigma iono_scale_sigma: its chi-square term (returned) and, with build, its weight. A pass
+    whose rows carry no ionosphere (ionosphere-free rows only) keeps its scale at 1 through it."""
+    w = 1.0 / (st.iono_scale_sigma * st.iono_scale_sigma)
+    chi2 = 0.0
+    for p in range(ws.n_pass):
+        v = v0 + p
+        res = 1.0 - x[v]
+        chi2 += w * res * res
+        if build:
+            nmat[v, v] += w
+            rhs[v] += w * res
     return chi2
 
 

@@ -64,6 +64,8 @@ typedef struct {
     double iono_beta2;
     double iono_beta3;
     double iono_tod0_s;
+    int64_t iono_estimate;
+    double iono_scale_sigma;
     int64_t iono_free;
     double consider_tropo_rel;
     double consider_iono_rel;
@@ -118,6 +120,8 @@ typedef struct {
 #define SSP_DEFAULT_IONO_BETA2 0x0.0p+0  /* range [-8388608.0, 8388608.0] */
 #define SSP_DEFAULT_IONO_BETA3 0x0.0p+0  /* range [-8388608.0, 8388608.0] */
 #define SSP_DEFAULT_IONO_TOD0_S 0x0.0p+0  /* range [0.0, 86400.0] */
+#define SSP_DEFAULT_IONO_ESTIMATE 0  /* range [0, 1] */
+#define SSP_DEFAULT_IONO_SCALE_SIGMA 0x1.0000000000000p+0  /* range [0.001, 1000.0] */
 #define SSP_DEFAULT_IONO_FREE 1  /* range [0, 1] */
 #define SSP_DEFAULT_CONSIDER_TROPO_REL 0x1.47ae147ae147bp-6  /* range [0.0, 1.0] */
 #define SSP_DEFAULT_CONSIDER_IONO_REL 0x1.0000000000000p-1  /* range [0.0, 2.0] */
@@ -173,6 +177,8 @@ static inline void ssp_settings_defaults(ssp_settings_t *st)
     st->iono_beta2 = SSP_DEFAULT_IONO_BETA2;
     st->iono_beta3 = SSP_DEFAULT_IONO_BETA3;
     st->iono_tod0_s = SSP_DEFAULT_IONO_TOD0_S;
+    st->iono_estimate = SSP_DEFAULT_IONO_ESTIMATE;
+    st->iono_scale_sigma = SSP_DEFAULT_IONO_SCALE_SIGMA;
     st->iono_free = SSP_DEFAULT_IONO_FREE;
     st->consider_tropo_rel = SSP_DEFAULT_CONSIDER_TROPO_REL;
     st->consider_iono_rel = SSP_DEFAULT_CONSIDER_IONO_REL;
@@ -231,6 +237,8 @@ static inline int ssp_settings_in_range(const ssp_settings_t *st)
         && st->iono_beta2 >= -0x1.0000000000000p+23 && st->iono_beta2 <= 0x1.0000000000000p+23
         && st->iono_beta3 >= -0x1.0000000000000p+23 && st->iono_beta3 <= 0x1.0000000000000p+23
         && st->iono_tod0_s >= 0x0.0p+0 && st->iono_tod0_s <= 0x1.5180000000000p+16
+        && st->iono_estimate >= 0 && st->iono_estimate <= 1
+        && st->iono_scale_sigma >= 0x1.0624dd2f1a9fcp-10 && st->iono_scale_sigma <= 0x1.f400000000000p+9
         && st->iono_free >= 0 && st->iono_free <= 1
         && st->consider_tropo_rel >= 0x0.0p+0 && st->consider_tropo_rel <= 0x1.0000000000000p+0
         && st->consider_iono_rel >= 0x0.0p+0 && st->consider_iono_rel <= 0x1.0000000000000p+1
@@ -242,7 +250,7 @@ static inline int ssp_settings_in_range(const ssp_settings_t *st)
 
 /* name, byte offset and kind (1 integer, 0 double) of every field: for a host that sets fields by name */
 typedef struct { const char *name; size_t offset; int is_int; } ssp_settings_field_t;
-#define SSP_SETTINGS_N_FIELDS 52
+#define SSP_SETTINGS_N_FIELDS 54
 static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"solver", offsetof(ssp_settings_t, solver), 1},
     {"max_iter", offsetof(ssp_settings_t, max_iter), 1},
@@ -291,6 +299,8 @@ static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"iono_beta2", offsetof(ssp_settings_t, iono_beta2), 0},
     {"iono_beta3", offsetof(ssp_settings_t, iono_beta3), 0},
     {"iono_tod0_s", offsetof(ssp_settings_t, iono_tod0_s), 0},
+    {"iono_estimate", offsetof(ssp_settings_t, iono_estimate), 1},
+    {"iono_scale_sigma", offsetof(ssp_settings_t, iono_scale_sigma), 0},
     {"iono_free", offsetof(ssp_settings_t, iono_free), 1},
     {"consider_tropo_rel", offsetof(ssp_settings_t, consider_tropo_rel), 0},
     {"consider_iono_rel", offsetof(ssp_settings_t, consider_iono_rel), 0},

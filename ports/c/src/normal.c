@@ -146,11 +146,12 @@ static void iono_site(double rx, double ry, double rz, ssp_iono_site_t *is)
     }
 }
 
-/* row i's model (the block's row j) with the broadcast ionosphere when iono (normal.py row_model):
- * out = pseudorange less the clock, range-rate less the drift, the pseudorange's gradient [3], the
- * ionosphere's delay and rate as applied (code delayed, carrier advanced) */
+/* row i's model (the block's row j) with the broadcast ionosphere when iono, times its pass's
+ * iono_scale (normal.py row_model): out = pseudorange less the clock, range-rate less the drift,
+ * the pseudorange's gradient [3], the ionosphere's delay and rate at scale 1 (code delayed,
+ * carrier advanced: the rows' partials of the scale) */
 static void row_model(ssp_workspace_t *ws, const ssp_settings_t *st, int j, int i, int iono,
-                      const ssp_iono_site_t *is, const ssp_site_t *site, double out[7])
+                      const ssp_iono_site_t *is, const ssp_site_t *site, double iono_scale, double out[7])
 {
     out[0] = BLK(ws, BLK_RNG, j);
     out[1] = BLK(ws, BLK_RATE, j);
@@ -166,14 +167,47 @@ static void row_model(ssp_workspace_t *ws, const ssp_settings_t *st, int j, int 
         ud[2] = BLK(ws, BLK_UDZ, j);
         ssp_row_iono(st, is, site->up, &out[2], ud, out[0], ws->meas_t_s[i],
                      ws->carrier_iono_scale[ws->meas_carrier[i]] * ws->eph_iono_share[ws->meas_seg[i]], io);
-        out[0] += io[0];
-        out[1] -= io[1];
-        out[2] += io[2];
-        out[3] += io[3];
-        out[4] += io[4];
+        out[0] += iono_scale * io[0];
+        out[1] -= iono_scale * io[1];
+        out[2] += iono_scale * io[2];
+        out[3] += iono_scale * io[3];
+        out[4] += iono_scale * io[4];
         out[5] = io[0];
         out[6] = io[1];
     }
+}
+
+/* a weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv),
+ * beside observe's five (normal.py _add_column; LM only) */
+static void add_column(ssp_mat_t *nmat, double *rhs, int b, int v, const double h[5], double hv, double res,
+                       double var)
+{
+    double wv = hv / var;
+    rhs[v] += wv * res;
+    nmat[0][v] += wv * h[0];
+    nmat[1][v] += wv * h[1];
+    nmat[2][v] += wv * h[2];
+    nmat[b][v] += wv * h[3];
+    nmat[b + 1][v] += wv * h[4];
+    nmat[v][v] += wv * hv;
+}
+
+/* each pass's ionosphere scale observed as 1 with sigma iono_scale_sigma (normal.py _iono_scale_prior) */
+static double iono_scale_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int v0,
+                               int build, ssp_mat_t *nmat, double *rhs)
+{
+    double w = 1.0 / (st->iono_scale_sigma * st->iono_scale_sigma), chi2 = 0.0;
+    int p;
+    for (p = 0; p < ws->n_pass; p++) {
+        int v = v0 + p;
+        double res = 1.0 - x[v];
+        chi2 += w * res * res;
+        if (build) {
+            nmat[v][v] += w;
+            rhs[v] += w * res;
+        }
+    }
+    return chi2;
 }
 
 static void pin_one(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int k, int ns, int with_aux)
@@ -250,6 +284,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux;
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
     int iono = st->iono_model == SSP_IONO_KLOBUCHAR;
+    int estimate = iono && st->iono_estimate == 1, v0 = 3 + 2 * ws->n_pass;   /* pass p's scale at x[v0 + p] */
     ssp_site_t site;
     ssp_iono_site_t is = {0.0, 0.0, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
     int a, c, i0 = 0;
@@ -275,11 +310,11 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         int m = ssp_block_len(ws, i0, 1), j;
         ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site);
         for (j = 0; j < m; j++) {
-            int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p;
+            int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p, vi = estimate ? v0 + p : bi;
             double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
             double mod[7], rng, rate, g[3];
             unsigned f = ws->meas_flags[i];
-            row_model(ws, st, j, i, iono, &is, &site, mod);
+            row_model(ws, st, j, i, iono, &is, &site, estimate ? x[vi] : 1.0, mod);
             rng = mod[0];
             rate = mod[1];
             g[0] = mod[2];
@@ -290,28 +325,32 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                 double res = ws->meas_pr_m[i] - (rng + x[bi] + x[bi + 1] * dt);
                 ws->meas_res_pr_m[i] = (float)res;
                 if (!(f & SSP_EXCL_PR)) {
-                    double h[5], var = ssp_pr_variance(ws, st, i);
+                    double h[6], var = ssp_pr_variance(ws, st, i);
                     h[0] = g[0]; h[1] = g[1]; h[2] = g[2];
-                    h[3] = 1.0; h[4] = dt;
+                    h[3] = 1.0; h[4] = dt; h[5] = estimate ? mod[5] : 0.0;
                     chi2 += observe(nmat, rhs, aux, mode, bi, h, res, var);
                     cost_unw += res * res;
+                    if (estimate && build)
+                        add_column(nmat, rhs, bi, vi, h, mod[5], res, var);
                     if (considered)
                         ssp_consider_observation(ws, st, aux, p, bi, 1, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
-                                                 h, BLK(ws, BLK_TROP, j), mod[5]);
+                                                 h, vi, BLK(ws, BLK_TROP, j), mod[5]);
                 }
             }
             if (f & SSP_HAS_DOPP) {
                 double res = ws->meas_rr_mps[i] - (rate + x[bi + 1]);
                 ws->meas_res_rr_mps[i] = (float)res;
                 if (!(f & SSP_EXCL_RR)) {
-                    double h[5], var = ssp_rr_variance(ws, st, i);
+                    double h[6], var = ssp_rr_variance(ws, st, i);
                     h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
-                    h[3] = 0.0; h[4] = 1.0;
+                    h[3] = 0.0; h[4] = 1.0; h[5] = estimate ? -mod[6] : 0.0;
                     chi2 += observe(nmat, rhs, aux, mode, bi, h, res, var);
                     cost_unw += res * res;
+                    if (estimate && build)
+                        add_column(nmat, rhs, bi, vi, h, -mod[6], res, var);
                     if (considered)
                         ssp_consider_observation(ws, st, aux, p, bi, 0, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
-                                                 h, BLK(ws, BLK_TROP_RATE, j), -mod[6]);
+                                                 h, vi, BLK(ws, BLK_TROP_RATE, j), -mod[6]);
                 }
             }
         }
@@ -326,6 +365,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     }
     if (st->clock_prior)
         chi2 += clock_prior(ws, st, x, build, nmat, rhs);
+    if (estimate)
+        chi2 += iono_scale_prior(ws, st, x, v0, build, nmat, rhs);
     if (build) {
         symmetrize(nmat, ns);
         if (with_aux)

@@ -68,7 +68,7 @@ SSP_API double ssp_radius(const double *x);
 SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono, int *clock, int *eph);
 SSP_API void ssp_consider_begin(ssp_workspace_t *ws, ssp_mat_t *middle);
 SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int p, int b,
-                                      int is_code, double tau, double w, const double h[5], double d_tropo,
+                                      int is_code, double tau, double w, const double h[6], int v, double d_tropo,
                                       double d_iono);
 SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, ssp_mat_t *middle);
 /* linalg.c */
