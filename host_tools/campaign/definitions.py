@@ -215,19 +215,27 @@ def _seeds(o: dict) -> list[int]:
     return list(range(o["seed"] * 10_000, o["seed"] * 10_000 + o["seeds"]))
 
 
-# (the paper's case, scenario, initialisation, prior offset); the typical day's outdoor cases are the
-# same pass with the whole truth ionosphere: X1 with its broadcast set, and X1 + X5 combined
-TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0), ("outdoor", "iov-outdoor-typical", "cold", 0.0),
-                ("outdoor", "iov-outdoor-dual", "cold", 0.0),
-                ("indoor", "iov-indoor", "cold", 0.0), ("indoor", "iov-indoor", "offset", 1000.0)]
+# (the paper's case, scenario, initialisation, prior offset, solver variant); the typical day's outdoor
+# cases are the same pass with the whole truth ionosphere: X1 with its broadcast set, X1 with the set's
+# scale estimated per pass, and X1 + X5 combined
+TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0, ""), ("outdoor", "iov-outdoor-typical", "cold", 0.0, ""),
+                ("outdoor", "iov-outdoor-typical", "cold", 0.0, "iono-estimate"),
+                ("outdoor", "iov-outdoor-dual", "cold", 0.0, ""),
+                ("indoor", "iov-indoor", "cold", 0.0, ""), ("indoor", "iov-indoor", "offset", 1000.0, "")]
+TABLE4_VARIANTS = {"": {}, "iono-estimate": {"iono_estimate": 1}}   # the solver settings of each variant
+
+
+def _table4_key(name: str, init: str, variant: str) -> str:
+    return f"{name}|{init}" + (f"|{variant}" if variant else "")
 TABLE4_BUDGETS = ("iov-outdoor", "iov-outdoor-typical", "iov-outdoor-dual")   # the outdoor cases' error budgets
 
 
 def _table4_chunks(o: dict) -> list[Chunk]:
     out = []
-    for _label, name, init, off in TABLE4_CASES:
-        out += _seed_chunks(f"{name}-{init}", name, _seeds(o), 10, init=init, init_offset_m=off,
-                            label=f"{name}|{init}")
+    for _label, name, init, off, variant in TABLE4_CASES:
+        out += _seed_chunks(f"{name}-{init}" + (f"-{variant}" if variant else ""), name, _seeds(o), 10, init=init,
+                            init_offset_m=off, solver_settings=TABLE4_VARIANTS[variant],
+                            label=_table4_key(name, init, variant))
     # error budgets of the outdoor cases: each source alone over the first seeds (the typical day's
     # ionosphere alone is its truth with the broadcast set applied)
     for name in TABLE4_BUDGETS:
@@ -253,19 +261,21 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
     for r in records:
         by.setdefault(r["label"], []).append(r)
     rows, summary = [], {}
-    for label, name, init, _off in TABLE4_CASES:
-        rs = by.get(f"{name}|{init}", [])
+    for label, name, init, _off, variant in TABLE4_CASES:
+        key = _table4_key(name, init, variant)
+        rs = by.get(key, [])
         st = _axis_stats(rs)
-        summary[f"{name}|{init}"] = {"runs": len(rs), **st,
-                                     "median_sigma_h_m": pct([r["sigma_h_m"] for r in rs], 50)}
+        summary[key] = {"runs": len(rs), **st, "median_sigma_h_m": pct([r["sigma_h_m"] for r in rs], 50)}
         paper = PAPER_TABLE4[label]
         init_txt = "cold start" if init == "cold" else f"prior {_off / 1000:g} km off"
         day = {"iov-outdoor-typical": ", typical day, X1 with the broadcast set",
                "iov-outdoor-dual": ", typical day, X1 + X5 ionosphere-free"}.get(name, "")
+        if variant == "iono-estimate":
+            day += ", its scale estimated per pass"
         rows.append([f"{label}{day} ({init_txt})", len(rs)]
                     + [f"{fmt_m(st[k]['abs50'])} / {fmt_m(st[k]['abs68'])} ({paper[k]:+.2f})"
                        for k in ("east", "north", "up", "h", "3d")]
-                    + [fmt_m(summary[f"{name}|{init}"]["median_sigma_h_m"])])
+                    + [fmt_m(summary[key]["median_sigma_h_m"])])
     budgets = []
     for name in TABLE4_BUDGETS:
         brows = []
@@ -278,7 +288,8 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                     md_table(["source alone", "runs", "h50", "h68", "h95"], brows),
                     budget_md(scenario(name), "cold start")]
     write_summary(summary, out)
-    _scatter_plot({lab: by.get(f"{name}|{ini}", []) for lab, name, ini, _ in (TABLE4_CASES[0], TABLE4_CASES[3])},
+    _scatter_plot({lab: by.get(_table4_key(name, ini, var), [])
+                   for lab, name, ini, _, var in (TABLE4_CASES[0], TABLE4_CASES[4])},
                   out / "table4_scatter.png")
     return "\n\n".join([
         f"### Table 4: Pulsar-0, one pass over Montreal, {o['seeds']} seeds",
