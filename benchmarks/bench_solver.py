@@ -1,7 +1,8 @@
 """Benchmark: the reference solver against scipy.optimize.least_squares(method="lm").
 
 Same problem, same start, same residual model, measured in the same run (the solver's robust
-stages, exclusion and per-pass reweighting, are switched off: scipy has none), with two baselines:
+stages, exclusion and per-pass reweighting, and the ionosphere's scale are switched off: scipy has
+none), with two baselines:
   numpy  - the residuals written the way a Python user would: vectorised numpy, the same model
            (light time, Earth rotation, light-time factor, troposphere and its rate);
   kernel - scipy driving the solver's own jitted residual kernel: the strictest comparison, it
@@ -207,8 +208,9 @@ def main(argv=None) -> int:
     print(f"{'case':26s} {'ours':>9s} {'it':>3s} | {'scipy+numpy':>11s} {'ratio':>6s} {'|dpos|':>8s} "
           f"| {'scipy+kernel':>12s} {'ratio':>6s} {'|dpos|':>8s}   (times per solve, ms; |dpos| in m)")
     for name, meas in cases(rng).items():
-        # the plain estimator, as scipy runs it: no exclusion or reweighting rounds
-        s = SspSolver(use_tropo=1, fde=0, reweight=0)
+        # the plain estimator, as scipy runs it: no exclusion or reweighting rounds, and the numpy
+        # baseline's model (no ionosphere: its scale, estimated by default, off)
+        s = SspSolver(use_tropo=1, fde=0, reweight=0, iono_estimate=0)
         s.load(meas)
         t_ours, code, x_ours, iters = time_ours(s, args.repeat)
         row = f"{name:26s} {t_ours * 1e3:9.3f} {iters:3d}"

@@ -16,6 +16,7 @@ from .constants import FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
 from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
+from .kernels.ionosphere import iono_estimated
 from .settings import IONO_KEYS, SettingsError, klobuchar_settings, make_settings, validate
 from .status import MESSAGES, Status
 
@@ -232,10 +233,6 @@ class SspSolver:
         # load() applies the broadcast ionosphere the measurements carry unless told not to or
         # given the ionosphere settings explicitly
         self._own_iono = ignore_broadcast_iono or any(k in IONO_KEYS for k in settings)
-        if settings.get("iono_estimate") and "iono_model" not in settings:
-            # a scale needs a shape: without a broadcast set, Klobuchar's zero set, its constant night
-            # delay (5 ns at L1: 1.5 m vertical) on the obliquity factor
-            settings = {**klobuchar_settings((0.0,) * 4, (0.0,) * 4, 0.0), **settings}
         self.st = make_settings(**settings)
         self._base_iono = {k: self.st[k] for k in IONO_KEYS}
         self._pass_ids: list[int] = []
@@ -476,16 +473,18 @@ class SspSolver:
         x = v.x.tolist()
         bias_pinned, drift_pinned = v.pass_bias_pinned.tolist(), v.pass_drift_pinned.tolist()
         t0 = v.pass_t0_s.tolist()
-        estimated = ok and bool(self.st.iono_estimate)
-        ns = sizes.n_state(n_pass, self.st.iono_estimate)
+        estimated = ok and iono_estimated(self.st)
+        ns = sizes.n_state(n_pass, iono_estimated(self.st))
         cov = v.cov[:ns, :ns].copy() if ok else None
         scale = [sizes.iono_index(n_pass, p) for p in range(n_pass)]
+        n_pr, n_rr = v.pass_n_pr.tolist(), v.pass_n_rr.tolist()   # a scale needs both (iono_scale_pinned)
         clocks = [PassClock(pass_id=pid,
                             bias_m=x[sizes.bias_index(p)] if ok and not bias_pinned[p] else None,
                             drift_mps=x[sizes.drift_index(p)] if ok else None,
                             bias_pinned=bool(bias_pinned[p]), t0_s=t0[p],
-                            iono_scale=x[scale[p]] if estimated else None,
-                            iono_scale_sigma=math.sqrt(max(cov[scale[p], scale[p]], 0.0)) if estimated else None)
+                            iono_scale=x[scale[p]] if estimated and n_pr[p] and n_rr[p] else None,
+                            iono_scale_sigma=(math.sqrt(max(cov[scale[p], scale[p]], 0.0))
+                                              if estimated and n_pr[p] and n_rr[p] else None))
                   for p, pid in enumerate(self._pass_ids)]
         flags = v.meas_flags[:int(v.n_meas[0])]
         n_excluded = int(v.n_excluded[0])

@@ -20,6 +20,7 @@ from . import sizes
 from . import workspace as wsp
 from .api import InputError, SspSolver, enu_error, lla_to_ecef
 from .cli_args import parse_args
+from .kernels.ionosphere import iono_estimated
 from .measlog import LogError, read_log
 from .settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
 from .status import Status
@@ -99,10 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-iono-free", action="store_true",
                    help="keep a satellite's rows on two carriers at one epoch (X1 and X5) as two rows; by default "
                         "each such pair becomes one ionosphere-free row")
-    p.add_argument("--iono-estimate", action="store_true",
-                   help="estimate a scale of the model ionosphere per pass from the pass itself (code and "
-                        "Doppler see it with opposite signs): of the log's broadcast set, or without one of a "
-                        "constant vertical delay; a state per pass, up to 3 passes (LM only)")
+    p.add_argument("--no-iono-estimate", action="store_true",
+                   help="do not estimate the ionosphere from the pass itself; by default (LM) a scale of the model "
+                        "ionosphere per pass is a state, observed by code and Doppler seeing it with opposite signs: "
+                        "of the log's broadcast set, or without one of a constant vertical delay"),
     p.add_argument("--clock-q", metavar="WHITE,RW",
                    help="the receiver's oscillator, c^2 h0 / 2 [m^2/s] and c^2 2 pi^2 h-2 [m^2/s^3] (e.g. a premium "
                         "OCXO 3.6e-7,7.1e-8): its wander within a pass joins the covariance (consider_clock)")
@@ -139,8 +140,8 @@ def _settings_from(args) -> dict:
         s.update(use_height_aid=1, height_aid_m=h, height_aid_sigma_m=sig)
     if args.no_iono_free:
         s["iono_free"] = 0
-    if args.iono_estimate:
-        s["iono_estimate"] = 1
+    if args.no_iono_estimate:
+        s["iono_estimate"] = 0
     if args.clock_q:
         try:
             q1, q2 = (float(v) for v in args.clock_q.split(","))
@@ -172,12 +173,12 @@ def _iono_note(meas, solver, sol, args) -> str:
     if sol.n_iono_free:
         pairs = (f"{sol.n_iono_free} ionosphere-free rows (two carriers combined), {sol.n_unpaired} left out (their "
                  "other carrier missing); the other rows: ")
-    if solver.st["iono_estimate"]:
+    if iono_estimated(solver.st):
         scales = ", ".join(f"{c.iono_scale:.3f} +- {c.iono_scale_sigma:.3f}" for c in sol.clocks
                            if c.iono_scale is not None) or "none (no estimate)"
-        model = ("the log's broadcast Klobuchar set" if meas.iono_klobuchar is not None and not args.no_iono
+        model = ("the log's broadcast Klobuchar set" if solver.st["iono_model"]
                  else "a constant vertical delay (Klobuchar's 5 ns night term, 1.5 m at L1)")
-        return pairs + f"{model} times a scale per pass, estimated (--iono-estimate): {scales}"
+        return pairs + f"{model} times a scale per pass, estimated from the pass: {scales}"
     if solver.st["iono_model"]:
         return pairs + "the log's broadcast Klobuchar set ('# iono_klobuchar:'), scaled below the satellite"
     if meas.iono_klobuchar is not None and args.no_iono:

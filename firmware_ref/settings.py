@@ -82,9 +82,10 @@ SETTINGS_DTYPE = np.dtype([
     ("iono_beta2", np.float64),
     ("iono_beta3", np.float64),
     ("iono_tod0_s", np.float64),      # GPS seconds of day at receiver time 0 (the model's local time)
-    ("iono_estimate", np.int64),      # 1: a scale of the model ionosphere per pass, estimated (LM only; with
-                                      # iono_model 1, whose zero set is Klobuchar's constant night delay)
-    ("iono_scale_sigma", np.float64), # its prior: scale 1 (the model as given) with this 1-sigma
+    ("iono_estimate", np.int64),      # 1: LM estimates a scale of the model ionosphere per pass (the broadcast
+                                      # set's, or without one Klobuchar's constant night delay); GN does not
+    ("iono_scale_sigma", np.float64), # its prior: scale 1 (the model as given) with this 1-sigma (weak by
+                                      # default: exact rows without an ionosphere move by millimetres)
     ("iono_free", np.int64),          # rows of one satellite and epoch on two carriers pushed while this is 1
                                       # are combined into one ionosphere-free row (kernels/buffer.py)
     # the consider covariance (kernels/consider.py): what the models leave out, as parameters the
@@ -140,8 +141,8 @@ DEFAULTS = {
     "iono_alpha0": 0.0, "iono_alpha1": 0.0, "iono_alpha2": 0.0, "iono_alpha3": 0.0,
     "iono_beta0": 0.0, "iono_beta1": 0.0, "iono_beta2": 0.0, "iono_beta3": 0.0,
     "iono_tod0_s": 0.0,
-    "iono_estimate": 0,
-    "iono_scale_sigma": 1.0,
+    "iono_estimate": 1,
+    "iono_scale_sigma": 10.0,
     "iono_free": 1,
     # a standard atmosphere's zenith delay is good to ~2 % (5 cm of 2.3 m, the emulator's truth
     # scatter); a Klobuchar set removes about half of a day's delay (ssp-emu iono: 53-56 %)
@@ -238,12 +239,6 @@ def validate(values: dict) -> None:
     if values.get("clock_prior") and values.get("solver") == SOLVER_GN:
         raise SettingsError("setting 'clock_prior' = 1 needs the weighted solver (solver = 1, LM): the "
                             "prior is a weighted pseudo-observation, which unweighted Gauss-Newton cannot weigh")
-    if values.get("iono_estimate") and values.get("solver") == SOLVER_GN:
-        raise SettingsError("setting 'iono_estimate' = 1 needs the weighted solver (solver = 1, LM): the "
-                            "scale's prior is a weighted pseudo-observation")
-    if values.get("iono_estimate") and values.get("iono_model", IONO_KLOBUCHAR) != IONO_KLOBUCHAR:
-        raise SettingsError("setting 'iono_estimate' = 1 scales the model ionosphere and needs iono_model = 1 "
-                            "(a broadcast set, or all coefficients 0: Klobuchar's constant night delay)")
 
 
 IONO_KEYS = ("iono_model", "iono_alpha0", "iono_alpha1", "iono_alpha2", "iono_alpha3", "iono_beta0", "iono_beta1",

@@ -8,8 +8,13 @@ The workspace (``workspace.py``) is allocated from these numbers once and never 
 N_MAX = 2048          # measurement rows the buffer holds
 K_MAX = 4             # passes beyond the first (so up to K_MAX + 1 clock segments)
 P_MAX = K_MAX + 1     # clock segments (passes)
-N_STATE = 5 + 2 * K_MAX  # x, y, z, then (bias, drift) per pass (and with iono_estimate an ionosphere
-                         # scale per pass after them, as far as N_STATE holds: up to 3 passes)
+def max_state(k_max: int) -> int:
+    """State entries the workspace holds for ``k_max`` extra passes: x, y, z, (bias, drift) per pass,
+    then an ionosphere scale per pass (iono_estimate): 6 + 3 k_max."""
+    return 3 + 3 * (k_max + 1)
+
+
+N_STATE = max_state(K_MAX)
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
 MAX_CARRIERS = 4      # distinct carrier frequencies the buffer holds (X1, X5 and two more)
@@ -45,9 +50,8 @@ MAX_SEGMENTS = max_segments(K_MAX)
 
 # State layout table: (name, first index, size). The C header generator and the Python indices
 # are both derived from it; pass p's clock states sit at CLOCK0 + 2p (bias) and CLOCK0 + 2p + 1.
-# With settings.iono_estimate, pass p's ionosphere scale follows every pass's clocks, at
-# CLOCK0 + 2 n_passes + p (iono_index): the state array is not made larger for it, so a solve whose
-# state would not fit N_STATE is refused (STATE_FULL).
+# With settings.iono_estimate (LM), pass p's ionosphere scale follows every pass's clocks, at
+# CLOCK0 + 2 n_passes + p (iono_index): 5 + 2k states without it, 6 + 3k with it.
 STATE_TABLE = (
     ("pos_ecef_m", 0, 3),
     ("clock_bias_m", 3, 1),      # pass 0; pass p at 3 + 2p

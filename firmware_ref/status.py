@@ -29,7 +29,6 @@ EPHEMERIS_OVERLAP = -18  # a segment overlapping one of the same satellite alrea
 EPHEMERIS_FULL = -19    # a segment beyond the table's MAX_SEGMENTS
 CARRIER_TABLE_FULL = -20  # a row on a carrier beyond the table's MAX_CARRIERS distinct frequencies
 EPHEMERIS_IN_USE = -21  # eph_reset while rows refer to the segments (buffer_reset empties both)
-STATE_FULL = -22        # the active state would not fit N_STATE (iono_estimate with more than 3 passes)
 
 
 class Status(enum.IntEnum):
@@ -54,7 +53,6 @@ class Status(enum.IntEnum):
     EPHEMERIS_FULL = EPHEMERIS_FULL
     CARRIER_TABLE_FULL = CARRIER_TABLE_FULL
     EPHEMERIS_IN_USE = EPHEMERIS_IN_USE
-    STATE_FULL = STATE_FULL
 
     @property
     def has_estimate(self) -> bool:
@@ -90,8 +88,6 @@ MESSAGES = {
                                "frequencies",
     Status.EPHEMERIS_IN_USE: "the ephemeris table cannot be emptied while rows refer to it (reset the buffer, "
                              "which empties both)",
-    Status.STATE_FULL: "the state does not fit N_STATE: an ionosphere scale per pass (iono_estimate) fits "
-                       "beside at most 3 passes' clocks (N_STATE = 5 + 2 K_MAX)",
     Status.PASS_UNDETERMINED: "a pass cannot determine its own clock: fewer than its clock unknowns + 3 "
                               "observations, or one satellite over less than pass_min_span_s (drop it, "
                               "merge it, or set short_pass = 1 to pin its drift)",

@@ -38,7 +38,7 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
     if n_max < 1 or k_max < 0:
         raise ValueError(f"workspace sizes must be n_max >= 1 and k_max >= 0, got {n_max}, {k_max}")
     p_max = k_max + 1
-    ns = 5 + 2 * k_max
+    ns = sizes.max_state(k_max)
     n_seg = sizes.max_segments(k_max) if max_segments is None else max_segments
     if n_seg < 1:
         raise ValueError(f"the ephemeris table needs at least one segment, got max_segments = {n_seg}")
@@ -195,7 +195,7 @@ BYTES_FIXED = 16 * 4 + 8 * 8 + 4 * 8                      # counters, scalar out
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> int:
     """The footprint formula without alignment padding (the C struct adds a few bytes after runs
     of narrow fields)."""
-    ns = 5 + 2 * k_max
+    ns = sizes.max_state(k_max)
     n_seg = sizes.max_segments(k_max) if max_segments is None else max_segments
     return (BYTES_PER_ROW * n_max + BYTES_PER_SEGMENT * n_seg + BYTES_PER_STATE * ns
             + BYTES_PER_STATE2 * ns * ns + BYTES_PER_PASS * (k_max + 1) + BYTES_PER_ITER * sizes.MAX_ITER
@@ -204,7 +204,7 @@ def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_s
 
 
 def footprint_formula() -> str:
-    """The footprint as a formula in N_MAX and K_MAX (N_STATE = 5 + 2 K_MAX, MAX_SEGMENTS =
+    """The footprint as a formula in N_MAX and K_MAX (N_STATE = 6 + 3 K_MAX, MAX_SEGMENTS =
     2 (K_MAX + 1); BLOCK_ROWS and BLOCK_COLS from sizes.py), padding aside."""
     return (f"bytes = {BYTES_PER_ROW} N_MAX + {BYTES_PER_SEGMENT} MAX_SEGMENTS + {BYTES_PER_STATE2} N_STATE^2"
             f" + {BYTES_PER_STATE} N_STATE + {BYTES_PER_PASS} (K_MAX + 1) + {BYTES_PER_ITER} MAX_ITER"

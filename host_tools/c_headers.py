@@ -46,7 +46,7 @@ _PROBE_N_MAX, _PROBE_K_MAX = 1009, 6
 _SIZE_MACROS = (
     ("SSP_N_MAX", lambda n, k: n),
     ("SSP_P_MAX", lambda n, k: k + 1),
-    ("SSP_N_STATE", lambda n, k: 5 + 2 * k),
+    ("SSP_N_STATE", lambda n, k: sizes.max_state(k)),
     ("SSP_MAX_SEGMENTS", lambda n, k: sizes.max_segments(k)),
 )
 _FIXED_MACROS = (("SSP_EPH_NCOEF", sizes.EPH_NCOEF), ("SSP_MAX_ITER", sizes.MAX_ITER),
@@ -82,7 +82,7 @@ def workspace_header() -> str:
              f"#ifndef SSP_N_MAX\n#define SSP_N_MAX {sizes.N_MAX}\n#endif",
              f"#ifndef SSP_K_MAX\n#define SSP_K_MAX {sizes.K_MAX}\n#endif",
              "#define SSP_P_MAX (SSP_K_MAX + 1)",
-             "#define SSP_N_STATE (5 + 2 * SSP_K_MAX)",
+             "#define SSP_N_STATE (6 + 3 * SSP_K_MAX)   /* the ionosphere scales' 1 + K_MAX included */",
              "#define SSP_MAX_SEGMENTS (2 * (SSP_K_MAX + 1))",
              f"#define SSP_MAX_ITER {sizes.MAX_ITER}", f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}",
              f"#define SSP_MAX_CARRIERS {sizes.MAX_CARRIERS}",

@@ -296,8 +296,9 @@ def build_set(small: bool = False) -> dict:
     two_sat = _two_satellites()
     groups = []
     for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
-        g = _group(f"{sname}-default", f"{sname.upper()}, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4; "
-                   "the robust stages (exclusion, per-pass weighting) off so every iteration is traced",
+        g = _group(f"{sname}-default", f"{sname.upper()}, C/N0 weights, troposphere on, N_MAX 2048, K_MAX 4"
+                   + (", each pass's ionosphere scale estimated (the zero set's night delay)" if solver == SOLVER_LM
+                      else "") + "; the robust stages (exclusion, per-pass weighting) off so every iteration is traced",
                    {"solver": solver, "fde": 0, "reweight": 0})
         g["cases"].append(_case(f"{sname}-iov-mid", "a 61 deg Pulsar-0 pass, pseudorange + Doppler",
                                 _inputs(iov, step), near, ["nominal", "k0", "one-satellite"], g))
@@ -350,9 +351,9 @@ def build_set(small: bool = False) -> dict:
         keep &= ~((dual.t_rx_s == epochs[9]) & (dual.freq_hz > 1.3e9))
         dual = dual.select(np.flatnonzero(keep))
         for solver, sname in ((SOLVER_LM, "lm"), (SOLVER_GN, "gn")):
-            g = _group(f"{sname}-iono", f"{sname.upper()} with the broadcast (Klobuchar) ionosphere of a typical day, "
-                       "an afternoon pass whose truth is that day's ionosphere",
-                       {"solver": solver, "fde": 0, "reweight": 0,
+            g = _group(f"{sname}-iono", f"{sname.upper()} with the broadcast (Klobuchar) ionosphere of a typical "
+                       "day as given (iono_estimate 0), an afternoon pass whose truth is that day's ionosphere",
+                       {"solver": solver, "fde": 0, "reweight": 0, "iono_estimate": 0,
                         **klobuchar_settings(*broadcast_coefficients("typical"), 18.0 * 3600.0)})
             g["cases"].append(_case(f"{sname}-iono-x1", "X1, the model's delay on code and advance on carrier",
                                     _inputs(iono_x1, step), near, ["ionosphere", "k0"], g))
@@ -364,21 +365,12 @@ def build_set(small: bool = False) -> dict:
                                         "single-carrier rows are left out (UNPAIRED)", _inputs(dual, 1), near,
                                         ["ionosphere", "iono-free", "x5"], g))
             groups.append(g)
-        g = _group("lm-iono-estimate", "LM estimating a scale of the model ionosphere per pass (iono_estimate): "
-                   "the typical day's broadcast set, then the zero set (Klobuchar's constant night delay)",
-                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "iono_estimate": 1,
+        g = _group("lm-iono-estimate", "LM estimating the broadcast set's scale per pass (iono_estimate, the "
+                   "default; the lm-iono group takes the set as given)",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0,
                     **klobuchar_settings(*broadcast_coefficients("typical"), 18.0 * 3600.0)})
         g["cases"].append(_case("lm-iono-estimate-x1", "X1 on the afternoon pass, the set's scale estimated",
                                 _inputs(iono_x1, step), near, ["ionosphere", "iono-estimate", "k0"], g))
-        groups.append(g)
-        g = _group("lm-iono-estimate-night", "LM estimating each pass's scale of the zero set's constant night "
-                   "delay (iono_estimate, all coefficients 0)",
-                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "iono_estimate": 1,
-                    **klobuchar_settings((0.0,) * 4, (0.0,) * 4, 0.0)})
-        g["cases"].append(_case("lm-iono-estimate-k2", "three passes (k = 2): 3 + 3 x 3 = 12 states",
-                                _inputs(three, 4), near, ["ionosphere", "iono-estimate", "k2", "multi-pass"], g))
-        g["cases"].append(_case("fail-state-full", "five passes: 3 + 3 x 5 = 18 states do not fit N_STATE = 13",
-                                _inputs(five, 1), near, ["state-full"], g, trace=False))
         groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)

@@ -117,7 +117,8 @@ def test_the_considered_terms_grow_with_their_sigmas():
     off: the troposphere's, the ephemeris's and (with the broadcast set) the ionosphere's."""
     sc = replace(scenario("iov-outdoor-typical"), rate_hz=0.2)
     ses = emulate(sc, 4)
-    base = dict(consider_tropo_rel=0.0, consider_eph_m=0.0, consider_iono_rel=0.0)
+    # (the ionosphere's scale considered, not estimated: iono_estimate 0)
+    base = dict(consider_tropo_rel=0.0, consider_eph_m=0.0, consider_iono_rel=0.0, iono_estimate=0)
     sig = {}
     for key, kw in (("none", {}), ("tropo", {"consider_tropo_rel": 0.05}), ("eph", {"consider_eph_m": 2.0}),
                     ("iono", {"consider_iono_rel": 0.5})):

@@ -50,7 +50,8 @@ def test_three_passes_own_clocks(solver):
     parts = [exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=b, drift_mps=d)
              for k, (t, b, d) in enumerate(PASSES)]
     sol = solve(stack(*parts), solver=solver, use_tropo=0)
-    assert len(sol.clocks) == 3 and sol.cov_state.shape == (9, 9)   # 5 + 2k, k = 2
+    # 6 + 3k, k = 2 with LM (the ionosphere scales), 5 + 2k with Gauss-Newton
+    assert len(sol.clocks) == 3 and sol.cov_state.shape == ((12, 12) if solver == SOLVER_LM else (9, 9))
     assert_exact(sol, [(b, d) for _t, b, d in PASSES])
 
 

@@ -145,16 +145,18 @@ def test_the_solution_frames_carry_the_integrity_outputs(session, offline):
     finally:
         rig.close()
     got = answer.to_json_dict()["integrity"]
-    assert offline.chi2_test_passed is False           # thermal-noise weights: nominal data fail it
-    assert got["chi2_test_passed"] is False and got["weak_geometry"] == offline.weak_geometry
+    # (the frames' failed test: test_the_harness_fails_a_failed_chi_square_test_unless_allowed)
+    assert got["chi2_test_passed"] is offline.chi2_test_passed and got["weak_geometry"] == offline.weak_geometry
     assert got["n_excluded"] == offline.n_rejected and got["init_rejected"] is False
     assert abs(got["horizontal_error_bound_m"] - offline.horizontal_error_bound_m) <= 0.05
 
 
 def test_the_harness_fails_a_failed_chi_square_test_unless_allowed():
-    r = run(ReferenceDut(True), load_budgets(BUDGETS, "iov-outdoor"), scenario="iov-outdoor", seed=1, fd=True)
+    # a typical day's ionosphere: the test fails on most passes (36 of 40 measured), which the table allows
+    typical = load_budgets(BUDGETS, "iov-outdoor-typical")
+    r = run(ReferenceDut(True), typical, scenario="iov-outdoor-typical", seed=1, fd=True)
     assert r.verdict == "pass" and r.stats["chi2_pass"] is False
-    strict = {k: v for k, v in load_budgets(BUDGETS, "iov-outdoor").items() if k != "allow_integrity_fail"}
+    strict = {k: v for k, v in typical.items() if k != "allow_integrity_fail"}
     evaluate(r, strict, "reference", 0)
     failed = [c for c in r.checks if not c.passed]
     assert [c.name for c in failed] == ["integrity_chi2"] and "failed chi-square test" in failed[0].reason

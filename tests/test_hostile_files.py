@@ -75,7 +75,8 @@ def test_ssp_solve_takes_southern_and_western_coordinates(exact_log, capsys):
 
 def test_ssp_solve_exit_codes(exact_log, tmp_path, capsys):
     assert solve_main([str(exact_log), "--no-tropo"]) == 0                   # converged, test passed
-    assert solve_main([str(EXAMPLE)]) == 1                                   # converged, test FAILED
+    assert solve_main([str(EXAMPLE)]) == 0                                   # the ionosphere's scale estimated
+    assert solve_main([str(EXAMPLE), "--no-iono-estimate"]) == 1            # converged, test FAILED
     assert "chi2 test FAILED" in capsys.readouterr().out
     lines = example_lines()
     f = lines[200].split(",")
@@ -210,8 +211,8 @@ def test_refused_row_and_expected_status_are_compared(small_vectors):
     (lambda r: {"cases": {**r["cases"], "lm-iov-mid": "ok"}}, "lm-iov-mid: expected an object, got a string"),
     (lambda r: _set(r, ("lm-iov-mid", "state", 1), None), "lm-iov-mid: state[1]: expected a number, got null"),
     (lambda r: _set(r, ("lm-iov-mid", "trace", 0, "cost"), "1.0"), "trace[0].cost: expected a number, got a string"),
-    (lambda r: _set(r, ("lm-iov-mid", "trace", 0, "rhs"), [1.0]), "trace[0].rhs: 1 values, expected 5"),
-    (lambda r: _set(r, ("lm-iov-mid", "trace"), None), "trace: expected a list of 3 iterations, got null"),
+    (lambda r: _set(r, ("lm-iov-mid", "trace", 0, "rhs"), [1.0]), "trace[0].rhs: 1 values, expected 6"),
+    (lambda r: _set(r, ("lm-iov-mid", "trace"), None), "trace: expected a list of 4 iterations, got null"),
 ])
 def test_malformed_results_are_named_not_a_traceback(tmp_path, small_vectors, mutate, msg):
     vec, ref = small_vectors

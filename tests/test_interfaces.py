@@ -100,7 +100,7 @@ def test_ssp_solve_plots_the_fix_and_the_residuals(tmp_path, capsys):
 
     out = tmp_path / "fix.png"
     code = cli.main([str(Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"), "--plot", str(out)])
-    assert code == 1     # the report is printed; the chi-square test fails on thermal-noise weights
+    assert code == 0     # the report is printed; the chi-square test passes (the ionosphere's scale estimated)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20000
     assert f"wrote {out}" in capsys.readouterr().err
 
@@ -111,7 +111,7 @@ def test_ssp_solve_csv_is_one_header_and_one_fix(capsys):
     from firmware_ref import cli
 
     log = str(Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv")
-    assert cli.main([log, "--csv"]) == 1
+    assert cli.main([log, "--csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
     assert len(rows) == 1 and rows[0]["status"] == "converged" and abs(float(rows[0]["lat_deg"]) - 45.5) < 0.01
     assert cli.main([log, "--csv", "--json"]) == 2
@@ -129,7 +129,7 @@ def test_a_log_with_an_epoch_gives_a_gga_sentence(tmp_path, capsys):
     log = tmp_path / "epoch.csv"
     write_log(log, meas)
     assert read_log(log).epoch_utc == "2026-12-15T06:00:00Z"
-    assert cli.main([str(log), "--nmea"]) == 1          # printed; the chi-square test fails: quality 0
+    assert cli.main([str(log), "--nmea", "--no-iono-estimate"]) == 1   # printed; the test fails: quality 0
     gga = capsys.readouterr().out.strip()
     body, check = gga[1:].split("*")
     x = 0

@@ -124,7 +124,7 @@ def test_the_solver_s_broadcast_model_is_the_broadcast_model(level, utc0_h, freq
     with_model = _klobuchar_solver(alpha, beta, utc0_h * 3600.0, use_tropo=0)
     with_model.load(meas)
     good = with_model.solve(USER_ECEF + 300.0)
-    without = SspSolver(use_tropo=0)
+    without = SspSolver(use_tropo=0, iono_estimate=0)
     without.load(meas)
     bad = without.solve(USER_ECEF + 300.0)
     assert good.status == bad.status == 0
@@ -162,33 +162,31 @@ def test_a_pass_s_ionosphere_scale_is_estimated_to_the_truth_s(set_name, scale):
     assert good.dof == bad.dof and good.to_json_dict()["clock"][0]["iono_scale"] == good.clocks[0].iono_scale
 
 
-def test_the_ionosphere_scale_s_settings_and_state_limit_are_named():
-    """iono_estimate needs LM and a model to scale (SspSolver gives it the zero set when there is
-    no broadcast set); its scales fit N_STATE beside at most 3 passes' clocks (STATE_FULL)."""
+def test_the_ionosphere_scale_is_the_default_with_lm_and_fits_every_pass_the_state_holds():
+    """iono_estimate is on by default: LM estimates a scale per pass (without a broadcast set, of the
+    zero set's constant night delay), for as many passes as the workspace holds (6 + 3 K_MAX states);
+    Gauss-Newton, which cannot weigh the scale's prior, solves without it; a bad sigma is named."""
     from dataclasses import replace as dc_replace
 
+    from firmware_ref import sizes
     from firmware_ref.api import SspSolver
-    from firmware_ref.settings import SettingsError, make_settings
-    from firmware_ref.status import Status
+    from firmware_ref.settings import SOLVER_GN, SettingsError, make_settings
 
-    with pytest.raises(SettingsError, match="'iono_estimate' = 1 needs the weighted solver"):
-        make_settings(iono_estimate=1, solver=0, iono_model=1)
-    with pytest.raises(SettingsError, match="needs iono_model = 1"):
-        make_settings(iono_estimate=1)
     with pytest.raises(SettingsError, match="'iono_scale_sigma' = 0.0 is outside"):
         make_settings(iono_scale_sigma=0.0)
-    solver = SspSolver(iono_estimate=1)
-    assert solver.st["iono_model"] == 1 and solver.st["iono_alpha0"] == 0.0
-    ses = emulate(dc_replace(scenario("iov-outdoor-3pass"), n_passes=4, rate_hz=0.1), 1)
-    solver.load(ses.meas)
-    sol = solver.solve(None)
-    assert sol.status == Status.STATE_FULL and sol.ecef_m is None
-    assert "at most 3 passes" in sol.status.message
-    three = SspSolver(iono_estimate=1)
-    three.load(ses.meas.select(np.flatnonzero(ses.meas.pass_id != ses.meas.pass_id[-1])))
-    sol = three.solve(None)
-    assert sol.status >= 0 and len(sol.clocks) == 3 and sol.cov_state.shape == (12, 12)
-    assert all(c.iono_scale is not None for c in sol.clocks)
+    ses = emulate(dc_replace(scenario("iov-outdoor-3pass"), n_passes=sizes.P_MAX, rate_hz=0.1), 1)
+    lm = SspSolver(ignore_broadcast_iono=True)
+    assert lm.st["iono_estimate"] == 1 and lm.st["iono_model"] == 0
+    lm.load(ses.meas)
+    sol = lm.solve(None)
+    assert sol.status >= 0 and len(sol.clocks) == sizes.P_MAX
+    assert sol.cov_state.shape == (sizes.N_STATE, sizes.N_STATE) == (3 + 3 * sizes.P_MAX,) * 2
+    assert all(c.iono_scale is not None and c.iono_scale_sigma > 0.0 for c in sol.clocks)
+    gn = SspSolver(solver=SOLVER_GN)
+    gn.load(ses.meas)
+    sol = gn.solve(None)
+    assert sol.status >= 0 and sol.cov_state.shape == (3 + 2 * sizes.P_MAX,) * 2
+    assert all(c.iono_scale is None for c in sol.clocks)
 
 
 def test_a_typical_day_with_its_broadcast_set_loses_most_of_the_ionosphere_s_error():
@@ -200,7 +198,7 @@ def test_a_typical_day_with_its_broadcast_set_loses_most_of_the_ionosphere_s_err
 
     sc = scenario("iov-outdoor", utc0_h=18.0)
     sc = replace(sc, errors=replace(sc.errors, iono_level="typical"))
-    with_set, without = SspSolver(), SspSolver(ignore_broadcast_iono=True)
+    with_set, without = SspSolver(iono_estimate=0), SspSolver(ignore_broadcast_iono=True, iono_estimate=0)
     h = {True: [], False: []}
     for seed in range(1, 11):
         ses = emulate(sc, seed)

@@ -1,7 +1,10 @@
 """Issue 2, test 2: noisy Monte Carlo against the Cramer-Rao bound of the same scenario.
 
 The bound is the inverse Fisher matrix at the truth, built from a numerical Jacobian of the
-independent inertial-frame generator (not from the solver's model). With white Gaussian noise of
+independent inertial-frame generator (not from the solver's model); for LM it includes the pass's
+ionosphere scale, which LM estimates by default (its column the host's own evaluation of the zero
+set's night delay, its prior 0 +- iono_scale_sigma), and the bound on the first five states is
+that inverse's block. With white Gaussian noise of
 known sigma, the weighted LM estimate should be efficient: its sample covariance matches the bound
 within the chi-square limits of R runs, it is unbiased, and its formal covariance matches both.
 The unweighted GN estimate is not efficient; its sandwich covariance must match its own scatter.
@@ -15,7 +18,8 @@ from scipy import stats
 from firmware_ref.api import SspSolver
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
-from firmware_ref.settings import SOLVER_GN, SOLVER_LM, WEIGHT_FIXED
+from firmware_ref.settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED
+from host_tools.ionosphere import KlobucharTruth
 from host_tools.observables import exact_observables
 
 RUNS = 200
@@ -26,11 +30,12 @@ BIAS_M, DRIFT_MPS = 250.0, -7.5
 P_LIMIT = 1e-3  # two-sided probability of a false alarm per check
 
 
-def fisher_at_truth():
-    """J^T W J with position columns by central differences of the exact generator."""
+def fisher_at_truth(with_scale=True):
+    """J^T W J with position columns by central differences of the exact generator, and (with_scale)
+    the ionosphere scale's column, the zero set's delay and minus its rate, and its prior."""
     orbit = iov_orbit()
     n = T.size
-    jac = np.zeros((2 * n, 5))
+    jac = np.zeros((2 * n, 6 if with_scale else 5))
     h = 1.0
     for k in range(3):
         d = np.zeros(3)
@@ -42,8 +47,21 @@ def fisher_at_truth():
     jac[:n, 3] = 1.0
     jac[:n, 4] = T - T[0]
     jac[n:, 4] = 1.0
+    if with_scale:
+        night = exact_rows(orbit, USER_ECEF, T, ionosphere=KlobucharTruth((0.0,) * 4, (0.0,) * 4))
+        none = exact_rows(orbit, USER_ECEF, T)
+        jac[:n, 5] = night["pr_m"] - none["pr_m"]
+        jac[n:, 5] = -(night["dopp_hz"] - none["dopp_hz"]) * C_MPS / FREQ_X1_HZ
     w = np.concatenate([np.full(n, SIGMA_PR_M**-2), np.full(n, SIGMA_RR_MPS**-2)])
-    return jac.T @ (w[:, None] * jac)
+    fisher = jac.T @ (w[:, None] * jac)
+    if with_scale:
+        fisher[5, 5] += DEFAULTS["iono_scale_sigma"] ** -2
+    return fisher
+
+
+def crb_of(solver):
+    """The bound on position, bias and drift of each estimator's own state."""
+    return np.linalg.inv(fisher_at_truth(with_scale=solver == SOLVER_LM))[:5, :5]
 
 
 def enu_rotation():
@@ -70,7 +88,7 @@ def campaign():
             assert sol.status == 0
             errs.append(np.concatenate([sol.ecef_m - USER_ECEF,
                                         [sol.clocks[0].bias_m - BIAS_M, sol.clocks[0].drift_mps - DRIFT_MPS]]))
-            formal.append(sol.cov_state)
+            formal.append(sol.cov_state[:5, :5])
         results[solver] = (np.array(errs), np.mean(formal, axis=0))
     return results
 
@@ -82,7 +100,7 @@ def var_bounds(runs):
 
 def test_lm_is_efficient_nees(campaign):
     errs, _ = campaign[SOLVER_LM]
-    crb = np.linalg.inv(fisher_at_truth())
+    crb = crb_of(SOLVER_LM)
     nees = np.einsum("ri,ij,rj->r", errs, np.linalg.inv(crb), errs).sum()
     lo, hi = stats.chi2.ppf([P_LIMIT / 2, 1 - P_LIMIT / 2], 5 * RUNS)
     print(f"NEES sum {nees:.0f}, chi2({5 * RUNS}) interval [{lo:.0f}, {hi:.0f}]")
@@ -91,7 +109,7 @@ def test_lm_is_efficient_nees(campaign):
 
 def test_lm_sample_variance_matches_crb_per_axis(campaign):
     errs, formal = campaign[SOLVER_LM]
-    crb = np.linalg.inv(fisher_at_truth())
+    crb = crb_of(SOLVER_LM)
     rot = enu_rotation()
     enu = errs[:, :3] @ rot.T
     crb_enu = rot @ crb[:3, :3] @ rot.T
@@ -110,7 +128,7 @@ def test_lm_sample_variance_matches_crb_per_axis(campaign):
 
 def test_lm_formal_covariance_equals_crb(campaign):
     _, formal = campaign[SOLVER_LM]
-    crb = np.linalg.inv(fisher_at_truth())
+    crb = crb_of(SOLVER_LM)
     np.testing.assert_allclose(np.diag(formal), np.diag(crb), rtol=0.02)
 
 
@@ -120,7 +138,7 @@ def test_gn_sandwich_covariance_matches_its_scatter(campaign):
     rot = enu_rotation()
     enu = errs[:, :3] @ rot.T
     formal_enu = rot @ formal[:3, :3] @ rot.T
-    crb_enu = rot @ np.linalg.inv(fisher_at_truth())[:3, :3] @ rot.T
+    crb_enu = rot @ crb_of(SOLVER_GN)[:3, :3] @ rot.T
     for k, axis in enumerate("ENU"):
         ratio = enu[:, k].var(ddof=1) / formal_enu[k, k]
         print(f"GN {axis}: sample sigma {enu[:, k].std(ddof=1):.2f} m, sandwich "

@@ -196,17 +196,17 @@ def test_height_aiding_tightens_a_single_pass_and_is_off_by_default(tmp_path):
 
 
 def test_integrity_outputs():
-    """White noise at its stated sigma: the chi-square test passes and the bound holds. With the
-    default emulator errors (ionosphere, troposphere, clock wander the model lacks) the test fails
-    and the bound is inflated by sqrt(chi2 / dof); it is still no guarantee against unmodelled
-    systematic errors (seed 9: 34 m of error against a 28 m bound)."""
+    """White noise at its stated sigma: the chi-square test passes and the bound holds. With every
+    emulator error on a typical day (an ionosphere whose shape neither the broadcast set nor its
+    estimated scale follows, troposphere, clock wander the model lacks) the test fails and the
+    bound is inflated by sqrt(chi2 / dof)."""
     white = emulate(replace(scenario("iov-outdoor"), errors=WHITE), 9)
     s = SspSolver(use_tropo=0)
     s.load(white.meas)
     a = s.solve()
     assert a.chi2_test_passed and a.chi2 < a.chi2_threshold
     assert np.linalg.norm(enu_error(a.ecef_m, white.user_ecef)[:2]) < a.horizontal_error_bound_m
-    full = emulate(scenario("iov-outdoor"), 9)
+    full = emulate(scenario("iov-outdoor-typical"), 9)
     s.st.use_tropo = 1
     s.load(full.meas)
     b = s.solve()

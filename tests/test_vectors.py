@@ -127,7 +127,7 @@ def test_c_headers_compile_and_carry_the_values(tmp_path, vector_set):
                      f"    if (ssp_vec_lm_k2_pr_m[0] != {pr0.hex()}) return 2;",
                      f"    if (ssp_vec_lm_k2_expected_state[0] != {x0.hex()}) return 3;",
                      f"    if (ssp_vec_lm_k2_expected_iterations != {case['expected']['iterations']}) return 4;",
-                     "    if (SSP_N_STATE != 13 || SSP_STATE_CLOCK_BIAS_M != 3) return 5;",
+                     "    if (SSP_N_STATE != 18 || SSP_STATE_CLOCK_BIAS_M != 3) return 5;",   # 6 + 3 K_MAX
                      "    printf(\"%zu\\n\", sizeof(ssp_workspace_t));",
                      "    return 0;", "}", ""])
     (tmp_path / "main.c").write_text(src)

@@ -34,7 +34,7 @@ ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 6, the 
 
 import numba
 
-from ..settings import IONO_KLOBUCHAR
+from .ionosphere import iono_estimated, iono_modelled
 
 SUMS_PER_PASS = 27     # 3 x 6 running sums, 3 x 3 position block; 27 (K_MAX + 1) <= N_STATE^2
 _EPH = 18              # where a pass's position block starts in its sums
@@ -44,7 +44,7 @@ _EPH = 18              # where a pass's position block starts in its sums
 def consider_flags(st):
     """(troposphere, ionosphere, clock, ephemeris): which considered terms the settings ask for."""
     tropo = st.consider_tropo_rel > 0.0 and st.use_tropo == 1
-    iono = st.iono_model == IONO_KLOBUCHAR and st.consider_iono_rel > 0.0 and st.iono_estimate == 0
+    iono = iono_modelled(st) and st.consider_iono_rel > 0.0 and not iono_estimated(st)
     clock = st.consider_clock == 1 and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0)
     return tropo, iono, clock, st.consider_eph_m > 0.0
 
@@ -73,7 +73,7 @@ def consider_observation(ws, st, middle, p, b, is_code, tau, w, h, v, d_tropo, d
     g = ws.cov
     sums = ws.chol.reshape(ws.chol.size)
     o = p * SUMS_PER_PASS
-    ne = 6 if st.iono_estimate == 1 else 5
+    ne = 6 if iono_estimated(st) else 5
     for e in range(ne):
         ia = _entry(e, b, v)
         g[0, ia] += w * d_tropo * h[e]
@@ -148,7 +148,7 @@ def consider_finish(ws, st, nmat, middle):
     if eph:
         sums = ws.chol.reshape(ws.chol.size)
         v2 = st.consider_eph_m * st.consider_eph_m
-        ne = 6 if st.iono_estimate == 1 else 5
+        ne = 6 if iono_estimated(st) else 5
         for p in range(ws.n_pass):
             o = p * SUMS_PER_PASS + _EPH
             b = 3 + 2 * p

@@ -10,6 +10,7 @@ from ..settings import SOLVER_GN
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .consider import consider_finish, consider_flags
 from .geometry import enu_basis, geodetic_from_ecef
+from .ionosphere import iono_estimated, iono_scale_pinned
 from .linalg import cholesky, cholesky_inverse, matmul
 from .normal import ACC_CONSIDER, ACC_SANDWICH, ACC_WEIGHTED, accumulate
 
@@ -56,9 +57,15 @@ def _covariance(ws, st):
         for a in range(ns):
             for c in range(ns):
                 ws.cov[a, c] = ws.chol[a, c]
+    estimate = iono_estimated(st)
     for p in range(ws.n_pass):
-        for k in (3 + 2 * p, 4 + 2 * p):
-            pinned = ws.pass_bias_pinned[p] if k == 3 + 2 * p else ws.pass_drift_pinned[p]
+        for k in (3 + 2 * p, 4 + 2 * p, 3 + 2 * ws.n_pass + p):
+            if k == 3 + 2 * p:
+                pinned = ws.pass_bias_pinned[p]
+            elif k == 4 + 2 * p:
+                pinned = ws.pass_drift_pinned[p]
+            else:
+                pinned = estimate and iono_scale_pinned(ws, p)
             if pinned:
                 for a in range(ns):
                     ws.cov[k, a] = 0.0

@@ -10,6 +10,7 @@ from .. import status as st_codes
 from ..settings import SOLVER_GN
 from ..workspace import HAS_DOPP, HAS_PR
 from .ephemeris import _finite
+from .ionosphere import iono_estimated, iono_scale_prior
 from .linalg import cholesky, cholesky_solve
 from .normal import ACC_COST, ACC_UNWEIGHTED, ACC_WEIGHTED, _radius, accumulate
 
@@ -26,12 +27,12 @@ def init_clocks(ws, st):
     """Clock states from the data at the current position: drift = mean range-rate residual,
     bias = mean pseudorange residual after the drift, per pass. Linear, so one pass over the data
     spares the estimator iterations (and LM damping) on states it could solve exactly. The
-    ionosphere scales (iono_estimate) start at 1: the model as given."""
+    ionosphere scales (iono_estimate) start at their prior (1 with a broadcast set, 0 without)."""
     for p in range(ws.n_pass):
         ws.x[3 + 2 * p] = 0.0
         ws.x[4 + 2 * p] = 0.0
-        if st.iono_estimate == 1:
-            ws.x[3 + 2 * ws.n_pass + p] = 1.0
+        if iono_estimated(st):
+            ws.x[3 + 2 * ws.n_pass + p] = iono_scale_prior(st)
     accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
     for p in range(ws.n_pass):
         s_rr = 0.0

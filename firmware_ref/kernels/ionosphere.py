@@ -21,6 +21,7 @@ import math
 import numba
 
 from ..constants import C_MPS
+from ..settings import IONO_KLOBUCHAR, SOLVER_GN
 
 FREQ_L1_HZ = 1575.42e6        # the model's delay is for GPS L1
 IONO_SHELL_M = 350e3          # the layer's peak (and the thin shell of the truth's pierce point)
@@ -30,6 +31,35 @@ NIGHT_S = 5e-9                # the model's constant night delay
 PER_MIN_S = 72000.0           # the shortest period of the daytime cosine
 PHI_I_MAX_SC = 0.416          # the pierce point's latitude is clipped to +-75 deg
 DAY_X_MAX = 1.57              # |x| below this: daytime
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def iono_estimated(st):
+    """Each pass's scale of the model ionosphere is a state (iono_estimate, with LM: Gauss-Newton
+    cannot weigh the scale's prior and solves without it)."""
+    return st.iono_estimate == 1 and st.solver != SOLVER_GN
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def iono_modelled(st):
+    """The rows carry the model ionosphere: a broadcast set (iono_model), or without one, when its
+    scale is estimated, the zero set's constant night delay (klobuchar: no amplitude)."""
+    return st.iono_model == IONO_KLOBUCHAR or iono_estimated(st)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def iono_scale_prior(st):
+    """Where each pass's scale starts and what its prior holds it to: 1 with a broadcast set (the
+    set as given), 0 without one (no ionosphere known; the zero set's night delay is its shape)."""
+    return 1.0 if st.iono_model == IONO_KLOBUCHAR else 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def iono_scale_pinned(ws, p):
+    """Pass p's scale is held at its prior (iono_scale_prior): only code and Doppler together observe it
+    (their divergence); from one of them alone it trades with the position (measured on exact
+    rows: a code-only fix 18 m off, a Doppler-only one 4 m, at a prior sigma of 10)."""
+    return ws.pass_n_pr[p] == 0 or ws.pass_n_rr[p] == 0
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -73,6 +103,8 @@ def klobuchar(st, lat_sc, lon_sc, s_el, ue, un, h, tod_s):
     t = (4.32e4 * lam_i + tod_s) % 86400.0
     # amplitude and period of the daytime term, each clipped (a clipped term has no slope)
     amp, damp = _poly3(st.iono_alpha0, st.iono_alpha1, st.iono_alpha2, st.iono_alpha3, phi_m)
+    if st.iono_model != IONO_KLOBUCHAR:
+        amp, damp = 0.0, 0.0    # no set (iono_estimated): the night delay alone, whatever the terms hold
     if amp < 0.0:
         amp, damp = 0.0, 0.0
     per, dper = _poly3(st.iono_beta0, st.iono_beta1, st.iono_beta2, st.iono_beta3, phi_m)

@@ -12,13 +12,13 @@ import math
 
 import numba
 
-from ..settings import IONO_KLOBUCHAR, SOLVER_GN
+from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .consider import consider_begin, consider_observation
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
-from .ionosphere import row_iono
+from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, row_iono
 from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
@@ -264,8 +264,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     pr_m, rr_mps = ws.meas_pr_m, ws.meas_rr_mps
     res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
     blk = ws.block_scratch
-    iono = st.iono_model == IONO_KLOBUCHAR
-    estimate = iono and st.iono_estimate == 1   # pass p's scale at x[v0 + p] (settings_check: LM only)
+    iono = iono_modelled(st)
+    estimate = iono_estimated(st)   # pass p's scale at x[v0 + p]
     v0 = 3 + 2 * ws.n_pass
     lat_sc, lon_sc, en = iono_site(rx, ry, rz) if iono else (0.0, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     i0 = 0
@@ -324,7 +324,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         _symmetrize(nmat, ns)
         if with_aux:
             _symmetrize(aux, ns)
-        _pin_unobservable(ws, nmat, rhs, aux, with_aux)
+        _pin_unobservable(ws, nmat, rhs, aux, with_aux, estimate)
     if st.solver == SOLVER_GN:
         return chi2, 0.5 * cost_unw
     return chi2, 0.5 * chi2
@@ -376,14 +376,16 @@ def _clock_prior(ws, st, x, build, nmat, rhs):
 
 @numba.njit(cache=True, error_model="numpy")
 def _iono_scale_prior(ws, st, x, v0, build, nmat, rhs):
-    """Each pass's ionosphere scale (settings.iono_estimate) observed as 1, the model as given,
-    with sigma iono_scale_sigma: its chi-square term (returned) and, with build, its weight. A pass
-    whose rows carry no ionosphere (ionosphere-free rows only) keeps its scale at 1 through it."""
+    """Each pass's ionosphere scale (settings.iono_estimate) observed as its prior (1 with a
+    broadcast set, 0 without), with sigma iono_scale_sigma: its chi-square term (returned) and, with
+    build, its weight. A pass whose rows carry no ionosphere (ionosphere-free rows only) keeps its
+    scale at the prior through it."""
     w = 1.0 / (st.iono_scale_sigma * st.iono_scale_sigma)
+    prior = iono_scale_prior(st)
     chi2 = 0.0
     for p in range(ws.n_pass):
         v = v0 + p
-        res = 1.0 - x[v]
+        res = prior - x[v]
         chi2 += w * res * res
         if build:
             nmat[v, v] += w
@@ -404,16 +406,18 @@ def _pin_one(nmat, rhs, aux, k, ns, with_aux):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _pin_unobservable(ws, nmat, rhs, aux, with_aux):
-    """A Doppler-only pass has no bias information, an empty pass none at all: hold those states
-    (identity rows, zero right-hand side) so the factorisation stays regular and says nothing
-    false about them."""
+def _pin_unobservable(ws, nmat, rhs, aux, with_aux, estimate):
+    """A Doppler-only pass has no bias information, an empty pass none at all, a pass without both
+    code and Doppler none on its ionosphere scale: hold those states (identity rows, zero
+    right-hand side) so the factorisation stays regular and says nothing false about them."""
     ns = ws.n_state
     for p in range(ws.n_pass):
         if ws.pass_bias_pinned[p]:
             _pin_one(nmat, rhs, aux, 3 + 2 * p, ns, with_aux)
         if ws.pass_drift_pinned[p]:
             _pin_one(nmat, rhs, aux, 4 + 2 * p, ns, with_aux)
+        if estimate and iono_scale_pinned(ws, p):
+            _pin_one(nmat, rhs, aux, 3 + 2 * ws.n_pass + p, ns, with_aux)
 
 
 @numba.njit(cache=True, error_model="numpy")

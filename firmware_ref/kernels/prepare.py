@@ -7,10 +7,10 @@ import numba
 import numpy as np
 
 from .. import status as st_codes
-from ..settings import BOUNDS, IONO_KLOBUCHAR, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
+from ..settings import BOUNDS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, WEIGHT_CN0
 from ..workspace import EXCL_PR, EXCL_RR, HAS_CN0, HAS_DOPP, HAS_PR, UNPAIRED
 from .ephemeris import row_sv
-from .ionosphere import FREQ_L1_HZ
+from .ionosphere import FREQ_L1_HZ, iono_estimated
 from .models import chip_rate_for, dll_variance_coefficients, fll_variance_coefficients, iono_free_gains
 
 PASS_MIN_EXTRA_OBS = 3      # a pass must carry this many observations beyond its own clock unknowns:
@@ -60,8 +60,7 @@ def settings_check(st, max_iter_slots):
           and _in(st.consider_tropo_rel, b.consider_tropo_rel) and _in(st.consider_iono_rel, b.consider_iono_rel)
           and _in(st.consider_clock, b.consider_clock) and _in(st.consider_eph_m, b.consider_eph_m)
           and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m
-          and not (st.clock_prior and st.solver == SOLVER_GN)
-          and not (st.iono_estimate and (st.solver == SOLVER_GN or st.iono_model != IONO_KLOBUCHAR)))
+          and not (st.clock_prior and st.solver == SOLVER_GN))
     return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
 
 
@@ -86,9 +85,8 @@ def prepare(ws, st):
             n_obs += 1
         if flags & HAS_DOPP and not flags & EXCL_RR:
             n_obs += 1
-    ws.n_state = 3 + (3 if st.iono_estimate else 2) * ws.n_pass
-    if ws.n_state > ws.x.shape[0]:
-        return st_codes.STATE_FULL
+    estimate = iono_estimated(st)
+    ws.n_state = 3 + (3 if estimate else 2) * ws.n_pass
     n_unknown = 3
     undetermined = False
     for p in range(ws.n_pass):
@@ -106,7 +104,7 @@ def prepare(ws, st):
         n_unknown += clock_unknowns
     n_obs += 1 if st.use_height_aid else 0
     n_obs += 2 * clock_prior_links(ws, st)
-    if st.iono_estimate:
+    if estimate:
         # one scale per pass and its prior, one pseudo-observation: the degrees of freedom stay
         n_unknown += ws.n_pass
         n_obs += ws.n_pass

@@ -59,7 +59,7 @@ def offset_init(truth_ecef, offset_m: float, rng: np.random.Generator) -> np.nda
 def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: int, rate_hz: float,
                            oscillator: str, oscillator_scale: float = 1.0, mask_deg: float = 0.0,
                            max_passes: int = 3, label: str = "", errors: str = "default",
-                           clock_prior: bool = False) -> list[dict]:
+                           clock_prior: bool = False, iono_estimate: int = 1) -> list[dict]:
     """Table 3's unit of work: every whole pass of each satellite over a user at (lat, 0, 0) in
     ``days``, solved alone and with the next one and two passes (per-pass clock states), from a
     cold start. One receiver clock runs through each satellite's passes. ``errors="none"``: exact
@@ -74,7 +74,7 @@ def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: in
     # solve's consecutive passes by its random walk
     prior = ({"clock_prior": 1, **clock_prior_q(clock_oscillator(oscillator).scaled(oscillator_scale))}
              if clock_prior else {})
-    solver = SspSolver(use_tropo=1 if sc.errors.troposphere else 0, **prior)
+    solver = SspSolver(use_tropo=1 if sc.errors.troposphere else 0, iono_estimate=int(iono_estimate), **prior)
     out = []
     for sv in svs:
         orbit = orbits[sv]
@@ -150,11 +150,13 @@ def error_config(sc: Scenario, init: str) -> dict:
                       f"at 100 s; white + random-walk FM)",
         "noise model": f"DLL/FLL thermal noise from C/N0 (FLL {sc.fll_bw_hz:g} Hz); the solver weights with the same",
         "atmosphere": f"troposphere: standard model x (1 + N(0, {err.tropo_scale_sigma:g})), solver models it; "
-                      + (f"ionosphere: {err.vtec_tecu:g} TECU residual, not modelled" if err.iono_level == "residual"
+                      + (f"ionosphere: {err.vtec_tecu:g} TECU residual, no broadcast set; the solver estimates its "
+                         "scale per pass (a constant vertical delay's)" if err.iono_level == "residual"
                          else f"ionosphere: the {err.iono_level} day's truth (ssp-emu iono), "
                               + ("X1 + X5 pairs combined by the solver (ionosphere-free), the broadcast Klobuchar set "
                                  "on rows without a partner" if sc.signal == "X1+X5"
-                                 else "its broadcast Klobuchar set applied by the solver"))
+                                 else "its broadcast Klobuchar set applied by the solver, its scale estimated per "
+                                      "pass"))
                       if err.ionosphere else "troposphere modelled; no ionosphere",
         "ephemeris": f"{err.eph_pos_sigma_m:g} m per axis (constant + once per revolution), "
                      f"sat clock {err.sat_clock_sigma_m:g} m" if err.ephemeris else "exact",

@@ -113,7 +113,8 @@ def _table3_chunks(o: dict) -> list[Chunk]:
                              dict(lat_deg=float(lat), svs=group, days=o["days"], seed=o["seed"],
                                   rate_hz=o["rate"], oscillator=o["oscillator"],
                                   oscillator_scale=o.get("oscillator_scale", 1.0), label=o.get("label", ""),
-                                  clock_prior=bool(o.get("clock_prior", 0)))))
+                                  clock_prior=bool(o.get("clock_prior", 0)),
+                                  iono_estimate=int(o.get("iono_estimate", 1)))))
     return out
 
 
@@ -174,7 +175,8 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
     write_summary(summary, out)
     _cdf_plot(groups, out / "figure1_cdf.png",
               f"{len(records)} solves, FOC, {o['days']:g} days, {o['rate']:g} Hz, {o['oscillator']}, cold start"
-              + (", clock prior" if o.get("clock_prior") else ""))
+              + (", clock prior" if o.get("clock_prior") else "")
+              + ("" if o.get("iono_estimate", 1) else ", ionosphere scale not estimated"))
     sc = Scenario("table3", "", "pulsar-foc", (0.0, 0.0, 0.0), rate_hz=o["rate"], mask_deg=0.0,
                   oscillator=o["oscillator"], oscillator_scale=o.get("oscillator_scale", 1.0))
     n_sats = o["satellites"] or len(FOC_SATELLITES)
@@ -199,7 +201,10 @@ TABLE3_OPTIONS = {"days": (3.0, "days of passes"), "lats": ([0.0, 30.0, 60.0], "
                   "rate": (0.2, "measurement rate [Hz]"), "oscillator": ("ocxo", "receiver oscillator class"),
                   "chunk_satellites": (6, "satellites per chunk"),
                   "clock_prior": (0, "1: the solver links consecutive passes' clocks by the receiver "
-                                     "oscillator's random walk (settings clock_prior, from its h0 and h-2)")}
+                                     "oscillator's random walk (settings clock_prior, from its h0 and h-2)"),
+                  "iono_estimate": (1, "1 (the solver's default): it estimates a scale of its ionosphere model per "
+                                       "pass (settings iono_estimate; without a broadcast set, a constant vertical "
+                                       "delay); 0: no ionosphere model")}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,13 +221,14 @@ def _seeds(o: dict) -> list[int]:
 
 
 # (the paper's case, scenario, initialisation, prior offset, solver variant); the typical day's outdoor
-# cases are the same pass with the whole truth ionosphere: X1 with its broadcast set, X1 with the set's
-# scale estimated per pass, and X1 + X5 combined
-TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0, ""), ("outdoor", "iov-outdoor-typical", "cold", 0.0, ""),
-                ("outdoor", "iov-outdoor-typical", "cold", 0.0, "iono-estimate"),
+# cases are the same pass with the whole truth ionosphere: X1 with its broadcast set as given, X1 with
+# the set's scale estimated per pass (the default), and X1 + X5 combined
+TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0, ""),
+                ("outdoor", "iov-outdoor-typical", "cold", 0.0, "set-as-given"),
+                ("outdoor", "iov-outdoor-typical", "cold", 0.0, ""),
                 ("outdoor", "iov-outdoor-dual", "cold", 0.0, ""),
                 ("indoor", "iov-indoor", "cold", 0.0, ""), ("indoor", "iov-indoor", "offset", 1000.0, "")]
-TABLE4_VARIANTS = {"": {}, "iono-estimate": {"iono_estimate": 1}}   # the solver settings of each variant
+TABLE4_VARIANTS = {"": {}, "set-as-given": {"iono_estimate": 0}}   # the solver settings of each variant
 
 
 def _table4_key(name: str, init: str, variant: str) -> str:
@@ -270,8 +276,8 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
         init_txt = "cold start" if init == "cold" else f"prior {_off / 1000:g} km off"
         day = {"iov-outdoor-typical": ", typical day, X1 with the broadcast set",
                "iov-outdoor-dual": ", typical day, X1 + X5 ionosphere-free"}.get(name, "")
-        if variant == "iono-estimate":
-            day += ", its scale estimated per pass"
+        if name == "iov-outdoor-typical":
+            day += " as given" if variant == "set-as-given" else ", its scale estimated per pass"
         rows.append([f"{label}{day} ({init_txt})", len(rs)]
                     + [f"{fmt_m(st[k]['abs50'])} / {fmt_m(st[k]['abs68'])} ({paper[k]:+.2f})"
                        for k in ("east", "north", "up", "h", "3d")]
@@ -294,9 +300,10 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
     return "\n\n".join([
         f"### Table 4: Pulsar-0, one pass over Montreal, {o['seeds']} seeds",
         "Each cell: median |error| / 68th percentile |error| [m] over the seeds (the paper's single signed "
-        "value in brackets). The formal sigma_h carries the tracking noise and what the models leave out by "
-        "default (troposphere, ephemeris, broadcast ionosphere: the consider covariance), not the clock's "
-        "wander (the oscillator is not stated to the solver here).",
+        "value in brackets). The formal sigma_h carries the tracking noise, the ionosphere's scale (a state by "
+        "default; with the set as given, considered) and what the models leave out by default (troposphere, "
+        "ephemeris: the consider covariance), not the clock's wander (the oscillator is not stated to the "
+        "solver here).",
         md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h [m]"], rows),
         *budgets,
         "![Table 4 scatter](table4_scatter.png)"])

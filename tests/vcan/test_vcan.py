@@ -69,8 +69,8 @@ def offline(session, tmp_path_factory):
     with open(out, "w") as f:
         stdout, sys.stdout = sys.stdout, f
         try:
-            # exit 1: a fix, but its chi-square test fails (thermal-noise weights on nominal data)
-            assert ssp_solve.main([str(log), "--json"]) == 1
+            # exit 0: a fix whose chi-square test passes (the ionosphere's scale estimated)
+            assert ssp_solve.main([str(log), "--json"]) == 0
         finally:
             sys.stdout = stdout
     return np.array(json.loads(out.read_text())["ecef_m"])

@@ -120,8 +120,8 @@ typedef struct {
 #define SSP_DEFAULT_IONO_BETA2 0x0.0p+0  /* range [-8388608.0, 8388608.0] */
 #define SSP_DEFAULT_IONO_BETA3 0x0.0p+0  /* range [-8388608.0, 8388608.0] */
 #define SSP_DEFAULT_IONO_TOD0_S 0x0.0p+0  /* range [0.0, 86400.0] */
-#define SSP_DEFAULT_IONO_ESTIMATE 0  /* range [0, 1] */
-#define SSP_DEFAULT_IONO_SCALE_SIGMA 0x1.0000000000000p+0  /* range [0.001, 1000.0] */
+#define SSP_DEFAULT_IONO_ESTIMATE 1  /* range [0, 1] */
+#define SSP_DEFAULT_IONO_SCALE_SIGMA 0x1.4000000000000p+3  /* range [0.001, 1000.0] */
 #define SSP_DEFAULT_IONO_FREE 1  /* range [0, 1] */
 #define SSP_DEFAULT_CONSIDER_TROPO_REL 0x1.47ae147ae147bp-6  /* range [0.0, 1.0] */
 #define SSP_DEFAULT_CONSIDER_IONO_REL 0x1.0000000000000p-1  /* range [0.0, 2.0] */

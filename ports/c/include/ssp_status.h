@@ -24,7 +24,6 @@
 #define SSP_EPHEMERIS_FULL (-19)  /* ephemeris table full (MAX_SEGMENTS segments) */
 #define SSP_CARRIER_TABLE_FULL (-20)  /* carrier table full: the buffer holds rows on at most MAX_CARRIERS distinct carrier frequencies */
 #define SSP_EPHEMERIS_IN_USE (-21)  /* the ephemeris table cannot be emptied while rows refer to it (reset the buffer, which empties both) */
-#define SSP_STATE_FULL (-22)  /* the state does not fit N_STATE: an ionosphere scale per pass (iono_estimate) fits beside at most 3 passes' clocks (N_STATE = 5 + 2 K_MAX) */
 
 /* the name a results file gives a status (Status(code).name.lower()) */
 static inline const char *ssp_status_name(int code)
@@ -49,7 +48,6 @@ static inline const char *ssp_status_name(int code)
     case SSP_EPHEMERIS_FULL: return "ephemeris_full";
     case SSP_CARRIER_TABLE_FULL: return "carrier_table_full";
     case SSP_EPHEMERIS_IN_USE: return "ephemeris_in_use";
-    case SSP_STATE_FULL: return "state_full";
     default: return "unknown";
     }
 }

@@ -14,7 +14,7 @@
 SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono, int *clock, int *eph)
 {
     *tropo = st->consider_tropo_rel > 0.0 && st->use_tropo == 1;
-    *iono = st->iono_model == SSP_IONO_KLOBUCHAR && st->consider_iono_rel > 0.0 && st->iono_estimate == 0;
+    *iono = ssp_iono_modelled(st) && st->consider_iono_rel > 0.0 && !ssp_iono_estimated(st);
     *clock = st->consider_clock == 1 && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
     *eph = st->consider_eph_m > 0.0;
 }
@@ -82,7 +82,7 @@ SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t 
                                       double d_iono)
 {
     double *sums = &ws->chol[0][0];
-    int o = p * CONSIDER_SUMS_PER_PASS, e, a, k, ne = st->iono_estimate == 1 ? 6 : 5;
+    int o = p * CONSIDER_SUMS_PER_PASS, e, a, k, ne = ssp_iono_estimated(st) ? 6 : 5;
     for (e = 0; e < ne; e++) {
         int ia = entry(e, b, v);
         ws->cov[0][ia] += w * d_tropo * h[e];
@@ -98,7 +98,7 @@ SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t 
 SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, ssp_mat_t *middle)
 {
     const double *sums = &ws->chol[0][0];
-    int ns = ws->n_state, tropo, iono, clock, eph, j, a, c, p, k, e, f, ne = st->iono_estimate == 1 ? 6 : 5;
+    int ns = ws->n_state, tropo, iono, clock, eph, j, a, c, p, k, e, f, ne = ssp_iono_estimated(st) ? 6 : 5;
     ssp_consider_flags(st, &tropo, &iono, &clock, &eph);
     (void)clock;
     for (j = 0; j < 1 + ws->n_pass; j++) {

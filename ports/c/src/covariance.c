@@ -75,9 +75,19 @@ SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)
                 ws->cov[a][c] = ws->chol[a][c];
     }
     for (p = 0; p < ws->n_pass; p++) {
-        int k;
-        for (k = 3 + 2 * p; k <= 4 + 2 * p; k++) {
-            int pinned = k == 3 + 2 * p ? ws->pass_bias_pinned[p] : ws->pass_drift_pinned[p];
+        int k, j;
+        for (j = 0; j < 3; j++) {
+            int pinned;
+            if (j == 0) {
+                k = 3 + 2 * p;
+                pinned = ws->pass_bias_pinned[p];
+            } else if (j == 1) {
+                k = 4 + 2 * p;
+                pinned = ws->pass_drift_pinned[p];
+            } else {
+                k = 3 + 2 * ws->n_pass + p;
+                pinned = ssp_iono_estimated(st) && ssp_iono_scale_pinned(ws, p);
+            }
             if (pinned)
                 for (a = 0; a < ns; a++) {
                     ws->cov[k][a] = 0.0;

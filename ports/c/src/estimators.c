@@ -12,8 +12,8 @@ SSP_API void ssp_init_clocks(ssp_workspace_t *ws, const ssp_settings_t *st)
     for (p = 0; p < ws->n_pass; p++) {
         ws->x[3 + 2 * p] = 0.0;
         ws->x[4 + 2 * p] = 0.0;
-        if (st->iono_estimate == 1)
-            ws->x[3 + 2 * ws->n_pass + p] = 1.0;   /* the ionosphere scales start at the model as given */
+        if (ssp_iono_estimated(st))
+            ws->x[3 + 2 * ws->n_pass + p] = ssp_iono_scale_prior(st);   /* 1 with a broadcast set, 0 without */
     }
     ssp_accumulate(ws, st, ws->x, SSP_ACC_COST, ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
     for (p = 0; p < ws->n_pass; p++) {

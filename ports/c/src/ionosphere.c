@@ -5,6 +5,26 @@
 
 #include "ssp_internal.h"
 
+SSP_API int ssp_iono_estimated(const ssp_settings_t *st)
+{
+    return st->iono_estimate == 1 && st->solver != SSP_SOLVER_GN;
+}
+
+SSP_API int ssp_iono_modelled(const ssp_settings_t *st)
+{
+    return st->iono_model == SSP_IONO_KLOBUCHAR || ssp_iono_estimated(st);
+}
+
+SSP_API double ssp_iono_scale_prior(const ssp_settings_t *st)
+{
+    return st->iono_model == SSP_IONO_KLOBUCHAR ? 1.0 : 0.0;
+}
+
+SSP_API int ssp_iono_scale_pinned(const ssp_workspace_t *ws, int p)
+{
+    return ws->pass_n_pr[p] == 0 || ws->pass_n_rr[p] == 0;
+}
+
 SSP_API double ssp_iono_share_below(double altitude_m)
 {
     return exp(-exp(-(altitude_m - SSP_IONO_SHELL_M) / SSP_IONO_TOPSIDE_SCALE_M));
@@ -56,6 +76,10 @@ static void klobuchar(const ssp_settings_t *st, double lat_sc, double lon_sc, do
     if (t < 0.0)
         t += 86400.0;
     poly3(st->iono_alpha0, st->iono_alpha1, st->iono_alpha2, st->iono_alpha3, phi_m, &amp, &damp);
+    if (st->iono_model != SSP_IONO_KLOBUCHAR) {
+        amp = 0.0;   /* no set (iono_estimated): the night delay alone, whatever the terms hold */
+        damp = 0.0;
+    }
     if (amp < 0.0) {
         amp = 0.0;
         damp = 0.0;

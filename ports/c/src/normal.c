@@ -192,15 +192,15 @@ static void add_column(ssp_mat_t *nmat, double *rhs, int b, int v, const double 
     nmat[v][v] += wv * hv;
 }
 
-/* each pass's ionosphere scale observed as 1 with sigma iono_scale_sigma (normal.py _iono_scale_prior) */
+/* each pass's ionosphere scale observed as its prior with sigma iono_scale_sigma (normal.py _iono_scale_prior) */
 static double iono_scale_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int v0,
                                int build, ssp_mat_t *nmat, double *rhs)
 {
-    double w = 1.0 / (st->iono_scale_sigma * st->iono_scale_sigma), chi2 = 0.0;
+    double w = 1.0 / (st->iono_scale_sigma * st->iono_scale_sigma), chi2 = 0.0, prior = ssp_iono_scale_prior(st);
     int p;
     for (p = 0; p < ws->n_pass; p++) {
         int v = v0 + p;
-        double res = 1.0 - x[v];
+        double res = prior - x[v];
         chi2 += w * res * res;
         if (build) {
             nmat[v][v] += w;
@@ -225,8 +225,10 @@ static void pin_one(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int k, int ns,
     rhs[k] = 0.0;
 }
 
-/* a Doppler-only pass has no bias information, an empty pass none at all: hold those states */
-static void pin_unobservable(const ssp_workspace_t *ws, ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int with_aux)
+/* a Doppler-only pass has no bias information, an empty pass none at all, a pass without both code and
+ * Doppler none on its ionosphere scale: hold those states */
+static void pin_unobservable(const ssp_workspace_t *ws, ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int with_aux,
+                             int estimate)
 {
     int p;
     for (p = 0; p < ws->n_pass; p++) {
@@ -234,6 +236,8 @@ static void pin_unobservable(const ssp_workspace_t *ws, ssp_mat_t *nmat, double 
             pin_one(nmat, rhs, aux, 3 + 2 * p, ws->n_state, with_aux);
         if (ws->pass_drift_pinned[p])
             pin_one(nmat, rhs, aux, 4 + 2 * p, ws->n_state, with_aux);
+        if (estimate && ssp_iono_scale_pinned(ws, p))
+            pin_one(nmat, rhs, aux, 3 + 2 * ws->n_pass + p, ws->n_state, with_aux);
     }
 }
 
@@ -283,8 +287,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
 {
     int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux;
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
-    int iono = st->iono_model == SSP_IONO_KLOBUCHAR;
-    int estimate = iono && st->iono_estimate == 1, v0 = 3 + 2 * ws->n_pass;   /* pass p's scale at x[v0 + p] */
+    int iono = ssp_iono_modelled(st);
+    int estimate = ssp_iono_estimated(st), v0 = 3 + 2 * ws->n_pass;   /* pass p's scale at x[v0 + p] */
     ssp_site_t site;
     ssp_iono_site_t is = {0.0, 0.0, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
     int a, c, i0 = 0;
@@ -371,7 +375,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         symmetrize(nmat, ns);
         if (with_aux)
             symmetrize(aux, ns);
-        pin_unobservable(ws, nmat, rhs, aux, with_aux);
+        pin_unobservable(ws, nmat, rhs, aux, with_aux, estimate);
     }
     *chi2_out = chi2;
     *cost_out = st->solver == SSP_SOLVER_GN ? 0.5 * cost_unw : 0.5 * chi2;

@@ -8,9 +8,7 @@ SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots)
 {
     /* the ranges are generated from settings.RANGES into ssp_settings.h */
     return ssp_settings_in_range(st) && st->max_iter <= max_iter_slots
-           && !(st->clock_prior && st->solver == SSP_SOLVER_GN)
-           && !(st->iono_estimate && (st->solver == SSP_SOLVER_GN || st->iono_model != SSP_IONO_KLOBUCHAR))
-           ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
+           && !(st->clock_prior && st->solver == SSP_SOLVER_GN) ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
 }
 
 /* row i's variance of one observable: its carrier's tracking noise at its C/N0, lin u (1 + quad u)
@@ -144,9 +142,7 @@ SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
         if ((flags & SSP_HAS_DOPP) && !(flags & SSP_EXCL_RR))
             n_obs += 1;
     }
-    ws->n_state = 3 + (st->iono_estimate ? 3 : 2) * ws->n_pass;
-    if (ws->n_state > SSP_N_STATE)
-        return SSP_STATE_FULL;
+    ws->n_state = 3 + (ssp_iono_estimated(st) ? 3 : 2) * ws->n_pass;
     for (p = 0; p < ws->n_pass; p++) {
         int n_p = ws->pass_n_pr[p] + ws->pass_n_rr[p], clock_unknowns;
         ws->pass_bias_pinned[p] = ws->pass_n_pr[p] == 0 ? 1 : 0;
@@ -167,7 +163,7 @@ SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st)
     n_obs += st->use_height_aid ? 1 : 0;
     for (p = 0; p + 1 < ws->n_pass; p++)
         n_obs += ssp_clock_link(ws, st, p) ? 2 : 0;
-    if (st->iono_estimate) {
+    if (ssp_iono_estimated(st)) {
         /* one scale per pass and its prior, one pseudo-observation: the degrees of freedom stay */
         n_unknown += ws->n_pass;
         n_obs += ws->n_pass;

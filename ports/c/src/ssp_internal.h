@@ -46,6 +46,13 @@ SSP_API void ssp_iono_free_gains(double f_a, double f_b, double *g_a, double *g_
 /* ionosphere.c */
 typedef struct { double lat_sc, lon_sc, east[3], north[3]; } ssp_iono_site_t;
 SSP_API double ssp_iono_share_below(double altitude_m);
+/* each pass's ionosphere scale is a state (iono_estimate, LM only); the rows carry the model */
+SSP_API int ssp_iono_estimated(const ssp_settings_t *st);
+SSP_API int ssp_iono_modelled(const ssp_settings_t *st);
+/* where each pass's scale starts and what its prior holds it to: 1 with a broadcast set, 0 without */
+SSP_API double ssp_iono_scale_prior(const ssp_settings_t *st);
+/* pass p's scale held at its prior: only code and Doppler together observe it */
+SSP_API int ssp_iono_scale_pinned(const ssp_workspace_t *ws, int p);
 /* out: delay [m], its rate [m/s], its gradient with respect to r [3] */
 SSP_API void ssp_row_iono(const ssp_settings_t *st, const ssp_iono_site_t *is, const double up[3], const double g[3],
                           const double ud[3], double rho, double t_s, double scale, double out[5]);

@@ -8,7 +8,7 @@
 #define VEC_MAX_ROWS 4096        /* rows a case may offer (more than any N_MAX the runner is built for) */
 #define VEC_MAX_SEGMENTS 64
 #define VEC_MAX_TRACE 50         /* = SSP_MAX_ITER */
-#define VEC_MAX_STATE 13         /* = SSP_N_STATE at K_MAX 4, the largest the runner is built for */
+#define VEC_MAX_STATE 18         /* = SSP_N_STATE at K_MAX 4, the largest the runner is built for */
 #define VEC_ID_LEN 64
 
 typedef struct {

@@ -13,7 +13,7 @@
 #define SSP_K_MAX 4
 #endif
 #define SSP_P_MAX (SSP_K_MAX + 1)
-#define SSP_N_STATE (5 + 2 * SSP_K_MAX)
+#define SSP_N_STATE (6 + 3 * SSP_K_MAX)   /* the ionosphere scales' 1 + K_MAX included */
 #define SSP_MAX_SEGMENTS (2 * (SSP_K_MAX + 1))
 #define SSP_MAX_ITER 50
 #define SSP_MAX_CANDIDATES 8
@@ -115,6 +115,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 93664 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 98864 at the default sizes on an LP64 target */
 
 #endif
