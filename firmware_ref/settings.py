@@ -84,8 +84,8 @@ SETTINGS_DTYPE = np.dtype([
     ("iono_tod0_s", np.float64),      # GPS seconds of day at receiver time 0 (the model's local time)
     ("iono_estimate", np.int64),      # 1: LM estimates a scale of the model ionosphere per pass (the broadcast
                                       # set's, or without one Klobuchar's constant night delay); GN does not
-    ("iono_scale_sigma", np.float64), # its prior: scale 1 (the model as given) with this 1-sigma (weak by
-                                      # default: exact rows without an ionosphere move by millimetres)
+    ("iono_scale_sigma", np.float64), # its prior's 1-sigma about 1 with a broadcast set (the set as given),
+                                      # 0 without one (weak by default: the rows decide)
     ("iono_free", np.int64),          # rows of one satellite and epoch on two carriers pushed while this is 1
                                       # are combined into one ionosphere-free row (kernels/buffer.py)
     # the consider covariance (kernels/consider.py): what the models leave out, as parameters the

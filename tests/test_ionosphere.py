@@ -136,8 +136,8 @@ def test_the_solver_s_broadcast_model_is_the_broadcast_model(level, utc0_h, freq
 def test_a_pass_s_ionosphere_scale_is_estimated_to_the_truth_s(set_name, scale):
     """Exact rows delayed by the model's shape times a scale the solver is not told (the broadcast
     set's, and the zero set's constant night delay): with iono_estimate the fix is exact and the
-    scale is the truth's; without, the fix is metres off. (The scale's prior is made weak here: at
-    its default sigma of 1 it pulls the exact fix by ~0.1 m towards the model as given.)"""
+    scale is the truth's; without, the fix is metres off. (The scale's prior is made weaker than
+    its default here: at a sigma of 1 it pulled the exact fix by ~0.1 m towards the set as given.)"""
     from scenarios import USER_ECEF, exact_rows, iov_orbit
 
     from firmware_ref.api import Measurements

@@ -56,9 +56,10 @@ def iono_scale_prior(st):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def iono_scale_pinned(ws, p):
-    """Pass p's scale is held at its prior (iono_scale_prior): only code and Doppler together observe it
-    (their divergence); from one of them alone it trades with the position (measured on exact
-    rows: a code-only fix 18 m off, a Doppler-only one 4 m, at a prior sigma of 10)."""
+    """Pass p's scale is held at its prior (iono_scale_prior): only code and Doppler together observe
+    it (their divergence); from one of them alone it trades with the position (measured on exact
+    rows without an ionosphere, a prior of 1 +- 10 free: a code-only fix 18 m off, a Doppler-only
+    one 4 m)."""
     return ws.pass_n_pr[p] == 0 or ws.pass_n_rr[p] == 0
 
 

@@ -77,8 +77,8 @@ def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
 @numba.njit(cache=True, error_model="numpy")
 def _add_column(nmat, rhs, b, v, h0, h1, h2, h3, h4, hv, res, var):
     """A weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv),
-    beside the five _observe added: column v of the upper triangle, and rhs[v]. (LM only, by the
-    settings check: Gauss-Newton's sandwich never meets a scale.)"""
+    beside the five _observe added: column v of the upper triangle, and rhs[v]. (LM only:
+    iono_estimated is false for Gauss-Newton, whose sandwich never meets a scale.)"""
     wv = hv / var
     rhs[v] += wv * res
     nmat[0, v] += wv * h0
