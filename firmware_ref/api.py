@@ -473,18 +473,17 @@ class SspSolver:
         x = v.x.tolist()
         bias_pinned, drift_pinned = v.pass_bias_pinned.tolist(), v.pass_drift_pinned.tolist()
         t0 = v.pass_t0_s.tolist()
-        estimated = ok and iono_estimated(self.st)
-        ns = sizes.n_state(n_pass, iono_estimated(self.st))
+        estimate = iono_estimated(self.st)
+        ns = sizes.n_state(n_pass, estimate)
         cov = v.cov[:ns, :ns].copy() if ok else None
-        scale = [sizes.iono_index(n_pass, p) for p in range(n_pass)]
-        n_pr, n_rr = v.pass_n_pr.tolist(), v.pass_n_rr.tolist()   # a scale needs both (iono_scale_pinned)
+        # a pass's scale the kernel pinned (iono_scale_pinned) has a zero covariance row: not reported
+        var = [cov[k, k] if ok and estimate else 0.0 for k in (sizes.iono_index(n_pass, p) for p in range(n_pass))]
         clocks = [PassClock(pass_id=pid,
                             bias_m=x[sizes.bias_index(p)] if ok and not bias_pinned[p] else None,
                             drift_mps=x[sizes.drift_index(p)] if ok else None,
                             bias_pinned=bool(bias_pinned[p]), t0_s=t0[p],
-                            iono_scale=x[scale[p]] if estimated and n_pr[p] and n_rr[p] else None,
-                            iono_scale_sigma=(math.sqrt(max(cov[scale[p], scale[p]], 0.0))
-                                              if estimated and n_pr[p] and n_rr[p] else None))
+                            iono_scale=x[sizes.iono_index(n_pass, p)] if var[p] > 0.0 else None,
+                            iono_scale_sigma=math.sqrt(var[p]) if var[p] > 0.0 else None)
                   for p, pid in enumerate(self._pass_ids)]
         flags = v.meas_flags[:int(v.n_meas[0])]
         n_excluded = int(v.n_excluded[0])
