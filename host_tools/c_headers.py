@@ -174,7 +174,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(buffer, "CN0_MAX_DBHZ", "IONO_FREE_MIN_SEPARATION")
     add(geometry, "GEODETIC_ITER")
     add(models, "STD_PRESSURE_HPA", "STD_TEMPERATURE_C", "STD_HUMIDITY", "TROPO_MAX_HEIGHT_M", "TROPO_MIN_HEIGHT_M",
-        "INV_C")
+        "INV_C", "ONE_SIXTH")
     add(prepare, "PASS_MIN_EXTRA_OBS")
     add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M")
     add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", prefix="IONO_")

@@ -21,6 +21,7 @@ STD_HUMIDITY = 0.7
 TROPO_MAX_HEIGHT_M = 1.0e4   # model switched off above this (and below TROPO_MIN_HEIGHT_M)
 TROPO_MIN_HEIGHT_M = -1.0e3
 INV_C = 1.0 / C_MPS   # multiplications instead of divisions in the per-row model (an MCU's divide is slow)
+ONE_SIXTH = 1.0 / 6.0   # likewise: without fast-math a compiler keeps x / 6.0 a division
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -65,13 +66,20 @@ def small_angle_cos_sin(th):
     spares an MCU two transcendental calls per light-time iteration.
     """
     t2 = th * th
-    return 1.0 - 0.5 * t2, th * (1.0 - t2 / 6.0)
+    return 1.0 - 0.5 * t2, th * (1.0 - t2 * ONE_SIXTH)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _back(f, df, d2f, d3f, tau):
-    """f(t - tau) from f and its first three derivatives at t (the cubic Taylor polynomial)."""
-    return f - tau * (df - tau * (0.5 * d2f - tau * d3f / 6.0))
+def _back(f, df, half_d2f, sixth_d3f, tau):
+    """f(t - tau) from f and its first three derivatives at t (the cubic Taylor polynomial), the
+    second and third given halved and divided by six (once a row, not once an iteration)."""
+    return f - tau * (df - tau * (half_d2f - tau * sixth_d3f))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _back2(f, df, half_d2f, tau):
+    """f(t - tau) from f and its first two derivatives at t (the quadratic: the velocity)."""
+    return f - tau * (df - tau * half_d2f)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -108,18 +116,20 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
     # 1. light time, along the cubic of the segment's motion at t_rx (see above)
+    hax, hay, haz = 0.5 * ax, 0.5 * ay, 0.5 * az
+    sjx, sjy, sjz = jx * ONE_SIXTH, jy * ONE_SIXTH, jz * ONE_SIXTH
     dx, dy, dz = px - rx, py - ry, pz - rz
     tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
     for _ in range(LIGHT_TIME_ITER):
-        sx, sy, sz = _back(px, qvx, ax, jx, tau), _back(py, qvy, ay, jy, tau), _back(pz, qvz, az, jz, tau)
+        sx, sy, sz = _back(px, qvx, hax, sjx, tau), _back(py, qvy, hay, sjy, tau), _back(pz, qvz, haz, sjz, tau)
         c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)
         dx = sx * c + sy * s - rx
         dy = sy * c - sx * s - ry
         dz = sz - rz
         tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
     # the satellite at t_rx - tau: position, velocity and (for the partials) acceleration
-    sx, sy, sz = _back(px, qvx, ax, jx, tau), _back(py, qvy, ay, jy, tau), _back(pz, qvz, az, jz, tau)
-    vx, vy, vz = _back(qvx, ax, jx, 0.0, tau), _back(qvy, ay, jy, 0.0, tau), _back(qvz, az, jz, 0.0, tau)
+    sx, sy, sz = _back(px, qvx, hax, sjx, tau), _back(py, qvy, hay, sjy, tau), _back(pz, qvz, haz, sjz, tau)
+    vx, vy, vz = _back2(qvx, ax, 0.5 * jx, tau), _back2(qvy, ay, 0.5 * jy, tau), _back2(qvz, az, 0.5 * jz, tau)
     ax, ay, az = ax - jx * tau, ay - jy * tau, az - jz * tau
     # 2. rotation with the converged tau
     c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)

@@ -90,6 +90,50 @@ def _add_column(nmat, rhs, b, v, h0, h1, h2, h3, h4, hv, res, var):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def _sums_load(nmat, rhs, b, v):
+    """The entries one pass's rows add to (_add_row's fifteen of the upper triangle and five of
+    the right-hand side, _add_column's seven on the scale's state v), as values: the row loop
+    holds them in registers over a run of the pass's rows and stores them once after it
+    (_sums_store), the same additions in the same order as row by row into memory, which cost
+    ~20 ns a row in loads and stores (measured)."""
+    c = b + 1
+    return ((nmat[0, 0], nmat[0, 1], nmat[0, 2], nmat[0, b], nmat[0, c], nmat[1, 1], nmat[1, 2], nmat[1, b],
+             nmat[1, c], nmat[2, 2], nmat[2, b], nmat[2, c], nmat[b, b], nmat[b, c], nmat[c, c],
+             rhs[0], rhs[1], rhs[2], rhs[b], rhs[c]),
+            (nmat[0, v], nmat[1, v], nmat[2, v], nmat[b, v], nmat[c, v], nmat[v, v], rhs[v]))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sums_store(nmat, rhs, b, v, a, e, with_column):
+    """_sums_load's entries back into the normal equations (column v only when it was summed)."""
+    c = b + 1
+    (nmat[0, 0], nmat[0, 1], nmat[0, 2], nmat[0, b], nmat[0, c], nmat[1, 1], nmat[1, 2], nmat[1, b],
+     nmat[1, c], nmat[2, 2], nmat[2, b], nmat[2, c], nmat[b, b], nmat[b, c], nmat[c, c]) = a[:15]
+    rhs[0], rhs[1], rhs[2], rhs[b], rhs[c] = a[15:]
+    if with_column:
+        nmat[0, v], nmat[1, v], nmat[2, v], nmat[b, v], nmat[c, v], nmat[v, v], rhs[v] = e
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sums_row(a, h0, h1, h2, h3, h4, w, res):
+    """_add_row on the held sums: a += w h h^T over the five entries, and w h res."""
+    w0, w1, w2, w3, w4 = w * h0, w * h1, w * h2, w * h3, w * h4
+    return (a[0] + w0 * h0, a[1] + w0 * h1, a[2] + w0 * h2, a[3] + w0 * h3, a[4] + w0 * h4,
+            a[5] + w1 * h1, a[6] + w1 * h2, a[7] + w1 * h3, a[8] + w1 * h4,
+            a[9] + w2 * h2, a[10] + w2 * h3, a[11] + w2 * h4,
+            a[12] + w3 * h3, a[13] + w3 * h4, a[14] + w4 * h4,
+            a[15] + w0 * res, a[16] + w1 * res, a[17] + w2 * res, a[18] + w3 * res, a[19] + w4 * res)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sums_column(e, h0, h1, h2, h3, h4, hv, res, var):
+    """_add_column on the held sums."""
+    wv = hv / var
+    return (e[0] + wv * h0, e[1] + wv * h1, e[2] + wv * h2, e[3] + wv * h3, e[4] + wv * h4, e[5] + wv * hv,
+            e[6] + wv * res)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, var):
     """One observation that is used: its chi-square term (returned) and, by mode, its terms of the
     normal equations (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes
@@ -151,11 +195,11 @@ def row_model_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz,
 @numba.njit(cache=True, error_model="numpy")
 def block_len(ws, i, stride):
     """How many of the rows i, i + stride, i + 2 stride, ... (at most BLOCK_ROWS) share row i's
-    ephemeris segment: the next block."""
-    g = ws.meas_seg[i]
+    ephemeris segment and pass: the next block."""
+    g, p = ws.meas_seg[i], ws.meas_pass[i]
     m = 1
     k = i + stride
-    while m < BLOCK_ROWS and k < ws.n_meas and ws.meas_seg[k] == g:
+    while m < BLOCK_ROWS and k < ws.n_meas and ws.meas_seg[k] == g and ws.meas_pass[k] == p:
         m += 1
         k += stride
     return m
@@ -268,48 +312,65 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     estimate = iono_estimated(st)   # pass p's scale at x[v0 + p]
     v0 = 3 + 2 * ws.n_pass
     lat_sc, lon_sc, en = iono_site(rx, ry, rz) if iono else (0.0, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    column = estimate and build
     i0 = 0
     while i0 < ws.n_meas:
-        m = block_len(ws, i0, 1)
-        model_block(ws, i0, 1, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
-        for j in range(m):
-            i = i0 + j
-            p = pass_of[i]
-            bi = 3 + 2 * p
-            dt = t_s[i] - t0_s[p]
-            f = flags[i]
-            vi = v0 + p if estimate else bi
-            rng, rate, gx, gy, gz, d, d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz,
-                                                         x[vi] if estimate else 1.0)
-            # excluded observations keep their residual (for the report) and contribute nothing
-            if f & HAS_PR:
-                res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
-                res_pr[i] = res
-                if not f & EXCL_PR:
-                    var = pr_variance(ws, st, i)
-                    chi2 += _observe(nmat, rhs, aux, mode, bi, gx, gy, gz, 1.0, dt, res, var)
-                    cost_unw += res * res
-                    if estimate and build:
-                        _add_column(nmat, rhs, bi, vi, gx, gy, gz, 1.0, dt, d, res, var)
-                    if considered:
-                        consider_observation(ws, st, aux, p, bi, True, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
-                                             (gx, gy, gz, 1.0, dt, d if estimate else 0.0), vi,
-                                             blk[BLK_TROP + j], d)
-            if f & HAS_DOPP:
-                res = rr_mps[i] - (rate + x[bi + 1])
-                res_rr[i] = res
-                if not f & EXCL_RR:
-                    var = rr_variance(ws, st, i)
-                    hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
-                    chi2 += _observe(nmat, rhs, aux, mode, bi, hx, hy, hz, 0.0, 1.0, res, var)
-                    cost_unw += res * res
-                    if estimate and build:
-                        _add_column(nmat, rhs, bi, vi, hx, hy, hz, 0.0, 1.0, -d_rate, res, var)
-                    if considered:
-                        consider_observation(ws, st, aux, p, bi, False, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
-                                             (hx, hy, hz, 0.0, 1.0, -d_rate if estimate else 0.0), vi,
-                                             blk[BLK_TROP_RATE + j], -d_rate)
-        i0 += m
+        # a run of one pass's rows, its sums held as values (_sums_load), block by block
+        p = pass_of[i0]
+        bi = 3 + 2 * p
+        vi = v0 + p if estimate else bi
+        scale = x[vi] if estimate else 1.0
+        sums, col = _sums_load(nmat, rhs, bi, vi)
+        while i0 < ws.n_meas and pass_of[i0] == p:
+            m = block_len(ws, i0, 1)
+            model_block(ws, i0, 1, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+            for j in range(m):
+                i = i0 + j
+                dt = t_s[i] - t0_s[p]
+                f = flags[i]
+                rng, rate, gx, gy, gz, d, d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz,
+                                                             scale)
+                # excluded observations keep their residual (for the report) and contribute nothing
+                if f & HAS_PR:
+                    res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
+                    res_pr[i] = res
+                    if not f & EXCL_PR:
+                        var = pr_variance(ws, st, i)
+                        chi2 += res * res / var
+                        cost_unw += res * res
+                        if build:
+                            sums = _sums_row(sums, gx, gy, gz, 1.0, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var, res)
+                            if with_aux:
+                                _add_outer(aux, bi, gx, gy, gz, 1.0, dt, var * gx, var * gy, var * gz, var, var * dt)
+                        if column:
+                            col = _sums_column(col, gx, gy, gz, 1.0, dt, d, res, var)
+                        if considered:
+                            consider_observation(ws, st, aux, p, bi, True, dt,
+                                                 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
+                                                 (gx, gy, gz, 1.0, dt, d if estimate else 0.0), vi,
+                                                 blk[BLK_TROP + j], d)
+                if f & HAS_DOPP:
+                    res = rr_mps[i] - (rate + x[bi + 1])
+                    res_rr[i] = res
+                    if not f & EXCL_RR:
+                        var = rr_variance(ws, st, i)
+                        hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
+                        chi2 += res * res / var
+                        cost_unw += res * res
+                        if build:
+                            sums = _sums_row(sums, hx, hy, hz, 0.0, 1.0, 1.0 if mode != ACC_WEIGHTED else 1.0 / var, res)
+                            if with_aux:
+                                _add_outer(aux, bi, hx, hy, hz, 0.0, 1.0, var * hx, var * hy, var * hz, 0.0, var)
+                        if column:
+                            col = _sums_column(col, hx, hy, hz, 0.0, 1.0, -d_rate, res, var)
+                        if considered:
+                            consider_observation(ws, st, aux, p, bi, False, dt,
+                                                 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
+                                                 (hx, hy, hz, 0.0, 1.0, -d_rate if estimate else 0.0), vi,
+                                                 blk[BLK_TROP_RATE + j], -d_rate)
+            i0 += m
+        if build:
+            _sums_store(nmat, rhs, bi, vi, sums, col, column)
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)
         res = st.height_aid_m - h

@@ -25,6 +25,7 @@
 #define SSP_TROPO_MAX_HEIGHT_M (0x1.3880000000000p+13)  /* firmware_ref.kernels.models.TROPO_MAX_HEIGHT_M = 10000.0 */
 #define SSP_TROPO_MIN_HEIGHT_M (-0x1.f400000000000p+9)  /* firmware_ref.kernels.models.TROPO_MIN_HEIGHT_M = -1000.0 */
 #define SSP_INV_C (0x1.ca726eb25f9dbp-29)  /* firmware_ref.kernels.models.INV_C = 3.3356409519815204e-09 */
+#define SSP_ONE_SIXTH (0x1.5555555555555p-3)  /* firmware_ref.kernels.models.ONE_SIXTH = 0.16666666666666666 */
 #define SSP_PASS_MIN_EXTRA_OBS 3  /* firmware_ref.kernels.prepare.PASS_MIN_EXTRA_OBS = 3 */
 #define SSP_IONO_SHELL_M (0x1.55cc000000000p+18)  /* firmware_ref.kernels.ionosphere.IONO_SHELL_M = 350000.0 */
 #define SSP_IONO_TOPSIDE_SCALE_M (0x1.86a0000000000p+16)  /* firmware_ref.kernels.ionosphere.IONO_TOPSIDE_SCALE_M = 100000.0 */

@@ -43,14 +43,21 @@ static void small_angle_cos_sin(double th, double *c, double *s)
     *s = 0.0;
 #else
     *c = 1.0 - 0.5 * t2;
-    *s = th * (1.0 - t2 / 6.0);
+    *s = th * (1.0 - t2 * SSP_ONE_SIXTH);
 #endif
 }
 
-/* f(t - tau) from f and its first three derivatives at t */
-static double back(double f, double df, double d2f, double d3f, double tau)
+/* f(t - tau) from f and its first three derivatives at t, the second and third given as f''/2 and
+ * f'''/6 (once a row, not once an iteration) */
+static double back(double f, double df, double half_d2f, double sixth_d3f, double tau)
 {
-    return f - tau * (df - tau * (0.5 * d2f - tau * d3f / 6.0));
+    return f - tau * (df - tau * (half_d2f - tau * sixth_d3f));
+}
+
+/* f(t - tau) from f and its first two derivatives at t (the quadratic: the velocity) */
+static double back2(double f, double df, double half_d2f, double tau)
+{
+    return f - tau * (df - tau * half_d2f);
 }
 
 SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double rz, double out[14])
@@ -63,12 +70,14 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
     double vix, viy, viz, t_x, w2, aix, aiy, aiz, wx, wy, wz, num, uv, den, inv_den, rr;
     double grx, gry, grz, qx, qy, qz, pwx, pwy, pwz, pvx, pvy, pvz, vpw, vpv, ua;
     double gnx, gny, gnz, gdx, gdy, gdz, rr_d;
+    double hax = 0.5 * ax, hay = 0.5 * ay, haz = 0.5 * az;
+    double sjx = jx * SSP_ONE_SIXTH, sjy = jy * SSP_ONE_SIXTH, sjz = jz * SSP_ONE_SIXTH;
     int k;
     /* 1. light time along the cubic of the segment's motion at t_rx */
     for (k = 0; k < SSP_LIGHT_TIME_ITER; k++) {
-        sx = back(px, qvx, ax, jx, tau);
-        sy = back(py, qvy, ay, jy, tau);
-        sz = back(pz, qvz, az, jz, tau);
+        sx = back(px, qvx, hax, sjx, tau);
+        sy = back(py, qvy, hay, sjy, tau);
+        sz = back(pz, qvz, haz, sjz, tau);
         small_angle_cos_sin(SSP_OMEGA_E_RADPS * tau, &c, &s);
         dx = sx * c + sy * s - rx;
         dy = sy * c - sx * s - ry;
@@ -76,12 +85,12 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
         tau = sqrt(dx * dx + dy * dy + dz * dz) * SSP_INV_C;
     }
     /* the satellite at t_rx - tau: position, velocity, acceleration */
-    sx = back(px, qvx, ax, jx, tau);
-    sy = back(py, qvy, ay, jy, tau);
-    sz = back(pz, qvz, az, jz, tau);
-    vx = back(qvx, ax, jx, 0.0, tau);
-    vy = back(qvy, ay, jy, 0.0, tau);
-    vz = back(qvz, az, jz, 0.0, tau);
+    sx = back(px, qvx, hax, sjx, tau);
+    sy = back(py, qvy, hay, sjy, tau);
+    sz = back(pz, qvz, haz, sjz, tau);
+    vx = back2(qvx, ax, 0.5 * jx, tau);
+    vy = back2(qvy, ay, 0.5 * jy, tau);
+    vz = back2(qvz, az, 0.5 * jz, tau);
     ax = ax - jx * tau;
     ay = ay - jy * tau;
     az = az - jz * tau;
