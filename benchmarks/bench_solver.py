@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -33,6 +34,7 @@ from firmware_ref.api import SspSolver  # noqa: E402
 from firmware_ref.constants import C_MPS, FREQ_X1_HZ, OMEGA_E_RADPS  # noqa: E402
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef  # noqa: E402
 from firmware_ref.kernels.models import tropo_zenith_m  # noqa: E402
+from firmware_ref.kernels.normal import ACC_CONSIDER, ACC_COST, ACC_WEIGHTED, accumulate  # noqa: E402
 
 START_OFFSET_M = np.array([2000.0, -1500.0, 800.0])
 
@@ -198,6 +200,35 @@ def time_cold_and_edge(meas, repeat: int):
     return t_cold, t_api - t_kernel, int(s.ws.status)
 
 
+@numba.njit(error_model="numpy")
+def _passes(ws, st, mode, n):
+    """n passes over the rows in one accumulation mode, inside compiled code (a call from Python
+    would add its argument boxing to every pass)."""
+    chi2 = 0.0
+    for _ in range(n):
+        c, _cost = accumulate(ws, st, ws.x, mode, ws.normal, ws.rhs, ws.normal_trial)
+        chi2 += c
+    return chi2
+
+
+PASS_KINDS = (("cost", ACC_COST), ("weighted", ACC_WEIGHTED), ("weighted+consider", ACC_WEIGHTED | ACC_CONSIDER))
+
+
+def ns_per_row(meas, repeat: int, **settings) -> list[float]:
+    """Nanoseconds a row of each pass kind (PASS_KINDS) at the solution of ``meas``: the best of
+    five batches of 10 x repeat passes."""
+    s = SspSolver(use_tropo=1, fde=0, reweight=0, **settings)
+    s.load(meas)
+    s.ws.x[:3] = USER_ECEF + START_OFFSET_M
+    kern.solve_from(s.ws, s.st)
+    n = int(s.ws.n_meas)
+    out = []
+    for _name, mode in PASS_KINDS:
+        _passes(s.ws, s.st, mode, 1)
+        out.append(best_time(lambda m=mode: _passes(s.ws, s.st, m, 10 * repeat), 1) / (10 * repeat) / n * 1e9)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=20, help="solves timed per case (default 20)")
@@ -224,6 +255,12 @@ def main(argv=None) -> int:
     for name, meas in cases(np.random.default_rng(5)).items():
         t_cold, t_edge, code = time_cold_and_edge(meas, args.repeat)
         print(f"{name:26s} {t_cold * 1e3:10.2f} {t_edge * 1e6:8.1f}   (status {code})")
+    print(f"{'case':26s} {'scale':>9s} " + " ".join(f"{k:>18s}" for k, _m in PASS_KINDS)
+          + "   (ns a row of each pass over the rows; scale: each pass's ionosphere scale estimated, the default)")
+    for name, meas in cases(np.random.default_rng(5)).items():
+        for est in (0, 1):
+            t = ns_per_row(meas, args.repeat, iono_estimate=est)
+            print(f"{name:26s} {'on' if est else 'off':>9s} " + " ".join(f"{v:18.1f}" for v in t))
     return 0
 
 

@@ -37,7 +37,7 @@ EPH_MAX_SPAN_S = 1200.0
 # machine's AVX2 code, 8, 16 and 32 were no faster (within 10 %), and 4 keeps the workspace at
 # N_MAX 1024, K_MAX 4 within 64 KiB. A port without double-precision SIMD may set it to 1.
 BLOCK_ROWS = 4
-BLOCK_COLS = 13      # range, rate, their gradients, the line of sight's rate (the ionosphere's), the
+BLOCK_COLS = 12      # range, rate, their gradients, the ionosphere's delay and rate at scale 1, the
                      # troposphere's delay and rate (the consider covariance's)
 
 

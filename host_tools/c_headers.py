@@ -33,6 +33,7 @@ from firmware_ref.kernels import (
     normal,
     prepare,
     robust,
+    trig,
 )
 
 GENERATOR = "host_tools.c_headers"
@@ -174,10 +175,12 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(buffer, "CN0_MAX_DBHZ", "IONO_FREE_MIN_SEPARATION")
     add(geometry, "GEODETIC_ITER")
     add(models, "STD_PRESSURE_HPA", "STD_TEMPERATURE_C", "STD_HUMIDITY", "TROPO_MAX_HEIGHT_M", "TROPO_MIN_HEIGHT_M",
-        "INV_C", "ONE_SIXTH")
+        "INV_C")
     add(prepare, "PASS_MIN_EXTRA_OBS")
+    add(trig, "ONE_SIXTH", "PIO2_1", "PIO2_2", "PIO2_3", "TWO_OVER_PI", "PI_HALF")
     add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M")
-    add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", prefix="IONO_")
+    add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", "DAY_S",
+        "INV_DAY_S", "INV_PI", "ONE_24TH", prefix="IONO_")
     add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH", "ACC_CONSIDER")
     add(estimators, "COST_REL_EPS")
     add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY")
@@ -187,12 +190,22 @@ def _constants() -> list[tuple[str, float | int, str]]:
     return c
 
 
+# (C name, tuple of doubles, where it is defined): the kernels' coefficient tables, as initialisers
+def _tables() -> list[tuple[str, tuple[float, ...], str]]:
+    return [(f"SSP_{n}", getattr(trig, n), f"{trig.__name__}.{n}")
+            for n in ("SIN_TAYLOR", "COS_TAYLOR", "ASIN_TAYLOR_LO", "ASIN_TAYLOR_HI")]
+
+
 def constants_header() -> str:
     lines = [_banner(), "#ifndef SSP_CONSTANTS_H", "#define SSP_CONSTANTS_H", "",
              "/* the constants of the Python kernels, exact (doubles as hex), each with where it is defined */"]
     for name, value, where in _constants():
         v = str(value) if isinstance(value, int) else f"({float(value).hex()})"
         lines.append(f"#define {name} {v}  /* {where} = {value!r} */")
+    lines += ["", "/* coefficient tables: an initialiser and its length each */"]
+    for name, values, where in _tables():
+        lines.append(f"#define {name}_N {len(values)}  /* len({where}) */")
+        lines.append(f"#define {name} {{" + ", ".join(float(v).hex() for v in values) + "}")
     lines += ["", "#endif", ""]
     return "\n".join(lines)
 

@@ -3,6 +3,7 @@ the footprint report, Cholesky pivot handling."""
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from scenarios import USER_ECEF, exact_rows, iov_orbit
@@ -10,6 +11,7 @@ from scenarios import USER_ECEF, exact_rows, iov_orbit
 from firmware_ref import solver as kern
 from firmware_ref import workspace as wsp
 from firmware_ref.constants import C_MPS
+from firmware_ref.kernels import trig
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.kernels.models import dll_sigma_m, fll_sigma_mps, predict, tropo_delay_and_rate, tropo_zenith_m
 from firmware_ref.status import SINGULAR
@@ -108,3 +110,28 @@ def test_cholesky_flags_singular_and_solves_regular():
     # nearly dependent columns: the relative pivot test catches what a > 0 test would not
     c = np.array([[1.0, 1.0], [1.0, 1.0 + 1e-15]])
     assert kern.cholesky(c, np.zeros((2, 2)), 2, 1e-13) == SINGULAR
+
+
+@numba.njit(cache=True)
+def _trig_over(xs, us, s, c, a):
+    for i in range(xs.size):
+        s[i], c[i] = trig.sin_cos(xs[i])
+        a[i] = trig.asin(us[i])
+
+
+def test_polynomial_trigonometry_matches_libm():
+    """The ionosphere's branch-free sine, cosine and arcsine (kernels/trig.py) against libm's, on
+    arguments past the model's (|x| up to 20 rad, every s in [-1, 1], and around the reduction's
+    and the arcsine's switch points): within 4e-16 absolute (a rounding or two), and the arcsine
+    clamped outside [-1, 1] rather than NaN."""
+    xs = np.concatenate([np.linspace(-20.0, 20.0, 400_001), np.pi / 4 * np.arange(-24, 25) + 1e-15,
+                         np.pi / 4 * np.arange(-24, 25) - 1e-15])
+    u = xs / np.abs(xs).max()
+    s, c, a = np.empty_like(xs), np.empty_like(xs), np.empty_like(xs)
+    _trig_over(xs, u, s, c, a)
+    assert np.max(np.abs(s - np.sin(xs))) < 4e-16
+    assert np.max(np.abs(c - np.cos(xs))) < 4e-16
+    assert np.max(np.abs(a - np.arcsin(u))) < 4e-16
+    edges = np.array([-1.0, -0.5 - 1e-16, -0.5, 0.0, 0.5, 0.5 + 1e-16, np.nextafter(1.0, 0.0), 1.0])
+    assert max(abs(trig.asin(v) - math.asin(v)) for v in edges) < 4e-16
+    assert trig.asin(1.0 + 1e-12) == trig.asin(1.0) and trig.asin(-1.5) == -trig.asin(1.0)

@@ -22,6 +22,7 @@ import numba
 
 from ..constants import C_MPS
 from ..settings import IONO_KLOBUCHAR, SOLVER_GN
+from .trig import ONE_SIXTH, asin, sin_cos
 
 FREQ_L1_HZ = 1575.42e6        # the model's delay is for GPS L1
 IONO_SHELL_M = 350e3          # the layer's peak (and the thin shell of the truth's pierce point)
@@ -31,6 +32,10 @@ NIGHT_S = 5e-9                # the model's constant night delay
 PER_MIN_S = 72000.0           # the shortest period of the daytime cosine
 PHI_I_MAX_SC = 0.416          # the pierce point's latitude is clipped to +-75 deg
 DAY_X_MAX = 1.57              # |x| below this: daytime
+DAY_S = 86400.0
+INV_DAY_S = 1.0 / DAY_S
+INV_PI = 1.0 / math.pi
+ONE_24TH = 1.0 / 24.0
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -76,71 +81,89 @@ def _poly3(c0, c1, c2, c3, p):
     return c0 + p * (c1 + p * (c2 + p * c3)), c1 + p * (2.0 * c2 + p * 3.0 * c3)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def klobuchar(st, lat_sc, lon_sc, s_el, ue, un, h, tod_s):
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def klobuchar_set(st):
+    """The model's inputs from the settings, as values for the row loop's block (a load from the
+    settings record inside it could alias the block's scratch): (alpha0..3, beta0..3, 1.0 with a
+    set or 0.0 without, the time of day at t = 0)."""
+    return (st.iono_alpha0, st.iono_alpha1, st.iono_alpha2, st.iono_alpha3,
+            st.iono_beta0, st.iono_beta1, st.iono_beta2, st.iono_beta3,
+            1.0 if st.iono_model == IONO_KLOBUCHAR else 0.0, st.iono_tod0_s)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def klobuchar(kc, lat_sc, lon_sc, s_el, ue, un, h, tod_s):
     """The L1 slant delay [m] for a line of sight with up, east and north components (s_el, ue,
     un; h = sqrt(ue^2 + un^2), the caller's), and its linear response to the line of sight:
     (D, K_E, K_A, K_T) with dD = K_E dE + K_A dA + K_T dt (E elevation, A azimuth, both in
-    radians; t time [s])."""
-    cos_a, sin_a = (un / h, ue / h) if h > 0.0 else (1.0, 0.0)
-    el = math.asin(max(-1.0, min(1.0, s_el))) / math.pi
+    radians; t time [s]); kc from klobuchar_set. Branch-free (selects, trig's polynomials): it runs
+    inside the row loop's vectorised block."""
+    pos = h > 0.0
+    hs = h if pos else 1.0
+    cos_a = un / hs if pos else 1.0
+    sin_a = ue / hs if pos else 0.0
+    el = asin(s_el) * INV_PI
     # pierce point (semicircles); d(.) / dE_sc and d(.) / dA for the chain rule
-    psi = 0.0137 / (el + 0.11) - 0.022
-    dpsi_de = -0.0137 / ((el + 0.11) * (el + 0.11))
-    phi_i = lat_sc + psi * cos_a
-    dphi_de, dphi_da = dpsi_de * cos_a, -psi * sin_a
-    if phi_i > PHI_I_MAX_SC or phi_i < -PHI_I_MAX_SC:
-        phi_i = PHI_I_MAX_SC if phi_i > 0.0 else -PHI_I_MAX_SC
-        dphi_de, dphi_da = 0.0, 0.0
-    c_phi, s_phi = math.cos(phi_i * math.pi), math.sin(phi_i * math.pi)
-    lam_i = lon_sc + psi * sin_a / c_phi
-    k_lam = psi * sin_a * math.pi * s_phi / (c_phi * c_phi)     # d lam_i / d phi_i
-    dlam_de = dpsi_de * sin_a / c_phi + k_lam * dphi_de
-    dlam_da = psi * cos_a / c_phi + k_lam * dphi_da
-    arg = (lam_i - 1.617) * math.pi
-    phi_m = phi_i + 0.064 * math.cos(arg)
-    k_m = -0.064 * math.pi * math.sin(arg)                        # d phi_m / d lam_i
+    e11 = el + 0.11
+    psi = 0.0137 / e11 - 0.022
+    dpsi_de = -0.0137 / (e11 * e11)
+    phi_free = lat_sc + psi * cos_a
+    clipped = phi_free > PHI_I_MAX_SC or phi_free < -PHI_I_MAX_SC
+    phi_i = (PHI_I_MAX_SC if phi_free > 0.0 else -PHI_I_MAX_SC) if clipped else phi_free
+    dphi_de = 0.0 if clipped else dpsi_de * cos_a
+    dphi_da = 0.0 if clipped else -psi * sin_a
+    s_phi, c_phi = sin_cos(phi_i * math.pi)
+    inv_c_phi = 1.0 / c_phi
+    lam_i = lon_sc + psi * sin_a * inv_c_phi
+    k_lam = psi * sin_a * math.pi * s_phi * (inv_c_phi * inv_c_phi)     # d lam_i / d phi_i
+    dlam_de = dpsi_de * sin_a * inv_c_phi + k_lam * dphi_de
+    dlam_da = psi * cos_a * inv_c_phi + k_lam * dphi_da
+    s_arg, c_arg = sin_cos((lam_i - 1.617) * math.pi)
+    phi_m = phi_i + 0.064 * c_arg
+    k_m = -0.064 * math.pi * s_arg                                       # d phi_m / d lam_i
     dm_de, dm_da = dphi_de + k_m * dlam_de, dphi_da + k_m * dlam_da
-    t = (4.32e4 * lam_i + tod_s) % 86400.0
-    # amplitude and period of the daytime term, each clipped (a clipped term has no slope)
-    amp, damp = _poly3(st.iono_alpha0, st.iono_alpha1, st.iono_alpha2, st.iono_alpha3, phi_m)
-    if st.iono_model != IONO_KLOBUCHAR:
-        amp, damp = 0.0, 0.0    # no set (iono_estimated): the night delay alone, whatever the terms hold
-    if amp < 0.0:
-        amp, damp = 0.0, 0.0
-    per, dper = _poly3(st.iono_beta0, st.iono_beta1, st.iono_beta2, st.iono_beta3, phi_m)
-    if per < PER_MIN_S:
-        per, dper = PER_MIN_S, 0.0
-    x = 2.0 * math.pi * (t - 50400.0) / per
+    t_day = 4.32e4 * lam_i + tod_s
+    t = t_day - DAY_S * math.floor(t_day * INV_DAY_S)   # local time, modulo a day
+    # amplitude and period of the daytime term, each clipped (a clipped term has no slope); no
+    # set (iono_estimated): the night delay alone, whatever the terms hold
+    amp, damp = _poly3(kc[0], kc[1], kc[2], kc[3], phi_m)
+    amp_kept = kc[8] > 0.0 and amp >= 0.0
+    amp, damp = (amp, damp) if amp_kept else (0.0, 0.0)
+    per, dper = _poly3(kc[4], kc[5], kc[6], kc[7], phi_m)
+    short = per < PER_MIN_S
+    per, dper = (PER_MIN_S, 0.0) if short else (per, dper)
+    inv_per = 1.0 / per
+    x = 2.0 * math.pi * (t - 50400.0) * inv_per
     # d x / d phi_m and d x / d lam_i (through the local time t)
-    dx_dm = -x * dper / per
-    dx_dlam = 2.0 * math.pi * 4.32e4 / per
-    v, dv_dm, dv_dx = NIGHT_S, 0.0, 0.0
-    if abs(x) < DAY_X_MAX:
-        g = 1.0 - x * x / 2.0 + x * x * x * x / 24.0
-        v = NIGHT_S + amp * g
-        dv_dm = damp * g
-        dv_dx = amp * (-x + x * x * x / 6.0)
+    dx_dm = -x * dper * inv_per
+    dx_dlam = 2.0 * math.pi * 4.32e4 * inv_per
+    day = abs(x) < DAY_X_MAX
+    x2 = x * x
+    g = 1.0 - 0.5 * x2 + x2 * x2 * ONE_24TH
+    v = NIGHT_S + amp * g if day else NIGHT_S
+    dv_dm = damp * g if day else 0.0
+    dv_dx = amp * (-x + x * x2 * ONE_SIXTH) if day else 0.0
     q = 0.53 - el
     f = 1.0 + 16.0 * (q * q * q)
     df_de = -48.0 * (q * q)
     dv_de = dv_dm * dm_de + dv_dx * (dx_dm * dm_de + dx_dlam * dlam_de)
     dv_da = dv_dm * dm_da + dv_dx * (dx_dm * dm_da + dx_dlam * dlam_da)
-    dv_dt = dv_dx * 2.0 * math.pi / per
+    dv_dt = dv_dx * 2.0 * math.pi * inv_per
     d = C_MPS * f * v
     # E in radians = pi E_sc
-    k_e = C_MPS * (df_de * v + f * dv_de) / math.pi
+    k_e = C_MPS * (df_de * v + f * dv_de) * INV_PI
     k_a = C_MPS * f * dv_da
     return d, k_e, k_a, C_MPS * f * dv_dt
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def row_iono(st, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, gx, gy, gz, udx, udy, udz, rho, t_s,
+def row_iono(kc, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, gx, gy, gz, udx, udy, udz, rho, t_s,
              scale):
     """A row's ionospheric code delay [m], its rate [m/s] and its gradient with respect to the
     receiver position, at the row's carrier and satellite altitude (scale = (f_L1 / f)^2 times the
     share below the satellite), from the row model's range gradient g (parallel to -u), the line
-    of sight's rate du/dt and the range rho. East, north and up are the receiver's basis."""
+    of sight's rate du/dt and the range rho. East, north and up are the receiver's basis; kc from
+    klobuchar_set. Branch-free, like klobuchar."""
     inv = 1.0 / math.sqrt(gx * gx + gy * gy + gz * gz)
     ux, uy, uz = -gx * inv, -gy * inv, -gz * inv
     s_el = ux * upx + uy * upy + uz * upz
@@ -148,12 +171,10 @@ def row_iono(st, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, gx, gy, 
     un = ux * nx + uy * ny + uz * nz
     h2 = ue * ue + un * un
     h = math.sqrt(h2)           # cos E: the azimuth's and the elevation rate's, computed once
-    if h2 <= 0.0:
-        h2 = 1e-30
-        cos_el = math.sqrt(h2)
-    else:
-        cos_el = h
-    d, k_e, k_a, k_t = klobuchar(st, lat_sc, lon_sc, s_el, ue, un, h, st.iono_tod0_s + t_s)
+    zenith = h2 <= 0.0          # straight up: no azimuth (its terms kept finite)
+    h2 = 1e-30 if zenith else h2
+    cos_el = 1e-15 if zenith else h
+    d, k_e, k_a, k_t = klobuchar(kc, lat_sc, lon_sc, s_el, ue, un, h, kc[9] + t_s)
     ds_dt = udx * upx + udy * upy + udz * upz
     de_dt = udx * ex + udy * ey + udz * ez
     dn_dt = udx * nx + udy * ny + udz * nz
@@ -161,8 +182,9 @@ def row_iono(st, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, gx, gy, 
     az_rate = (un * de_dt - ue * dn_dt) / h2
     rate = k_e * el_rate + k_a * az_rate + k_t
     # d E / d r = -(up - u s_el) / (rho cos E); d A / d r = -(un e - ue n) / (rho cos^2 E)
-    a_e = -k_e / (rho * cos_el)
-    a_a = -k_a / (rho * h2)
+    inv_rho = 1.0 / rho
+    a_e = -k_e * inv_rho / cos_el
+    a_a = -k_a * inv_rho / h2
     dx = a_e * (upx - ux * s_el) + a_a * (un * ex - ue * nx)
     dy = a_e * (upy - uy * s_el) + a_a * (un * ey - ue * ny)
     dz = a_e * (upz - uz * s_el) + a_a * (un * ez - ue * nz)

@@ -13,6 +13,7 @@ import numba
 from ..constants import C_MPS, OMEGA_E_RADPS
 from ..sizes import LIGHT_TIME_ITER
 from .ephemeris import eph_motion_at, eph_normalised_time
+from .trig import ONE_SIXTH
 
 # Standard atmosphere at sea level for the Saastamoinen model (RTKLIB's choice of values).
 STD_PRESSURE_HPA = 1013.25
@@ -21,7 +22,6 @@ STD_HUMIDITY = 0.7
 TROPO_MAX_HEIGHT_M = 1.0e4   # model switched off above this (and below TROPO_MIN_HEIGHT_M)
 TROPO_MIN_HEIGHT_M = -1.0e3
 INV_C = 1.0 / C_MPS   # multiplications instead of divisions in the per-row model (an MCU's divide is slow)
-ONE_SIXTH = 1.0 / 6.0   # likewise: without fast-math a compiler keeps x / 6.0 a division
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -18,13 +18,15 @@ from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .consider import consider_begin, consider_observation
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
-from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, row_iono
+from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
 from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
 (BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ,
- BLK_UDX, BLK_UDY, BLK_UDZ, BLK_TROP, BLK_TROP_RATE) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
+ BLK_TROP, BLK_TROP_RATE, BLK_IONO, BLK_IONO_RATE) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
+NO_IONO_SITE = (0.0,) * 8     # model_block's ionosphere inputs when the rows carry none
+NO_IONO_SET = (0.0,) * 10
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -74,25 +76,10 @@ def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
         _add_outer(aux, b, h0, h1, h2, h3, h4, w_aux * h0, w_aux * h1, w_aux * h2, w_aux * h3, w_aux * h4)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _add_column(nmat, rhs, b, v, h0, h1, h2, h3, h4, hv, res, var):
-    """A weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv),
-    beside the five _observe added: column v of the upper triangle, and rhs[v]. (LM only:
-    iono_estimated is false for Gauss-Newton, whose sandwich never meets a scale.)"""
-    wv = hv / var
-    rhs[v] += wv * res
-    nmat[0, v] += wv * h0
-    nmat[1, v] += wv * h1
-    nmat[2, v] += wv * h2
-    nmat[b, v] += wv * h3
-    nmat[b + 1, v] += wv * h4
-    nmat[v, v] += wv * hv
-
-
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _sums_load(nmat, rhs, b, v):
     """The entries one pass's rows add to (_add_row's fifteen of the upper triangle and five of
-    the right-hand side, _add_column's seven on the scale's state v), as values: the row loop
+    the right-hand side, _sums_column's seven on the scale's state v), as values: the row loop
     holds them in registers over a run of the pass's rows and stores them once after it
     (_sums_store), the same additions in the same order as row by row into memory, which cost
     ~20 ns a row in loads and stores (measured)."""
@@ -127,7 +114,10 @@ def _sums_row(a, h0, h1, h2, h3, h4, w, res):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _sums_column(e, h0, h1, h2, h3, h4, hv, res, var):
-    """_add_column on the held sums."""
+    """A weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv)
+    on the held sums, beside the five _sums_row added: column v of the upper triangle (entries 0,
+    1, 2, b, b + 1, v) and rhs[v]. (LM only: iono_estimated is false for Gauss-Newton, whose
+    sandwich never meets a scale.)"""
     wv = hv / var
     return (e[0] + wv * h0, e[1] + wv * h1, e[2] + wv * h2, e[3] + wv * h3, e[4] + wv * h4, e[5] + wv * hv,
             e[6] + wv * res)
@@ -206,29 +196,65 @@ def block_len(ws, i, stride):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
-    """row_model_motion for the m rows i, i + stride, ... of one segment (block_len) into the
-    columns of ws.block_scratch (entry j of column BLK_* is the block's row j).
+def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, iono, isite, kc, iono_scale):
+    """row_model_motion for the m rows i, i + stride, ... of one segment and pass (block_len) into
+    the columns of ws.block_scratch (entry j of column BLK_* is the block's row j), with the
+    broadcast ionosphere when ``iono`` (isite from iono_site, kc from ionosphere.klobuchar_set):
+    the range, rate and range gradient then carry it times the pass's ``iono_scale``, and
+    BLK_IONO / BLK_IONO_RATE hold its delay and rate at scale 1 (the rows' partials of the scale).
 
     The compute loop reads and writes the scratch alone, at offsets fixed at compile time, and
-    holds the segment's coefficients as values: LLVM then proves its accesses apart and
-    vectorises it across rows (measured: ~40 ns a row for the geometry, against ~145 ns row by
-    row, where each row is a chain of dependent square roots that the processor cannot overlap).
-    Loads from the workspace's other arrays in that loop could alias the scratch, and a 2-D
-    scratch's run-time strides too: LLVM then reports "too many memory checks" and stays scalar.
-    The results are those of the row-by-row model, bit for bit (no reassociation)."""
+    holds the segment's coefficients and the model's inputs as values: LLVM then proves its
+    accesses apart and vectorises it across rows (measured: ~45 ns a row for the geometry, against
+    ~145 ns row by row, where each row is a chain of dependent square roots that the processor
+    cannot overlap; the ionosphere ~80 ns a row with libm's trigonometry row by row). Loads from
+    the workspace's other arrays in that loop could alias the scratch, and a 2-D scratch's run-time
+    strides too: LLVM then reports "too many memory checks" and stays scalar. The first loop
+    stages what the second needs per row (the normalised time, and for the ionosphere the row's
+    time and scale) in the columns the second overwrites."""
     blk = ws.block_scratch
     g = ws.meas_seg[i]
     t0, t1 = ws.eph_t0_s[g], ws.eph_t1_s[g]
+    share = ws.eph_iono_share[g]
     inv_half = 0.0
     for j in range(m):
-        u, inv_half = eph_normalised_time(t0, t1, ws.meas_t_s[i + j * stride])
+        k = i + j * stride
+        u, inv_half = eph_normalised_time(t0, t1, ws.meas_t_s[k])
         blk[BLK_RNG + j] = u
+        if iono:
+            blk[BLK_IONO + j] = ws.meas_t_s[k]
+            blk[BLK_IONO_RATE + j] = ws.carrier_iono_scale[ws.meas_carrier[k]] * share
     cx, cy, cz = eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1), eph_axis_coef(ws.eph_coef, g, 2)
+    # two loops, one with the ionosphere and one without: a run-time branch inside the loop keeps
+    # LLVM from vectorising it (measured: the weighted pass 67 -> 180 ns a row)
+    if iono:
+        _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, True, isite, kc,
+                    iono_scale)
+    else:
+        _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, False, isite,
+                    kc, iono_scale)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, iono, isite, kc,
+                iono_scale):
+    """model_block's compute loop, ``iono`` a constant at each of its two call sites."""
+    lat_sc, lon_sc, ex, ey, ez, nx, ny, nz = isite
     for j in range(m):
         px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
         rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz, trop, trop_rate = row_model_motion(
             px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        if iono:
+            d, d_rate, dgx, dgy, dgz = row_iono(
+                kc, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, grx, gry, grz, udx, udy, udz, rng,
+                blk[BLK_IONO + j], blk[BLK_IONO_RATE + j])
+            rng += iono_scale * d
+            rate -= iono_scale * d_rate
+            grx += iono_scale * dgx
+            gry += iono_scale * dgy
+            grz += iono_scale * dgz
+            blk[BLK_IONO + j] = d
+            blk[BLK_IONO_RATE + j] = d_rate
         blk[BLK_RNG + j] = rng
         blk[BLK_RATE + j] = rate
         blk[BLK_GX + j] = grx
@@ -237,9 +263,6 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
         blk[BLK_HX + j] = hx
         blk[BLK_HY + j] = hy
         blk[BLK_HZ + j] = hz
-        blk[BLK_UDX + j] = udx
-        blk[BLK_UDY + j] = udy
-        blk[BLK_UDZ + j] = udz
         blk[BLK_TROP + j] = trop
         blk[BLK_TROP_RATE + j] = trop_rate
 
@@ -247,33 +270,10 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
 @numba.njit(cache=True, error_model="numpy")
 def iono_site(rx, ry, rz):
     """The receiver's geodetic latitude and longitude in semicircles and its east and north unit
-    vectors (the broadcast ionosphere model's inputs)."""
+    vectors (the broadcast ionosphere model's inputs): model_block's isite."""
     lat, lon, _h = geodetic_from_ecef(rx, ry, rz)
     b_ = enu_basis(lat, lon)
-    return lat / math.pi, lon / math.pi, (b_[0], b_[1], b_[2], b_[3], b_[4], b_[5])
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz, iono_scale):
-    """Row i's model (the block's row j after model_block) with the broadcast ionosphere when
-    ``iono``, times its pass's ``iono_scale`` (1 unless estimated): (pseudorange less the clock,
-    range-rate less the drift, the pseudorange's gradient [3], the ionosphere's delay and rate at
-    scale 1: code delayed, carrier advanced; they are the rows' partials of the scale)."""
-    blk = ws.block_scratch
-    rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
-    gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
-    d, d_rate = 0.0, 0.0
-    if iono:
-        d, d_rate, dgx, dgy, dgz = row_iono(
-            st, lat_sc, lon_sc, en[0], en[1], en[2], en[3], en[4], en[5], upx, upy, upz, gx, gy, gz,
-            blk[BLK_UDX + j], blk[BLK_UDY + j], blk[BLK_UDZ + j], rng, ws.meas_t_s[i],
-            ws.carrier_iono_scale[ws.meas_carrier[i]] * ws.eph_iono_share[ws.meas_seg[i]])
-        rng += iono_scale * d
-        rate -= iono_scale * d_rate
-        gx += iono_scale * dgx
-        gy += iono_scale * dgy
-        gz += iono_scale * dgz
-    return rng, rate, gx, gy, gz, d, d_rate
+    return lat / math.pi, lon / math.pi, b_[0], b_[1], b_[2], b_[3], b_[4], b_[5]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -311,7 +311,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     iono = iono_modelled(st)
     estimate = iono_estimated(st)   # pass p's scale at x[v0 + p]
     v0 = 3 + 2 * ws.n_pass
-    lat_sc, lon_sc, en = iono_site(rx, ry, rz) if iono else (0.0, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    isite = iono_site(rx, ry, rz) if iono else NO_IONO_SITE
+    kc = klobuchar_set(st)
     column = estimate and build
     i0 = 0
     while i0 < ws.n_meas:
@@ -323,13 +324,14 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         sums, col = _sums_load(nmat, rhs, bi, vi)
         while i0 < ws.n_meas and pass_of[i0] == p:
             m = block_len(ws, i0, 1)
-            model_block(ws, i0, 1, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+            model_block(ws, i0, 1, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, iono, isite, kc, scale)
             for j in range(m):
                 i = i0 + j
                 dt = t_s[i] - t0_s[p]
                 f = flags[i]
-                rng, rate, gx, gy, gz, d, d_rate = row_model(ws, st, j, i, iono, lat_sc, lon_sc, en, upx, upy, upz,
-                                                             scale)
+                rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
+                gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
+                d, d_rate = (blk[BLK_IONO + j], blk[BLK_IONO_RATE + j]) if iono else (0.0, 0.0)
                 # excluded observations keep their residual (for the report) and contribute nothing
                 if f & HAS_PR:
                     res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
@@ -338,15 +340,15 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                         var = pr_variance(ws, st, i)
                         chi2 += res * res / var
                         cost_unw += res * res
+                        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
                         if build:
-                            sums = _sums_row(sums, gx, gy, gz, 1.0, dt, 1.0 if mode != ACC_WEIGHTED else 1.0 / var, res)
+                            sums = _sums_row(sums, gx, gy, gz, 1.0, dt, w, res)
                             if with_aux:
                                 _add_outer(aux, bi, gx, gy, gz, 1.0, dt, var * gx, var * gy, var * gz, var, var * dt)
                         if column:
                             col = _sums_column(col, gx, gy, gz, 1.0, dt, d, res, var)
                         if considered:
-                            consider_observation(ws, st, aux, p, bi, True, dt,
-                                                 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
+                            consider_observation(ws, st, aux, p, bi, True, dt, w,
                                                  (gx, gy, gz, 1.0, dt, d if estimate else 0.0), vi,
                                                  blk[BLK_TROP + j], d)
                 if f & HAS_DOPP:
@@ -357,15 +359,15 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                         hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
                         chi2 += res * res / var
                         cost_unw += res * res
+                        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
                         if build:
-                            sums = _sums_row(sums, hx, hy, hz, 0.0, 1.0, 1.0 if mode != ACC_WEIGHTED else 1.0 / var, res)
+                            sums = _sums_row(sums, hx, hy, hz, 0.0, 1.0, w, res)
                             if with_aux:
                                 _add_outer(aux, bi, hx, hy, hz, 0.0, 1.0, var * hx, var * hy, var * hz, 0.0, var)
                         if column:
                             col = _sums_column(col, hx, hy, hz, 0.0, 1.0, -d_rate, res, var)
                         if considered:
-                            consider_observation(ws, st, aux, p, bi, False, dt,
-                                                 1.0 if mode != ACC_WEIGHTED else 1.0 / var,
+                            consider_observation(ws, st, aux, p, bi, False, dt, w,
                                                  (hx, hy, hz, 0.0, 1.0, -d_rate if estimate else 0.0), vi,
                                                  blk[BLK_TROP_RATE + j], -d_rate)
             i0 += m

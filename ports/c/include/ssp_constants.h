@@ -25,8 +25,13 @@
 #define SSP_TROPO_MAX_HEIGHT_M (0x1.3880000000000p+13)  /* firmware_ref.kernels.models.TROPO_MAX_HEIGHT_M = 10000.0 */
 #define SSP_TROPO_MIN_HEIGHT_M (-0x1.f400000000000p+9)  /* firmware_ref.kernels.models.TROPO_MIN_HEIGHT_M = -1000.0 */
 #define SSP_INV_C (0x1.ca726eb25f9dbp-29)  /* firmware_ref.kernels.models.INV_C = 3.3356409519815204e-09 */
-#define SSP_ONE_SIXTH (0x1.5555555555555p-3)  /* firmware_ref.kernels.models.ONE_SIXTH = 0.16666666666666666 */
 #define SSP_PASS_MIN_EXTRA_OBS 3  /* firmware_ref.kernels.prepare.PASS_MIN_EXTRA_OBS = 3 */
+#define SSP_ONE_SIXTH (0x1.5555555555555p-3)  /* firmware_ref.kernels.trig.ONE_SIXTH = 0.16666666666666666 */
+#define SSP_PIO2_1 (0x1.921fb54400000p+0)  /* firmware_ref.kernels.trig.PIO2_1 = 1.5707963267341256 */
+#define SSP_PIO2_2 (0x1.0b4611a600000p-34)  /* firmware_ref.kernels.trig.PIO2_2 = 6.077100506303966e-11 */
+#define SSP_PIO2_3 (0x1.3198a2e037073p-69)  /* firmware_ref.kernels.trig.PIO2_3 = 2.0222662487959506e-21 */
+#define SSP_TWO_OVER_PI (0x1.45f306dc9c883p-1)  /* firmware_ref.kernels.trig.TWO_OVER_PI = 0.6366197723675814 */
+#define SSP_PI_HALF (0x1.921fb54442d18p+0)  /* firmware_ref.kernels.trig.PI_HALF = 1.5707963267948966 */
 #define SSP_IONO_SHELL_M (0x1.55cc000000000p+18)  /* firmware_ref.kernels.ionosphere.IONO_SHELL_M = 350000.0 */
 #define SSP_IONO_TOPSIDE_SCALE_M (0x1.86a0000000000p+16)  /* firmware_ref.kernels.ionosphere.IONO_TOPSIDE_SCALE_M = 100000.0 */
 #define SSP_IONO_FREQ_L1_HZ (0x1.779c018000000p+30)  /* firmware_ref.kernels.ionosphere.FREQ_L1_HZ = 1575420000.0 */
@@ -35,6 +40,10 @@
 #define SSP_IONO_PER_MIN_S (0x1.1940000000000p+16)  /* firmware_ref.kernels.ionosphere.PER_MIN_S = 72000.0 */
 #define SSP_IONO_PHI_I_MAX_SC (0x1.a9fbe76c8b439p-2)  /* firmware_ref.kernels.ionosphere.PHI_I_MAX_SC = 0.416 */
 #define SSP_IONO_DAY_X_MAX (0x1.91eb851eb851fp+0)  /* firmware_ref.kernels.ionosphere.DAY_X_MAX = 1.57 */
+#define SSP_IONO_DAY_S (0x1.5180000000000p+16)  /* firmware_ref.kernels.ionosphere.DAY_S = 86400.0 */
+#define SSP_IONO_INV_DAY_S (0x1.845c8a0ce5129p-17)  /* firmware_ref.kernels.ionosphere.INV_DAY_S = 1.1574074074074073e-05 */
+#define SSP_IONO_INV_PI (0x1.45f306dc9c883p-2)  /* firmware_ref.kernels.ionosphere.INV_PI = 0.3183098861837907 */
+#define SSP_IONO_ONE_24TH (0x1.5555555555555p-5)  /* firmware_ref.kernels.ionosphere.ONE_24TH = 0.041666666666666664 */
 #define SSP_ACC_COST 0  /* firmware_ref.kernels.normal.ACC_COST = 0 */
 #define SSP_ACC_UNWEIGHTED 1  /* firmware_ref.kernels.normal.ACC_UNWEIGHTED = 1 */
 #define SSP_ACC_WEIGHTED 2  /* firmware_ref.kernels.normal.ACC_WEIGHTED = 2 */
@@ -54,5 +63,15 @@
 #define SSP_SCAN_HORIZON_MARGIN_RAD (0x1.1df46a2529d39p-7)  /* firmware_ref.kernels.coldstart.SCAN_HORIZON_MARGIN_RAD = 0.008726646259971648 */
 #define SSP_SCAN_STEPS 110  /* firmware_ref.kernels.coldstart.SCAN_STEPS = 110 */
 #define SSP_SCAN_ROWS 32  /* firmware_ref.kernels.coldstart.SCAN_ROWS = 32 */
+
+/* coefficient tables: an initialiser and its length each */
+#define SSP_SIN_TAYLOR_N 7  /* len(firmware_ref.kernels.trig.SIN_TAYLOR) */
+#define SSP_SIN_TAYLOR {-0x1.5555555555555p-3, 0x1.1111111111111p-7, -0x1.a01a01a01a01ap-13, 0x1.71de3a556c734p-19, -0x1.ae64567f544e4p-26, 0x1.6124613a86d09p-33, -0x1.ae7f3e733b81fp-41}
+#define SSP_COS_TAYLOR_N 8  /* len(firmware_ref.kernels.trig.COS_TAYLOR) */
+#define SSP_COS_TAYLOR {-0x1.0000000000000p-1, 0x1.5555555555555p-5, -0x1.6c16c16c16c17p-10, 0x1.a01a01a01a01ap-16, -0x1.27e4fb7789f5cp-22, 0x1.1eed8eff8d898p-29, -0x1.93974a8c07c9dp-37, 0x1.ae7f3e733b81fp-45}
+#define SSP_ASIN_TAYLOR_LO_N 12  /* len(firmware_ref.kernels.trig.ASIN_TAYLOR_LO) */
+#define SSP_ASIN_TAYLOR_LO {0x1.5555555555555p-3, 0x1.3333333333333p-4, 0x1.6db6db6db6db7p-5, 0x1.f1c71c71c71c7p-6, 0x1.6e8ba2e8ba2e9p-6, 0x1.1c4ec4ec4ec4fp-6, 0x1.c99999999999ap-7, 0x1.7a87878787878p-7, 0x1.3fde50d79435ep-7, 0x1.12ef3cf3cf3cfp-7, 0x1.df3bd37a6f4dfp-8, 0x1.a6863d70a3d71p-8}
+#define SSP_ASIN_TAYLOR_HI_N 12  /* len(firmware_ref.kernels.trig.ASIN_TAYLOR_HI) */
+#define SSP_ASIN_TAYLOR_HI {0x1.782dda12f684cp-8, 0x1.51ba308d3dcb1p-8, 0x1.31683bdef7bdfp-8, 0x1.15ee9d45d1746p-8, 0x1.fcaf8fb6db6dbp-9, 0x1.d3d2a8e0dd67dp-9, 0x1.b026f57b13b14p-9, 0x1.90cb77f60c7cep-9, 0x1.750de64d7d05fp-9, 0x1.5c5f56efaaaabp-9, 0x1.464c0950f7d47p-9, 0x1.3275586c5f2f0p-9}
 
 #endif

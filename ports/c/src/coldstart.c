@@ -111,7 +111,7 @@ static double scan_chi2(ssp_workspace_t *ws, const ssp_settings_t *st, double rx
     ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
     while (i0 < ws->n_meas) {
         int m = ssp_block_len(ws, i0, stride), j;
-        ssp_model_block(ws, i0, stride, m, rx, ry, rz, &site);
+        ssp_model_block(ws, i0, stride, m, rx, ry, rz, &site, 0, NULL, st, 1.0);
         for (j = 0; j < m; j++)
             scan_add(ws, st, pr_sums, rr_sums, i0 + j * stride, ws->block_scratch[0 * SSP_BLOCK_ROWS + j],
                      ws->block_scratch[1 * SSP_BLOCK_ROWS + j]);

@@ -42,16 +42,18 @@ static void poly3(double c0, double c1, double c2, double c3, double p, double *
 static void klobuchar(const ssp_settings_t *st, double lat_sc, double lon_sc, double s_el, double ue, double un,
                       double h, double tod_s, double out[4])
 {
-    double cos_a = 1.0, sin_a = 0.0, el, psi, dpsi_de, phi_i, dphi_de, dphi_da;
-    double c_phi, s_phi, lam_i, k_lam, dlam_de, dlam_da, arg, phi_m, k_m, dm_de, dm_da, t, amp, damp, per, dper;
-    double x, dx_dm, dx_dlam, v = SSP_IONO_NIGHT_S, dv_dm = 0.0, dv_dx = 0.0, q, f, df_de, dv_de, dv_da, dv_dt;
+    double cos_a = 1.0, sin_a = 0.0, el, e11, psi, dpsi_de, phi_i, dphi_de, dphi_da;
+    double c_phi, s_phi, inv_c_phi, lam_i, k_lam, dlam_de, dlam_da, c_arg, s_arg, phi_m, k_m, dm_de, dm_da;
+    double t_day, t, amp, damp, per, dper, inv_per, x, x2, dx_dm, dx_dlam;
+    double v = SSP_IONO_NIGHT_S, dv_dm = 0.0, dv_dx = 0.0, q, f, df_de, dv_de, dv_da, dv_dt;
     if (h > 0.0) {
         cos_a = un / h;
         sin_a = ue / h;
     }
-    el = asin(ssp_max(-1.0, ssp_min(1.0, s_el))) / SSP_PI;
-    psi = 0.0137 / (el + 0.11) - 0.022;
-    dpsi_de = -0.0137 / ((el + 0.11) * (el + 0.11));
+    el = ssp_asin(s_el) * SSP_IONO_INV_PI;
+    e11 = el + 0.11;
+    psi = 0.0137 / e11 - 0.022;
+    dpsi_de = -0.0137 / (e11 * e11);
     phi_i = lat_sc + psi * cos_a;
     dphi_de = dpsi_de * cos_a;
     dphi_da = -psi * sin_a;
@@ -60,21 +62,19 @@ static void klobuchar(const ssp_settings_t *st, double lat_sc, double lon_sc, do
         dphi_de = 0.0;
         dphi_da = 0.0;
     }
-    c_phi = cos(phi_i * SSP_PI);
-    s_phi = sin(phi_i * SSP_PI);
-    lam_i = lon_sc + psi * sin_a / c_phi;
-    k_lam = psi * sin_a * SSP_PI * s_phi / (c_phi * c_phi);
-    dlam_de = dpsi_de * sin_a / c_phi + k_lam * dphi_de;
-    dlam_da = psi * cos_a / c_phi + k_lam * dphi_da;
-    arg = (lam_i - 1.617) * SSP_PI;
-    phi_m = phi_i + 0.064 * cos(arg);
-    k_m = -0.064 * SSP_PI * sin(arg);
+    ssp_sin_cos(phi_i * SSP_PI, &s_phi, &c_phi);
+    inv_c_phi = 1.0 / c_phi;
+    lam_i = lon_sc + psi * sin_a * inv_c_phi;
+    k_lam = psi * sin_a * SSP_PI * s_phi * (inv_c_phi * inv_c_phi);
+    dlam_de = dpsi_de * sin_a * inv_c_phi + k_lam * dphi_de;
+    dlam_da = psi * cos_a * inv_c_phi + k_lam * dphi_da;
+    ssp_sin_cos((lam_i - 1.617) * SSP_PI, &s_arg, &c_arg);
+    phi_m = phi_i + 0.064 * c_arg;
+    k_m = -0.064 * SSP_PI * s_arg;
     dm_de = dphi_de + k_m * dlam_de;
     dm_da = dphi_da + k_m * dlam_da;
-    /* Python's float modulo: the sign of the divisor */
-    t = fmod(4.32e4 * lam_i + tod_s, 86400.0);
-    if (t < 0.0)
-        t += 86400.0;
+    t_day = 4.32e4 * lam_i + tod_s;
+    t = t_day - SSP_IONO_DAY_S * floor(t_day * SSP_IONO_INV_DAY_S);   /* local time, modulo a day */
     poly3(st->iono_alpha0, st->iono_alpha1, st->iono_alpha2, st->iono_alpha3, phi_m, &amp, &damp);
     if (st->iono_model != SSP_IONO_KLOBUCHAR) {
         amp = 0.0;   /* no set (iono_estimated): the night delay alone, whatever the terms hold */
@@ -89,23 +89,25 @@ static void klobuchar(const ssp_settings_t *st, double lat_sc, double lon_sc, do
         per = SSP_IONO_PER_MIN_S;
         dper = 0.0;
     }
-    x = 2.0 * SSP_PI * (t - 50400.0) / per;
-    dx_dm = -x * dper / per;
-    dx_dlam = 2.0 * SSP_PI * 4.32e4 / per;
+    inv_per = 1.0 / per;
+    x = 2.0 * SSP_PI * (t - 50400.0) * inv_per;
+    dx_dm = -x * dper * inv_per;
+    dx_dlam = 2.0 * SSP_PI * 4.32e4 * inv_per;
+    x2 = x * x;
     if (fabs(x) < SSP_IONO_DAY_X_MAX) {
-        double g = 1.0 - x * x / 2.0 + x * x * x * x / 24.0;
+        double g = 1.0 - 0.5 * x2 + x2 * x2 * SSP_IONO_ONE_24TH;
         v = SSP_IONO_NIGHT_S + amp * g;
         dv_dm = damp * g;
-        dv_dx = amp * (-x + x * x * x / 6.0);
+        dv_dx = amp * (-x + x * x2 * SSP_ONE_SIXTH);
     }
     q = 0.53 - el;
     f = 1.0 + 16.0 * (q * q * q);
     df_de = -48.0 * (q * q);
     dv_de = dv_dm * dm_de + dv_dx * (dx_dm * dm_de + dx_dlam * dlam_de);
     dv_da = dv_dm * dm_da + dv_dx * (dx_dm * dm_da + dx_dlam * dlam_da);
-    dv_dt = dv_dx * 2.0 * SSP_PI / per;
+    dv_dt = dv_dx * 2.0 * SSP_PI * inv_per;
     out[0] = SSP_C_MPS * f * v;
-    out[1] = SSP_C_MPS * (df_de * v + f * dv_de) / SSP_PI;
+    out[1] = SSP_C_MPS * (df_de * v + f * dv_de) * SSP_IONO_INV_PI;
     out[2] = SSP_C_MPS * f * dv_da;
     out[3] = SSP_C_MPS * f * dv_dt;
 }
@@ -120,10 +122,10 @@ SSP_API void ssp_row_iono(const ssp_settings_t *st, const ssp_iono_site_t *is, c
     double ue = ux * e[0] + uy * e[1] + uz * e[2];
     double un = ux * n[0] + uy * n[1] + uz * n[2];
     double h2 = ue * ue + un * un, h = sqrt(h2), cos_el = h, k[4], ds_dt, de_dt, dn_dt, el_rate, az_rate, rate;
-    double a_e, a_a;
-    if (h2 <= 0.0) {
+    double inv_rho, a_e, a_a;
+    if (h2 <= 0.0) {   /* straight up: no azimuth (its terms kept finite) */
         h2 = 1e-30;
-        cos_el = sqrt(h2);
+        cos_el = 1e-15;
     }
     klobuchar(st, is->lat_sc, is->lon_sc, s_el, ue, un, h, st->iono_tod0_s + t_s, k);
     ds_dt = ud[0] * up[0] + ud[1] * up[1] + ud[2] * up[2];
@@ -132,8 +134,9 @@ SSP_API void ssp_row_iono(const ssp_settings_t *st, const ssp_iono_site_t *is, c
     el_rate = ds_dt / cos_el;
     az_rate = (un * de_dt - ue * dn_dt) / h2;
     rate = k[1] * el_rate + k[2] * az_rate + k[3];
-    a_e = -k[1] / (rho * cos_el);
-    a_a = -k[2] / (rho * h2);
+    inv_rho = 1.0 / rho;
+    a_e = -k[1] * inv_rho / cos_el;
+    a_a = -k[2] * inv_rho / h2;
     out[0] = scale * k[0];
     out[1] = scale * rate;
     out[2] = scale * (a_e * (up[0] - ux * s_el) + a_a * (un * e[0] - ue * n[0]));

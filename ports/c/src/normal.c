@@ -8,12 +8,12 @@
 #include "ssp_internal.h"
 
 /* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j */
-enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_UDX, BLK_UDY, BLK_UDZ, BLK_TROP,
-       BLK_TROP_RATE };
+enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_IONO,
+       BLK_IONO_RATE };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
 
-#if SSP_BLOCK_COLS != 13
-#error "the block scratch holds the thirteen columns above"
+#if SSP_BLOCK_COLS != 12
+#error "the block scratch holds the twelve columns above"
 #endif
 
 /* upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1) */
@@ -91,44 +91,12 @@ SSP_API void ssp_site(double rx, double ry, double rz, int use_tropo, ssp_site_t
 
 SSP_API int ssp_block_len(const ssp_workspace_t *ws, int i, int stride)
 {
-    int g = ws->meas_seg[i], m = 1, k = i + stride;
-    while (m < SSP_BLOCK_ROWS && k < ws->n_meas && ws->meas_seg[k] == g) {
+    int g = ws->meas_seg[i], p = ws->meas_pass[i], m = 1, k = i + stride;
+    while (m < SSP_BLOCK_ROWS && k < ws->n_meas && ws->meas_seg[k] == g && ws->meas_pass[k] == p) {
         m += 1;
         k += stride;
     }
     return m;
-}
-
-SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, double rx, double ry, double rz,
-                             const ssp_site_t *site)
-{
-    int g = ws->meas_seg[i], j;
-    double u[SSP_BLOCK_ROWS], inv_half = 0.0;
-    for (j = 0; j < m; j++)
-        ssp_eph_normalised_time(ws->eph_t0_s[g], ws->eph_t1_s[g], ws->meas_t_s[i + j * stride], &u[j], &inv_half);
-    for (j = 0; j < m; j++) {
-        double mot[12], p[14], t[8], inv_rho, uv, k;
-        ssp_eph_motion(ws->eph_coef[g][0], ws->eph_coef[g][1], ws->eph_coef[g][2], u[j], inv_half, mot);
-        ssp_predict_motion(mot, rx, ry, rz, p);
-        inv_rho = 1.0 / p[0];
-        ssp_tropo_delay_and_rate(site->zenith, site->dzen_dh, site->up, &p[8], &p[11], inv_rho, site->inv_r, t);
-        /* the line of sight's rate: the satellite appears to move at v (1 - rho_dot / c) */
-        uv = p[8] * p[11] + p[9] * p[12] + p[10] * p[13];
-        k = (1.0 - p[1] * SSP_INV_C) * inv_rho;
-        BLK(ws, BLK_RNG, j) = p[0] + t[0];
-        BLK(ws, BLK_RATE, j) = p[1] + t[1];
-        BLK(ws, BLK_GX, j) = p[2] + t[2];
-        BLK(ws, BLK_GY, j) = p[3] + t[3];
-        BLK(ws, BLK_GZ, j) = p[4] + t[4];
-        BLK(ws, BLK_HX, j) = p[5] + t[5];
-        BLK(ws, BLK_HY, j) = p[6] + t[6];
-        BLK(ws, BLK_HZ, j) = p[7] + t[7];
-        BLK(ws, BLK_UDX, j) = (p[11] - uv * p[8]) * k;
-        BLK(ws, BLK_UDY, j) = (p[12] - uv * p[9]) * k;
-        BLK(ws, BLK_UDZ, j) = (p[13] - uv * p[10]) * k;
-        BLK(ws, BLK_TROP, j) = t[0];
-        BLK(ws, BLK_TROP_RATE, j) = t[1];
-    }
 }
 
 /* the receiver's latitude and longitude in semicircles, its east and north (the ionosphere's) */
@@ -146,39 +114,76 @@ static void iono_site(double rx, double ry, double rz, ssp_iono_site_t *is)
     }
 }
 
-/* row i's model (the block's row j) with the broadcast ionosphere when iono, times its pass's
- * iono_scale (normal.py row_model): out = pseudorange less the clock, range-rate less the drift,
- * the pseudorange's gradient [3], the ionosphere's delay and rate at scale 1 (code delayed,
- * carrier advanced: the rows' partials of the scale) */
-static void row_model(ssp_workspace_t *ws, const ssp_settings_t *st, int j, int i, int iono,
-                      const ssp_iono_site_t *is, const ssp_site_t *site, double iono_scale, double out[7])
+/* the model of the m rows i, i + stride, ... of one segment and pass into the block scratch, with
+ * the broadcast ionosphere when iono (is its site, st its set; normal.py model_block): the range,
+ * rate and range gradient then carry it times the pass's iono_scale, and BLK_IONO / BLK_IONO_RATE
+ * hold its delay and rate at scale 1 (the rows' partials of the scale) */
+SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, double rx, double ry, double rz,
+                             const ssp_site_t *site, int iono, const ssp_iono_site_t *is, const ssp_settings_t *st,
+                             double iono_scale)
+{
+    int g = ws->meas_seg[i], j;
+    double u[SSP_BLOCK_ROWS], inv_half = 0.0;
+    for (j = 0; j < m; j++)
+        ssp_eph_normalised_time(ws->eph_t0_s[g], ws->eph_t1_s[g], ws->meas_t_s[i + j * stride], &u[j], &inv_half);
+    for (j = 0; j < m; j++) {
+        double mot[12], p[14], t[8], inv_rho, uv, k, rng, rate, gr[3];
+        ssp_eph_motion(ws->eph_coef[g][0], ws->eph_coef[g][1], ws->eph_coef[g][2], u[j], inv_half, mot);
+        ssp_predict_motion(mot, rx, ry, rz, p);
+        inv_rho = 1.0 / p[0];
+        ssp_tropo_delay_and_rate(site->zenith, site->dzen_dh, site->up, &p[8], &p[11], inv_rho, site->inv_r, t);
+        rng = p[0] + t[0];
+        rate = p[1] + t[1];
+        gr[0] = p[2] + t[2];
+        gr[1] = p[3] + t[3];
+        gr[2] = p[4] + t[4];
+        if (iono) {
+            /* the line of sight's rate: the satellite appears to move at v (1 - rho_dot / c) */
+            double ud[3], io[5];
+            int r = i + j * stride;
+            uv = p[8] * p[11] + p[9] * p[12] + p[10] * p[13];
+            k = (1.0 - p[1] * SSP_INV_C) * inv_rho;
+            ud[0] = (p[11] - uv * p[8]) * k;
+            ud[1] = (p[12] - uv * p[9]) * k;
+            ud[2] = (p[13] - uv * p[10]) * k;
+            ssp_row_iono(st, is, site->up, gr, ud, rng, ws->meas_t_s[r],
+                         ws->carrier_iono_scale[ws->meas_carrier[r]] * ws->eph_iono_share[g], io);
+            rng += iono_scale * io[0];
+            rate -= iono_scale * io[1];
+            gr[0] += iono_scale * io[2];
+            gr[1] += iono_scale * io[3];
+            gr[2] += iono_scale * io[4];
+            BLK(ws, BLK_IONO, j) = io[0];
+            BLK(ws, BLK_IONO_RATE, j) = io[1];
+        }
+        BLK(ws, BLK_RNG, j) = rng;
+        BLK(ws, BLK_RATE, j) = rate;
+        BLK(ws, BLK_GX, j) = gr[0];
+        BLK(ws, BLK_GY, j) = gr[1];
+        BLK(ws, BLK_GZ, j) = gr[2];
+        BLK(ws, BLK_HX, j) = p[5] + t[5];
+        BLK(ws, BLK_HY, j) = p[6] + t[6];
+        BLK(ws, BLK_HZ, j) = p[7] + t[7];
+        BLK(ws, BLK_TROP, j) = t[0];
+        BLK(ws, BLK_TROP_RATE, j) = t[1];
+    }
+}
+
+/* row j of the block: pseudorange less the clock, range-rate less the drift, the pseudorange's
+ * gradient [3], the ionosphere's delay and rate at scale 1 (0 without it) */
+static void row_model(const ssp_workspace_t *ws, int j, int iono, double out[7])
 {
     out[0] = BLK(ws, BLK_RNG, j);
     out[1] = BLK(ws, BLK_RATE, j);
     out[2] = BLK(ws, BLK_GX, j);
     out[3] = BLK(ws, BLK_GY, j);
     out[4] = BLK(ws, BLK_GZ, j);
-    out[5] = 0.0;
-    out[6] = 0.0;
-    if (iono) {
-        double ud[3], io[5];
-        ud[0] = BLK(ws, BLK_UDX, j);
-        ud[1] = BLK(ws, BLK_UDY, j);
-        ud[2] = BLK(ws, BLK_UDZ, j);
-        ssp_row_iono(st, is, site->up, &out[2], ud, out[0], ws->meas_t_s[i],
-                     ws->carrier_iono_scale[ws->meas_carrier[i]] * ws->eph_iono_share[ws->meas_seg[i]], io);
-        out[0] += iono_scale * io[0];
-        out[1] -= iono_scale * io[1];
-        out[2] += iono_scale * io[2];
-        out[3] += iono_scale * io[3];
-        out[4] += iono_scale * io[4];
-        out[5] = io[0];
-        out[6] = io[1];
-    }
+    out[5] = iono ? BLK(ws, BLK_IONO, j) : 0.0;
+    out[6] = iono ? BLK(ws, BLK_IONO_RATE, j) : 0.0;
 }
 
 /* a weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv),
- * beside observe's five (normal.py _add_column; LM only) */
+ * beside observe's five (normal.py _sums_column; LM only) */
 static void add_column(ssp_mat_t *nmat, double *rhs, int b, int v, const double h[5], double hv, double res,
                        double var)
 {
@@ -311,14 +316,14 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     if (iono)
         iono_site(rx, ry, rz, &is);
     while (i0 < ws->n_meas) {
-        int m = ssp_block_len(ws, i0, 1), j;
-        ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site);
+        int m = ssp_block_len(ws, i0, 1), j, p0 = ws->meas_pass[i0];   /* a block is of one pass */
+        ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site, iono, &is, st, estimate ? x[v0 + p0] : 1.0);
         for (j = 0; j < m; j++) {
             int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p, vi = estimate ? v0 + p : bi;
             double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
             double mod[7], rng, rate, g[3];
             unsigned f = ws->meas_flags[i];
-            row_model(ws, st, j, i, iono, &is, &site, estimate ? x[vi] : 1.0, mod);
+            row_model(ws, j, iono, mod);
             rng = mod[0];
             rate = mod[1];
             g[0] = mod[2];

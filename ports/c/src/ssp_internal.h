@@ -43,6 +43,9 @@ SSP_API void ssp_dll_variance_coefficients(double chip_rate_cps, double bw_hz, d
 SSP_API void ssp_fll_variance_coefficients(double freq_hz, double bw_hz, double t_coh_s, double *lin, double *quad);
 SSP_API double ssp_n0_per_c_s(double cn0_dbhz);
 SSP_API void ssp_iono_free_gains(double f_a, double f_b, double *g_a, double *g_b);
+/* trig.c: polynomial sine, cosine (|x| <= 1e4) and arcsine (s clamped to [-1, 1]), trig.py's */
+SSP_API void ssp_sin_cos(double x, double *sin_x, double *cos_x);
+SSP_API double ssp_asin(double s);
 /* ionosphere.c */
 typedef struct { double lat_sc, lon_sc, east[3], north[3]; } ssp_iono_site_t;
 SSP_API double ssp_iono_share_below(double altitude_m);
@@ -67,7 +70,8 @@ typedef struct { double h, zenith, dzen_dh, up[3], inv_r; } ssp_site_t;
 SSP_API void ssp_site(double rx, double ry, double rz, int use_tropo, ssp_site_t *site);
 SSP_API int ssp_block_len(const ssp_workspace_t *ws, int i, int stride);
 SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, double rx, double ry, double rz,
-                             const ssp_site_t *site);
+                             const ssp_site_t *site, int iono, const ssp_iono_site_t *is, const ssp_settings_t *st,
+                             double iono_scale);
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2, double *cost);
 SSP_API double ssp_radius(const double *x);

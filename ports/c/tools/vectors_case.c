@@ -22,6 +22,7 @@
 #include "../src/prepare.c"
 #include "../src/robust.c"
 #include "../src/solve.c"
+#include "../src/trig.c"
 
 #include <string.h>
 

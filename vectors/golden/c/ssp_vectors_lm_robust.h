@@ -84,6 +84,6 @@ static const double ssp_vec_lm_robust_outliers_seg_coef[1][3][11] = {
     {{0x1.0adb6db256c12p+20, -0x1.341e858b9857ep+19, -0x1.fc78e2f135833p+12, 0x1.026dcf3c9678ep+11, -0x1.929fc2a28d94ap-1, -0x1.f71728f4629a1p+0, 0x1.9931eb326b5d8p-8, 0x1.c8cdebf00224ap-11, -0x1.c46e7e6854ae3p-19, -0x1.dd3e004494e52p-23, 0x1.9801125394894p-31}, {-0x1.1d68a38905125p+22, 0x1.0611f7e285d6dp+20, 0x1.324c842e65d8cp+16, -0x1.55eadc4d5058fp+11, -0x1.b79e62d155d17p+6, 0x1.0fad6b9a26ef5p+1, 0x1.fd433d92e9689p-5, -0x1.a21eb2f626d1ap-11, -0x1.3e96117788366p-16, 0x1.7e2ec4da34b86p-23, 0x1.f13b25cb479cap-29}, {0x1.24ef07043d8f9p+22, 0x1.226f382c4c901p+20, -0x1.268a0407da845p+16, -0x1.82d5c4db53c7ap+11, 0x1.8796bc50f5c1ap+6, 0x1.345658f354308p+1, -0x1.9fffb853e62c9p-5, -0x1.d3d3b6d3c8ebfp-11, 0x1.d94cde7d18031p-17, 0x1.9dba791d7ef2dp-23, -0x1.2a791d7ef2d5dp-29}}};
 static const int ssp_vec_lm_robust_outliers_expected_iterations = 8;
 static const int ssp_vec_lm_robust_outliers_expected_n_state = 6;
-static const double ssp_vec_lm_robust_outliers_expected_state[6] = {0x1.356f05c3437eep+20, -0x1.06267e152091cp+22, 0x1.144d95b225280p+22, -0x1.e3681d3d006fbp+16, 0x1.9b92d52e1628fp-5, 0x1.9618567162a29p+2};
+static const double ssp_vec_lm_robust_outliers_expected_state[6] = {0x1.356f05c3437eap+20, -0x1.06267e152091cp+22, 0x1.144d95b225280p+22, -0x1.e3681d3d00703p+16, 0x1.9b92d52e2793cp-5, 0x1.961856716989ep+2};
 
 #endif
