@@ -5,13 +5,14 @@ start that falls back to the cold start when its fit fails."""
 import math
 
 import numba
+import numpy as np
 
 from .. import status as st_codes
 from ..constants import WGS84_A_M, WGS84_E2
 from ..workspace import HAS_DOPP, HAS_PR
 from .covariance import FLAG_CHI2_FAILED
 from .ephemeris import eph_state, row_sv
-from .normal import BLK_RATE, BLK_RNG, NO_IONO_SET, NO_IONO_SITE, block_len, model_block, site
+from .normal import BLK_RATE, BLK_RNG, block_len, model_block, site
 from .prepare import pr_variance, prepare, rr_variance
 from .robust import _clear_exclusions
 from .solve import solve_from
@@ -177,8 +178,8 @@ def scan_chi2(ws, st, rx, ry, rz, stride):
     i0 = 0
     while i0 < ws.n_meas:
         m = block_len(ws, i0, stride)
-        model_block(ws, i0, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, False, NO_IONO_SITE,
-                    NO_IONO_SET, 1.0)
+        # i0 typed, not literal (normal.accumulate says why)
+        model_block(ws, np.int64(i0), stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
         for j in range(m):
             i = i0 + j * stride
             _scan_add(ws, st, pr_sums, rr_sums, i, blk[BLK_RNG + j], blk[BLK_RATE + j])

@@ -11,6 +11,7 @@ results compared byte for byte).
 import math
 
 import numba
+import numpy as np
 
 from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
@@ -25,8 +26,6 @@ from .prepare import clock_link, pr_variance, rr_variance
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
 (BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ,
  BLK_TROP, BLK_TROP_RATE, BLK_IONO, BLK_IONO_RATE) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
-NO_IONO_SITE = (0.0,) * 8     # model_block's ionosphere inputs when the rows carry none
-NO_IONO_SET = (0.0,) * 10
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -196,22 +195,44 @@ def block_len(ws, i, stride):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, iono, isite, kc, iono_scale):
+def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
     """row_model_motion for the m rows i, i + stride, ... of one segment and pass (block_len) into
-    the columns of ws.block_scratch (entry j of column BLK_* is the block's row j), with the
-    broadcast ionosphere when ``iono`` (isite from iono_site, kc from ionosphere.klobuchar_set):
-    the range, rate and range gradient then carry it times the pass's ``iono_scale``, and
-    BLK_IONO / BLK_IONO_RATE hold its delay and rate at scale 1 (the rows' partials of the scale).
+    the columns of ws.block_scratch (entry j of column BLK_* is the block's row j); the rows'
+    ionosphere is model_block_iono's.
 
     The compute loop reads and writes the scratch alone, at offsets fixed at compile time, and
     holds the segment's coefficients and the model's inputs as values: LLVM then proves its
     accesses apart and vectorises it across rows (measured: ~45 ns a row for the geometry, against
     ~145 ns row by row, where each row is a chain of dependent square roots that the processor
-    cannot overlap; the ionosphere ~80 ns a row with libm's trigonometry row by row). Loads from
-    the workspace's other arrays in that loop could alias the scratch, and a 2-D scratch's run-time
-    strides too: LLVM then reports "too many memory checks" and stays scalar. The first loop
-    stages what the second needs per row (the normalised time, and for the ionosphere the row's
-    time and scale) in the columns the second overwrites."""
+    cannot overlap). Loads from the workspace's other arrays in that loop could alias the scratch,
+    and a 2-D scratch's run-time strides too: LLVM then reports "too many memory checks" and stays
+    scalar. The first loop (_stage_block) stages what the second needs per row in the columns the
+    second overwrites."""
+    inv_half, cx, cy, cz = _stage_block(ws, i, stride, m, False)
+    _model_rows(ws.block_scratch, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def model_block_iono(ws, i, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, isite, kc, iono_scale):
+    """model_block for the m consecutive rows from i, with the broadcast ionosphere (isite from
+    iono_site, kc from ionosphere.klobuchar_set): the range, rate and range gradient carry it times
+    the pass's ``iono_scale``, and BLK_IONO / BLK_IONO_RATE hold its delay and rate at scale 1 (the
+    rows' partials of the scale). Vectorised likewise (kernels/trig.py: no library calls): ~47 ns
+    a row more, against ~120 ns row by row with libm's trigonometry (measured). A function of its
+    own rather than a flag of model_block's: a run-time branch inside the loop keeps LLVM from
+    vectorising it (the weighted pass 67 -> 180 ns a row), two loops in one function cost the
+    scan, which never needs the ionosphere, its compilation (~8 s each time numba specialises
+    it)."""
+    inv_half, cx, cy, cz = _stage_block(ws, i, 1, m, True)
+    _model_rows_iono(ws.block_scratch, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r,
+                     isite, kc, iono_scale)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _stage_block(ws, i, stride, m, iono):
+    """A block's first loop: each row's normalised time into BLK_RNG and, with ``iono``, its time
+    and ionosphere scale (carrier times the segment's share below the satellite) into BLK_IONO and
+    BLK_IONO_RATE; returns the segment's d u / d t and its three axes' coefficients as values."""
     blk = ws.block_scratch
     g = ws.meas_seg[i]
     t0, t1 = ws.eph_t0_s[g], ws.eph_t1_s[g]
@@ -224,47 +245,51 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
         if iono:
             blk[BLK_IONO + j] = ws.meas_t_s[k]
             blk[BLK_IONO_RATE + j] = ws.carrier_iono_scale[ws.meas_carrier[k]] * share
-    cx, cy, cz = eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1), eph_axis_coef(ws.eph_coef, g, 2)
-    # two loops, one with the ionosphere and one without: a run-time branch inside the loop keeps
-    # LLVM from vectorising it (measured: the weighted pass 67 -> 180 ns a row)
-    if iono:
-        _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, True, isite, kc,
-                    iono_scale)
-    else:
-        _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, False, isite,
-                    kc, iono_scale)
+    return (inv_half, eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1),
+            eph_axis_coef(ws.eph_coef, g, 2))
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, iono, isite, kc,
-                iono_scale):
-    """model_block's compute loop, ``iono`` a constant at each of its two call sites."""
+def _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate):
+    blk[BLK_RNG + j] = rng
+    blk[BLK_RATE + j] = rate
+    blk[BLK_GX + j] = grx
+    blk[BLK_GY + j] = gry
+    blk[BLK_GZ + j] = grz
+    blk[BLK_HX + j] = hx
+    blk[BLK_HY + j] = hy
+    blk[BLK_HZ + j] = hz
+    blk[BLK_TROP + j] = trop
+    blk[BLK_TROP_RATE + j] = trop_rate
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
+    """model_block's compute loop."""
+    for j in range(m):
+        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
+        rng, rate, grx, gry, grz, hx, hy, hz, _udx, _udy, _udz, trop, trop_rate = row_model_motion(
+            px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _model_rows_iono(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, isite, kc,
+                     iono_scale):
+    """model_block_iono's compute loop (a function of its own, not a flag on _model_rows: numba
+    inlines a function's whole code at each call, the ionosphere's included)."""
     lat_sc, lon_sc, ex, ey, ez, nx, ny, nz = isite
     for j in range(m):
         px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
         rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz, trop, trop_rate = row_model_motion(
             px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
-        if iono:
-            d, d_rate, dgx, dgy, dgz = row_iono(
-                kc, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, grx, gry, grz, udx, udy, udz, rng,
-                blk[BLK_IONO + j], blk[BLK_IONO_RATE + j])
-            rng += iono_scale * d
-            rate -= iono_scale * d_rate
-            grx += iono_scale * dgx
-            gry += iono_scale * dgy
-            grz += iono_scale * dgz
-            blk[BLK_IONO + j] = d
-            blk[BLK_IONO_RATE + j] = d_rate
-        blk[BLK_RNG + j] = rng
-        blk[BLK_RATE + j] = rate
-        blk[BLK_GX + j] = grx
-        blk[BLK_GY + j] = gry
-        blk[BLK_GZ + j] = grz
-        blk[BLK_HX + j] = hx
-        blk[BLK_HY + j] = hy
-        blk[BLK_HZ + j] = hz
-        blk[BLK_TROP + j] = trop
-        blk[BLK_TROP_RATE + j] = trop_rate
+        d, d_rate, dgx, dgy, dgz = row_iono(
+            kc, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, grx, gry, grz, udx, udy, udz, rng,
+            blk[BLK_IONO + j], blk[BLK_IONO_RATE + j])
+        blk[BLK_IONO + j] = d
+        blk[BLK_IONO_RATE + j] = d_rate
+        _store_row(blk, j, rng + iono_scale * d, rate - iono_scale * d_rate, grx + iono_scale * dgx,
+                   gry + iono_scale * dgy, grz + iono_scale * dgz, hx, hy, hz, trop, trop_rate)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -311,7 +336,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     iono = iono_modelled(st)
     estimate = iono_estimated(st)   # pass p's scale at x[v0 + p]
     v0 = 3 + 2 * ws.n_pass
-    isite = iono_site(rx, ry, rz) if iono else NO_IONO_SITE
+    isite = iono_site(rx, ry, rz) if iono else (0.0,) * 8
     kc = klobuchar_set(st)
     column = estimate and build
     i0 = 0
@@ -324,7 +349,13 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         sums, col = _sums_load(nmat, rhs, bi, vi)
         while i0 < ws.n_meas and pass_of[i0] == p:
             m = block_len(ws, i0, 1)
-            model_block(ws, i0, 1, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, iono, isite, kc, scale)
+            # i0 typed, not literal: numba compiles a callee once more for each literal argument type
+            # it meets (i0 is typed 0 on type inference's first pass: ~8 s more, measured)
+            if iono:
+                model_block_iono(ws, np.int64(i0), m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, isite, kc,
+                                 scale)
+            else:
+                model_block(ws, np.int64(i0), np.int64(1), m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
             for j in range(m):
                 i = i0 + j
                 dt = t_s[i] - t0_s[p]

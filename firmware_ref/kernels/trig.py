@@ -62,19 +62,13 @@ def _horner_from(coefs, z, p):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _horner(coefs, z):
-    """coefs[0] + z (coefs[1] + z (...)), from the last coefficient in."""
-    return _horner_from(coefs[:-1], z, coefs[-1])
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
 def sin_cos(x):
     """(sin x, cos x) for |x| <= TRIG_MAX_ARG, within 4e-16 of libm's."""
     k = math.floor(x * TWO_OVER_PI + 0.5)
     r = ((x - k * PIO2_1) - k * PIO2_2) - k * PIO2_3
     z = r * r
-    s = r + r * z * _horner(SIN_TAYLOR, z)
-    c = 1.0 + z * _horner(COS_TAYLOR, z)
+    s = r + r * z * _horner_from(SIN_TAYLOR[:-1], z, SIN_TAYLOR[-1])
+    c = 1.0 + z * _horner_from(COS_TAYLOR[:-1], z, COS_TAYLOR[-1])
     q = k - 4.0 * math.floor(k * 0.25)    # quadrant 0..3
     sin_x = s if q == 0.0 else (c if q == 1.0 else (-s if q == 2.0 else -c))
     cos_x = c if q == 0.0 else (-s if q == 1.0 else (-c if q == 2.0 else s))
@@ -89,6 +83,6 @@ def asin(s):
     small = a <= 0.5
     z = a * a if small else 0.5 * (1.0 - a)
     t = a if small else math.sqrt(z)
-    p = t + t * z * _horner_from(ASIN_TAYLOR_LO, z, _horner(ASIN_TAYLOR_HI, z))
+    p = t + t * z * _horner_from(ASIN_TAYLOR_LO, z, _horner_from(ASIN_TAYLOR_HI[:-1], z, ASIN_TAYLOR_HI[-1]))
     v = p if small else PI_HALF - 2.0 * p
     return v if s >= 0.0 else -v
