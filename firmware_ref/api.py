@@ -16,7 +16,6 @@ from .constants import FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
 from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
-from .kernels.ionosphere import iono_estimated
 from .settings import IONO_KEYS, SettingsError, klobuchar_settings, make_settings, validate
 from .status import MESSAGES, Status
 
@@ -473,8 +472,10 @@ class SspSolver:
         x = v.x.tolist()
         bias_pinned, drift_pinned = v.pass_bias_pinned.tolist(), v.pass_drift_pinned.tolist()
         t0 = v.pass_t0_s.tolist()
-        estimate = iono_estimated(self.st)
-        ns = sizes.n_state(n_pass, estimate)
+        # the scales are states when prepare() sized the state for them (the kernel's own decision;
+        # asking iono_estimated, a jitted call on the settings record, cost ~5 us of the edge)
+        ns = int(v.n_state[0])
+        estimate = ns == sizes.n_state(n_pass, True) and n_pass > 0
         cov = v.cov[:ns, :ns].copy() if ok else None
         # a pass's scale the kernel pinned (iono_scale_pinned) has a zero covariance row: not reported
         var = [cov[k, k] if ok and estimate else 0.0 for k in (sizes.iono_index(n_pass, p) for p in range(n_pass))]

@@ -49,7 +49,7 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         # -- counters and outcome
         ("n_meas", i4),            # rows in the buffer
         ("n_pass", i4),            # clock segments in use (highest pass index + 1)
-        ("n_state", i4),           # active state size 3 + 2 * n_pass
+        ("n_state", i4),           # active state size 3 + 2 n_pass (+ n_pass ionosphere scales)
         ("status", i4),            # last solve's status code (status.py)
         ("iterations", i4),        # iterations of the last solve (all its rounds)
         ("record_len", i4),        # valid slots of the iteration record (its last round)
