@@ -3,9 +3,9 @@
 A row touches five state entries (position, its pass's bias and drift), so no Jacobian is stored
 and memory is O(N_STATE^2). The satellite state of each row comes from the ephemeris inside the
 model, at the row's own transmit time. The model runs for blocks of consecutive rows of one
-segment (model_block, vectorised across rows), the sums row by row after each block, in the
-buffer's order: the results are the row-by-row loop's, bit for bit (the golden vectors' reference
-results compared byte for byte).
+segment and pass (model_block, model_block_iono with the broadcast ionosphere: vectorised across
+rows), the sums row by row after each block, in the buffer's order, held as values over each
+pass's run of rows: the results are the row-by-row loop's, bit for bit.
 """
 
 import math

@@ -115,7 +115,8 @@ static void iono_site(double rx, double ry, double rz, ssp_iono_site_t *is)
 }
 
 /* the model of the m rows i, i + stride, ... of one segment and pass into the block scratch, with
- * the broadcast ionosphere when iono (is its site, st its set; normal.py model_block): the range,
+ * the broadcast ionosphere when iono (is its site, st its set; normal.py model_block and, with it,
+ * model_block_iono: one function here, where a flag costs the compiler nothing): the range,
  * rate and range gradient then carry it times the pass's iono_scale, and BLK_IONO / BLK_IONO_RATE
  * hold its delay and rate at scale 1 (the rows' partials of the scale) */
 SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, double rx, double ry, double rz,
