@@ -12,6 +12,7 @@ from ..constants import WGS84_A_M, WGS84_E2
 from ..workspace import HAS_DOPP, HAS_PR
 from .covariance import FLAG_CHI2_FAILED
 from .ephemeris import eph_state, row_sv
+from .estimators import COST_REL_EPS
 from .normal import BLK_RATE, BLK_RNG, block_len, model_block, site
 from .prepare import pr_variance, prepare, rr_variance
 from .robust import _clear_exclusions
@@ -371,6 +372,8 @@ def solve_cold(ws, st):
         ws.status = first_fail
         ws.total_iterations = total
         return first_fail
+    if best != nc - 1 and _same_fit(ws, st, best, nc - 1):
+        best = nc - 1
     if best == nc - 1:
         # the last candidate solved is the best: the workspace holds its full result already
         s = ws.cand_status[best]
@@ -385,6 +388,23 @@ def solve_cold(ws, st):
         s = _ambiguity(ws, st, best, nc)
         ws.status = s
     return s
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _same_fit(ws, st, c, d):
+    """Candidates c and d converged to one optimum, told apart only by rounding: the same status,
+    fixes within step_tol_m and chi-squares within COST_REL_EPS of each other. The last one solved
+    then stands for the best, whose solve would be repeated only to be held in the workspace
+    (measured: two mirror candidates of a three-pass solve 1e-8 m and 3e-10 of chi-square apart,
+    the best chosen by that rounding and solved again, 6 iterations of 15)."""
+    if ws.cand_status[c] != ws.cand_status[d]:
+        return False
+    dist2 = 0.0
+    for a in range(3):
+        e = ws.cand_final_pos_m[c, a] - ws.cand_final_pos_m[d, a]
+        dist2 += e * e
+    chi2_c, chi2_d = ws.cand_chi2[c], ws.cand_chi2[d]
+    return dist2 <= st.step_tol_m * st.step_tol_m and abs(chi2_c - chi2_d) <= COST_REL_EPS * max(chi2_c, chi2_d)
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -289,6 +289,22 @@ static int ambiguity(ssp_workspace_t *ws, const ssp_settings_t *st, int best, in
     return ws->cand_chi2[alt] - ws->chi2 < st->ambiguity_dchi2 ? SSP_AMBIGUOUS : SSP_CONVERGED;
 }
 
+/* candidates c and d converged to one optimum, told apart only by rounding (coldstart.py _same_fit):
+ * the same status, fixes within step_tol_m, chi-squares within COST_REL_EPS of each other */
+static int same_fit(const ssp_workspace_t *ws, const ssp_settings_t *st, int c, int d)
+{
+    double dist2 = 0.0, chi2_c = ws->cand_chi2[c], chi2_d = ws->cand_chi2[d];
+    int a;
+    if (ws->cand_status[c] != ws->cand_status[d])
+        return 0;
+    for (a = 0; a < 3; a++) {
+        double e = ws->cand_final_pos_m[c][a] - ws->cand_final_pos_m[d][a];
+        dist2 += e * e;
+    }
+    return dist2 <= st->step_tol_m * st->step_tol_m
+           && fabs(chi2_c - chi2_d) <= SSP_COST_REL_EPS * ssp_max(chi2_c, chi2_d);
+}
+
 SSP_API int ssp_solve_cold(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
     int s, nc, total = 0, best = -1, first_fail = SSP_SINGULAR, c, a;
@@ -326,6 +342,8 @@ SSP_API int ssp_solve_cold(ssp_workspace_t *ws, const ssp_settings_t *st)
         ws->total_iterations = total;
         return first_fail;
     }
+    if (best != nc - 1 && same_fit(ws, st, best, nc - 1))
+        best = nc - 1;
     if (best == nc - 1) {
         /* the last candidate solved is the best: the workspace holds its full result */
         s = ws->cand_status[best];
