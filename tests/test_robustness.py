@@ -256,3 +256,28 @@ def test_the_scan_chi_square_is_the_solvers_at_every_state_size(k_max):
         # 1e5 m leaves them 8 mm coarse), scan_chi2 from double sums: 5e-5 apart at the truth; the
         # overlap this guards against was 1 % at K_MAX 2
         assert scan_chi2(ws, st, *r, 1) == pytest.approx(full, rel=1e-3)
+
+
+def test_same_fit_rule_tells_one_optimum_from_two():
+    """The cold start keeps its last candidate's solve for the best when both converged to one
+    optimum (coldstart._same_fit: same status, fixes within step_tol_m, chi-squares within
+    COST_REL_EPS); a fix farther apart, a chi-square really different or another status is a
+    different fit, which is solved again."""
+    from firmware_ref.kernels.coldstart import _same_fit
+    from firmware_ref.kernels.estimators import COST_REL_EPS
+
+    s = SspSolver()
+    ws, st = s.ws, s.st
+    tol = float(st.step_tol_m)
+
+    def pair(dx, chi2_b, status_b=0):
+        ws.cand_status[0], ws.cand_status[1] = 0, status_b
+        ws.cand_final_pos_m[0] = (1.2e6, -4.3e6, 4.5e6)
+        ws.cand_final_pos_m[1] = ws.cand_final_pos_m[0] + np.array([dx, 0.0, 0.0])
+        ws.cand_chi2[0], ws.cand_chi2[1] = 1548.8, chi2_b
+        return bool(_same_fit(ws, st, 0, 1))
+
+    assert pair(0.5 * tol, 1548.8 * (1 + 0.5 * COST_REL_EPS))
+    assert not pair(2.0 * tol, 1548.8)
+    assert not pair(0.0, 1548.8 * (1 + 3 * COST_REL_EPS))
+    assert not pair(0.0, 1548.8, status_b=int(Status.ITERATION_CAP))
