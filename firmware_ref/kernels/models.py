@@ -76,11 +76,6 @@ def _back(f, df, half_d2f, sixth_d3f, tau):
     return f - tau * (df - tau * (half_d2f - tau * sixth_d3f))
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def _back2(f, df, half_d2f, tau):
-    """f(t - tau) from f and its first two derivatives at t (the quadratic: the velocity)."""
-    return f - tau * (df - tau * half_d2f)
-
 
 @numba.njit(cache=True, error_model="numpy")
 def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
@@ -129,7 +124,8 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
         tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
     # the satellite at t_rx - tau: position, velocity and (for the partials) acceleration
     sx, sy, sz = _back(px, qvx, hax, sjx, tau), _back(py, qvy, hay, sjy, tau), _back(pz, qvz, haz, sjz, tau)
-    vx, vy, vz = _back2(qvx, ax, 0.5 * jx, tau), _back2(qvy, ay, 0.5 * jy, tau), _back2(qvz, az, 0.5 * jz, tau)
+    vx, vy, vz = (_back(qvx, ax, 0.5 * jx, 0.0, tau), _back(qvy, ay, 0.5 * jy, 0.0, tau),
+                  _back(qvz, az, 0.5 * jz, 0.0, tau))   # the velocity: its quadratic
     ax, ay, az = ax - jx * tau, ay - jy * tau, az - jz * tau
     # 2. rotation with the converged tau
     c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)

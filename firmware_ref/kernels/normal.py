@@ -38,9 +38,9 @@ ACC_CONSIDER = 4    # a flag on ACC_WEIGHTED or ACC_SANDWICH: the consider covar
 
 @numba.njit(cache=True, error_model="numpy")
 def _add_outer(m, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4):
-    """Upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1), written out: a loop
-    over a tuple indexed at run time kept the five in memory (~40 ns a row, measured); zero entries
-    add 0.0, which leaves every sum as it was."""
+    """Upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1), written out (the
+    Gauss-Newton sandwich's aux): a loop over a tuple indexed at run time kept the five in memory
+    (~40 ns a row, measured); zero entries add 0.0, which leaves every sum as it was."""
     c = b + 1
     m[0, 0] += w0 * h0
     m[0, 1] += w0 * h1
@@ -59,26 +59,10 @@ def _add_outer(m, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4):
     m[c, c] += w4 * h4
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, w_aux, with_aux):
-    """nmat += w h h^T, rhs += w h res (and aux += w_aux h h^T) over the row's five entries:
-    position (0, 1, 2) and its pass's bias and drift (b, b + 1). Upper triangles only: the lower
-    is filled once per accumulation by _symmetrize."""
-    w0, w1, w2, w3, w4 = w * h0, w * h1, w * h2, w * h3, w * h4
-    rhs[0] += w0 * res
-    rhs[1] += w1 * res
-    rhs[2] += w2 * res
-    rhs[b] += w3 * res
-    rhs[b + 1] += w4 * res
-    _add_outer(nmat, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4)
-    if with_aux:
-        _add_outer(aux, b, h0, h1, h2, h3, h4, w_aux * h0, w_aux * h1, w_aux * h2, w_aux * h3, w_aux * h4)
-
-
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _sums_load(nmat, rhs, b, v):
-    """The entries one pass's rows add to (_add_row's fifteen of the upper triangle and five of
-    the right-hand side, _sums_column's seven on the scale's state v), as values: the row loop
+    """The entries one pass's rows add to (the fifteen of the upper triangle and five of
+    the right-hand side over (0, 1, 2, b, b + 1), _sums_column's seven on the scale's state v), as values: the row loop
     holds them in registers over a run of the pass's rows and stores them once after it
     (_sums_store), the same additions in the same order as row by row into memory, which cost
     ~20 ns a row in loads and stores (measured)."""
@@ -102,7 +86,8 @@ def _sums_store(nmat, rhs, b, v, a, e, with_column):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _sums_row(a, h0, h1, h2, h3, h4, w, res):
-    """_add_row on the held sums: a += w h h^T over the five entries, and w h res."""
+    """A row's terms on the held sums (_sums_load): a += w h h^T over the five entries (upper
+    triangle), and w h res."""
     w0, w1, w2, w3, w4 = w * h0, w * h1, w * h2, w * h3, w * h4
     return (a[0] + w0 * h0, a[1] + w0 * h1, a[2] + w0 * h2, a[3] + w0 * h3, a[4] + w0 * h4,
             a[5] + w1 * h1, a[6] + w1 * h2, a[7] + w1 * h3, a[8] + w1 * h4,
@@ -124,12 +109,16 @@ def _sums_column(e, h0, h1, h2, h3, h4, hv, res, var):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, var):
-    """One observation that is used: its chi-square term (returned) and, by mode, its terms of the
-    normal equations (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes
-    sigma^2 = var)."""
+    """One observation outside the row loop (the height aid): its chi-square term (returned) and, by
+    mode, its terms of the normal equations over the entries (0, 1, 2, b, b + 1) (weight 1 for
+    Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2 = var), by the row loop's
+    own _sums_row. Upper triangles only: the lower is filled once per accumulation by _symmetrize."""
     if mode != ACC_COST:
         w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
-        _add_row(nmat, rhs, aux, b, h0, h1, h2, h3, h4, w, res, var, mode == ACC_SANDWICH)
+        sums, col = _sums_load(nmat, rhs, b, b)
+        _sums_store(nmat, rhs, b, b, _sums_row(sums, h0, h1, h2, h3, h4, w, res), col, False)
+        if mode == ACC_SANDWICH:
+            _add_outer(aux, b, h0, h1, h2, h3, h4, var * h0, var * h1, var * h2, var * h3, var * h4)
     return res * res / var
 
 

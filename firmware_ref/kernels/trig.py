@@ -1,5 +1,5 @@
 """Sine, cosine and arcsine without branches or library calls, for the broadcast ionosphere model
-inside the row loop's block (normal.model_block): a loop that calls libm's sin is not vectorised
+inside the row loop's block (normal.model_block_iono): a loop that calls libm's sin is not vectorised
 (no vector math library here, and none on a microcontroller), so each row paid ~80 ns for the
 model's five calls (measured). These are polynomials and selects only, the same in the C port.
 

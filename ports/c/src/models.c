@@ -54,12 +54,6 @@ static double back(double f, double df, double half_d2f, double sixth_d3f, doubl
     return f - tau * (df - tau * (half_d2f - tau * sixth_d3f));
 }
 
-/* f(t - tau) from f and its first two derivatives at t (the quadratic: the velocity) */
-static double back2(double f, double df, double half_d2f, double tau)
-{
-    return f - tau * (df - tau * half_d2f);
-}
-
 SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double rz, double out[14])
 {
     double px = m[0], py = m[1], pz = m[2], qvx = m[3], qvy = m[4], qvz = m[5];
@@ -88,9 +82,9 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
     sx = back(px, qvx, hax, sjx, tau);
     sy = back(py, qvy, hay, sjy, tau);
     sz = back(pz, qvz, haz, sjz, tau);
-    vx = back2(qvx, ax, 0.5 * jx, tau);
-    vy = back2(qvy, ay, 0.5 * jy, tau);
-    vz = back2(qvz, az, 0.5 * jz, tau);
+    vx = back(qvx, ax, 0.5 * jx, 0.0, tau);
+    vy = back(qvy, ay, 0.5 * jy, 0.0, tau);
+    vz = back(qvz, az, 0.5 * jz, 0.0, tau);
     ax = ax - jx * tau;
     ay = ay - jy * tau;
     az = az - jz * tau;
