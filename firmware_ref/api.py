@@ -12,7 +12,7 @@ import numpy as np
 
 from . import sizes, solver
 from . import workspace as wsp
-from .constants import FREQ_X1_HZ
+from .constants import C_MPS, FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
 from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
@@ -50,6 +50,10 @@ class Measurements:
     # the broadcast ionosphere the receiver was given: (alpha0..3, beta0..3, GPS second of day at
     # t_rx_s = 0), the Klobuchar set (settings.klobuchar_settings); the solver applies it
     iono_klobuchar: tuple[float, ...] | None = None
+    # the receiver's clock adjustment [ms] per row, one value a pass (NaN or None: not reported): how
+    # far it has stepped its clock back since it started (receivers keep their bias within a
+    # millisecond by whole-millisecond steps at acquisition); the clock prior links passes with it
+    clk_adj_ms: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(np.asarray(self.t_rx_s).shape[0])
@@ -67,12 +71,12 @@ class Measurements:
                             pick(self.sat_vel_mps), self.pr_m[idx], self.dopp_hz[idx], self.cn0_dbhz[idx],
                             self.freq_hz[idx], labels,
                             None if self.ephemeris is None else self.ephemeris.covering(self.sv[idx], self.t_rx_s[idx]),
-                            self.epoch_utc, self.iono_klobuchar)
+                            self.epoch_utc, self.iono_klobuchar, pick(self.clk_adj_ms))
 
     @classmethod
     def from_columns(cls, t_rx_s, sv, sat_pos_m=None, sat_vel_mps=None, pr_m=None, dopp_hz=None,
                      pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None, ephemeris=None,
-                     epoch_utc=None, iono_klobuchar=None) -> Measurements:
+                     epoch_utc=None, iono_klobuchar=None, clk_adj_ms=None) -> Measurements:
         """Build from array-likes; absent optional columns become NaN / pass 0 / X1."""
         t = np.asarray(t_rx_s, dtype=float)
         n = t.shape[0]
@@ -97,6 +101,7 @@ class Measurements:
             ephemeris=ephemeris,
             epoch_utc=epoch_utc,
             iono_klobuchar=None if iono_klobuchar is None else tuple(float(v) for v in iono_klobuchar),
+            clk_adj_ms=None if clk_adj_ms is None else np.asarray(clk_adj_ms, dtype=float),
         )
 
 
@@ -405,9 +410,28 @@ class SspSolver:
             reason = self._refusal(code, row)   # before the reset: it reads the row before the bad one
             self.reset()
             raise InputError(f"{where}: {reason}")
+        if meas.clk_adj_ms is not None:
+            self._load_clock_adjust(meas, slot, len(pass_ids))
         self._pass_ids = pass_ids
         self._row_fit = meas if meas.ephemeris is None else None
         self.ephemeris = eph
+
+    def _load_clock_adjust(self, meas: Measurements, slot: np.ndarray, n_pass: int) -> None:
+        """Each pass's reported clock adjustment into the pass table: one value a pass (the receiver
+        steps its clock between passes, never within one), NaN on every row where not reported."""
+        adj = np.asarray(meas.clk_adj_ms, dtype=float)
+        for k in range(n_pass):
+            rows = np.flatnonzero(slot == k)
+            first = adj[rows[0]]
+            same = np.isnan(adj[rows]) if math.isnan(first) else adj[rows] == first
+            if not same.all():
+                i = int(rows[np.flatnonzero(~same)[0]])
+                where = meas.row_labels[i] if meas.row_labels else f"row {i}"
+                self.reset()
+                raise InputError(f"{where}: clk_adj_ms {adj[i]!r} differs from its pass's first row's {first!r}: "
+                                 "a receiver adjusts its clock between passes (clock segments), not within one")
+            if not math.isnan(first):
+                solver.buffer_clock_adjust(self.ws, k, C_MPS * 1e-3 * float(first))
 
     def _load_ephemeris(self, eph: Ephemeris) -> None:
         if len(eph) > self.max_segments:
@@ -610,6 +634,8 @@ def _check_columns(meas: Measurements) -> int:
               "dopp_hz": (n,), "cn0_dbhz": (n,), "freq_hz": (n,)}
     if meas.sat_pos_m is None or meas.sat_vel_mps is None:
         shapes = {k: v for k, v in shapes.items() if not k.startswith("sat_")}
+    if meas.clk_adj_ms is not None:
+        shapes["clk_adj_ms"] = (n,)
     cols = {"t_rx_s": t}
     for name, shape in shapes.items():
         a = arr(name, getattr(meas, name))
@@ -627,7 +653,7 @@ def _check_columns(meas: Measurements) -> int:
         if bad.any():
             i = int(np.flatnonzero(bad.reshape(n, -1).any(axis=1))[0])
             raise InputError(f"{where(i)}: column {name!r}: not finite")
-    for name in ("pr_m", "dopp_hz", "cn0_dbhz"):
+    for name in [k for k in ("pr_m", "dopp_hz", "cn0_dbhz", "clk_adj_ms") if k in cols]:
         bad = np.isinf(cols[name].astype(float))
         if bad.any():
             raise InputError(f"{where(int(np.flatnonzero(bad)[0]))}: column {name!r}: infinite (NaN marks a "

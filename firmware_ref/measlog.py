@@ -19,19 +19,20 @@ from .solver import SV_MAX
 
 REQUIRED = ("t_rx_s", "sv", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
             "sat_vz_mps", "pr_m", "dopp_hz")
-OPTIONAL = ("pass", "cn0_dbhz", "freq_hz")
+OPTIONAL = ("pass", "cn0_dbhz", "freq_hz", "clk_adj_ms")
 COLUMNS = ("t_rx_s", "sv", "pass", "sat_x_m", "sat_y_m", "sat_z_m", "sat_vx_mps", "sat_vy_mps",
-           "sat_vz_mps", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz")
+           "sat_vz_mps", "pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "clk_adj_ms")
 EPOCH_KEY = "epoch_utc"   # '# epoch_utc: 2008-09-20T12:25:40.104Z': the UTC instant of t_rx_s = 0
 IONO_KEY = "iono_klobuchar"  # '# iono_klobuchar: a0 a1 a2 a3 b0 b1 b2 b3 tod0_s': the broadcast ionosphere
 PASS_GAP_S = 300.0  # without a pass column, a gap longer than this starts a new pass
-EMPTY_ALLOWED = ("pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass")
+EMPTY_ALLOWED = ("pr_m", "dopp_hz", "cn0_dbhz", "freq_hz", "pass", "clk_adj_ms")
 
 
 # plausible magnitudes per column: anything beyond is a defect of the file, not a measurement (the
 # solver's push checks what is physically impossible; these bound what could overflow on the way)
 LIMITS = {"t_rx_s": 1e10, "sat_x_m": 1e9, "sat_y_m": 1e9, "sat_z_m": 1e9, "sat_vx_mps": 1e6, "sat_vy_mps": 1e6,
-          "sat_vz_mps": 1e6, "pr_m": 1e10, "dopp_hz": 1e8, "cn0_dbhz": 1e3, "freq_hz": 1e12}
+          "sat_vz_mps": 1e6, "pr_m": 1e10, "dopp_hz": 1e8, "cn0_dbhz": 1e3, "freq_hz": 1e12,
+          "clk_adj_ms": 1e9}
 PASS_ID_MAX = 2**31 - 1  # any integer a 32-bit receiver can count
 
 
@@ -230,6 +231,7 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
         row_labels=labels,
         epoch_utc=epoch_utc,
         iono_klobuchar=iono,
+        clk_adj_ms=np.array(rows["clk_adj_ms"]) if "clk_adj_ms" in col else None,
     )
 
 
@@ -257,4 +259,5 @@ def write_log(path: str | Path, meas: Measurements, comments: list[str] | None =
                 fmt(meas.t_rx_s[i]), int(meas.sv[i]), int(meas.pass_id[i]),
                 *(fmt(v) for v in meas.sat_pos_m[i]), *(fmt(v) for v in meas.sat_vel_mps[i]),
                 fmt(meas.pr_m[i]), fmt(meas.dopp_hz[i]), fmt(meas.cn0_dbhz[i]), fmt(meas.freq_hz[i]),
+                "" if meas.clk_adj_ms is None else fmt(meas.clk_adj_ms[i]),
             ])

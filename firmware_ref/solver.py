@@ -21,7 +21,14 @@ x[0:3] receiver ECEF position [m], then per pass p: x[3 + 2p] clock bias [m] and
 drift [m/s]. Only the leading ``ws.n_state`` entries are active.
 """
 
-from .kernels.buffer import CN0_MAX_DBHZ, buffer_push, buffer_push_rows, buffer_reset, eph_push_table
+from .kernels.buffer import (
+    CN0_MAX_DBHZ,
+    buffer_clock_adjust,
+    buffer_push,
+    buffer_push_rows,
+    buffer_reset,
+    eph_push_table,
+)
 from .kernels.coldstart import cold_start_candidates, solve_cold, solve_init
 from .kernels.covariance import FLAG_CHI2_FAILED, FLAG_WEAK_GEOMETRY
 from .kernels.ephemeris import (
@@ -43,7 +50,8 @@ from .kernels.solve import solve_from
 __all__ = [
     "ACC_COST", "ACC_SANDWICH", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "CN0_MAX_DBHZ", "FLAG_CHI2_FAILED",
     "FLAG_WEAK_GEOMETRY", "SAT_RADIUS_MAX_M", "SAT_RADIUS_MIN_M", "SAT_SPEED_MAX_MPS", "SV_MAX", "accumulate",
-    "buffer_push", "buffer_push_rows", "buffer_reset", "cholesky", "cholesky_inverse", "cholesky_solve",
+    "buffer_clock_adjust", "buffer_push", "buffer_push_rows", "buffer_reset", "cholesky", "cholesky_inverse",
+    "cholesky_solve",
     "cold_start_candidates", "eph_find", "eph_push", "eph_push_table", "eph_reset", "eph_state", "init_clocks",
     "prepare", "row_sigmas", "settings_check", "solve_cold", "solve_from", "solve_init",
 ]

@@ -106,6 +106,10 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("pass_n_rr", i4, (p_max,)),
         ("pass_bias_pinned", u1, (p_max,)),   # no pseudorange: bias unobservable, held at 0
         ("pass_drift_pinned", u1, (p_max,)),  # no measurement at all in the pass
+        # the receiver's own clock adjustment at the pass [m]: its bias is its free-running clock's
+        # less this (whole-millisecond steps at acquisition); NaN when not reported (the clock
+        # prior's bias link then holds modulo settings.clock_step_m)
+        ("pass_clock_adj_m", f8, (p_max,)),
         # -- state and normal equations (n_state x n_state, leading block active)
         ("x", f8, (ns,)),
         ("x_trial", f8, (ns,)),
@@ -158,6 +162,7 @@ def allocate_with_views(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX,
     ws = base[0]
     ws.pass_scale_pr[:] = 1.0
     ws.pass_scale_rr[:] = 1.0
+    ws.pass_clock_adj_m[:] = np.nan
     views = SimpleNamespace(**{name: base[name] if base.dtype[name].shape == () else base[name][0]
                                for name in base.dtype.names})
     return ws, views

@@ -332,7 +332,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
     bias_all, drift_all = bias_drift_m(x, y)
 
     cols = {k: [] for k in ("t", "sv", "pass", "pos", "vel", "pr", "dopp", "cn0", "el", "spr", "srr",
-                            "bias", "drift", "freq")}
+                            "bias", "drift", "freq", "adj")}
     ifb_by_sv: dict[int, float] = {}
     passes = []
     segments = []
@@ -344,8 +344,10 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
         ob = exact_observables(orbit, user, t, atm)
         idx = np.searchsorted(t_all, t)
         # the receiver keeps its clock within a millisecond by whole-millisecond jumps when it
-        # (re)acquires: hours of free-running TCXO would otherwise drift by seconds
-        jump_m = C_MPS * 1e-3 * round(x[idx[0]] / 1e-3)
+        # (re)acquires: hours of free-running TCXO would otherwise drift by seconds. It reports how
+        # far it has stepped (its clock adjustment, whole milliseconds) with the pass's rows
+        adj_ms = float(round(x[idx[0]] / 1e-3))
+        jump_m = C_MPS * 1e-3 * adj_ms
         bias, drift = bias_all[idx] - jump_m, drift_all[idx]
         fade = fading_db(env, t, streams["fade"] if err.fading else None)
         # satellite clock residual and ephemeris error (what the broadcast gets wrong): common to
@@ -403,6 +405,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
             cols["sv"].append(np.full(keep.sum(), sv))
             cols["pass"].append(np.full(keep.sum(), k))
             cols["freq"].append(np.full(keep.sum(), f_sig))
+            cols["adj"].append(np.full(keep.sum(), adj_ms))
             cols["pos"].append((ob.sat_pos_m + de)[keep])
             cols["vel"].append((ob.sat_vel_mps + dv)[keep])
             keep_any |= keep
@@ -426,7 +429,7 @@ def emulate_passes(sc: Scenario, seed: int, chosen: list[tuple[int, object, obje
         t_rx_s=cat["t"], sv=cat["sv"], pass_id=cat["pass"], sat_pos_m=cat["pos"].reshape(-1, 3),
         sat_vel_mps=cat["vel"].reshape(-1, 3), pr_m=cat["pr"], dopp_hz=cat["dopp"],
         cn0_dbhz=cat["cn0"], freq_hz=cat["freq"], ephemeris=Ephemeris.concat(segments),
-        epoch_utc=_epoch_utc(sc),
+        epoch_utc=_epoch_utc(sc), clk_adj_ms=cat["adj"],
         iono_klobuchar=None if broadcast is None else (*broadcast[0], *broadcast[1], round(_utc0_s(sc) % 86400.0, 3)))
     return Session(sc, seed, meas, user, passes, cat["el"], cat["spr"], cat["srr"], cat["bias"],
                    cat["drift"], budget, broadcast)

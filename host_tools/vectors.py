@@ -26,6 +26,7 @@ import firmware_ref
 from firmware_ref import sizes
 from firmware_ref import solver as kern
 from firmware_ref import workspace as wsp
+from firmware_ref.constants import C_MPS
 from firmware_ref.settings import SETTINGS_DTYPE, SOLVER_GN, SOLVER_LM, as_dict
 from firmware_ref.status import Status
 
@@ -54,7 +55,12 @@ TOLERANCES = {
                    "1.7e-9 N_ii on a port compiled with fused multiply-adds. Relative to the entry's own "
                    "size it cannot be compared: at the optimum the sums cancel to nothing"},
     "dx": {"abs": 1e-6, "why": "the step inherits the state tolerance"},
-    "mu": {"rel": 1e-9, "why": "damping updates are a few multiplications per iteration"},
+    "mu": {"rel": 1e-9, "gain_noise_rel": 1e-6,
+           "why": "damping updates are a few multiplications per iteration. After an accepted step whose "
+                  "cost fell by less than gain_noise_rel of itself the gain ratio that scales mu is a "
+                  "difference of nearly equal costs (rounding ~1e-10 of the cost: measured, a 1.9e-9 "
+                  "decrease gave gains 0.93 and 0.94 on the plain and fused builds): mu is then only held "
+                  "to its update's range, 1/3 to 1 times the one before"},
     "rms": {"rel": 2.4e-7, "abs": 1e-9,
             "why": "root of a mean of squares of the residuals the workspace stores in single precision: "
                    "a residual that differs by 1e-10 m in double (fused multiply-adds) may round to the "
@@ -110,9 +116,17 @@ def _rows_from_session(meas, step: int = 1, n: int | None = None, drop_pr=False,
     return rows
 
 
-def _push_all(ws, st, rows: list[dict], segments: list[dict]) -> tuple[int, str, int]:
-    """Push the segments, then the rows, into a workspace; (status, "segment" or "row" refused,
-    its index; -1 when all were stored)."""
+def _pass_adjustments(meas) -> dict[int, float]:
+    """{pass index (in order of appearance): the reported clock adjustment [m]} of a session."""
+    ids = list(dict.fromkeys(int(p) for p in meas.pass_id))
+    return {k: C_MPS * 1e-3 * float(meas.clk_adj_ms[np.flatnonzero(meas.pass_id == p)[0]])
+            for k, p in enumerate(ids)}
+
+
+def _push_all(ws, st, rows: list[dict], segments: list[dict], adjust=()) -> tuple[int, str, int]:
+    """Push the segments, then the rows, then the reported clock adjustments ((pass index, metres)
+    pairs) into a workspace; (status, "segment" or "row" refused, its index; -1 when all were
+    stored)."""
     kern.buffer_reset(ws)
     for j, g in enumerate(segments):
         code = kern.eph_push(ws, g["sv"], g["t0_s"], g["t1_s"], np.array(g["coef"], dtype=float))
@@ -123,6 +137,8 @@ def _push_all(ws, st, rows: list[dict], segments: list[dict]) -> tuple[int, str,
                                 r["dopp_hz"], bool(r["has_dopp"]), r["cn0_dbhz"], bool(r["has_cn0"]), r["freq_hz"])
         if code != 0:
             return int(code), "row", k
+    for p, adj_m in adjust:
+        kern.buffer_clock_adjust(ws, p, adj_m)
     return 0, "", -1
 
 
@@ -177,7 +193,8 @@ def _run(case: dict, group: dict, trace: bool):
     rows = [{k: (from_f64(v) if isinstance(v, dict) else v) for k, v in r.items()} for r in case["inputs"]["rows"]]
     segments = [{"sv": g["sv"], "t0_s": from_f64(g["t0_s"]), "t1_s": from_f64(g["t1_s"]),
                  "coef": [[from_f64(v) for v in axis] for axis in g["coef"]]} for g in case["inputs"]["segments"]]
-    code, kind, bad = _push_all(ws, st, rows, segments)
+    adjust = _adjustments(case)
+    code, kind, bad = _push_all(ws, st, rows, segments, adjust)
     if code != 0:
         return {"status": Status(code).name.lower(), "iterations": 0, "state": [], "cov_diag": [],
                 f"refused_{kind}": bad}, []
@@ -194,11 +211,15 @@ def _run(case: dict, group: dict, trace: bool):
            "cov_diag": [float(ws.cov[i, i]) for i in range(ns)] if ok else []}
     steps = []
     if trace and init != "cold" and int(ws.iterations) > 0:
-        steps = _trace(case, group, rows, segments, int(ws.iterations))
+        steps = _trace(case, group, rows, segments, int(ws.iterations), adjust)
     return out, steps
 
 
-def _trace(case, group, rows, segments, n_iter: int) -> list[dict]:
+def _adjustments(case: dict) -> list[tuple[int, float]]:
+    return [(a["pass_index"], from_f64(a["adj_m"])) for a in case["inputs"].get("clock_adjust", [])]
+
+
+def _trace(case, group, rows, segments, n_iter: int, adjust=()) -> list[dict]:
     """Per iteration k: solve with max_iter = k for the state before it (k = 0: the clock
     initialisation alone), then the kernels' view at that state."""
     out = []
@@ -206,7 +227,7 @@ def _trace(case, group, rows, segments, n_iter: int) -> list[dict]:
     for k in range(n_iter):
         ws = wsp.allocate(group["n_max"], group["k_max"])
         st = _settings_record(group)
-        _push_all(ws, st, rows, segments)
+        _push_all(ws, st, rows, segments, adjust)
         ws.x[:3] = [from_f64(v) for v in case["init"]]
         if k == 0:
             kern.prepare(ws, st)
@@ -222,7 +243,7 @@ def _trace(case, group, rows, segments, n_iter: int) -> list[dict]:
         ws2 = wsp.allocate(group["n_max"], group["k_max"])
         st2 = _settings_record(group)
         st2.max_iter = k + 1
-        _push_all(ws2, st2, rows, segments)
+        _push_all(ws2, st2, rows, segments, adjust)
         ws2.x[:3] = [from_f64(v) for v in case["init"]]
         kern.solve_from(ws2, st2)
         mu = float(ws2.iter_mu[k])
@@ -255,7 +276,8 @@ def _trace(case, group, rows, segments, n_iter: int) -> list[dict]:
 # the set
 
 
-def _case(cid, comment, inputs, init, flags, group, trace=True) -> dict:
+def _case(cid, comment, inputs, init, flags, group, trace=True, clock_adjust=None) -> dict:
+    """``clock_adjust``: {pass index: the receiver's reported clock adjustment [m]}."""
     rows, segments = inputs
     case = {"id": cid, "comment": comment, "flags": flags,
             "inputs": {"n_rows": len(rows), "rows": [{k: (f64(v) if isinstance(v, float) else v)
@@ -264,6 +286,8 @@ def _case(cid, comment, inputs, init, flags, group, trace=True) -> dict:
                        "segments": [{"sv": g["sv"], "t0_s": f64(g["t0_s"]), "t1_s": f64(g["t1_s"]),
                                      "coef": [[f64(v) for v in axis] for axis in g["coef"]]} for g in segments]},
             "init": "cold" if init is None else [f64(v) for v in init]}
+    if clock_adjust:
+        case["inputs"]["clock_adjust"] = [{"pass_index": int(p), "adj_m": f64(v)} for p, v in clock_adjust.items()]
     expected, steps = _run(case, group, trace)
     case["expected_status"] = expected["status"]
     case["expected"] = {"status": expected["status"], "iterations": expected["iterations"],
@@ -333,6 +357,14 @@ def build_set(small: bool = False) -> dict:
                     **clock_prior_q(oscillator(scenario("iov-outdoor-3pass").oscillator))})
         g["cases"].append(_case("lm-k2-clock-prior", "three passes (k = 2), consecutive clocks linked",
                                 _inputs(three, 4), near, ["k2", "multi-pass", "clock-prior"], g))
+        # the receiver's reported clock adjustments, the last pass's one millisecond more than its
+        # rows carry: the exact link sees the step the modulo link cannot (a port that ignores the
+        # adjustments, or wraps them, gets the case above's numbers instead)
+        adjust = _pass_adjustments(three)
+        adjust[max(adjust)] += C_MPS * 1e-3
+        g["cases"].append(_case("lm-k2-clock-adjust", "three passes linked with the receiver's reported clock "
+                                "adjustments, the last one a step off", _inputs(three, 4), near,
+                                ["k2", "multi-pass", "clock-prior", "clock-adjust"], g, clock_adjust=adjust))
         groups.append(g)
     if not small:
         from firmware_ref.settings import klobuchar_settings
@@ -491,6 +523,15 @@ def _cmp_values(bad: list, where: str, have: list[float], want: list[float], tol
             bad.append(f"{where}[{i}]: {h!r}, expected {w!r} (|diff| {abs(h - w):.3g} > {bound:.3g})")
 
 
+def _gain_is_noise(want: list, k: int, tol_mu: dict) -> bool:
+    """Iteration k's damping came from an accepted step whose cost fell by less than
+    gain_noise_rel of itself: its gain ratio is a difference of nearly equal costs."""
+    if k == 0 or not want[k - 1]["accepted"] or "gain_noise_rel" not in tol_mu:
+        return False
+    before, after = from_f64(want[k - 1]["cost"]), from_f64(want[k]["cost"])
+    return abs(before - after) < tol_mu["gain_noise_rel"] * abs(before)
+
+
 def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
     if not isinstance(have, list):
         raise _Malformed(f"{cid}: trace: expected a list of {len(want)} iterations, got {json_type(have)}")
@@ -517,6 +558,12 @@ def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
             else:
                 want_v, have_v = [from_f64(wv)], [_number(h[name], f"{where}.{name}")]
             scale = None
+            if tol_key == "mu" and _gain_is_noise(want, k, tol["mu"]):
+                prev = from_f64(want[k - 1]["mu"])
+                if not prev / 3.0 * (1.0 - 1e-12) <= have_v[0] <= prev * (1.0 + 1e-12):
+                    bad.append(f"{where}.mu: {have_v[0]!r}, outside {prev / 3.0!r}..{prev!r} (1/3 to 1 times "
+                               "the damping before: its gain ratio is rounding noise here)")
+                continue
             if tol_key == "normal":
                 ns = len(w["x"])
                 diag = [want_v[i * ns - i * (i - 1) // 2] for i in range(ns)]
@@ -650,10 +697,12 @@ def text_set(vectors: dict) -> str:
         ssp-vectors-text 1
         group ID N_MAX K_MAX N_SETTINGS
         setting NAME VALUE                       (N_SETTINGS lines: the settings record's fields)
-        case ID N_SEGMENTS N_ROWS INIT TRACE     (INIT cold or start; TRACE: iterations to trace)
+        case ID N_SEGMENTS N_ROWS INIT TRACE N_ADJ  (INIT cold or start; TRACE: iterations to trace;
+                                                    N_ADJ: clock_adjust lines, may be absent = 0)
         start X Y Z                              (INIT start: the initial position)
         segment SV T0 T1 C[0][0] .. C[2][10]     (axis-major Chebyshev coefficients)
         row T_RX SV PASS PR HAS_PR DOPP HAS_DOPP CN0 HAS_CN0 FREQ
+        clock_adjust PASS ADJ_M                  (N_ADJ lines: the receiver's reported clock adjustment)
         end                                      (after the last group)
 
     The expected outputs and tolerances stay in vectors.json: the runner writes what
@@ -666,7 +715,8 @@ def text_set(vectors: dict) -> str:
         for c in g["cases"]:
             rows, segs = c["inputs"]["rows"], c["inputs"]["segments"]
             init = "cold" if c["init"] == "cold" else "start"
-            lines.append(f"case {c['id']} {len(segs)} {len(rows)} {init} {len(c['iterations_trace'])}")
+            adjust = c["inputs"].get("clock_adjust", [])
+            lines.append(f"case {c['id']} {len(segs)} {len(rows)} {init} {len(c['iterations_trace'])} {len(adjust)}")
             if init == "start":
                 lines.append("start " + " ".join(_hex(v) for v in c["init"]))
             for seg in segs:
@@ -675,6 +725,8 @@ def text_set(vectors: dict) -> str:
             for r in rows:
                 lines.append("row " + " ".join(_hex(r[f]) if isinstance(r[f], (dict, float)) else str(int(r[f]))
                                                for f in ROW_FIELDS))
+            for a in adjust:
+                lines.append(f"clock_adjust {a['pass_index']} {_hex(a['adj_m'])}")
     lines.append("end")
     return "\n".join(lines) + "\n"
 

@@ -32,11 +32,30 @@ def _load(path: Path, what: str) -> dict:
         raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
 
 
+COEF_ABS_M = 1e-8   # measured between an AVX-512 and an AVX2 machine: 1.2e-9 m at most
+
+
+def _same_inputs(fresh: dict, committed: dict) -> bool:
+    from .vectors import from_f64
+
+    def coefs(inputs):
+        return [from_f64(v) for g in inputs["segments"] for axis in g["coef"] for v in axis]
+
+    def without_coefs(inputs):
+        return {**inputs, "segments": [{k: v for k, v in g.items() if k != "coef"} for g in inputs["segments"]]}
+
+    a, b = coefs(fresh), coefs(committed)
+    return (without_coefs(fresh) == without_coefs(committed) and len(a) == len(b)
+            and all(abs(x - y) <= COEF_ABS_M for x, y in zip(a, b)))
+
+
 def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
     """Regenerate the small set and compare with the committed one: inputs, statuses, iteration
-    counts and structure exactly; floats in the outputs within the set's own tolerances (numba
-    may contract multiply-adds differently on another CPU); and vectors.txt the text form of the
-    committed vectors.json (what a port's runner reads)."""
+    counts and structure exactly, but for the ephemeris segments' Chebyshev coefficients, within
+    COEF_ABS_M (the fit is a least-squares solve by numpy's LAPACK, whose last bits depend on the
+    CPU); floats in the outputs, recomputed from the committed inputs, within the set's own
+    tolerances (numba may contract multiply-adds differently on another CPU); and vectors.txt the
+    text form of the committed vectors.json (what a port's runner reads)."""
     from .vectors import build_set, check_results, reference_results, text_set
 
     committed = _load(golden_dir / "vectors.json", "golden vector file")
@@ -46,7 +65,7 @@ def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
         diffs.append("groups differ")
     for gf, gc in zip(fresh["groups"], committed["groups"]):
         for cf, cc in zip(gf["cases"], gc["cases"]):
-            if cf["inputs"] != cc["inputs"]:
+            if not _same_inputs(cf["inputs"], cc["inputs"]):
                 diffs.append(f"{cf['id']}: inputs differ")
             if cf["init"] != cc["init"] or cf["expected_status"] != cc["expected_status"]:
                 diffs.append(f"{cf['id']}: init or expected status differ")

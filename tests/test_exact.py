@@ -128,6 +128,46 @@ def test_clock_prior_on_one_oscillator_stepped_by_milliseconds():
     assert jumped.chi2 > 1e3 * max(on.chi2, 1e-9)
 
 
+def test_clock_prior_with_the_receiver_s_reported_clock_adjustments():
+    """The receiver reports how far it stepped its clock back at each pass (clk_adj_ms, one value
+    a pass): the bias link then holds exactly, so a clock that jumped by one whole millisecond more
+    than reported, which the modulo link cannot see, is a chi-square of thousands; the fix with the
+    true adjustments stays exact. Adjustments that change within a pass are refused, naming the row."""
+    from dataclasses import replace
+
+    from firmware_ref.api import InputError
+    from host_tools.clock import clock_prior_q, oscillator
+
+    b0, d, step = 1523.4, -41.2, 299792.458
+    parts, truth = [], []
+    for k, (t, _b, _d) in enumerate(PASSES):
+        bias = b0 + d * (t[0] - PASSES[0][0][0]) + 10 * k * step   # stepped forward by 10 ms a pass
+        rows = exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=bias, drift_mps=d)
+        parts.append({**rows, "clk_adj_ms": np.full(t.size, -10.0 * k)})
+        truth.append((bias, d))
+    q = clock_prior_q(oscillator("ocxo"))
+    meas = stack(*parts)
+    on = solve(meas, use_tropo=0, clock_prior=1, **q)
+    assert_exact(on, truth)
+    assert on.chi2 < 1e-6
+    # one more whole millisecond on the last pass than the receiver reported
+    late = meas.pass_id == 2
+    stepped = replace(meas, pr_m=np.where(late, meas.pr_m + step, meas.pr_m))
+    modulo = solve(replace(stepped, clk_adj_ms=None), use_tropo=0, clock_prior=1, **q)
+    reported = solve(stepped, use_tropo=0, clock_prior=1, **q)
+    assert modulo.chi2 < 1e-6
+    assert reported.chi2 > 1e3
+    # a value that changes within a pass
+    adj = meas.clk_adj_ms.copy()
+    k = int(np.flatnonzero(late)[5])
+    adj[k] += 1.0
+    with pytest.raises(InputError, match=rf"row {k}: clk_adj_ms .* within one"):
+        SspSolver(clock_prior=1, **q).load(replace(meas, clk_adj_ms=adj))
+    adj[k] = np.inf
+    with pytest.raises(InputError, match=rf"row {k}: column 'clk_adj_ms': infinite"):
+        SspSolver().load(replace(meas, clk_adj_ms=adj))
+
+
 def test_clock_prior_needs_the_weighted_solver():
     from firmware_ref.settings import SettingsError
 

@@ -42,6 +42,23 @@ def test_round_trip_is_exact(good_log):
     assert back.row_labels[0] == f"{path}:3"        # comment line, header, then the first row
 
 
+def test_clock_adjustment_column_round_trips_and_may_be_empty(tmp_path, good_log):
+    """clk_adj_ms (the receiver's reported clock steps) is written and read back exactly; a log
+    whose lines leave it empty reads as not reported (NaN); a value that is no number is an error
+    naming its line and column."""
+    from dataclasses import replace
+
+    path, meas = good_log
+    assert np.all(np.isnan(read_log(path).clk_adj_ms))     # written empty: not reported
+    adj = replace(meas, clk_adj_ms=np.full(len(meas), -3.0))
+    write_log(tmp_path / "adj.csv", adj)
+    assert np.array_equal(read_log(tmp_path / "adj.csv").clk_adj_ms, adj.clk_adj_ms)
+    lines = lines_of(tmp_path / "adj.csv")
+    lines[4] = lines[4][: lines[4].rindex(",")] + ",three"
+    with pytest.raises(LogError, match=r"bad.csv:5: column 'clk_adj_ms': cannot parse 'three'"):
+        read_log(write(tmp_path, lines))
+
+
 def test_column_order_free_unknown_columns_ignored_pass_from_gaps(tmp_path, good_log):
     path, _ = good_log
     rows = [line.split(",") for line in lines_of(path)[1:]]
@@ -62,7 +79,7 @@ def test_column_order_free_unknown_columns_ignored_pass_from_gaps(tmp_path, good
     (lambda L: L[:3] + [L[3].replace(L[3].split(",")[3], "nan", 1)] + L[4:],
      r"bad.csv:4: column 'sat_x_m': non-finite value 'nan'"),
     (lambda L: L[:2] + [L[3], L[2]] + L[4:], r"bad.csv:4: column 't_rx_s': time goes backwards \(102.0 after 104.0\)"),
-    (lambda L: L[:2] + [L[2] + ",1"] + L[3:], r"bad.csv:3: 14 fields, the header has 13"),
+    (lambda L: L[:2] + [L[2] + ",1"] + L[3:], r"bad.csv:3: 15 fields, the header has 14"),
     (lambda L: L[:2] + [",".join(f if k not in (9, 10) else "" for k, f in enumerate(L[2].split(",")))] + L[3:],
      r"bad.csv:3: columns 'pr_m' and 'dopp_hz' are both empty"),
     (lambda L: L[:2] + [",".join(f if k != 1 else "2.5" for k, f in enumerate(L[2].split(",")))] + L[3:],

@@ -140,3 +140,21 @@ def test_c_headers_compile_and_carry_the_values(tmp_path, vector_set):
     from firmware_ref.workspace import footprint_bytes
 
     assert int(run.stdout) == footprint_bytes()   # the C struct is the numpy record, byte for byte
+
+
+def test_damping_after_a_rounding_level_gain_is_held_to_its_range():
+    """The damping's 1e-9 tolerance holds except after an accepted step whose cost fell by less
+    than 1e-6 of itself (lm-iov-mid's third: 1.9e-9, gains 0.93 / 0.94 on two builds): there the
+    gain ratio is rounding noise, and only mu's update range (1/3 to 1 times before) is held."""
+    from host_tools.vectors import TOLERANCES, _gain_is_noise, f64
+
+    def trace(cost_after):
+        return [{"accepted": True, "cost": f64(41.13916733580383), "mu": f64(1.1e-7)},
+                {"accepted": True, "cost": f64(cost_after), "mu": f64(4.2e-8)}]
+
+    assert _gain_is_noise(trace(41.13916725840965), 1, TOLERANCES["mu"])
+    assert not _gain_is_noise(trace(41.13916725840965), 0, TOLERANCES["mu"])
+    assert not _gain_is_noise(trace(40.0), 1, TOLERANCES["mu"])
+    rejected = trace(41.13916725840965)
+    rejected[0]["accepted"] = False
+    assert not _gain_is_noise(rejected, 1, TOLERANCES["mu"])

@@ -27,7 +27,22 @@ def buffer_reset(ws):
         ws.pass_n_rr[p] = 0
         ws.pass_scale_pr[p] = 1.0
         ws.pass_scale_rr[p] = 1.0
+        ws.pass_clock_adj_m[p] = math.nan
     return eph_reset(ws)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def buffer_clock_adjust(ws, pass_idx, adj_m):
+    """The receiver reports the clock adjustment it applied for pass pass_idx [m]: how far it has
+    stepped its clock back since it started (c x its whole-millisecond steps). With it on both
+    passes of a link the clock prior's bias link holds exactly instead of modulo a step. Returns 0,
+    PASS_OUT_OF_RANGE or INVALID_INPUT (not finite)."""
+    if pass_idx < 0 or pass_idx >= ws.pass_t0_s.shape[0]:
+        return st_codes.PASS_OUT_OF_RANGE
+    if not _finite(adj_m):
+        return st_codes.INVALID_INPUT
+    ws.pass_clock_adj_m[pass_idx] = adj_m
+    return st_codes.CONVERGED
 
 
 @numba.njit(cache=True, error_model="numpy")

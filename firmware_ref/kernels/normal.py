@@ -420,8 +420,10 @@ def _clock_prior(ws, st, x, build, nmat, rhs):
         b_{p+1} - b_p - d_p tau  and  d_{p+1} - d_p,   tau = t0_{p+1} - t0_p,
     with the covariance of the two-state random walk over tau (q1 = clock_q_white_m2ps, q2 =
     clock_q_rw_m2ps3): Q = [[q1 tau + q2 tau^3 / 3, q2 tau^2 / 2], [q2 tau^2 / 2, q2 tau]], the
-    first modulo clock_step_m (the receiver's clock steps; measured on the emulator's truth clocks:
-    chi-square 741 a link unwrapped, 2.3 wrapped, expected 2). Their
+    first corrected by the clock adjustments the receiver reported for the two passes
+    (pass_clock_adj_m, buffer_clock_adjust) or, where it did not, taken modulo clock_step_m (the
+    receiver's clock steps; measured on the emulator's truth clocks: chi-square 741 a link
+    unwrapped, 2.3 wrapped, expected 2). Their
     chi-square term is returned; with build, W = Q^-1 enters the normal equations' upper triangle
     over the pair's four clock states (b_p, d_p, b_{p+1}, d_{p+1}: consecutive indices)."""
     chi2 = 0.0
@@ -437,7 +439,11 @@ def _clock_prior(ws, st, x, build, nmat, rhs):
         w11, w12, w22 = qdd / det, -qbd / det, qbb / det
         i = 3 + 2 * p
         e1 = -(x[i + 2] - x[i] - x[i + 1] * tau)   # residual: observed 0 less predicted
-        if st.clock_step_m > 0.0:
+        adj = ws.pass_clock_adj_m[p + 1] - ws.pass_clock_adj_m[p]
+        if math.isfinite(adj):
+            # the receiver reported the steps it made: the free-running clock's bias is b + adj
+            e1 -= adj
+        elif st.clock_step_m > 0.0:
             # the receiver may have stepped its clock by whole clock_step_m between the passes (it
             # keeps its bias within a millisecond): the bias link holds modulo the step, which is
             # sound while the random walk's bias sigma over tau stays well below half a step

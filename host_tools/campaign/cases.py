@@ -59,11 +59,12 @@ def offset_init(truth_ecef, offset_m: float, rng: np.random.Generator) -> np.nda
 def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: int, rate_hz: float,
                            oscillator: str, oscillator_scale: float = 1.0, mask_deg: float = 0.0,
                            max_passes: int = 3, label: str = "", errors: str = "default",
-                           clock_prior: bool = False, iono_estimate: int = 1) -> list[dict]:
+                           clock_prior: bool = False, iono_estimate: int = 1, clk_adj: bool = True) -> list[dict]:
     """Table 3's unit of work: every whole pass of each satellite over a user at (lat, 0, 0) in
     ``days``, solved alone and with the next one and two passes (per-pass clock states), from a
     cold start. One receiver clock runs through each satellite's passes. ``errors="none"``: exact
-    data (a constant clock, no atmosphere, no noise), for checking the campaign itself."""
+    data (a constant clock, no atmosphere, no noise), for checking the campaign itself. Without
+    ``clk_adj`` the solver is not told the receiver's clock adjustments (its steps)."""
     orbits = dict(constellation("pulsar-foc"))
     user_lla = (float(lat_deg), 0.0, 0.0)
     user = lla_to_ecef(*user_lla)
@@ -96,7 +97,10 @@ def satellite_passes_chunk(lat_deg: float, svs: list[int], days: float, seed: in
                 if rows.sum() < 8:
                     out.append({**base, **no_estimate("too_few_measurements", int(rows.sum()))})
                     continue
-                out.append({**base, **solve_record(solver, ses.meas.select(rows), user)})
+                meas = ses.meas.select(rows)
+                if not clk_adj:
+                    meas = replace(meas, clk_adj_ms=None)
+                out.append({**base, **solve_record(solver, meas, user)})
     return out
 
 

@@ -22,6 +22,7 @@ from .cases import error_config
 from .engine import Chunk
 
 CASES = "host_tools.campaign.cases"
+GROSS_M = 10_000.0          # a fix this far off is a gross error (Table 3 counts them)
 
 # the paper's Table 3: (latitude, passes) -> (1-sigma, 2-sigma) horizontal error [m]; inf is "> 1000"
 PAPER_TABLE3 = {(0, 1): (404, math.inf), (0, 2): (8, 72), (0, 3): (4.6, 6.3),
@@ -114,6 +115,7 @@ def _table3_chunks(o: dict) -> list[Chunk]:
                                   rate_hz=o["rate"], oscillator=o["oscillator"],
                                   oscillator_scale=o.get("oscillator_scale", 1.0), label=o.get("label", ""),
                                   clock_prior=bool(o.get("clock_prior", 0)),
+                                  clk_adj=bool(o.get("clk_adj", 1)),
                                   iono_estimate=int(o.get("iono_estimate", 1)))))
     return out
 
@@ -157,13 +159,15 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
         h = groups[(lat, n)]
         paper = PAPER_TABLE3.get((int(lat), n), (math.nan, math.nan))
         failed = sum(1 for v in h if not math.isfinite(v))
+        gross = sum(1 for v in h if math.isfinite(v) and v > GROSS_M)
         s68, s95 = pct(h, 68), pct(h, 95)
         crb = pct(sigmas[(lat, n)], 50)
-        summary[f"lat{lat:g}-{n}pass"] = {"solves": len(h), "no_estimate": failed, "h68_m": s68, "h95_m": s95,
+        summary[f"lat{lat:g}-{n}pass"] = {"solves": len(h), "no_estimate": failed, "gross": gross,
+                                           "h68_m": s68, "h95_m": s95,
                                            "h50_m": pct(h, 50), "median_sigma_h_m": crb,
                                            "paper_h68_m": paper[0], "paper_h95_m": paper[1]}
         rows.append([f"{lat:g} deg" if n == 1 else "", f"{n}-pass", len(h), fmt_m(s68), fmt_m(paper[0]), fmt_m(s95),
-                     fmt_m(paper[1]), fmt_m(crb), failed])
+                     fmt_m(paper[1]), fmt_m(crb), gross, failed])
     # elevation sensitivity from the same single-pass solves
     el_rows = []
     edges = [0, 15, 30, 45, 60, 90]
@@ -175,7 +179,8 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
     write_summary(summary, out)
     _cdf_plot(groups, out / "figure1_cdf.png",
               f"{len(records)} solves, FOC, {o['days']:g} days, {o['rate']:g} Hz, {o['oscillator']}, cold start"
-              + (", clock prior" if o.get("clock_prior") else "")
+              + (", clock prior" + ("" if o.get("clk_adj", 1) else " (clock steps not reported)")
+                 if o.get("clock_prior") else "")
               + ("" if o.get("iono_estimate", 1) else ", ionosphere scale not estimated"))
     sc = Scenario("table3", "", "pulsar-foc", (0.0, 0.0, 0.0), rate_hz=o["rate"], mask_deg=0.0,
                   oscillator=o["oscillator"], oscillator_scale=o.get("oscillator_scale", 1.0))
@@ -183,7 +188,7 @@ def _table3_report(records: list[dict], o: dict, out: Path) -> str:
     return "\n\n".join([
         f"### Table 3: horizontal error, FOC constellation ({n_sats} satellites, {o['days']:g} days)",
         md_table(["latitude", "configuration", "solves", "1-sigma (68 %) [m]", "paper", "2-sigma (95 %) [m]",
-                  "paper", "formal sigma_h median [m]", "no estimate"], rows),
+                  "paper", "formal sigma_h median [m]", "> 10 km", "no estimate"], rows),
         "The formal sigma_h is the solver's covariance: the C/N0 weights' Cramér-Rao bound of white "
         "tracking noise (tests/test_montecarlo.py checks it against the truth's bound) plus what the "
         "models leave out by default (the troposphere's 2 % and the ephemeris's 0.5 m, the consider "
@@ -202,6 +207,9 @@ TABLE3_OPTIONS = {"days": (3.0, "days of passes"), "lats": ([0.0, 30.0, 60.0], "
                   "chunk_satellites": (6, "satellites per chunk"),
                   "clock_prior": (0, "1: the solver links consecutive passes' clocks by the receiver "
                                      "oscillator's random walk (settings clock_prior, from its h0 and h-2)"),
+                  "clk_adj": (1, "1: the receiver reports its clock adjustments (whole-millisecond steps) "
+                                 "with each pass, so the clock prior's bias link holds exactly; 0: not "
+                                 "reported, the link holds modulo a millisecond"),
                   "iono_estimate": (1, "1 (the solver's default): it estimates a scale of its ionosphere model per "
                                        "pass (settings iono_estimate; without a broadcast set, a constant vertical "
                                        "delay); 0: no ionosphere model")}

@@ -26,6 +26,9 @@ SSP_API int ssp_buffer_reset(ssp_workspace_t *ws);
 SSP_API int ssp_buffer_push(ssp_workspace_t *ws, const ssp_settings_t *st, double t_s, int sv, int pass_idx,
                             double pr_m, int has_pr, double dopp_hz, int has_dopp, double cn0_dbhz, int has_cn0,
                             double freq_hz);
+/* the receiver's clock adjustment for pass pass_idx [m] (c x the whole-millisecond steps it has
+ * made since it started): the clock prior's bias link then holds exactly, not modulo a step */
+SSP_API int ssp_buffer_clock_adjust(ssp_workspace_t *ws, int pass_idx, double adj_m);
 /* ephemeris.c: coef[axis * SSP_EPH_NCOEF + k], ECEF position per axis as a Chebyshev series over [t0, t1] */
 SSP_API int ssp_eph_push(ssp_workspace_t *ws, int sv, double t0, double t1,
                          const double *coef);

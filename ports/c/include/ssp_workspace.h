@@ -85,6 +85,7 @@ typedef struct {
     int32_t pass_n_rr[SSP_P_MAX];
     uint8_t pass_bias_pinned[SSP_P_MAX];
     uint8_t pass_drift_pinned[SSP_P_MAX];
+    double pass_clock_adj_m[SSP_P_MAX];
     double x[SSP_N_STATE];
     double x_trial[SSP_N_STATE];
     double dx[SSP_N_STATE];
@@ -115,6 +116,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 98832 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 98872 at the default sizes on an LP64 target */
 
 #endif

@@ -1,5 +1,7 @@
 /* The measurement buffer (firmware_ref/kernels/buffer.py): rows as a receiver's tracking loops
  * report them, each tied at push time to the ephemeris segment covering its time tag. */
+#include <math.h>
+
 #include "ssp_internal.h"
 
 SSP_API int ssp_buffer_reset(ssp_workspace_t *ws)
@@ -14,8 +16,19 @@ SSP_API int ssp_buffer_reset(ssp_workspace_t *ws)
         ws->pass_n_rr[p] = 0;
         ws->pass_scale_pr[p] = 1.0;
         ws->pass_scale_rr[p] = 1.0;
+        ws->pass_clock_adj_m[p] = NAN;
     }
     return ssp_eph_reset(ws);
+}
+
+SSP_API int ssp_buffer_clock_adjust(ssp_workspace_t *ws, int pass_idx, double adj_m)
+{
+    if (pass_idx < 0 || pass_idx >= SSP_P_MAX)
+        return SSP_PASS_OUT_OF_RANGE;
+    if (!isfinite(adj_m))
+        return SSP_INVALID_INPUT;
+    ws->pass_clock_adj_m[pass_idx] = adj_m;
+    return SSP_CONVERGED;
 }
 
 /* the carrier table's entry of freq_hz (with pair_hz, the ionosphere-free pair's; 0 for a single

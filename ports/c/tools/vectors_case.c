@@ -60,6 +60,8 @@ static int load(ssp_workspace_t *ws, const ssp_settings_t *st, const vec_case_t 
             return code;
         }
     }
+    for (j = 0; j < c->n_adjust; j++)
+        ssp_buffer_clock_adjust(ws, c->adjust_pass[j], c->adjust_m[j]);
     return 0;
 }
 

@@ -10,6 +10,7 @@
 #define VEC_MAX_TRACE 50         /* = SSP_MAX_ITER */
 #define VEC_MAX_STATE 18         /* = SSP_N_STATE at K_MAX 4, the largest the runner is built for */
 #define VEC_ID_LEN 64
+#define VEC_MAX_ADJUST 8         /* reported clock adjustments a case may carry (one a pass) */
 
 typedef struct {
     double t_rx_s, pr_m, dopp_hz, cn0_dbhz, freq_hz;
@@ -25,8 +26,10 @@ typedef struct {
     char id[VEC_ID_LEN];
     int n_max, k_max;
     ssp_settings_t settings;
-    int cold, n_trace, n_rows, n_segments;
+    int cold, n_trace, n_rows, n_segments, n_adjust;
     double start[3];
+    int adjust_pass[VEC_MAX_ADJUST];
+    double adjust_m[VEC_MAX_ADJUST];
     vec_row_t rows[VEC_MAX_ROWS];
     vec_segment_t segments[VEC_MAX_SEGMENTS];
 } vec_case_t;

@@ -155,8 +155,12 @@ static int read_case(FILE *f, vec_case_t *c)
 {
     char init[16];
     int j;
-    if (sscanf(line, "case %63s %d %d %15s %d", c->id, &c->n_segments, &c->n_rows, init, &c->n_trace) != 5)
-        return fail("expected 'case ID N_SEGMENTS N_ROWS INIT TRACE'");
+    c->n_adjust = 0;
+    if (sscanf(line, "case %63s %d %d %15s %d %d", c->id, &c->n_segments, &c->n_rows, init, &c->n_trace,
+               &c->n_adjust) < 5)
+        return fail("expected 'case ID N_SEGMENTS N_ROWS INIT TRACE [N_ADJ]'");
+    if (c->n_adjust < 0 || c->n_adjust > VEC_MAX_ADJUST)
+        return fail("more clock adjustments than the runner holds (VEC_MAX_ADJUST)");
     if (c->n_rows < 0 || c->n_rows > VEC_MAX_ROWS || c->n_segments < 0 || c->n_segments > VEC_MAX_SEGMENTS)
         return fail("more rows or segments than the runner holds (VEC_MAX_ROWS, VEC_MAX_SEGMENTS)");
     c->cold = strcmp(init, "cold") == 0;
@@ -196,6 +200,14 @@ static int read_case(FILE *f, vec_case_t *c)
             || !field_int(&p, &w->has_dopp) || !field_double(&p, &w->cn0_dbhz) || !field_int(&p, &w->has_cn0)
             || !field_double(&p, &w->freq_hz))
             return fail("row: expected T_RX SV PASS PR HAS_PR DOPP HAS_DOPP CN0 HAS_CN0 FREQ");
+    }
+    for (j = 0; j < c->n_adjust; j++) {
+        char *p;
+        if (!next_line(f) || strncmp(line, "clock_adjust ", 13) != 0)
+            return fail("expected a 'clock_adjust' line");
+        p = line + 13;
+        if (!field_int(&p, &c->adjust_pass[j]) || !field_double(&p, &c->adjust_m[j]))
+            return fail("clock_adjust: expected PASS ADJ_M");
     }
     return 0;
 }
