@@ -107,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock-q", metavar="WHITE,RW",
                    help="the receiver's oscillator, c^2 h0 / 2 [m^2/s] and c^2 2 pi^2 h-2 [m^2/s^3] (e.g. a premium "
                         "OCXO 3.6e-7,7.1e-8): its wander within a pass joins the covariance (consider_clock)")
+    p.add_argument("--clock-prior", action="store_true",
+                   help="one oscillator across passes (LM, needs --clock-q): link consecutive passes' clock bias "
+                        "and drift by that oscillator's random walk over the gap; exactly where the log reports "
+                        "the receiver's clock adjustments (column clk_adj_ms), else the bias modulo 1 ms")
     p.add_argument("--height-aid", metavar="H,SIGMA",
                    help="add a height pseudo-measurement: ellipsoidal height H [m] with sigma SIGMA [m] "
                         "(a user on the ground or on a known floor); off unless given")
@@ -148,6 +152,10 @@ def _settings_from(args) -> dict:
         except ValueError:
             raise InputError(f"--clock-q wants WHITE,RW (m^2/s, m^2/s^3), got {args.clock_q!r}") from None
         s.update(consider_clock=1, clock_q_white_m2ps=q1, clock_q_rw_m2ps3=q2)
+    if args.clock_prior:
+        if not args.clock_q:
+            raise InputError("--clock-prior needs --clock-q WHITE,RW: the link's covariance is the oscillator's")
+        s["clock_prior"] = 1
     if args.sigma_pr is not None or args.sigma_rr is not None:
         s["weight_mode"] = WEIGHT_FIXED
         if args.sigma_pr is not None:

@@ -126,8 +126,37 @@ def test_cli_options_and_errors(good_log, capsys):
     assert "status      converged" in capsys.readouterr().out
     for bad, msg in [(["--init", "45,-73"], "--init wants LAT,LON,H"),
                      (["--init", "95,0,0"], "latitude must be in"),
-                     (["--sigma-pr", "-1"], "'sigma_pr_m' = -1.0 is outside")]:
+                     (["--sigma-pr", "-1"], "'sigma_pr_m' = -1.0 is outside"),
+                     (["--clock-prior"], "--clock-prior needs --clock-q")]:
         assert main([str(path), *bad]) == 2
         assert msg in capsys.readouterr().err
     assert main(["--footprint"]) == 0
     assert "total (aligned)" in capsys.readouterr().out
+
+
+def test_cli_clock_prior_reads_the_log_s_clock_adjustments(tmp_path, capsys):
+    """ssp-solve --clock-prior on a three-pass log whose receiver stepped its clock by 10 ms a pass
+    and said so (clk_adj_ms): the links hold exactly (chi-square ~0, two degrees of freedom a link
+    more than without the prior); the same log with one step more on the last pass than reported
+    fails the chi-square test."""
+    step = 299792.458
+    times = [np.arange(100.0, 540.0, 2.0), np.arange(41620.0, 41820.0, 2.0), np.arange(47180.0, 47600.0, 2.0)]
+    parts = []
+    for k, t in enumerate(times):
+        rows = exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=1523.4 - 41.2 * (t[0] - 100.0) + 10 * k * step,
+                          drift_mps=-41.2)
+        parts.append({**rows, "clk_adj_ms": np.full(t.size, -10.0 * k)})
+    meas = stack(*parts)
+    meas.cn0_dbhz[:] = 45.0
+    write_log(tmp_path / "three.csv", meas)
+    args = ["--json", "--no-tropo", "--clock-q", "3.6e-3,7.1e-5"]
+    assert main([str(tmp_path / "three.csv"), *args]) == 0
+    off = json.loads(capsys.readouterr().out)
+    assert main([str(tmp_path / "three.csv"), *args, "--clock-prior"]) == 0
+    on = json.loads(capsys.readouterr().out)
+    assert on["dof"] == off["dof"] + 4 and on["chi2"] < 1e-6
+    assert np.linalg.norm(np.array(on["ecef_m"]) - USER_ECEF) < 0.01
+    meas.pr_m[meas.pass_id == 2] += step
+    write_log(tmp_path / "stepped.csv", meas)
+    main([str(tmp_path / "stepped.csv"), *args, "--clock-prior"])
+    assert json.loads(capsys.readouterr().out)["integrity"]["chi2_test_passed"] is False
