@@ -46,13 +46,19 @@ def segment_frames(eph: Ephemeris, t_origin_s: float, fd: bool, seq0: int = 0) -
 def log_ephemeris(meas: Measurements) -> Measurements:
     """A log v1 file's rows with the table a receiver would hold: fitted from their satellite
     states at the transmit times an offline solve of the same rows gives (the log does not carry
-    them; see firmware_ref.ephemeris.fit_rows). The rows themselves are unchanged."""
+    them; see firmware_ref.ephemeris.fit_rows). The rows themselves are unchanged. A log that fits
+    the default workspace is solved in it: a workspace of another size is another type to numba,
+    whose kernels a fresh cache compiles anew (140 s measured here, the stream's whole --wait)."""
     from dataclasses import replace
 
-    from firmware_ref.api import SspSolver
+    from firmware_ref.api import InputError, SspSolver
 
-    solver = SspSolver(len(meas), max(int(np.unique(meas.pass_id).size) - 1, 0), max_segments=4 * len(meas))
-    solver.load(meas)
+    try:
+        solver = SspSolver()
+        solver.load(meas)
+    except InputError:   # more rows, passes or fitted segments than the default workspace holds
+        solver = SspSolver(len(meas), max(int(np.unique(meas.pass_id).size) - 1, 0), max_segments=4 * len(meas))
+        solver.load(meas)
     sol = solver.solve(None)
     eph = fit_rows(meas, sol.ecef_m if sol.ecef_m is not None else None)
     return replace(meas, ephemeris=eph)
