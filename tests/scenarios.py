@@ -64,3 +64,23 @@ def stack(*parts) -> Measurements:
     order = np.argsort(cols["t_rx_s"], kind="stable")
     cols = {k: v[order] for k, v in cols.items()}
     return Measurements.from_columns(**cols, ephemeris=Ephemeris.concat([p["ephemeris"] for p in parts]))
+
+
+# three visible windows of iov_orbit() over USER_ECEF, hours apart (the multi-pass tests' passes)
+THREE_PASS_TIMES = (np.arange(100.0, 540.0, 2.0), np.arange(41620.0, 41820.0, 2.0), np.arange(47180.0, 47600.0, 2.0))
+CLOCK_STEP_M = C_MPS * 1e-3   # one whole millisecond of receiver clock
+
+
+def one_clock_passes(report_steps: bool, b0_m: float = 1523.4, drift_mps: float = -41.2, step_ms: int = 10):
+    """THREE_PASS_TIMES' exact rows from one receiver clock (one drift, the bias running on
+    between passes) that the receiver stepped forward by step_ms whole milliseconds a pass, which
+    keeps the pseudoranges positive; with report_steps each pass's rows carry the adjustment it
+    reports (clk_adj_ms = -step_ms k: stepped back by minus that). (rows dicts for stack(), the
+    truth's (bias, drift) per pass)."""
+    parts, truth = [], []
+    for k, t in enumerate(THREE_PASS_TIMES):
+        bias = b0_m + drift_mps * (t[0] - THREE_PASS_TIMES[0][0]) + step_ms * k * CLOCK_STEP_M
+        rows = exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=bias, drift_mps=drift_mps)
+        parts.append({**rows, "clk_adj_ms": np.full(t.size, -float(step_ms * k))} if report_steps else rows)
+        truth.append((bias, drift_mps))
+    return parts, truth

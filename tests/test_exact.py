@@ -7,7 +7,7 @@ in the range-rate ~1 m).
 
 import numpy as np
 import pytest
-from scenarios import USER_ECEF, exact_rows, iov_orbit, stack
+from scenarios import CLOCK_STEP_M, THREE_PASS_TIMES, USER_ECEF, exact_rows, iov_orbit, one_clock_passes, stack
 
 from firmware_ref.api import SspSolver, enu_error
 from firmware_ref.constants import FREQ_X5_HZ
@@ -15,9 +15,7 @@ from firmware_ref.settings import SOLVER_GN, SOLVER_LM
 from firmware_ref.status import Status
 
 ONE_PASS_T = np.arange(100.0, 540.0, 1.0)
-PASSES = [(np.arange(100.0, 540.0, 2.0), 1523.4, -41.2),
-          (np.arange(41620.0, 41820.0, 2.0), -820.0, 12.5),
-          (np.arange(47180.0, 47600.0, 2.0), 77.7, 3.3)]
+PASSES = list(zip(THREE_PASS_TIMES, (1523.4, -820.0, 77.7), (-41.2, 12.5, 3.3)))
 
 
 def solve(meas, init=None, **settings):
@@ -111,19 +109,15 @@ def test_clock_prior_on_one_oscillator_stepped_by_milliseconds():
     2 degrees of freedom a link and nothing to chi-square (the steps fall on its modulus)."""
     from host_tools.clock import clock_prior_q, oscillator
 
-    b0, d, step = 1523.4, -41.2, 299792.458
-    parts, truth = [], []
-    for k, (t, _b, _d) in enumerate(PASSES):
-        bias = b0 + d * (t[0] - PASSES[0][0][0]) + 10 * k * step   # pseudoranges stay positive
-        parts.append(exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=bias, drift_mps=d))
-        truth.append((bias, d))
+    parts, truth = one_clock_passes(report_steps=False)
     q = clock_prior_q(oscillator("tcxo"))
     off = solve(stack(*parts), use_tropo=0)
     on = solve(stack(*parts), use_tropo=0, clock_prior=1, **q)
     assert_exact(on, truth)
     assert on.dof == off.dof + 4 and on.chi2 < 1e-6
     # a clock that jumped by 1 km between passes (no whole step): the prior's chi-square says so
-    parts[2] = exact_rows(iov_orbit(), USER_ECEF, PASSES[2][0], pass_id=2, bias_m=truth[2][0] + 1e3, drift_mps=d)
+    parts[2] = exact_rows(iov_orbit(), USER_ECEF, THREE_PASS_TIMES[2], pass_id=2, bias_m=truth[2][0] + 1e3,
+                          drift_mps=truth[2][1])
     jumped = solve(stack(*parts), use_tropo=0, clock_prior=1, **q)
     assert jumped.chi2 > 1e3 * max(on.chi2, 1e-9)
 
@@ -138,13 +132,7 @@ def test_clock_prior_with_the_receiver_s_reported_clock_adjustments():
     from firmware_ref.api import InputError
     from host_tools.clock import clock_prior_q, oscillator
 
-    b0, d, step = 1523.4, -41.2, 299792.458
-    parts, truth = [], []
-    for k, (t, _b, _d) in enumerate(PASSES):
-        bias = b0 + d * (t[0] - PASSES[0][0][0]) + 10 * k * step   # stepped forward by 10 ms a pass
-        rows = exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=bias, drift_mps=d)
-        parts.append({**rows, "clk_adj_ms": np.full(t.size, -10.0 * k)})
-        truth.append((bias, d))
+    parts, truth = one_clock_passes(report_steps=True)
     q = clock_prior_q(oscillator("ocxo"))
     meas = stack(*parts)
     on = solve(meas, use_tropo=0, clock_prior=1, **q)
@@ -152,7 +140,7 @@ def test_clock_prior_with_the_receiver_s_reported_clock_adjustments():
     assert on.chi2 < 1e-6
     # one more whole millisecond on the last pass than the receiver reported
     late = meas.pass_id == 2
-    stepped = replace(meas, pr_m=np.where(late, meas.pr_m + step, meas.pr_m))
+    stepped = replace(meas, pr_m=np.where(late, meas.pr_m + CLOCK_STEP_M, meas.pr_m))
     modulo = solve(replace(stepped, clk_adj_ms=None), use_tropo=0, clock_prior=1, **q)
     reported = solve(stepped, use_tropo=0, clock_prior=1, **q)
     assert modulo.chi2 < 1e-6

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from scenarios import USER_ECEF, exact_rows, iov_orbit, stack
+from scenarios import CLOCK_STEP_M, USER_ECEF, exact_rows, iov_orbit, one_clock_passes, stack
 
 from firmware_ref.cli import main
 from firmware_ref.measlog import COLUMNS, LogError, read_log, write_log
@@ -139,14 +139,7 @@ def test_cli_clock_prior_reads_the_log_s_clock_adjustments(tmp_path, capsys):
     and said so (clk_adj_ms): the links hold exactly (chi-square ~0, two degrees of freedom a link
     more than without the prior); the same log with one step more on the last pass than reported
     fails the chi-square test."""
-    step = 299792.458
-    times = [np.arange(100.0, 540.0, 2.0), np.arange(41620.0, 41820.0, 2.0), np.arange(47180.0, 47600.0, 2.0)]
-    parts = []
-    for k, t in enumerate(times):
-        rows = exact_rows(iov_orbit(), USER_ECEF, t, pass_id=k, bias_m=1523.4 - 41.2 * (t[0] - 100.0) + 10 * k * step,
-                          drift_mps=-41.2)
-        parts.append({**rows, "clk_adj_ms": np.full(t.size, -10.0 * k)})
-    meas = stack(*parts)
+    meas = stack(*one_clock_passes(report_steps=True)[0])
     meas.cn0_dbhz[:] = 45.0
     write_log(tmp_path / "three.csv", meas)
     args = ["--json", "--no-tropo", "--clock-q", "3.6e-3,7.1e-5"]
@@ -156,7 +149,7 @@ def test_cli_clock_prior_reads_the_log_s_clock_adjustments(tmp_path, capsys):
     on = json.loads(capsys.readouterr().out)
     assert on["dof"] == off["dof"] + 4 and on["chi2"] < 1e-6
     assert np.linalg.norm(np.array(on["ecef_m"]) - USER_ECEF) < 0.01
-    meas.pr_m[meas.pass_id == 2] += step
+    meas.pr_m[meas.pass_id == 2] += CLOCK_STEP_M
     write_log(tmp_path / "stepped.csv", meas)
     main([str(tmp_path / "stepped.csv"), *args, "--clock-prior"])
     assert json.loads(capsys.readouterr().out)["integrity"]["chi2_test_passed"] is False
