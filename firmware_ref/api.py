@@ -142,6 +142,8 @@ class Solution:
     alternative_ecef_m: np.ndarray | None = None   # AMBIGUOUS: the other fit
     alternative_chi2: float | None = None
     chi2_threshold: float | None = None        # the chi-square test (false alarm 1e-3)
+    chi2_test: float | None = None             # what the test compares with it: chi2 with the
+                                               # ionosphere's shape whitened out (= chi2 when off)
     chi2_test_passed: bool | None = None
     horizontal_error_bound_m: float | None = None
     weak_geometry: bool | None = None          # the formal sigma is unreliable (thin error ellipse)
@@ -184,7 +186,8 @@ class Solution:
             "alternative_ecef_m": (None if self.alternative_ecef_m is None
                                    else [float(v) for v in self.alternative_ecef_m]),
             "alternative_chi2": f(self.alternative_chi2),
-            "integrity": {"chi2_threshold": f(self.chi2_threshold), "chi2_test_passed": self.chi2_test_passed,
+            "integrity": {"chi2_test": f(self.chi2_test), "chi2_threshold": f(self.chi2_threshold),
+                          "chi2_test_passed": self.chi2_test_passed,
                           "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
                           "weak_geometry": self.weak_geometry, "init_rejected": self.init_rejected,
                           "n_excluded": self.n_rejected,
@@ -549,6 +552,7 @@ class SspSolver:
             alternative_ecef_m=v.alt_pos_m.copy() if ambiguous else None,
             alternative_chi2=float(v.alt_chi2[0]) if ambiguous else None,
             chi2_threshold=float(v.chi2_threshold[0]) if ok else None,
+            chi2_test=float(v.chi2_test[0]) if ok else None,
             chi2_test_passed=not (integrity & 1) if ok else None,
             horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
             weak_geometry=bool(integrity & 2) if ok else None,

@@ -221,8 +221,10 @@ def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
     rms_pr = f"{sol.rms_pr_m:.3f} m" if sol.n_pr else "n/a"
     rms_rr = f"{sol.rms_rr_mps:.4f} m/s" if sol.n_rr else "n/a"
     out.append(f"residuals   rms pr {rms_pr}, rms range-rate {rms_rr}, chi2 {sol.chi2:.1f} / dof {sol.dof}")
+    whitened = " with the ionosphere's shape whitened" if sol.chi2_test != sol.chi2 else ""
     out.append(f"integrity   chi2 test {'passed' if sol.chi2_test_passed else 'FAILED'} "
-               f"(threshold {sol.chi2_threshold:.1f}), {sol.n_rejected} excluded, horizontal error bound "
+               f"({sol.chi2_test:.1f}{whitened}, threshold {sol.chi2_threshold:.1f}), "
+               f"{sol.n_rejected} excluded, horizontal error bound "
                f"{sol.horizontal_error_bound_m:.1f} m" + (", WEAK GEOMETRY: the formal sigma is unreliable"
                                                          if sol.weak_geometry else ""))
     if truth and "ecef_m" in truth:

@@ -95,6 +95,11 @@ SETTINGS_DTYPE = np.dtype([
     ("consider_clock", np.int64),        # 1: the clock's wander within each pass, the two-state random walk of
                                          # clock_q_white_m2ps, clock_q_rw_m2ps3 (the receiver's oscillator)
     ("consider_eph_m", np.float64),      # 1-sigma error per axis of the ephemeris's satellite position
+    # the chi-square test's ionosphere shape (kernels/consider.py, "shape"): what neither the model nor
+    # its estimated scale follows, a stationary process on the rows' relative delay, whitened out of
+    # the residuals before the test
+    ("consider_iono_shape_rel", np.float64),  # its 1-sigma, relative to the model's delay (0: off)
+    ("consider_iono_shape_tc_s", np.float64), # its correlation time (a Matern-3/2 process's 1 / a)
 ], align=True)
 
 DEFAULTS = {
@@ -150,6 +155,14 @@ DEFAULTS = {
     "consider_iono_rel": 0.5,
     "consider_clock": 0,
     "consider_eph_m": 0.5,
+    # the emulator's typical day (iov-outdoor-typical, seeds 1-50): the truth's delay over the broadcast
+    # model's, less its best scale, 0.146 RMS, its rate 0.0020 / s RMS, most of the rate in the
+    # travelling waves' one narrow band (periods of 60-230 s along the pierce point's track); a broad
+    # process must put enough power there, hence the short time (0.1 / 5 s = 0.02 / s in rate): the
+    # shortest of a 3 x 3 sweep with no failed test over seeds 10,000-10,099 (docs/solver.md, "The
+    # chi-square test")
+    "consider_iono_shape_rel": 0.1,
+    "consider_iono_shape_tc_s": 5.0,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -206,6 +219,8 @@ RANGES = {
     "consider_iono_rel": (0.0, 2.0),
     "consider_clock": (0, 1),
     "consider_eph_m": (0.0, 1e3),
+    "consider_iono_shape_rel": (0.0, 1.0),
+    "consider_iono_shape_tc_s": (0.1, 3600.0),
 }
 # pairs that must be ordered: (low key, high key)
 ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))

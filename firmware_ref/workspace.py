@@ -124,6 +124,8 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         # -- outputs
         ("cost", f8),              # weighted cost 0.5 * sum((res/sigma)^2) (LM) at the solution
         ("chi2", f8),              # sum((res/sigma)^2) at the solution
+        ("chi2_test", f8),         # what the chi-square test compares: chi2 with the ionosphere's shape
+                                   # whitened out of the rows (kernels/consider.py; chi2 when that is off)
         ("rms_pr_m", f8),
         ("rms_rr_mps", f8),
         ("sigma_h_m", f8),

@@ -45,6 +45,10 @@ TOLERANCES = {
                                   "by the weak single-pass geometry stays below 1e-8; 1e-6 allows FMA contraction "
                                   "and another summation order"},
     "cov_diag": {"rel": 1e-6, "why": "inverse of a normal matrix with condition number up to ~1e10: eps * cond"},
+    "integrity": {"rel": 1e-6, "abs": 1e-6,
+                  "why": "chi2, chi2_test (the shape filter's whitened sum), the test's threshold and the "
+                         "horizontal error bound at the solution: sums like the cost, the bound from the "
+                         "covariance (cov_diag's tolerance); abs for exact data, whose chi2 is rounding"},
     "cost": {"rel": 1e-9, "abs": 1e-9, "why": "a sum of squares: relative rounding of the sum"},
     "normal": {"rel_of_max_diag": 1e-9, "why": "entries of J^T W J accumulated in another order"},
     "rhs": {"rel_of_diag": 1e-7, "abs": 1e-9,
@@ -66,6 +70,11 @@ TOLERANCES = {
                    "a residual that differs by 1e-10 m in double (fused multiply-adds) may round to the "
                    "neighbouring float, 2^-24 of itself; 4 such steps (measured: 5.5e-9 relative)"},
 }
+
+def integrity_outputs(ws):
+    """A solved case's integrity outputs, in the order of its "integrity" list (docs/vectors.md)."""
+    return ws.chi2, ws.chi2_test, ws.chi2_threshold, ws.hor_error_bound_m
+
 
 ROW_FIELDS = ("t_rx_s", "sv", "pass_index", "pr_m", "has_pr", "dopp_hz", "has_dopp", "cn0_dbhz", "has_cn0",
               "freq_hz")
@@ -175,7 +184,7 @@ def _two_satellites():
 
 
 def solve_case(case: dict, group: dict) -> dict:
-    """Run the Python reference on one case's inputs: {status, iterations, state, cov_diag}."""
+    """Run the Python reference on one case's inputs: {status, iterations, state, cov_diag, integrity}."""
     out, _ = _run(case, group, trace=False)
     return out
 
@@ -197,7 +206,7 @@ def _run(case: dict, group: dict, trace: bool):
     code, kind, bad = _push_all(ws, st, rows, segments, adjust)
     if code != 0:
         return {"status": Status(code).name.lower(), "iterations": 0, "state": [], "cov_diag": [],
-                f"refused_{kind}": bad}, []
+                "integrity": [], f"refused_{kind}": bad}, []
     init = case["init"]
     if init == "cold":
         code = kern.solve_cold(ws, st)
@@ -208,7 +217,8 @@ def _run(case: dict, group: dict, trace: bool):
     ok = code >= 0
     out = {"status": Status(code).name.lower(), "iterations": int(ws.iterations),
            "state": [float(v) for v in ws.x[:ns]] if ok else [],
-           "cov_diag": [float(ws.cov[i, i]) for i in range(ns)] if ok else []}
+           "cov_diag": [float(ws.cov[i, i]) for i in range(ns)] if ok else [],
+           "integrity": [float(v) for v in integrity_outputs(ws)] if ok else []}
     steps = []
     if trace and init != "cold" and int(ws.iterations) > 0:
         steps = _trace(case, group, rows, segments, int(ws.iterations), adjust)
@@ -292,7 +302,8 @@ def _case(cid, comment, inputs, init, flags, group, trace=True, clock_adjust=Non
     case["expected_status"] = expected["status"]
     case["expected"] = {"status": expected["status"], "iterations": expected["iterations"],
                         "state": [f64(v) for v in expected["state"]],
-                        "cov_diag": [f64(v) for v in expected["cov_diag"]]}
+                        "cov_diag": [f64(v) for v in expected["cov_diag"]],
+                        "integrity": [f64(v) for v in expected["integrity"]]}
     for key in ("refused_row", "refused_segment"):
         if key in expected:
             case["expected"][key] = expected[key]
@@ -581,7 +592,8 @@ def check_results(vectors: dict, results) -> list[str]:
     step, step norm, acceptance and residual RMS. A malformed results file (a top-level list,
     null where a number belongs, a wrong length) raises ValueError naming the case and field."""
     tol = vectors["tolerances"]
-    missing_tol = [k for k in ("status", "iterations", "accepted", *{*TRACE_FIELDS.values()}, "cov_diag")
+    missing_tol = [k for k in ("status", "iterations", "accepted", *{*TRACE_FIELDS.values()}, "cov_diag",
+                               "integrity")
                    if k not in tol]
     if missing_tol:
         raise ValueError(f"vector file: tolerances lack {', '.join(sorted(missing_tol))}")
@@ -607,7 +619,7 @@ def check_results(vectors: dict, results) -> list[str]:
                 for key in ("refused_row", "refused_segment"):
                     if key in exp and r.get(key) != exp[key]:
                         bad.append(f"{cid}: {key}: {r.get(key)!r}, expected {exp[key]!r}")
-                for name, tol_key in (("state", "state"), ("cov_diag", "cov_diag")):
+                for name, tol_key in (("state", "state"), ("cov_diag", "cov_diag"), ("integrity", "integrity")):
                     want = [from_f64(v) for v in exp[name]]
                     have = r.get(name, [])
                     if not isinstance(have, list) or len(have) != len(want):

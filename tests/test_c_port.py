@@ -91,7 +91,7 @@ def test_a_wrong_port_fails_naming_case_and_field(build, vectors_dir, vector_set
     ids = {c["id"] for g in vector_set["groups"] for c in g["cases"]}
     for line in bad:    # every mismatch names its case and a field: 'CASE: FIELD...'
         case, field = line.split(": ", 2)[:2]
-        assert case in ids and re.match(r"(status|iterations|state|cov_diag|trace)\b", field), line
+        assert case in ids and re.match(r"(status|iterations|state|cov_diag|integrity|trace)\b", field), line
 
 
 def test_runner_names_what_is_wrong_with_its_input(build, tmp_path):

@@ -53,14 +53,14 @@ def test_reference_device_meets_the_shipped_budgets(reference_report):
 def test_a_typical_day_with_its_broadcast_set_meets_its_budgets():
     """The day's truth ionosphere: the stream carries the broadcast set (CTRL_ION), the node applies
     it with its scale estimated, and the fix meets the limits of [iov-outdoor-typical], as tight as
-    iov-outdoor's but with the chi-square test allowed to fail (the day's shape shows in the
-    residuals: it failed in 36 of 40 measured runs)."""
+    iov-outdoor's, the chi-square test held (it whitens the day's shape: passed in 40 of 40
+    measured runs, 4 of 40 before)."""
     budgets = load_budgets(BUDGETS, "iov-outdoor-typical")
-    assert budgets["horizontal_error_m"] <= SHIPPED["horizontal_error_m"] and budgets["allow_integrity_fail"]
+    assert budgets["horizontal_error_m"] <= SHIPPED["horizontal_error_m"] and not budgets["allow_integrity_fail"]
     dut = ReferenceDut(False)
     r = run(dut, budgets, scenario="iov-outdoor-typical", seed=1)
     assert r.verdict == "pass", [c.as_dict() for c in r.checks if not c.passed]
-    assert r.stats["horizontal_error_m"] < 30.0
+    assert r.stats["horizontal_error_m"] < 30.0 and r.stats["chi2_pass"] is True
 
 
 def test_x1_and_x5_through_the_bus_meet_the_dual_budgets_with_the_chi_square_test_held():

@@ -3,6 +3,8 @@ harness is judged on the answer to its own request, a node never answers with da
 its last reset, integrity travels with the solution, and every frame lands in the counter of
 what actually happened to it."""
 
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -16,6 +18,7 @@ from firmware_ref.api import SspSolver
 from firmware_ref.can import codec
 from firmware_ref.can.bus import open_bus
 from firmware_ref.can.node import ReferenceNode
+from firmware_ref.measlog import write_log
 from firmware_ref.status import Status
 from hil.budgets import load_budgets
 from hil.dut import ReferenceDut
@@ -151,15 +154,23 @@ def test_the_solution_frames_carry_the_integrity_outputs(session, offline):
     assert abs(got["horizontal_error_bound_m"] - offline.horizontal_error_bound_m) <= 0.05
 
 
-def test_the_harness_fails_a_failed_chi_square_test_unless_allowed():
-    # a typical day's ionosphere: the test fails on most passes (36 of 40 measured), which the table allows
+def test_the_harness_fails_a_failed_chi_square_test_unless_allowed(tmp_path):
+    """A typical day's pass with a 5 m step on the pseudoranges of its second half (a fault the
+    test catches: 20 of 20 seeds, measured; the nominal day passes it, 40 of 40 runs through the
+    bus): the run fails on integrity_chi2 alone, unless the table allows a failed test."""
+    ses = emulate(scenario("iov-outdoor-typical"), 1)
+    t = ses.meas.t_rx_s
+    log = tmp_path / "stepped.csv"
+    write_log(log, replace(ses.meas, pr_m=ses.meas.pr_m + np.where(t >= np.median(t), 5.0, 0.0)))
+    (tmp_path / "stepped.truth.json").write_text(json.dumps(ses.truth()))
     typical = load_budgets(BUDGETS, "iov-outdoor-typical")
-    r = run(ReferenceDut(True), typical, scenario="iov-outdoor-typical", seed=1, fd=True)
-    assert r.verdict == "pass" and r.stats["chi2_pass"] is False
-    strict = {k: v for k, v in typical.items() if k != "allow_integrity_fail"}
-    evaluate(r, strict, "reference", 0)
+    assert typical["allow_integrity_fail"] is False
+    r = run(ReferenceDut(True), typical, log=log, fd=True)
+    assert r.verdict == "fail" and r.stats["chi2_pass"] is False
     failed = [c for c in r.checks if not c.passed]
     assert [c.name for c in failed] == ["integrity_chi2"] and "failed chi-square test" in failed[0].reason
+    evaluate(r, {**typical, "allow_integrity_fail": True}, "reference", 0)
+    assert all(c.passed for c in r.checks), [c.as_dict() for c in r.checks if not c.passed]
 
 
 # -- item 6: classic reassembly under loss, duplication and reordering together -----------------

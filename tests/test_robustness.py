@@ -198,22 +198,33 @@ def test_height_aiding_tightens_a_single_pass_and_is_off_by_default(tmp_path):
 def test_integrity_outputs():
     """White noise at its stated sigma: the chi-square test passes and the bound holds. With every
     emulator error on a typical day (an ionosphere whose shape neither the broadcast set nor its
-    estimated scale follows, troposphere, clock wander the model lacks) the test fails and the
-    bound is inflated by sqrt(chi2 / dof)."""
+    estimated scale follows, troposphere, clock wander the model lacks) the white chi2 is far over
+    the threshold, the test, which whitens the ionosphere's shape, passes, and the bound is still
+    inflated by sqrt(chi2 / dof); a 5 m step on half the pass's pseudoranges fails the test."""
     white = emulate(replace(scenario("iov-outdoor"), errors=WHITE), 9)
     s = SspSolver(use_tropo=0)
     s.load(white.meas)
     a = s.solve()
-    assert a.chi2_test_passed and a.chi2 < a.chi2_threshold
+    assert a.chi2_test_passed and a.chi2 < a.chi2_threshold and a.chi2_test <= a.chi2
     assert np.linalg.norm(enu_error(a.ecef_m, white.user_ecef)[:2]) < a.horizontal_error_bound_m
     full = emulate(scenario("iov-outdoor-typical"), 9)
     s.st.use_tropo = 1
     s.load(full.meas)
     b = s.solve()
-    assert not b.chi2_test_passed
+    assert b.chi2 > 2.0 * b.chi2_threshold and b.chi2_test < b.chi2_threshold and b.chi2_test_passed
     # sigma_major >= sigma_h / sqrt(2), so the inflated bound is at least this
     assert b.horizontal_error_bound_m >= 0.99 * 5.33 * b.sigma_h_m / np.sqrt(2.0) * np.sqrt(b.chi2 / b.dof)
-    assert b.to_json_dict()["integrity"]["chi2_test_passed"] is False
+    assert np.linalg.norm(enu_error(b.ecef_m, full.user_ecef)[:2]) < b.horizontal_error_bound_m
+    t = full.meas.t_rx_s
+    s.load(replace(full.meas, pr_m=full.meas.pr_m + np.where(t >= np.median(t), 5.0, 0.0)))
+    c = s.solve()
+    assert not c.chi2_test_passed and c.chi2_test > c.chi2_threshold
+    assert c.to_json_dict()["integrity"]["chi2_test_passed"] is False
+    # without the shape process the test is the white one again, and fails on the nominal day
+    s.st.consider_iono_shape_rel = 0.0
+    s.load(full.meas)
+    d = s.solve()
+    assert d.chi2_test == d.chi2 and not d.chi2_test_passed
 
 
 def test_many_robust_rounds_keep_the_iteration_record_bounded():

@@ -28,16 +28,34 @@ the rows (normal.accumulate with ACC_CONSIDER): no extra model evaluation.
 An observation touches six state entries with iono_estimate (its pass's ionosphere scale, the
 sixth), five without.
 
+The chi-square test's ionosphere shape (consider_iono_shape_rel, _tc_s; with the model
+ionosphere): the covariance's sums above leave the test alone, and the day's ionosphere has a
+shape over a pass that neither the broadcast model nor its estimated scale follows (the pierce
+point crosses its gradient and travelling waves): white weights then fail the test on most
+nominal passes (37 of 40 on a typical day, measured). The rows' delay is taken as the model's
+D (1 + c + delta(t)): c a constant (consider_iono_rel when the scale is not estimated, else 0),
+delta a stationary Matern-3/2 process (1-sigma consider_iono_shape_rel, correlation time
+consider_iono_shape_tc_s; differentiable, so the Doppler sees its rate: minus D' (c + delta) +
+D delta'). A three-state Kalman filter per pass, run along the covariance's pass in time order,
+whitens the residuals against it; the test compares chi2_test = chi2 + sum(nu^2 / S - r^2 /
+sigma^2) over the rows (nu, S the filter's innovation and its variance), exactly r^T (Sigma +
+D Q D^T)^-1 r of the rows under that process. The estimate and the covariance are unchanged.
+
 Scratch, free while the covariance is formed: ws.cov (the g rows, 1 + n_pass <= N_STATE) and
-ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 6, the position block).
+ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 6, the position block,
+the shape filter's state).
 """
+
+import math
 
 import numba
 
 from .ionosphere import iono_estimated, iono_modelled
 
-SUMS_PER_PASS = 27     # 3 x 6 running sums, 3 x 3 position block; 27 (K_MAX + 1) <= N_STATE^2
+SUMS_PER_PASS = 39     # 3 x 6 running sums, 3 x 3 position block, the shape filter's 12; 39 (K_MAX + 1) <= N_STATE^2
 _EPH = 18              # where a pass's position block starts in its sums
+_SHAPE = 27            # the shape filter: z (3: c, delta, delta'), P (6: 00 01 02 11 12 22), its last time,
+                       # its started flag, the pass's chi-square excess
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -47,6 +65,12 @@ def consider_flags(st):
     iono = iono_modelled(st) and st.consider_iono_rel > 0.0 and not iono_estimated(st)
     clock = st.consider_clock == 1 and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0)
     return tropo, iono, clock, st.consider_eph_m > 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def shape_on(st):
+    """Whether the chi-square test whitens the ionosphere's shape (the model ionosphere on)."""
+    return iono_modelled(st) and st.consider_iono_shape_rel > 0.0
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -127,6 +151,73 @@ def _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, q1, q2):
         else:
             sums[o + e] += a_e * tau
             sums[o + 6 + e] += a_e * 0.5 * tau * tau
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def shape_observation(ws, st, p, tau, res, var, h0, h1, h2):
+    """One used observation of pass p at tau (residual res, variance var) through the pass's shape
+    filter: h its partials of (c, delta, delta') (code: D, D, 0; Doppler: -D', -D', -D). Adds the
+    observation's nu^2 / S - res^2 / var to the pass's excess."""
+    s = ws.chol.reshape(ws.chol.size)
+    o = p * SUMS_PER_PASS + _SHAPE
+    sig = st.consider_iono_shape_rel
+    a = 1.0 / st.consider_iono_shape_tc_s
+    q1, q2 = sig * sig, a * a * sig * sig        # the stationary variances of delta and delta'
+    if s[o + 10] == 0.0:
+        c_sig = st.consider_iono_rel if not iono_estimated(st) else 0.0
+        for k in range(9):
+            s[o + k] = 0.0
+        s[o + 3] = c_sig * c_sig
+        s[o + 6] = q1
+        s[o + 8] = q2
+        s[o + 9] = tau
+        s[o + 10] = 1.0
+    dt = tau - s[o + 9]
+    if dt != 0.0:
+        # delta's transition over dt: e^(-a dt) [[1 + a dt, dt], [-a^2 dt, 1 - a dt]]; the stationary
+        # process's P <- F (P - P_inf) F^T + P_inf (c is a constant: its cross terms P_c. F^T)
+        e = math.exp(-a * dt)
+        f00, f01, f10, f11 = e * (1.0 + a * dt), e * dt, -e * a * a * dt, e * (1.0 - a * dt)
+        z1, z2 = s[o + 1], s[o + 2]
+        s[o + 1] = f00 * z1 + f01 * z2
+        s[o + 2] = f10 * z1 + f11 * z2
+        p01, p02 = s[o + 4], s[o + 5]
+        s[o + 4] = f00 * p01 + f01 * p02
+        s[o + 5] = f10 * p01 + f11 * p02
+        m11, m12, m22 = s[o + 6] - q1, s[o + 7], s[o + 8] - q2
+        t00, t01 = f00 * m11 + f01 * m12, f00 * m12 + f01 * m22      # F M
+        t10, t11 = f10 * m11 + f11 * m12, f10 * m12 + f11 * m22
+        s[o + 6] = t00 * f00 + t01 * f01 + q1
+        s[o + 7] = t00 * f10 + t01 * f11
+        s[o + 8] = t10 * f10 + t11 * f11 + q2
+        s[o + 9] = tau
+    p00, p01, p02, p11, p12, p22 = s[o + 3], s[o + 4], s[o + 5], s[o + 6], s[o + 7], s[o + 8]
+    ph0 = p00 * h0 + p01 * h1 + p02 * h2
+    ph1 = p01 * h0 + p11 * h1 + p12 * h2
+    ph2 = p02 * h0 + p12 * h1 + p22 * h2
+    sv = h0 * ph0 + h1 * ph1 + h2 * ph2 + var
+    nu = res - (h0 * s[o] + h1 * s[o + 1] + h2 * s[o + 2])
+    s[o + 11] += nu * nu / sv - res * res / var
+    g = nu / sv
+    s[o] += ph0 * g
+    s[o + 1] += ph1 * g
+    s[o + 2] += ph2 * g
+    s[o + 3] = p00 - ph0 * ph0 / sv
+    s[o + 4] = p01 - ph0 * ph1 / sv
+    s[o + 5] = p02 - ph0 * ph2 / sv
+    s[o + 6] = p11 - ph1 * ph1 / sv
+    s[o + 7] = p12 - ph1 * ph2 / sv
+    s[o + 8] = p22 - ph2 * ph2 / sv
+
+
+@numba.njit(cache=True, error_model="numpy")
+def shape_excess(ws):
+    """The chi-square excess of the shape filters of every pass: chi2_test - chi2."""
+    s = ws.chol.reshape(ws.chol.size)
+    acc = 0.0
+    for p in range(ws.n_pass):
+        acc += s[p * SUMS_PER_PASS + _SHAPE + 11]
+    return acc
 
 
 @numba.njit(cache=True, error_model="numpy")

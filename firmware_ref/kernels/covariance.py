@@ -8,7 +8,7 @@ import numpy as np
 from .. import status as st_codes
 from ..settings import SOLVER_GN
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
-from .consider import consider_finish, consider_flags
+from .consider import consider_finish, consider_flags, shape_excess, shape_on
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_scale_pinned
 from .linalg import cholesky, cholesky_inverse, matmul
@@ -34,10 +34,13 @@ def _covariance(ws, st):
     gn = st.solver == SOLVER_GN
     tropo, iono, clock, eph = consider_flags(st)
     considered = tropo or iono or clock or eph
-    mode = (ACC_SANDWICH if gn else ACC_WEIGHTED) | (ACC_CONSIDER if considered else 0)
+    shape = shape_on(st)
+    mode = (ACC_SANDWICH if gn else ACC_WEIGHTED) | (ACC_CONSIDER if considered or shape else 0)
     # normal_trial: GN's J^T Sigma J, and what is considered (the sandwich's middle)
     chi2, cost = accumulate(ws, st, ws.x, mode, ws.normal, ws.rhs, ws.normal_trial)
     ws.chi2 = chi2
+    # the shape filters' sums are in ws.chol, which the factor below overwrites
+    ws.chi2_test = chi2 + shape_excess(ws) if shape else chi2
     ws.cost = cost
     if considered:
         consider_finish(ws, st, ws.normal, ws.normal_trial)
@@ -99,10 +102,12 @@ def _covariance(ws, st):
 
 @numba.njit(cache=True, error_model="numpy")
 def _integrity(ws, e, var_e, var_n):
-    """Chi-square test (Wilson-Hilferty threshold at false-alarm 1e-3), a horizontal error bound
-    K_MD * sigma_major (inflated by sqrt(chi2 / dof) when the residuals say the sigmas are too
-    small), and the weak-geometry flag (the error ellipse's axis ratio above WEAK_AXIS_RATIO, e.g.
-    a near-singular cross-track direction)."""
+    """Chi-square test of chi2_test (chi2 with the ionosphere's shape whitened out, consider.py;
+    Wilson-Hilferty threshold at false-alarm 1e-3), a horizontal error bound K_MD * sigma_major
+    (inflated by sqrt(chi2 / dof) when the white residuals say the sigmas are too small: the
+    covariance does not carry the shape the test whitens, and without that inflation the bound
+    missed 3 of 100 typical days, measured), and the weak-geometry flag (the error ellipse's axis
+    ratio above WEAK_AXIS_RATIO, e.g. a near-singular cross-track direction)."""
     cov_en = _bilinear(ws.cov, e[0], e[1], e[2], e[3], e[4], e[5])
     half_tr = 0.5 * (var_e + var_n)
     disc = math.sqrt(max(0.25 * (var_e - var_n) ** 2 + cov_en * cov_en, 0.0))
@@ -113,7 +118,7 @@ def _integrity(ws, e, var_e, var_n):
         d = float(ws.dof)
         a = 2.0 / (9.0 * d)
         ws.chi2_threshold = d * (1.0 - a + CHI2_Z * math.sqrt(a)) ** 3
-        if ws.chi2 > ws.chi2_threshold:
+        if ws.chi2_test > ws.chi2_threshold:
             flags |= FLAG_CHI2_FAILED
         inflate = max(1.0, math.sqrt(ws.chi2 / d))
     else:

@@ -16,7 +16,7 @@ import numpy as np
 from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
-from .consider import consider_begin, consider_observation
+from .consider import consider_begin, consider_observation, shape_observation, shape_on
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
@@ -313,6 +313,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                     aux[a, c] = 0.0
     if considered:
         consider_begin(ws, aux)
+    shape = considered and shape_on(st)   # the chi-square test's ionosphere shape filter (consider.py)
     rx, ry, rz = x[0], x[1], x[2]
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
@@ -371,6 +372,8 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                             consider_observation(ws, st, aux, p, bi, True, dt, w,
                                                  (gx, gy, gz, 1.0, dt, d if estimate else 0.0), vi,
                                                  blk[BLK_TROP + j], d)
+                        if shape:
+                            shape_observation(ws, st, p, dt, res, var, scale * d, scale * d, 0.0)
                 if f & HAS_DOPP:
                     res = rr_mps[i] - (rate + x[bi + 1])
                     res_rr[i] = res
@@ -390,6 +393,9 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                             consider_observation(ws, st, aux, p, bi, False, dt, w,
                                                  (hx, hy, hz, 0.0, 1.0, -d_rate if estimate else 0.0), vi,
                                                  blk[BLK_TROP_RATE + j], -d_rate)
+                        if shape:
+                            shape_observation(ws, st, p, dt, res, var, -scale * d_rate, -scale * d_rate,
+                                              -scale * d)
             i0 += m
         if build:
             _sums_store(nmat, rhs, bi, vi, sums, col, column)

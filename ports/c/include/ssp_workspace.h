@@ -98,6 +98,7 @@ typedef struct {
     double cov[SSP_N_STATE][SSP_N_STATE];
     double cost;
     double chi2;
+    double chi2_test;
     double rms_pr_m;
     double rms_rr_mps;
     double sigma_h_m;
@@ -116,6 +117,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 98872 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 98880 at the default sizes on an LP64 target */
 
 #endif

@@ -1,11 +1,15 @@
 /* The consider covariance (firmware_ref/kernels/consider.py): what the models leave out
  * (troposphere, broadcast ionosphere, ephemeris, the clock's wander within a pass) summed along
- * the covariance's own pass over the rows into the sandwich's middle. Scratch: ws->cov (the g
- * rows) and ws->chol (CONSIDER_SUMS_PER_PASS entries a pass). */
+ * the covariance's own pass over the rows into the sandwich's middle, and the chi-square test's
+ * ionosphere shape filter (one three-state Kalman filter a pass). Scratch: ws->cov (the g rows)
+ * and ws->chol (CONSIDER_SUMS_PER_PASS entries a pass). */
+#include <math.h>
+
 #include "ssp_internal.h"
 
-#define CONSIDER_SUMS_PER_PASS 27   /* a pass's sums: 3 x 6 running sums (the clock), */
-#define CONSIDER_EPH 18             /* then the 3 x 3 position block (the ephemeris) */
+#define CONSIDER_SUMS_PER_PASS 39   /* a pass's sums: 3 x 6 running sums (the clock), */
+#define CONSIDER_EPH 18             /* then the 3 x 3 position block (the ephemeris), */
+#define CONSIDER_SHAPE 27           /* then the shape filter: z (3), P (6), last time, started, excess */
 
 #if CONSIDER_SUMS_PER_PASS * SSP_P_MAX > SSP_N_STATE * SSP_N_STATE
 #error "the consider sums do not fit the factor's matrix"
@@ -17,6 +21,11 @@ SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono,
     *iono = ssp_iono_modelled(st) && st->consider_iono_rel > 0.0 && !ssp_iono_estimated(st);
     *clock = st->consider_clock == 1 && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
     *eph = st->consider_eph_m > 0.0;
+}
+
+SSP_API int ssp_shape_on(const ssp_settings_t *st)
+{
+    return ssp_iono_modelled(st) && st->consider_iono_shape_rel > 0.0;
 }
 
 SSP_API void ssp_consider_begin(ssp_workspace_t *ws, ssp_mat_t *middle)
@@ -93,6 +102,71 @@ SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t 
             sums[o + CONSIDER_EPH + a * 3 + k] += w * h[a] * h[k];
     if (st->consider_clock == 1)
         clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, st->clock_q_white_m2ps, st->clock_q_rw_m2ps3);
+}
+
+/* one used observation of pass p through the pass's shape filter (consider.py shape_observation):
+ * h0, h1, h2 its partials of (c, delta, delta') */
+SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
+                                   double var, double h0, double h1, double h2)
+{
+    double *s = &ws->chol[0][0] + p * CONSIDER_SUMS_PER_PASS + CONSIDER_SHAPE;
+    double sig = st->consider_iono_shape_rel, a = 1.0 / st->consider_iono_shape_tc_s;
+    double q1 = sig * sig, q2 = a * a * sig * sig, dt, p00, p01, p02, p11, p12, p22, ph0, ph1, ph2, sv, nu, g;
+    int k;
+    if (s[10] == 0.0) {
+        double c_sig = ssp_iono_estimated(st) ? 0.0 : st->consider_iono_rel;
+        for (k = 0; k < 9; k++)
+            s[k] = 0.0;
+        s[3] = c_sig * c_sig;
+        s[6] = q1;
+        s[8] = q2;
+        s[9] = tau;
+        s[10] = 1.0;
+    }
+    dt = tau - s[9];
+    if (dt != 0.0) {
+        /* delta's transition over dt; P <- F (P - P_inf) F^T + P_inf, c's cross terms P_c. F^T */
+        double e = exp(-a * dt);
+        double f00 = e * (1.0 + a * dt), f01 = e * dt, f10 = -e * a * a * dt, f11 = e * (1.0 - a * dt);
+        double z1 = s[1], z2 = s[2], c1 = s[4], c2 = s[5], m11 = s[6] - q1, m12 = s[7], m22 = s[8] - q2;
+        double t00 = f00 * m11 + f01 * m12, t01 = f00 * m12 + f01 * m22;
+        double t10 = f10 * m11 + f11 * m12, t11 = f10 * m12 + f11 * m22;
+        s[1] = f00 * z1 + f01 * z2;
+        s[2] = f10 * z1 + f11 * z2;
+        s[4] = f00 * c1 + f01 * c2;
+        s[5] = f10 * c1 + f11 * c2;
+        s[6] = t00 * f00 + t01 * f01 + q1;
+        s[7] = t00 * f10 + t01 * f11;
+        s[8] = t10 * f10 + t11 * f11 + q2;
+        s[9] = tau;
+    }
+    p00 = s[3]; p01 = s[4]; p02 = s[5]; p11 = s[6]; p12 = s[7]; p22 = s[8];
+    ph0 = p00 * h0 + p01 * h1 + p02 * h2;
+    ph1 = p01 * h0 + p11 * h1 + p12 * h2;
+    ph2 = p02 * h0 + p12 * h1 + p22 * h2;
+    sv = h0 * ph0 + h1 * ph1 + h2 * ph2 + var;
+    nu = res - (h0 * s[0] + h1 * s[1] + h2 * s[2]);
+    s[11] += nu * nu / sv - res * res / var;
+    g = nu / sv;
+    s[0] += ph0 * g;
+    s[1] += ph1 * g;
+    s[2] += ph2 * g;
+    s[3] = p00 - ph0 * ph0 / sv;
+    s[4] = p01 - ph0 * ph1 / sv;
+    s[5] = p02 - ph0 * ph2 / sv;
+    s[6] = p11 - ph1 * ph1 / sv;
+    s[7] = p12 - ph1 * ph2 / sv;
+    s[8] = p22 - ph2 * ph2 / sv;
+}
+
+SSP_API double ssp_shape_excess(const ssp_workspace_t *ws)
+{
+    const double *s = &ws->chol[0][0];
+    double acc = 0.0;
+    int p;
+    for (p = 0; p < ws->n_pass; p++)
+        acc += s[p * CONSIDER_SUMS_PER_PASS + CONSIDER_SHAPE + 11];
+    return acc;
 }
 
 SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, ssp_mat_t *middle)

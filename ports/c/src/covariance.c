@@ -15,8 +15,9 @@ static double bilinear(ssp_mat_t *cov, const double a[3], const double b[3])
     return acc;
 }
 
-/* chi-square test (Wilson-Hilferty threshold, false alarm 1e-3), horizontal error bound,
- * weak-geometry flag */
+/* chi-square test of chi2_test (chi2 with the ionosphere's shape whitened out; Wilson-Hilferty
+ * threshold, false alarm 1e-3), horizontal error bound (inflated by the white chi2: the covariance
+ * does not carry the shape), weak-geometry flag */
 static void integrity(ssp_workspace_t *ws, const double e[9], double var_e, double var_n)
 {
     double cov_en = bilinear(ws->cov, &e[0], &e[3]);
@@ -27,7 +28,7 @@ static void integrity(ssp_workspace_t *ws, const double e[9], double var_e, doub
     if (ws->dof > 0) {
         double d = (double)ws->dof, a = 2.0 / (9.0 * d), q = 1.0 - a + SSP_CHI2_Z * sqrt(a);
         ws->chi2_threshold = d * (q * q * q);
-        if (ws->chi2 > ws->chi2_threshold)
+        if (ws->chi2_test > ws->chi2_threshold)
             flags |= SSP_FLAG_CHI2_FAILED;
         inflate = ssp_max(1.0, sqrt(ws->chi2 / d));
     } else {
@@ -45,14 +46,17 @@ SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)
     /* LM: (J^T W J)^-1; GN: the sandwich (J^T J)^-1 J^T Sigma J (J^T J)^-1; what the models leave
      * out joins the sandwich's middle (consider_middle) */
     int ns = ws->n_state, s, a, c, p, i, npr = 0, nrr = 0, gn = st->solver == SSP_SOLVER_GN, sandwich;
-    int tropo, iono, clock, eph, considered;
+    int tropo, iono, clock, eph, considered, shape = ssp_shape_on(st);
     double chi2, cost, spr = 0.0, srr = 0.0, lat, lon, h, e[9], var_e, var_n, var_u;
     ssp_consider_flags(st, &tropo, &iono, &clock, &eph);
     considered = tropo || iono || clock || eph;
     /* normal_trial: GN's J^T Sigma J, and what is considered (the sandwich's middle) */
-    ssp_accumulate(ws, st, ws->x, (gn ? SSP_ACC_SANDWICH : SSP_ACC_WEIGHTED) | (considered ? SSP_ACC_CONSIDER : 0),
+    ssp_accumulate(ws, st, ws->x,
+                   (gn ? SSP_ACC_SANDWICH : SSP_ACC_WEIGHTED) | (considered || shape ? SSP_ACC_CONSIDER : 0),
                    ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
     ws->chi2 = chi2;
+    /* the shape filters' sums are in ws->chol, which the factor below overwrites */
+    ws->chi2_test = shape ? chi2 + ssp_shape_excess(ws) : chi2;
     ws->cost = cost;
     if (considered) {
         ssp_consider_finish(ws, st, ws->normal, ws->normal_trial);

@@ -294,7 +294,7 @@ static double clock_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, c
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2_out, double *cost_out)
 {
-    int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux;
+    int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux, shape;
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
     int iono = ssp_iono_modelled(st);
     int estimate = ssp_iono_estimated(st), v0 = 3 + 2 * ws->n_pass;   /* pass p's scale at x[v0 + p] */
@@ -316,6 +316,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     }
     if (considered)
         ssp_consider_begin(ws, aux);
+    shape = considered && ssp_shape_on(st);   /* the chi-square test's ionosphere shape filter */
     ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
     if (iono)
         iono_site(rx, ry, rz, &is);
@@ -324,7 +325,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site, iono, &is, st, estimate ? x[v0 + p0] : 1.0);
         for (j = 0; j < m; j++) {
             int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p, vi = estimate ? v0 + p : bi;
-            double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
+            double dt = ws->meas_t_s[i] - ws->pass_t0_s[p], scale = estimate ? x[vi] : 1.0;
             double mod[7], rng, rate, g[3];
             unsigned f = ws->meas_flags[i];
             row_model(ws, j, iono, mod);
@@ -348,6 +349,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                     if (considered)
                         ssp_consider_observation(ws, st, aux, p, bi, 1, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
                                                  h, vi, BLK(ws, BLK_TROP, j), mod[5]);
+                    if (shape)
+                        ssp_shape_observation(ws, st, p, dt, res, var, scale * mod[5], scale * mod[5], 0.0);
                 }
             }
             if (f & SSP_HAS_DOPP) {
@@ -364,6 +367,9 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                     if (considered)
                         ssp_consider_observation(ws, st, aux, p, bi, 0, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
                                                  h, vi, BLK(ws, BLK_TROP_RATE, j), -mod[6]);
+                    if (shape)
+                        ssp_shape_observation(ws, st, p, dt, res, var, -scale * mod[6], -scale * mod[6],
+                                              -scale * mod[5]);
                 }
             }
         }

@@ -2,7 +2,8 @@
  *
  * Runs every case of VECTORS_DIR/vectors.txt (ssp-vectors generate) through the C port and
  * writes the results file `ssp-vectors check VECTORS_DIR results.json` compares: per case the
- * status, iterations, state, covariance diagonal, the refused row or segment, and for traced
+ * status, iterations, state, covariance diagonal, integrity outputs (chi2, chi2_test, the test's
+ * threshold, the error bound), the refused row or segment, and for traced
  * cases every iteration's intermediates. Doubles are written as {"x": C99 hex float}, so nothing
  * is rounded on the way. Exit 0 when every case ran (whatever its status), 2 when the
  * input cannot be read (the message names the line). A group whose sizes the runner was not
@@ -103,6 +104,8 @@ static void print_result(const vec_case_t *c, const vec_result_t *r, int first, 
     print_doubles(r->state, ns);
     printf(", \"cov_diag\": ");
     print_doubles(r->cov_diag, ns);
+    printf(", \"integrity\": ");   /* chi2, chi2_test, chi2_threshold, hor_error_bound_m */
+    print_doubles(r->integrity, r->status >= 0 ? 4 : 0);
     printf(", \"trace\": [");
     for (k = 0; k < r->n_trace; k++) {
         const vec_iteration_t *it = &r->trace[k];

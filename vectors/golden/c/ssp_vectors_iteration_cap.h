@@ -63,6 +63,8 @@
 #define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_REL 0.5
 #define SSP_VEC_ITERATION_CAP_CONSIDER_CLOCK 0
 #define SSP_VEC_ITERATION_CAP_CONSIDER_EPH_M 0.5
+#define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_SHAPE_REL 0.1
+#define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_SHAPE_TC_S 5.0
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;
