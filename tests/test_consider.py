@@ -7,9 +7,11 @@ from dataclasses import replace
 import numba
 import numpy as np
 
+from firmware_ref import workspace as wsp
 from firmware_ref.api import SspSolver, enu_error
-from firmware_ref.kernels.consider import _clock_wander
+from firmware_ref.kernels.consider import _clock_wander, shape_excess, shape_observation
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
+from firmware_ref.settings import make_settings
 from host_tools.clock import clock_prior_q, oscillator
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario
@@ -128,3 +130,56 @@ def test_the_considered_terms_grow_with_their_sigmas():
         assert sol.status >= 0
         sig[key] = sol.sigma_h_m
     assert sig["tropo"] > sig["none"] and sig["eph"] > sig["none"] and sig["iono"] > sig["none"], sig
+
+
+@numba.njit(cache=True)
+def _shape_run(ws, st, tau, res, var, h):
+    ws.n_pass = 1
+    sums = ws.chol.reshape(ws.chol.size)
+    for k in range(sums.size):
+        sums[k] = 0.0
+    for i in range(tau.shape[0]):
+        shape_observation(ws, st, 0, tau[i], res[i], var[i], h[i, 0], h[i, 1], h[i, 2])
+    return shape_excess(ws)
+
+
+def _matern_cross(tau, sig, a, sig_c):
+    """Cross-covariance of (c, delta, delta') at t_i with t_j, tau = t_j - t_i (Matern-3/2)."""
+    e = np.exp(-a * abs(tau))
+    k0 = sig * sig * (1.0 + a * abs(tau)) * e
+    k1 = -sig * sig * a * a * tau * e                 # d k / d tau
+    k2 = -sig * sig * a * a * (1.0 - a * abs(tau)) * e
+    return np.array([[sig_c * sig_c, 0.0, 0.0], [0.0, k0, k1], [0.0, -k1, -k2]])
+
+
+def test_the_shape_filter_is_the_dense_whitened_chi_square():
+    """The test's ionosphere shape (consider.py): the three-state filter's sum of nu^2 / S over
+    a pass equals r^T (Sigma + H P H^T)^-1 r of the dense covariance of a constant and a Matern-3/2
+    process seen by code (D, D, 0) and Doppler (-D', -D', -D), at irregular epochs with code and
+    Doppler at one time and an observable missing now and then; with the constant (the scale not
+    estimated) and without it."""
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.5, 3.0, 40))
+    rows = []
+    for ti in t:
+        d, dd = rng.uniform(1.0, 4.0), rng.uniform(-0.02, 0.02)
+        if rng.uniform() < 0.9:
+            rows.append((ti, (d, d, 0.0), rng.uniform(0.1, 0.5) ** 2))
+        if rng.uniform() < 0.9:
+            rows.append((ti, (-dd, -dd, -d), rng.uniform(0.002, 0.01) ** 2))
+    tau = np.array([r[0] for r in rows])
+    h = np.array([r[1] for r in rows])
+    var = np.array([r[2] for r in rows])
+    res = rng.normal(0.0, 1.0, tau.size) * np.sqrt(var) * 3.0
+    ws = wsp.allocate(64, 4)
+    for estimate, sig_c in ((1, 0.0), (0, 0.5)):
+        st = make_settings(iono_model=1, iono_estimate=estimate, consider_iono_rel=0.5,
+                           consider_iono_shape_rel=0.1, consider_iono_shape_tc_s=5.0)
+        excess = _shape_run(ws, st, tau, res, var, h)
+        cov = np.diag(var).copy()
+        for i in range(tau.size):
+            for j in range(tau.size):
+                cov[i, j] += h[i] @ _matern_cross(tau[j] - tau[i], 0.1, 0.2, sig_c) @ h[j]
+        dense = res @ np.linalg.solve(cov, res) - np.sum(res * res / var)
+        assert abs(excess - dense) <= 1e-9 * np.sum(res * res / var), (estimate, excess, dense)
+        assert excess < 0.0
