@@ -196,7 +196,7 @@ BYTES_PER_PASS = 4 * 8 + 2 * 4 + 2 * 1
 BYTES_PER_ITER = 3 * 8 + 1
 BYTES_PER_CANDIDATE = 6 * 8 + 8 + 4
 BYTES_PER_BLOCK_CELL = 8                                  # the row loop's scratch: BLOCK_ROWS x BLOCK_COLS doubles
-BYTES_FIXED = 16 * 4 + 8 * 8 + 4 * 8                      # counters, scalar outputs, the alternative fit
+BYTES_FIXED = 16 * 4 + 9 * 8 + 4 * 8                      # counters, scalar outputs, the alternative fit
 
 
 def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> int:
