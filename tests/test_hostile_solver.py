@@ -14,7 +14,10 @@ from firmware_ref import solver as kern
 from firmware_ref.api import InputError, Measurements, SspSolver, lla_to_ecef
 from firmware_ref.measlog import read_log
 from firmware_ref.settings import DEFAULTS, RANGES, SETTINGS_DTYPE, SettingsError, make_settings
+from firmware_ref.sizes import K_MAX, N_MAX
 from firmware_ref.status import Status
+from host_tools.emulator import emulate
+from host_tools.scenarios import scenario
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"
 T = np.arange(100.0, 540.0, 4.0)
@@ -165,17 +168,21 @@ def test_load_checks_every_column_before_a_kernel_sees_it(log, column, value, ma
 
 @pytest.mark.parametrize("spoil", ["bad row", "too many rows", "too many passes"])
 def test_a_failed_load_leaves_the_solver_empty(log, spoil):
-    s = SspSolver(n_max=2048 if spoil != "too many rows" else 400, k_max=1)
+    # the default workspace for all three (each other size is a numba type of its own: ~115 s of
+    # compilation from an empty cache, measured in CI); more rows than N_MAX from a 5 Hz pass
+    s = SspSolver()
     s.load(log.select(np.arange(300)))
     assert s.solve().status == Status.CONVERGED
-    bad = log
     if spoil == "bad row":
         pr = log.pr_m.copy()
         pr[300] = -5.0
-        bad = with_(log, pr_m=pr)
-    elif spoil == "too many passes":
-        bad = with_(log, pass_id=np.arange(len(log)) // 100)
-    with pytest.raises(InputError):
+        bad, why = with_(log, pr_m=pr), "pr_m -5.0 is not positive"
+    elif spoil == "too many rows":
+        bad, why = emulate(replace(scenario("iov-outdoor"), rate_hz=5.0), 1).meas, f"N_MAX = {N_MAX}"
+        assert len(bad) > N_MAX
+    else:
+        bad, why = with_(log, pass_id=np.arange(len(log)) // 40), f"K_MAX = {K_MAX}"
+    with pytest.raises(InputError, match=why):
         s.load(bad)
     sol = s.solve()
     assert sol.status == Status.TOO_FEW_MEASUREMENTS and sol.clocks == [] and int(s.ws.n_meas) == 0
