@@ -164,6 +164,15 @@ def test_every_campaign_runs_small(name, tmp_path):
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "table.md").read_text().startswith("###")
     assert list(tmp_path.glob("*.png")) or name == "table5"
+    if name == "table4":
+        # the integrity columns count what they say: the records' tests and bounds, per case
+        summary = json.loads((tmp_path / "summary.json").read_text())
+        recs = list(csv.DictReader((tmp_path / "records.csv").open()))
+        case = summary["iov-outdoor-typical|cold"]
+        mine = [r for r in recs if r["label"] == "iov-outdoor-typical|cold"]
+        assert case["runs"] == len(mine) == 2
+        assert case["chi2_failed"] == sum(r["chi2_pass"] == "False" for r in mine)
+        assert case["bound_missed"] == sum(float(r["h_m"]) > float(r["bound_m"]) for r in mine)
 
 
 def test_exact_data_through_the_campaign_path_gives_millimetres():

@@ -37,7 +37,10 @@ def solve_record(solver: SspSolver, meas, truth_ecef, init_ecef=None) -> dict:
     e = enu_error(sol.ecef_m, truth_ecef)
     rec.update(east_m=float(e[0]), north_m=float(e[1]), up_m=float(e[2]), h_m=float(math.hypot(e[0], e[1])),
                err3d_m=float(np.linalg.norm(e)),
-               sigma_h_m=float(sol.sigma_h_m) if sol.sigma_h_m is not None else INF)
+               sigma_h_m=float(sol.sigma_h_m) if sol.sigma_h_m is not None else INF,
+               # the integrity outputs: the chi-square test's verdict, the horizontal error bound
+               chi2_pass=bool(sol.chi2_test_passed),
+               bound_m=float(sol.horizontal_error_bound_m) if sol.horizontal_error_bound_m is not None else INF)
     return rec
 
 

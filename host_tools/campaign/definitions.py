@@ -270,6 +270,15 @@ def _axis_stats(rs: list[dict]) -> dict:
     return st
 
 
+def _integrity_counts(rs: list[dict]) -> tuple:
+    """Of the solves with an estimate: how many failed their chi-square test, and how many were
+    farther off horizontally than their error bound (records cached before these fields: n/a)."""
+    est = [r for r in rs if math.isfinite(r["h_m"])]
+    if any("chi2_pass" not in r for r in est):
+        return "n/a", "n/a"
+    return (sum(not r["chi2_pass"] for r in est), sum(r["h_m"] > r["bound_m"] for r in est))
+
+
 def _table4_report(records: list[dict], o: dict, out: Path) -> str:
     by = {}
     for r in records:
@@ -286,10 +295,12 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                "iov-outdoor-dual": ", typical day, X1 + X5 ionosphere-free"}.get(name, "")
         if name == "iov-outdoor-typical":
             day += " as given" if variant == "set-as-given" else ", its scale estimated per pass"
+        failed, missed = _integrity_counts(rs)
+        summary[key].update(chi2_failed=failed, bound_missed=missed)
         rows.append([f"{label}{day} ({init_txt})", len(rs)]
                     + [f"{fmt_m(st[k]['abs50'])} / {fmt_m(st[k]['abs68'])} ({paper[k]:+.2f})"
                        for k in ("east", "north", "up", "h", "3d")]
-                    + [fmt_m(summary[key]["median_sigma_h_m"])])
+                    + [fmt_m(summary[key]["median_sigma_h_m"]), failed, missed])
     budgets = []
     for name in TABLE4_BUDGETS:
         brows = []
@@ -311,8 +322,11 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
         "value in brackets). The formal sigma_h carries the tracking noise, the ionosphere's scale (a state by "
         "default; with the set as given, considered) and what the models leave out by default (troposphere, "
         "ephemeris: the consider covariance), not the clock's wander (the oscillator is not stated to the "
-        "solver here).",
-        md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h [m]"], rows),
+        "solver here). Integrity: the solves whose chi-square test failed (it whitens the ionosphere's shape: "
+        "docs/solver.md) and those farther off horizontally than their error bound (stated for a missed "
+        "detection of 1e-7).",
+        md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h [m]", "test failed",
+                  "bound missed"], rows),
         *budgets,
         "![Table 4 scatter](table4_scatter.png)"])
 
