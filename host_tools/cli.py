@@ -15,6 +15,7 @@ from pathlib import Path
 
 from firmware_ref.cli_args import parse_args
 
+from .clock import OSCILLATORS
 from .progress import progress_line
 
 EPILOG = """\
@@ -47,11 +48,14 @@ examples:
   ssp-emu stream --log out/iov.csv --interface remote --channel ws://127.0.0.1:54701/ --speed 0 --wait 5
   ssp-emu stream iov-outdoor --speed 0 --record out/iov.blf --no-solve
   ssp-emu stream --replay out/iov.blf --interface remote --channel ws://127.0.0.1:54701/ --speed 0
+  ssp-emu stream iov-outdoor-typical --oscillator ocxo-good --speed 0 --wait 5   # the receiver states its oscillator
 Time tags go on the bus relative to the first row (T_RX is unsigned, 10 ns steps). A stream starts
 with CTRL_RESET (--no-reset to append to what the node holds), sends each ephemeris segment
 (EPH_FD / EPH_C) before the first measurement it covers, and ends with CTRL_SOLVE; --wait prints
 the node's answer to that request as JSON. A --log file's rows carry satellite states, not an
 ephemeris: the table is fitted from them, at the transmit times an offline solve gives.
+--oscillator first sends CTRL_CLOCK with that class's densities and CTRL_SETTINGS (the solver's
+defaults) with CONSIDER_CLOCK: the node's covariance then carries the clock's wander.
 exit status: 0 sent (and, with --wait, answered), 1 no solution within --wait, 2 unusable input.
 """
 
@@ -203,8 +207,9 @@ def cmd_budget(args) -> int:
     return 0
 
 
-def _settings_frame(solve_every: int) -> dict:
-    """CTRL_SETTINGS with the solver's default settings and SOLVE_EVERY (the frame sets them all)."""
+def _settings_frame(solve_every: int, consider_clock: bool = False) -> dict:
+    """CTRL_SETTINGS with the solver's default settings, SOLVE_EVERY and CONSIDER_CLOCK (the frame
+    sets them all)."""
     from firmware_ref.can.codec import signal_range
     from firmware_ref.settings import DEFAULTS, SOLVER_LM, WEIGHT_CN0
 
@@ -214,7 +219,16 @@ def _settings_frame(solve_every: int) -> dict:
     return {"SOLVER": int(DEFAULTS["solver"] == SOLVER_LM), "USE_TROPO": int(DEFAULTS["use_tropo"]),
             "WEIGHT_MODE": int(DEFAULTS["weight_mode"] == WEIGHT_CN0), "SOLVE_AT_PASS_END": 1,
             "MAX_ITER": int(DEFAULTS["max_iter"]), "SIGMA_PR": float(DEFAULTS["sigma_pr_m"]),
-            "SIGMA_RR": float(DEFAULTS["sigma_rr_mps"]), "SOLVE_EVERY": solve_every}
+            "SIGMA_RR": float(DEFAULTS["sigma_rr_mps"]), "SOLVE_EVERY": solve_every,
+            "CONSIDER_CLOCK": int(consider_clock), "CLOCK_PRIOR": int(DEFAULTS["clock_prior"])}
+
+
+def _clock_frame(name: str) -> dict:
+    """CTRL_CLOCK with the densities of oscillator class ``name`` (host_tools.clock)."""
+    from .clock import clock_prior_q, oscillator
+
+    q = clock_prior_q(oscillator(name))
+    return {"Q_WHITE": q["clock_q_white_m2ps"], "Q_RW": q["clock_q_rw_m2ps3"]}
 
 
 def cmd_stream(args) -> int:
@@ -228,7 +242,9 @@ def cmd_stream(args) -> int:
     from .scenarios import scenario
 
     try:
-        settings = None if args.solve_every is None else _settings_frame(args.solve_every)
+        clock = None if args.oscillator is None else _clock_frame(args.oscillator)
+        settings = (None if args.solve_every is None and clock is None
+                    else _settings_frame(args.solve_every or 0, consider_clock=clock is not None))
         if args.replay is None:
             if (args.name is None) == (args.log is None):
                 return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
@@ -262,6 +278,8 @@ def cmd_stream(args) -> int:
             def progress(k, n):
                 progress_line(f"  {k}/{n} groups")
 
+            if clock is not None:
+                tee([send_control(bus, "CTRL_CLOCK", clock)])
             if settings is not None:
                 tee([send_control(bus, "CTRL_SETTINGS", settings)])
 
@@ -361,6 +379,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="first send CTRL_SETTINGS (the solver's defaults) asking the node for a fix after every "
                          "N accepted groups; with --wait, each such fix is printed as a JSON line before the "
                          "answer to CTRL_SOLVE, so that the fix tightens over the pass on screen")
+    st.add_argument("--oscillator", choices=sorted(OSCILLATORS), default=None,
+                    help="the receiver's oscillator class: first send CTRL_CLOCK with its densities and "
+                         "CTRL_SETTINGS (the solver's defaults) with CONSIDER_CLOCK, so that the node's "
+                         "covariance carries the clock's wander")
     pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
     pl.add_argument("log", type=Path)
     pl.add_argument("--out", type=Path, help="PNG to write (default: LOG.png)")

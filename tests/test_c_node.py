@@ -155,7 +155,8 @@ def test_c_node_refuses_hostile_frames_as_the_reference_node(lib):
     bad_settings = bytearray(control_frame("CTRL_SETTINGS", {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1,
                                                              "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
                                                              "SIGMA_PR": 3.0, "SIGMA_RR": 0.05,
-                                                             "SOLVE_EVERY": 0})[1])
+                                                             "SOLVE_EVERY": 0, "CONSIDER_CLOCK": 0,
+                                                             "CLOCK_PRIOR": 0})[1])
     bad_settings[0] &= 0x0F    # MAX_ITER (bits 4-9) 0: outside its range, the whole frame refused
     bad_settings[1] &= 0xFC
     extra = [can.Message(arbitration_id=codec.ID_MEAS_FD, data=b"\x00" * 12, is_extended_id=False),   # length
@@ -173,6 +174,35 @@ def test_c_node_refuses_hostile_frames_as_the_reference_node(lib):
     assert c["frames_bad_length"] == 1 and c["frames_unknown_id"] == 2 and c["frames_control_rejected"] == 2
     assert c["frames_undecodable"] == 1 and c["frames_ignored"] == 1
     assert_same(ref, ref_sol, cnode, c_sol)
+
+
+def test_the_receiver_states_its_oscillator_to_both_nodes_alike(lib):
+    """CTRL_CLOCK (the oscillator's densities) and CTRL_SETTINGS's CONSIDER_CLOCK: both nodes'
+    covariances then carry the clock's wander (a larger sigma_h and error bound, the same fix);
+    a negative density and the clock prior with Gauss-Newton are refused whole by both."""
+    from host_tools.clock import clock_prior_q, oscillator
+
+    meas = emulate(scenario("iov-outdoor-typical"), 1).meas
+    q = clock_prior_q(oscillator("ocxo-good"))
+    base = {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
+            "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CLOCK_PRIOR": 0}
+
+    def ctrl(name, values):
+        arb, data = control_frame(name, values)
+        return can.Message(arbitration_id=arb, data=data, is_extended_id=False)
+
+    extra = [ctrl("CTRL_CLOCK", {"Q_WHITE": q["clock_q_white_m2ps"], "Q_RW": q["clock_q_rw_m2ps3"]}),
+             ctrl("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 1}),
+             ctrl("CTRL_CLOCK", {"Q_WHITE": 0.0, "Q_RW": q["clock_q_rw_m2ps3"]}),        # below its range
+             ctrl("CTRL_SETTINGS", {**base, "SOLVER": 0, "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 1})]
+    ref, ref_sol, cnode, c_sol = run_both(lib, meas, False, extra=extra)
+    assert cnode.counters()["frames_control_rejected"] == 2
+    assert ref.solver.st.consider_clock == 1 and ref.solver.st.clock_q_rw_m2ps3 == pytest.approx(
+        q["clock_q_rw_m2ps3"], rel=1e-6)
+    assert_same(ref, ref_sol, cnode, c_sol)
+    _ref, plain, _cnode, _c = run_both(lib, meas, False, extra=[ctrl("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 0})])
+    assert ref_sol["SIGMA_H"] > 1.2 * plain["SIGMA_H"] and ref_sol["HEB"] > plain["HEB"]
+    assert abs(ref_sol["POS_X"] - plain["POS_X"]) < 1e-3
 
 
 def test_can_codec_is_generated_from_the_dbc():

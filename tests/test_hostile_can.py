@@ -281,6 +281,11 @@ def test_counters_add_up_across_a_reset(session):
     ("CTRL_SETTINGS", {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 0,
                        "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0}, "max_iter"),
     ("CTRL_RESET", {"MAGIC": 0x5A}, "magic"),
+    ("CTRL_SETTINGS", {"SOLVER": 0, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
+                       "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "CLOCK_PRIOR": 1}, "needs the weighted solver"),
+    ("CTRL_CLOCK", {}, "clock_q_white_m2ps"),                             # all zeros: below both ranges
+    ("CTRL_CLOCK", {"Q_WHITE": 3.6e-3, "Q_RW": -1.0}, "clock_q_rw_m2ps3"),
+    ("CTRL_CLOCK", {"Q_WHITE": float("nan"), "Q_RW": 7.1e-5}, "clock_q_white_m2ps"),
 ])
 def test_out_of_range_control_frames_are_refused_and_counted(session, caplog, name, values, why):
     node = node_with_ephemeris(session.meas)
@@ -301,8 +306,14 @@ def test_out_of_range_control_frames_are_refused_and_counted(session, caplog, na
 def test_a_valid_settings_frame_is_applied():
     node = ReferenceNode(None)
     frame_ = control_frame("CTRL_SETTINGS", {"SOLVER": 0, "USE_TROPO": 0, "WEIGHT_MODE": 0, "SOLVE_AT_PASS_END": 0,
-                                            "MAX_ITER": 20, "SIGMA_PR": 2.5, "SIGMA_RR": 0.02, "SOLVE_EVERY": 0})
+                                            "MAX_ITER": 20, "SIGMA_PR": 2.5, "SIGMA_RR": 0.02, "SOLVE_EVERY": 0,
+                                            "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 0})
     node.on_message_received(frame(*frame_))
     st_ = node.solver.st
     assert node.counters.frames_control == 1 and int(st_.max_iter) == 20 and float(st_.sigma_pr_m) == 2.5
+    assert int(st_.consider_clock) == 1 and int(st_.clock_prior) == 0
+    node.on_message_received(frame(*control_frame("CTRL_CLOCK", {"Q_WHITE": 4.0e-7, "Q_RW": 2.5e-9})))
+    assert node.counters.frames_control == 2
+    assert float(st_.clock_q_white_m2ps) == pytest.approx(4.0e-7, rel=1e-7)   # single precision on the bus
+    assert float(st_.clock_q_rw_m2ps3) == pytest.approx(2.5e-9, rel=1e-7)
 

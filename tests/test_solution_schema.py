@@ -92,3 +92,20 @@ def test_ssp_emu_stream_asks_for_a_fix_every_n_groups_and_prints_each(capsys):
     for obj in lines:
         validate(obj)
     assert emu_cli.main(["stream", "iov-outdoor", "--solve-every", "9999"]) == 2
+
+
+def test_ssp_emu_stream_states_the_receiver_s_oscillator(capsys):
+    """--oscillator: CTRL_CLOCK and CTRL_SETTINGS with CONSIDER_CLOCK before the rows, so the node's
+    covariance carries the clock's wander: the same fix, a larger sigma_h than without."""
+    from host_tools import cli as emu_cli
+
+    sols = {}
+    for extra in ([], ["--oscillator", "ocxo-good"]):
+        with virtual_node("cli-osc"):
+            code = emu_cli.main(["stream", "iov-outdoor-typical", "--interface", "virtual", "--channel", "cli-osc",
+                                 "--fd", "--speed", "0", "--wait", "20", *extra])
+        assert code == 0
+        sols[bool(extra)] = json.loads(capsys.readouterr().out.splitlines()[-1])
+        validate(sols[bool(extra)])
+    assert sols[True]["sigma_h_m"] > 1.2 * sols[False]["sigma_h_m"]
+    assert np.allclose(sols[True]["ecef_m"], sols[False]["ecef_m"], atol=1e-3)

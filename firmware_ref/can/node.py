@@ -269,6 +269,8 @@ class ReferenceNode(can.Listener):
             self._settings(v)
         elif fid == codec.ID_CTRL_ION:
             self._ionosphere(v)
+        elif fid == codec.ID_CTRL_CLOCK:
+            self._clock(v)
 
     # -- groups --------------------------------------------------------------------------------
     def _arrived(self, useq: int) -> bool:
@@ -426,19 +428,30 @@ class ReferenceNode(can.Listener):
         self.dirty = True
 
     def _settings(self, v: dict) -> None:
-        """CTRL_SETTINGS through the same validation as every other settings source: a value
-        outside settings.RANGES refuses the whole frame (nothing is clamped, nothing half-applied)."""
+        """CTRL_SETTINGS, the whole frame or nothing (_apply)."""
         new = {"solver": SOLVER_LM if v["SOLVER"] else SOLVER_GN, "use_tropo": int(v["USE_TROPO"]),
                "weight_mode": WEIGHT_CN0 if v["WEIGHT_MODE"] else WEIGHT_FIXED, "max_iter": int(v["MAX_ITER"]),
-               "sigma_pr_m": float(v["SIGMA_PR"]), "sigma_rr_mps": float(v["SIGMA_RR"])}
+               "sigma_pr_m": float(v["SIGMA_PR"]), "sigma_rr_mps": float(v["SIGMA_RR"]),
+               "consider_clock": int(v["CONSIDER_CLOCK"]), "clock_prior": int(v["CLOCK_PRIOR"])}
+        self._apply("CTRL_SETTINGS", new)
+        self.solve_at_pass_end = bool(v["SOLVE_AT_PASS_END"])
+        self.solve_every = int(v["SOLVE_EVERY"])
+
+    def _clock(self, v: dict) -> None:
+        """CTRL_CLOCK: the receiver's oscillator (the two-state model's densities), which
+        CTRL_SETTINGS's CONSIDER_CLOCK and CLOCK_PRIOR use; checked as CTRL_SETTINGS is."""
+        self._apply("CTRL_CLOCK", {"clock_q_white_m2ps": float(v["Q_WHITE"]), "clock_q_rw_m2ps3": float(v["Q_RW"])})
+
+    def _apply(self, frame: str, new: dict) -> None:
+        """Settings from a control frame through the same validation as every other settings
+        source: a value outside settings.RANGES refuses the whole frame (nothing is clamped,
+        nothing half-applied)."""
         try:
             validate({**as_dict(self.solver.st), **new})
         except SettingsError as exc:
-            raise ControlRejected(f"CTRL_SETTINGS: {exc}") from None
+            raise ControlRejected(f"{frame}: {exc}") from None
         for key, value in new.items():
             self.solver.st[key] = value
-        self.solve_at_pass_end = bool(v["SOLVE_AT_PASS_END"])
-        self.solve_every = int(v["SOLVE_EVERY"])
 
     def _ionosphere(self, v: dict) -> None:
         """One half of CTRL_ION (alpha or beta): held until the other half of the same SEQ and

@@ -654,6 +654,18 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         }
         return 1;
     }
+    if (fid == SSP_DBC_CTRL_CLOCK_FRAME_ID) {
+        /* CTRL_CLOCK: the receiver's oscillator, through the settings' range check, or nothing */
+        struct ssp_dbc_ctrl_clock_t v;
+        ssp_settings_t st = n->st;
+        ssp_dbc_ctrl_clock_unpack(&v, data, SSP_DBC_CTRL_CLOCK_LENGTH);
+        st.clock_q_white_m2ps = ssp_dbc_ctrl_clock_q_white_decode(v.q_white);
+        st.clock_q_rw_m2ps3 = ssp_dbc_ctrl_clock_q_rw_decode(v.q_rw);
+        if (!ssp_settings_in_range(&st))
+            return 0;
+        n->st = st;
+        return 1;
+    }
     {
         /* CTRL_SETTINGS: the whole frame through the settings' range check, or nothing of it */
         struct ssp_dbc_ctrl_settings_t v;
@@ -665,7 +677,10 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         st.max_iter = v.max_iter;
         st.sigma_pr_m = ssp_dbc_ctrl_settings_sigma_pr_decode(v.sigma_pr);
         st.sigma_rr_mps = ssp_dbc_ctrl_settings_sigma_rr_decode(v.sigma_rr);
-        if (!ssp_settings_in_range(&st) || st.max_iter > SSP_MAX_ITER)
+        st.consider_clock = v.consider_clock;
+        st.clock_prior = v.clock_prior;
+        if (!ssp_settings_in_range(&st) || st.max_iter > SSP_MAX_ITER
+            || (st.clock_prior && st.solver == SSP_SOLVER_GN))
             return 0;
         n->st = st;
         n->solve_at_pass_end = v.solve_at_pass_end;
@@ -684,6 +699,7 @@ static size_t expected_length(uint32_t id)
     case SSP_DBC_CTRL_SET_INIT_FRAME_ID: return SSP_DBC_CTRL_SET_INIT_LENGTH;
     case SSP_DBC_CTRL_SETTINGS_FRAME_ID: return SSP_DBC_CTRL_SETTINGS_LENGTH;
     case SSP_DBC_CTRL_ION_FRAME_ID: return SSP_DBC_CTRL_ION_LENGTH;
+    case SSP_DBC_CTRL_CLOCK_FRAME_ID: return SSP_DBC_CTRL_CLOCK_LENGTH;
     case SSP_DBC_MEAS_C_FRAME_ID: return SSP_DBC_MEAS_C_LENGTH;
     case SSP_DBC_MEAS_FD_FRAME_ID: return SSP_DBC_MEAS_FD_LENGTH;
     case SSP_DBC_EPH_C_FRAME_ID: return SSP_DBC_EPH_C_LENGTH;
@@ -739,7 +755,7 @@ void node_frame(node_t *n, uint32_t id, int is_special, const uint8_t *data, siz
         }
         n->c.frames_ephemeris += 1;
         segment_frame(n, id, count, mux, seq, data, len);
-    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_ION_FRAME_ID) {
+    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_CLOCK_FRAME_ID) {
         if (control(n, id, data))
             n->c.frames_control += 1;
         else
