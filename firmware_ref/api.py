@@ -419,6 +419,14 @@ class SspSolver:
         self._row_fit = meas if meas.ephemeris is None else None
         self.ephemeris = eph
 
+    def clock_adjust(self, pass_id: int, adj_ms: float) -> bool:
+        """The receiver's accumulated clock adjustment for pass ``pass_id`` (whole milliseconds, as
+        the log's clk_adj_ms) into the pass table; False when no row of that pass is held yet."""
+        if pass_id not in self._pass_ids:
+            return False
+        solver.buffer_clock_adjust(self.ws, self._pass_ids.index(pass_id), C_MPS * 1e-3 * float(adj_ms))
+        return True
+
     def _load_clock_adjust(self, meas: Measurements, slot: np.ndarray, n_pass: int) -> None:
         """Each pass's reported clock adjustment into the pass table: one value a pass (the receiver
         steps its clock between passes, never within one), NaN on every row where not reported."""

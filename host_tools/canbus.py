@@ -8,6 +8,7 @@ or any other interface by configuration.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -64,17 +65,37 @@ def log_ephemeris(meas: Measurements) -> Measurements:
     return replace(meas, ephemeris=eph)
 
 
+def bus_passes(meas: Measurements) -> dict[int, int]:
+    """The log's pass ids to the frames' PASS (0..15), in order of first appearance."""
+    pass_map: dict[int, int] = {}
+    for pid in meas.pass_id:
+        if int(pid) not in pass_map:
+            if len(pass_map) == 16:
+                raise StreamError("more than 16 passes: the PASS field has 4 bits")
+            pass_map[int(pid)] = len(pass_map)
+    return pass_map
+
+
+def clock_adjust_frames(meas: Measurements) -> list[tuple[int, bytes]]:
+    """CTRL_CLK_ADJ for every pass whose rows report the receiver's clock adjustment (clk_adj_ms:
+    one value a pass, SspSolver.load's rule)."""
+    if meas.clk_adj_ms is None:
+        return []
+    out = []
+    for pid, bus_pass in bus_passes(meas).items():
+        adj = float(np.asarray(meas.clk_adj_ms)[np.flatnonzero(meas.pass_id == pid)[0]])
+        if not math.isnan(adj):
+            out.append(control_frame("CTRL_CLK_ADJ", {"PASS": bus_pass, "ADJ_MS": int(round(adj))}))
+    return out
+
+
 def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[float, list[tuple[int, bytes]]]]:
     """(t_rx relative to the first row, frames) per row; the log's pass ids map to 0..15."""
-    pass_map: dict[int, int] = {}
+    pass_map = bus_passes(meas)
     out = []
     t_first = float(meas.t_rx_s[0])
     for i in range(len(meas)):
         pid = int(meas.pass_id[i])
-        if pid not in pass_map:
-            if len(pass_map) == 16:
-                raise StreamError("more than 16 passes: the PASS field has 4 bits")
-            pass_map[pid] = len(pass_map)
         t = float(meas.t_rx_s[i]) - t_first
         v = codec.group_values(t, meas.sv[i], pass_map[pid], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
                                float(meas.cn0_dbhz[i]), float(meas.freq_hz[i]), seq0 + i)
@@ -91,7 +112,8 @@ class StreamStats:
 
 
 def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float = 0.0,
-           transform=None, progress=None, reset: bool = True, on_sent=None) -> StreamStats:
+           transform=None, progress=None, reset: bool = True, on_sent=None,
+           clock_adjust: bool = False) -> StreamStats:
     """Send every row as a measurement group, each ephemeris segment before the first group at or
     after its start (so before the pass it serves), after a CTRL_RESET unless ``reset`` is False
     (a node still holding an earlier stream would otherwise refuse this one's earlier time tags and
@@ -100,7 +122,8 @@ def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float =
     by the time tags (1 = real time, 100 = a hundred times faster), 0 sends as fast as the bus
     takes them.
     ``transform(k, frames)`` may alter the frame list of group k (the HIL fault injector) and
-    returns the frames to send; ``on_sent(frames)`` sees every frame sent, the reset included."""
+    returns the frames to send; ``on_sent(frames)`` sees every frame sent, the reset included.
+    ``clock_adjust`` sends each pass's reported clock adjustment (CTRL_CLK_ADJ) after the reset."""
     stats = StreamStats()
     frames = group_frames(meas, fd)
     if meas.ephemeris is None:
@@ -124,6 +147,8 @@ def stream(bus: can.BusABC, meas: Measurements, fd: bool = False, speed: float =
         # the first row)
         ion = meas.iono_klobuchar
         send(codec.encode_iono(ion[:4], ion[4:8], ion[8] + float(meas.t_rx_s[0]), 0))
+    if clock_adjust:
+        send(clock_adjust_frames(meas))
     pending = list(segments)
     for k, (t_rel, group) in enumerate(frames):
         while pending and pending[0][0] <= t_rel:

@@ -55,7 +55,9 @@ with CTRL_RESET (--no-reset to append to what the node holds), sends each epheme
 the node's answer to that request as JSON. A --log file's rows carry satellite states, not an
 ephemeris: the table is fitted from them, at the transmit times an offline solve gives.
 --oscillator first sends CTRL_CLOCK with that class's densities and CTRL_SETTINGS (the solver's
-defaults) with CONSIDER_CLOCK: the node's covariance then carries the clock's wander.
+defaults) with CONSIDER_CLOCK: the node's covariance then carries the clock's wander; --clock-prior
+(with --oscillator) sets CLOCK_PRIOR too and sends each pass's clock adjustment (CTRL_CLK_ADJ)
+after the reset, so consecutive passes are linked exactly.
 exit status: 0 sent (and, with --wait, answered), 1 no solution within --wait, 2 unusable input.
 """
 
@@ -207,9 +209,9 @@ def cmd_budget(args) -> int:
     return 0
 
 
-def _settings_frame(solve_every: int, consider_clock: bool = False) -> dict:
-    """CTRL_SETTINGS with the solver's default settings, SOLVE_EVERY and CONSIDER_CLOCK (the frame
-    sets them all)."""
+def _settings_frame(solve_every: int, consider_clock: bool = False, clock_prior: bool = False) -> dict:
+    """CTRL_SETTINGS with the solver's default settings, SOLVE_EVERY, CONSIDER_CLOCK and CLOCK_PRIOR
+    (the frame sets them all)."""
     from firmware_ref.can.codec import signal_range
     from firmware_ref.settings import DEFAULTS, SOLVER_LM, WEIGHT_CN0
 
@@ -220,7 +222,7 @@ def _settings_frame(solve_every: int, consider_clock: bool = False) -> dict:
             "WEIGHT_MODE": int(DEFAULTS["weight_mode"] == WEIGHT_CN0), "SOLVE_AT_PASS_END": 1,
             "MAX_ITER": int(DEFAULTS["max_iter"]), "SIGMA_PR": float(DEFAULTS["sigma_pr_m"]),
             "SIGMA_RR": float(DEFAULTS["sigma_rr_mps"]), "SOLVE_EVERY": solve_every,
-            "CONSIDER_CLOCK": int(consider_clock), "CLOCK_PRIOR": int(DEFAULTS["clock_prior"])}
+            "CONSIDER_CLOCK": int(consider_clock), "CLOCK_PRIOR": int(clock_prior)}
 
 
 def _clock_frame(name: str) -> dict:
@@ -242,9 +244,12 @@ def cmd_stream(args) -> int:
     from .scenarios import scenario
 
     try:
+        if args.clock_prior and args.oscillator is None:
+            raise ValueError("--clock-prior needs --oscillator (the prior is the oscillator's random walk)")
         clock = None if args.oscillator is None else _clock_frame(args.oscillator)
         settings = (None if args.solve_every is None and clock is None
-                    else _settings_frame(args.solve_every or 0, consider_clock=clock is not None))
+                    else _settings_frame(args.solve_every or 0, consider_clock=clock is not None,
+                                         clock_prior=args.clock_prior))
         if args.replay is None:
             if (args.name is None) == (args.log is None):
                 return _fail("give a scenario NAME or --log LOG.csv (or --replay FILE)")
@@ -284,7 +289,7 @@ def cmd_stream(args) -> int:
                 tee([send_control(bus, "CTRL_SETTINGS", settings)])
 
             stats = stream(bus, meas, fd=args.fd, speed=args.speed, progress=progress, reset=not args.no_reset,
-                           on_sent=tee)
+                           on_sent=tee, clock_adjust=args.clock_prior)
             progress_line(f"ssp-emu: sent {stats.groups_sent} groups in {stats.frames_sent} frames in "
                           f"{stats.seconds:.2f} s" + ("" if args.no_reset else " (after CTRL_RESET)"), final=True)
             if not args.no_solve:
@@ -383,6 +388,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the receiver's oscillator class: first send CTRL_CLOCK with its densities and "
                          "CTRL_SETTINGS (the solver's defaults) with CONSIDER_CLOCK, so that the node's "
                          "covariance carries the clock's wander")
+    st.add_argument("--clock-prior", action="store_true",
+                    help="with --oscillator: link consecutive passes by its random walk (CLOCK_PRIOR) and send "
+                         "each pass's reported clock adjustment (CTRL_CLK_ADJ)")
     pl = sub.add_parser("plot", help="Doppler, C/N0, elevation and ground track of a log, as a PNG")
     pl.add_argument("log", type=Path)
     pl.add_argument("--out", type=Path, help="PNG to write (default: LOG.png)")

@@ -7,12 +7,14 @@ itself runs in the vcan VM (tests/vcan/test_c_node_vcan.py)."""
 import ctypes
 import shutil
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
 
+from firmware_ref.api import SspSolver
 from firmware_ref.can import codec
 from firmware_ref.can.node import FRAME_CATEGORIES, ReferenceNode
 from hil.faults import FaultSpec, Injector
@@ -84,7 +86,13 @@ def solution(frames: list[tuple[int, bytes]], solve_id: int) -> dict | None:
     return None if sol is None else {**sol.values, "clocks": sol.clocks}
 
 
-def run_both(lib, meas, fd, faults=None, seed=1, extra=()):
+def ctrl_msg(name, values):
+    """A control frame as a classic message, encoded strictly."""
+    arb, data = control_frame(name, values)
+    return can.Message(arbitration_id=arb, data=data, is_extended_id=False)
+
+
+def run_both(lib, meas, fd, faults=None, seed=1, extra=(), clock_adjust=False):
     ref = ReferenceNode(None, fd=fd)
     cnode = CNode(lib, fd)
     tee = Tee(ref, cnode)
@@ -93,7 +101,7 @@ def run_both(lib, meas, fd, faults=None, seed=1, extra=()):
     def transform(k, frames):   # the harness's injector, as hil.harness.run applies it
         return inj(k, frames) + (inj.flush() if k == len(meas) - 1 else [])
 
-    stream(tee, meas, fd=fd, transform=transform)
+    stream(tee, meas, fd=fd, transform=transform, clock_adjust=clock_adjust)
     for msg in extra:
         tee.send(msg)
     tee.send(can.Message(arbitration_id=codec.ID_CTRL_SOLVE, data=control_frame("CTRL_SOLVE", {"SOLVE_ID": REQUEST})[1],
@@ -187,22 +195,48 @@ def test_the_receiver_states_its_oscillator_to_both_nodes_alike(lib):
     base = {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
             "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CLOCK_PRIOR": 0}
 
-    def ctrl(name, values):
-        arb, data = control_frame(name, values)
-        return can.Message(arbitration_id=arb, data=data, is_extended_id=False)
-
-    extra = [ctrl("CTRL_CLOCK", {"Q_WHITE": q["clock_q_white_m2ps"], "Q_RW": q["clock_q_rw_m2ps3"]}),
-             ctrl("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 1}),
-             ctrl("CTRL_CLOCK", {"Q_WHITE": 0.0, "Q_RW": q["clock_q_rw_m2ps3"]}),        # below its range
-             ctrl("CTRL_SETTINGS", {**base, "SOLVER": 0, "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 1})]
+    extra = [ctrl_msg("CTRL_CLOCK", {"Q_WHITE": q["clock_q_white_m2ps"], "Q_RW": q["clock_q_rw_m2ps3"]}),
+             ctrl_msg("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 1}),
+             ctrl_msg("CTRL_CLOCK", {"Q_WHITE": 0.0, "Q_RW": q["clock_q_rw_m2ps3"]}),        # below its range
+             ctrl_msg("CTRL_SETTINGS", {**base, "SOLVER": 0, "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 1})]
     ref, ref_sol, cnode, c_sol = run_both(lib, meas, False, extra=extra)
     assert cnode.counters()["frames_control_rejected"] == 2
     assert ref.solver.st.consider_clock == 1 and ref.solver.st.clock_q_rw_m2ps3 == pytest.approx(
         q["clock_q_rw_m2ps3"], rel=1e-6)
     assert_same(ref, ref_sol, cnode, c_sol)
-    _ref, plain, _cnode, _c = run_both(lib, meas, False, extra=[ctrl("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 0})])
+    plain = run_both(lib, meas, False, extra=[ctrl_msg("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 0})])[1]
     assert ref_sol["SIGMA_H"] > 1.2 * plain["SIGMA_H"] and ref_sol["HEB"] > plain["HEB"]
     assert abs(ref_sol["POS_X"] - plain["POS_X"]) < 1e-3
+
+
+def test_the_clock_prior_over_the_bus_is_the_offline_one(lib):
+    """Two passes of one receiver (standard OCXO): CTRL_CLOCK, CTRL_SETTINGS's CLOCK_PRIOR and each
+    pass's CTRL_CLK_ADJ give both nodes the fix of an offline solve with the prior and the log's
+    clk_adj_ms; without the adjustments, the offline solve's modulo link. An adjustment outside
+    +-1e9 ms is refused by both."""
+    from host_tools.clock import clock_prior_q, oscillator
+
+    meas = emulate(scenario("foc-lat30-2pass"), 2).meas
+    q = clock_prior_q(oscillator("ocxo"))
+    settings = {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
+                "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CONSIDER_CLOCK": 0, "CLOCK_PRIOR": 1}
+
+    bad = bytearray(control_frame("CTRL_CLK_ADJ", {"PASS": 0, "ADJ_MS": 0})[1])
+    bad[1:5] = (2_000_000_000).to_bytes(4, "little")
+    extra = [ctrl_msg("CTRL_CLOCK", {"Q_WHITE": q["clock_q_white_m2ps"], "Q_RW": q["clock_q_rw_m2ps3"]}),
+             ctrl_msg("CTRL_SETTINGS", settings),
+             can.Message(arbitration_id=codec.ID_CTRL_CLK_ADJ, data=bytes(bad), is_extended_id=False)]
+    # the bus's densities are single precision: the offline solve gets the same ones
+    q32 = {k: float(np.float32(v)) for k, v in q.items()}
+    for with_adjust in (True, False):
+        ref, ref_sol, cnode, c_sol = run_both(lib, meas, False, extra=extra, clock_adjust=with_adjust)
+        assert cnode.counters()["frames_control_rejected"] == 1
+        assert_same(ref, ref_sol, cnode, c_sol)
+        offline = SspSolver(clock_prior=1, **q32, max_iter=20)
+        offline.load(meas if with_adjust else replace(meas, clk_adj_ms=None))
+        want = offline.solve()
+        got = np.array([ref_sol["POS_X"], ref_sol["POS_Y"], ref_sol["POS_Z"]])
+        assert np.all(np.abs(got - want.ecef_m) <= 2e-3), (with_adjust, got - want.ecef_m)
 
 
 def test_can_codec_is_generated_from_the_dbc():

@@ -286,6 +286,7 @@ def test_counters_add_up_across_a_reset(session):
     ("CTRL_CLOCK", {}, "clock_q_white_m2ps"),                             # all zeros: below both ranges
     ("CTRL_CLOCK", {"Q_WHITE": 3.6e-3, "Q_RW": -1.0}, "clock_q_rw_m2ps3"),
     ("CTRL_CLOCK", {"Q_WHITE": float("nan"), "Q_RW": 7.1e-5}, "clock_q_white_m2ps"),
+    ("CTRL_CLK_ADJ", {"PASS": 1, "ADJ_MS": 2_000_000_000}, "outside +-1e+09 ms"),
 ])
 def test_out_of_range_control_frames_are_refused_and_counted(session, caplog, name, values, why):
     node = node_with_ephemeris(session.meas)

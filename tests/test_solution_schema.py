@@ -109,3 +109,5 @@ def test_ssp_emu_stream_states_the_receiver_s_oscillator(capsys):
         validate(sols[bool(extra)])
     assert sols[True]["sigma_h_m"] > 1.2 * sols[False]["sigma_h_m"]
     assert np.allclose(sols[True]["ecef_m"], sols[False]["ecef_m"], atol=1e-3)
+    assert emu_cli.main(["stream", "iov-outdoor", "--clock-prior"]) == 2
+    assert "--clock-prior needs --oscillator" in capsys.readouterr().err

@@ -45,6 +45,7 @@ SEQ_MOD = 256
 
 
 AUTONOMOUS_SOLVE_ID = 0   # SOLVE_ID of a solve the node made by itself; requests use 1-255
+CLOCK_ADJUST_MAX_MS = 1e9  # CTRL_CLK_ADJ's range, as the log's clk_adj_ms (measlog.LIMITS)
 
 # every received frame lands in exactly one of these (Counters.frames_received is their sum)
 FRAME_CATEGORIES = ("frames_bad_length", "frames_unknown_id", "frames_undecodable", "frames_ignored",
@@ -167,6 +168,7 @@ class ReferenceNode(can.Listener):
         self.eph_slots: dict[tuple[int, int], dict[int, bytes]] = {}   # (frame id, seq) -> {mux: data}
         self.eph_seqs: set[int] = set()                  # segment SEQs taken (accepted or refused)
         self.ion_halves: dict[int, tuple] = {}           # CTRL_ION mux -> ((seq, tod0), terms) held
+        self.clock_adjust_ms: dict[int, int] = {}         # CTRL_CLK_ADJ: pass -> the receiver's adjustment
         self.pending: list[tuple[float, int, dict]] = []  # (t_rx, unwrapped seq, values)
         self.recent: dict[int, float] = {}                # unwrapped seq -> t_rx of accepted groups
         self.last_pass: int | None = None
@@ -271,6 +273,11 @@ class ReferenceNode(can.Listener):
             self._ionosphere(v)
         elif fid == codec.ID_CTRL_CLOCK:
             self._clock(v)
+        elif fid == codec.ID_CTRL_CLK_ADJ:
+            adj = int(v["ADJ_MS"])
+            if abs(adj) > CLOCK_ADJUST_MAX_MS:
+                raise ControlRejected(f"CTRL_CLK_ADJ adjustment {adj} ms is outside +-{CLOCK_ADJUST_MAX_MS:g} ms")
+            self.clock_adjust_ms[int(v["PASS"])] = adj
 
     # -- groups --------------------------------------------------------------------------------
     def _arrived(self, useq: int) -> bool:
@@ -486,6 +493,8 @@ class ReferenceNode(can.Listener):
         if ws.n_meas == 0 and not answer_empty:
             return
         t0 = time.perf_counter()
+        for pass_id, adj in self.clock_adjust_ms.items():   # passes with no row yet have no slot
+            self.solver.clock_adjust(pass_id, adj)
         sol = self.solver.solve(self.init_ecef)
         latency = (time.perf_counter() - t0) * 1e3
         self.dirty = False

@@ -45,6 +45,7 @@ static void reset_state(node_t *n)
     n->last_flushed_t = -INFINITY;
     n->dirty = 0;
     n->n_pass_ids = 0;
+    memset(n->clk_adj_held, 0, sizeof n->clk_adj_held);
     n->ion_held[0] = n->ion_held[1] = 0;
     ssp_buffer_reset(n->ws);
 }
@@ -187,10 +188,13 @@ static void answer(node_t *n, int solve_id, int status, double latency_ms)
 static void solve(node_t *n, int solve_id, int answer_empty)
 {
     double t0;
-    int s;
+    int s, p;
     if (n->ws->n_meas == 0 && !answer_empty)
         return;
     t0 = node_clock_ms();
+    for (p = 0; p < n->n_pass_ids; p++)   /* passes with no row yet have no slot */
+        if (n->clk_adj_held[n->pass_ids[p]])
+            ssp_buffer_clock_adjust(n->ws, p, SSP_C_MPS * 1e-3 * n->clk_adj_ms[n->pass_ids[p]]);
     if (n->have_init) {
         n->ws->x[0] = n->init_ecef[0];
         n->ws->x[1] = n->init_ecef[1];
@@ -654,6 +658,18 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         }
         return 1;
     }
+    if (fid == SSP_DBC_CTRL_CLK_ADJ_FRAME_ID) {
+        /* a pass's reported clock adjustment, held until the solve (node.py CLOCK_ADJUST_MAX_MS) */
+        struct ssp_dbc_ctrl_clk_adj_t v;
+        double adj;
+        ssp_dbc_ctrl_clk_adj_unpack(&v, data, SSP_DBC_CTRL_CLK_ADJ_LENGTH);
+        adj = ssp_dbc_ctrl_clk_adj_adj_ms_decode(v.adj_ms);
+        if (fabs(adj) > 1e9)
+            return 0;
+        n->clk_adj_held[v.pass & 15] = 1;
+        n->clk_adj_ms[v.pass & 15] = adj;
+        return 1;
+    }
     if (fid == SSP_DBC_CTRL_CLOCK_FRAME_ID) {
         /* CTRL_CLOCK: the receiver's oscillator, through the settings' range check, or nothing */
         struct ssp_dbc_ctrl_clock_t v;
@@ -700,6 +716,7 @@ static size_t expected_length(uint32_t id)
     case SSP_DBC_CTRL_SETTINGS_FRAME_ID: return SSP_DBC_CTRL_SETTINGS_LENGTH;
     case SSP_DBC_CTRL_ION_FRAME_ID: return SSP_DBC_CTRL_ION_LENGTH;
     case SSP_DBC_CTRL_CLOCK_FRAME_ID: return SSP_DBC_CTRL_CLOCK_LENGTH;
+    case SSP_DBC_CTRL_CLK_ADJ_FRAME_ID: return SSP_DBC_CTRL_CLK_ADJ_LENGTH;
     case SSP_DBC_MEAS_C_FRAME_ID: return SSP_DBC_MEAS_C_LENGTH;
     case SSP_DBC_MEAS_FD_FRAME_ID: return SSP_DBC_MEAS_FD_LENGTH;
     case SSP_DBC_EPH_C_FRAME_ID: return SSP_DBC_EPH_C_LENGTH;
@@ -755,7 +772,7 @@ void node_frame(node_t *n, uint32_t id, int is_special, const uint8_t *data, siz
         }
         n->c.frames_ephemeris += 1;
         segment_frame(n, id, count, mux, seq, data, len);
-    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_CLOCK_FRAME_ID) {
+    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_CLK_ADJ_FRAME_ID) {
         if (control(n, id, data))
             n->c.frames_control += 1;
         else

@@ -87,6 +87,9 @@ typedef struct {
     /* pass ids (any 0..15) to state slots, in order of first appearance */
     int pass_ids[SSP_P_MAX];
     int n_pass_ids;
+    /* CTRL_CLK_ADJ: each bus pass's reported clock adjustment [ms], held until the solve */
+    int clk_adj_held[16];
+    double clk_adj_ms[16];
     /* CTRL_ION halves held until their partner (0: alpha, 1: beta): SEQ, time of day, terms */
     int ion_held[2], ion_seq[2];
     double ion_tod0[2], ion_terms[2][4];
