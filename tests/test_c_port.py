@@ -65,6 +65,17 @@ def test_workspace_struct_is_the_numpy_record(tmp_path, n_max, k_max):
     assert int(subprocess.run([str(exe)], capture_output=True, text=True).stdout) == footprint_bytes(n_max, k_max)
 
 
+@pytest.mark.parametrize("k_max", [0, 1, 2, 4, 8])
+def test_every_kernel_compiles_at_every_k_max(tmp_path, k_max):
+    """The kernels' static layout checks (the consider sums and the shape filters in the factor's
+    and the covariance's matrices: at K_MAX 0 the shape filters once overflowed the factor) hold
+    at every size a port may choose."""
+    for src in sorted((PORT / "src").glob("*.c")):
+        subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-DSSP_N_MAX=64",
+                        f"-DSSP_K_MAX={k_max}", "-I", str(PORT / "include"), "-I", str(PORT / "src"), "-c",
+                        str(src), "-o", str(tmp_path / (src.stem + ".o"))], check=True)
+
+
 @pytest.mark.parametrize("runner", ["ssp_vectors_run", "ssp_vectors_run_fma", "ssp_vectors_run_os"])
 def test_port_passes_every_vector(build, vectors_dir, vector_set, runner):
     results = run(build, runner, vectors_dir)

@@ -135,9 +135,9 @@ def test_the_considered_terms_grow_with_their_sigmas():
 @numba.njit(cache=True)
 def _shape_run(ws, st, tau, res, var, h):
     ws.n_pass = 1
-    sums = ws.chol.reshape(ws.chol.size)
-    for k in range(sums.size):
-        sums[k] = 0.0
+    cov = ws.cov.reshape(ws.cov.size)
+    for k in range(cov.size):
+        cov[k] = 0.0
     for i in range(tau.shape[0]):
         shape_observation(ws, st, 0, tau[i], res[i], var[i], h[i, 0], h[i, 1], h[i, 2])
     return shape_excess(ws)
@@ -183,3 +183,16 @@ def test_the_shape_filter_is_the_dense_whitened_chi_square():
         dense = res @ np.linalg.solve(cov, res) - np.sum(res * res / var)
         assert abs(excess - dense) <= 1e-9 * np.sum(res * res / var), (estimate, excess, dense)
         assert excess < 0.0
+
+
+def test_the_consider_scratch_fits_at_every_k_max():
+    """The consider sums fill the factor's matrix, the g rows and the shape filters the
+    covariance's, for every workspace size (K_MAX 0 has one pass and a 6 x 6 matrix)."""
+    from firmware_ref.kernels.consider import SHAPE_PER_PASS, SUMS_PER_PASS
+    from firmware_ref.sizes import max_state
+
+    for k_max in range(9):
+        ns, passes = max_state(k_max), k_max + 1
+        assert SUMS_PER_PASS * passes <= ns * ns
+        assert (1 + passes) * ns + SHAPE_PER_PASS * passes <= ns * ns
+        assert wsp.allocate(16, k_max).cov.shape == (ns, ns)

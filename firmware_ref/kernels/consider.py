@@ -41,9 +41,10 @@ whitens the residuals against it; the test compares chi2_test = chi2 + sum(nu^2 
 sigma^2) over the rows (nu, S the filter's innovation and its variance), exactly r^T (Sigma +
 D Q D^T)^-1 r of the rows under that process. The estimate and the covariance are unchanged.
 
-Scratch, free while the covariance is formed: ws.cov (the g rows, 1 + n_pass <= N_STATE) and
-ws.chol (SUMS_PER_PASS entries a pass: the clock's three running sums of 6, the position block,
-the shape filter's state).
+Scratch, free while the covariance is formed: ws.cov (the g rows, 1 + n_pass <= N_STATE, then
+SHAPE_PER_PASS entries a pass for the shape filter: (2 + K_MAX) N_STATE + 12 (K_MAX + 1) <=
+N_STATE^2 at every K_MAX, N_STATE = 6 + 3 K_MAX) and ws.chol (SUMS_PER_PASS entries a pass: the
+clock's three running sums of 6, the position block).
 """
 
 import math
@@ -52,10 +53,10 @@ import numba
 
 from .ionosphere import iono_estimated, iono_modelled
 
-SUMS_PER_PASS = 39     # 3 x 6 running sums, 3 x 3 position block, the shape filter's 12; 39 (K_MAX + 1) <= N_STATE^2
+SUMS_PER_PASS = 27     # 3 x 6 running sums, 3 x 3 position block; 27 (K_MAX + 1) <= N_STATE^2
 _EPH = 18              # where a pass's position block starts in its sums
-_SHAPE = 27            # the shape filter: z (3: c, delta, delta'), P (6: 00 01 02 11 12 22), its last time,
-                       # its started flag, the pass's chi-square excess
+SHAPE_PER_PASS = 12    # the shape filter, in ws.cov after the g rows: z (3: c, delta, delta'), P (6: 00 01 02
+                       # 11 12 22), its last time, its started flag, the pass's chi-square excess
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -83,9 +84,19 @@ def consider_begin(ws, middle):
     sums = ws.chol.reshape(ws.chol.size)
     for k in range(SUMS_PER_PASS * ws.n_pass):
         sums[k] = 0.0
+    shape, base = _shape_state(ws)
+    for k in range(SHAPE_PER_PASS * ws.n_pass):
+        shape[base + k] = 0.0
     for a in range(ns):
         for c in range(ns):
             middle[a, c] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _shape_state(ws):
+    """The shape filters' scratch: ws.cov as one array and where pass 0's state starts (after the
+    g rows)."""
+    return ws.cov.reshape(ws.cov.size), (1 + ws.n_pass) * ws.cov.shape[1]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -158,8 +169,8 @@ def shape_observation(ws, st, p, tau, res, var, h0, h1, h2):
     """One used observation of pass p at tau (residual res, variance var) through the pass's shape
     filter: h its partials of (c, delta, delta') (code: D, D, 0; Doppler: -D', -D', -D). Adds the
     observation's nu^2 / S - res^2 / var to the pass's excess."""
-    s = ws.chol.reshape(ws.chol.size)
-    o = p * SUMS_PER_PASS + _SHAPE
+    s, base = _shape_state(ws)
+    o = base + p * SHAPE_PER_PASS
     sig = st.consider_iono_shape_rel
     a = 1.0 / st.consider_iono_shape_tc_s
     q1, q2 = sig * sig, a * a * sig * sig        # the stationary variances of delta and delta'
@@ -213,10 +224,10 @@ def shape_observation(ws, st, p, tau, res, var, h0, h1, h2):
 @numba.njit(cache=True, error_model="numpy")
 def shape_excess(ws):
     """The chi-square excess of the shape filters of every pass: chi2_test - chi2."""
-    s = ws.chol.reshape(ws.chol.size)
+    s, base = _shape_state(ws)
     acc = 0.0
     for p in range(ws.n_pass):
-        acc += s[p * SUMS_PER_PASS + _SHAPE + 11]
+        acc += s[base + p * SHAPE_PER_PASS + 11]
     return acc
 
 

@@ -39,7 +39,7 @@ def _covariance(ws, st):
     # normal_trial: GN's J^T Sigma J, and what is considered (the sandwich's middle)
     chi2, cost = accumulate(ws, st, ws.x, mode, ws.normal, ws.rhs, ws.normal_trial)
     ws.chi2 = chi2
-    # the shape filters' sums are in ws.chol, which the factor below overwrites
+    # the shape filters' sums are in ws.cov, which the inverse below overwrites
     ws.chi2_test = chi2 + shape_excess(ws) if shape else chi2
     ws.cost = cost
     if considered:

@@ -7,13 +7,23 @@
 
 #include "ssp_internal.h"
 
-#define CONSIDER_SUMS_PER_PASS 39   /* a pass's sums: 3 x 6 running sums (the clock), */
-#define CONSIDER_EPH 18             /* then the 3 x 3 position block (the ephemeris), */
-#define CONSIDER_SHAPE 27           /* then the shape filter: z (3), P (6), last time, started, excess */
+#define CONSIDER_SUMS_PER_PASS 27   /* a pass's sums: 3 x 6 running sums (the clock), */
+#define CONSIDER_EPH 18             /* then the 3 x 3 position block (the ephemeris) */
+#define CONSIDER_SHAPE_PER_PASS 12  /* the shape filter, in ws->cov after the g rows: z (3), P (6), its
+                                       last time, its started flag, the pass's chi-square excess */
 
 #if CONSIDER_SUMS_PER_PASS * SSP_P_MAX > SSP_N_STATE * SSP_N_STATE
 #error "the consider sums do not fit the factor's matrix"
 #endif
+#if (1 + SSP_P_MAX) * SSP_N_STATE + CONSIDER_SHAPE_PER_PASS * SSP_P_MAX > SSP_N_STATE * SSP_N_STATE
+#error "the g rows and the shape filters do not fit the covariance's matrix"
+#endif
+
+/* the shape filters' scratch: pass 0's state, after the g rows of ws->cov (consider.py _shape_state) */
+static double *shape_state(ssp_workspace_t *ws)
+{
+    return &ws->cov[0][0] + (1 + ws->n_pass) * SSP_N_STATE;
+}
 
 SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono, int *clock, int *eph)
 {
@@ -37,6 +47,8 @@ SSP_API void ssp_consider_begin(ssp_workspace_t *ws, ssp_mat_t *middle)
             ws->cov[j][a] = 0.0;
     for (k = 0; k < CONSIDER_SUMS_PER_PASS * ws->n_pass; k++)
         sums[k] = 0.0;
+    for (k = 0; k < CONSIDER_SHAPE_PER_PASS * ws->n_pass; k++)
+        shape_state(ws)[k] = 0.0;
     for (a = 0; a < ns; a++)
         for (c = 0; c < ns; c++)
             middle[a][c] = 0.0;
@@ -109,7 +121,7 @@ SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t 
 SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
                                    double var, double h0, double h1, double h2)
 {
-    double *s = &ws->chol[0][0] + p * CONSIDER_SUMS_PER_PASS + CONSIDER_SHAPE;
+    double *s = shape_state(ws) + p * CONSIDER_SHAPE_PER_PASS;
     double sig = st->consider_iono_shape_rel, a = 1.0 / st->consider_iono_shape_tc_s;
     double q1 = sig * sig, q2 = a * a * sig * sig, dt, p00, p01, p02, p11, p12, p22, ph0, ph1, ph2, sv, nu, g;
     int k;
@@ -159,13 +171,13 @@ SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st
     s[8] = p22 - ph2 * ph2 / sv;
 }
 
-SSP_API double ssp_shape_excess(const ssp_workspace_t *ws)
+SSP_API double ssp_shape_excess(ssp_workspace_t *ws)
 {
-    const double *s = &ws->chol[0][0];
+    const double *s = shape_state(ws);
     double acc = 0.0;
     int p;
     for (p = 0; p < ws->n_pass; p++)
-        acc += s[p * CONSIDER_SUMS_PER_PASS + CONSIDER_SHAPE + 11];
+        acc += s[p * CONSIDER_SHAPE_PER_PASS + 11];
     return acc;
 }
 

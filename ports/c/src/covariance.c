@@ -55,7 +55,7 @@ SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)
                    (gn ? SSP_ACC_SANDWICH : SSP_ACC_WEIGHTED) | (considered || shape ? SSP_ACC_CONSIDER : 0),
                    ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
     ws->chi2 = chi2;
-    /* the shape filters' sums are in ws->chol, which the factor below overwrites */
+    /* the shape filters' sums are in ws->cov, which the inverse below overwrites */
     ws->chi2_test = shape ? chi2 + ssp_shape_excess(ws) : chi2;
     ws->cost = cost;
     if (considered) {

@@ -85,7 +85,7 @@ SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, 
 SSP_API int ssp_shape_on(const ssp_settings_t *st);
 SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
                                    double var, double h0, double h1, double h2);
-SSP_API double ssp_shape_excess(const ssp_workspace_t *ws);
+SSP_API double ssp_shape_excess(ssp_workspace_t *ws);
 /* linalg.c */
 SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel_tol);
 SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);
