@@ -241,7 +241,10 @@ def test_many_robust_rounds_keep_the_iteration_record_bounded():
         assert len(sol.iteration_record) <= MAX_ITER and len(sol.iteration_record) <= sol.iterations
 
 
-@pytest.mark.parametrize("k_max", [0, 1, 2, 4])
+# each K_MAX is a numba type of its own (60-95 s of compilation from an empty cache, measured in
+# CI): the default run keeps K_MAX 1, where the overlap was worst, and the shipped K_MAX 4
+@pytest.mark.parametrize("k_max", [pytest.param(0, marks=pytest.mark.slow), 1,
+                                   pytest.param(2, marks=pytest.mark.slow), 4])
 def test_the_scan_chi_square_is_the_solvers_at_every_state_size(k_max):
     """scan_chi2 (one model pass, the clocks from per-pass sums) equals the chi-square of the
     clock initialisation followed by a full evaluation, for workspaces of every K_MAX: its sums
