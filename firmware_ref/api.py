@@ -424,8 +424,12 @@ class SspSolver:
         the log's clk_adj_ms) into the pass table; False when no row of that pass is held yet."""
         if pass_id not in self._pass_ids:
             return False
-        solver.buffer_clock_adjust(self.ws, self._pass_ids.index(pass_id), C_MPS * 1e-3 * float(adj_ms))
+        self._set_clock_adjust(self._pass_ids.index(pass_id), adj_ms)
         return True
+
+    def _set_clock_adjust(self, slot: int, adj_ms: float) -> None:
+        """Pass slot ``slot``'s clock adjustment, whole milliseconds, into the pass table in metres."""
+        solver.buffer_clock_adjust(self.ws, slot, C_MPS * 1e-3 * float(adj_ms))
 
     def _load_clock_adjust(self, meas: Measurements, slot: np.ndarray, n_pass: int) -> None:
         """Each pass's reported clock adjustment into the pass table: one value a pass (the receiver
@@ -442,7 +446,7 @@ class SspSolver:
                 raise InputError(f"{where}: clk_adj_ms {adj[i]!r} differs from its pass's first row's {first!r}: "
                                  "a receiver adjusts its clock between passes (clock segments), not within one")
             if not math.isnan(first):
-                solver.buffer_clock_adjust(self.ws, k, C_MPS * 1e-3 * float(first))
+                self._set_clock_adjust(k, first)
 
     def _load_ephemeris(self, eph: Ephemeris) -> None:
         if len(eph) > self.max_segments:

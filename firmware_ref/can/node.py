@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import can
 
 from ..api import SspSolver, ecef_to_lla, lla_to_ecef
+from ..measlog import LIMITS
 from ..settings import (
     SOLVER_GN,
     SOLVER_LM,
@@ -45,7 +46,7 @@ SEQ_MOD = 256
 
 
 AUTONOMOUS_SOLVE_ID = 0   # SOLVE_ID of a solve the node made by itself; requests use 1-255
-CLOCK_ADJUST_MAX_MS = 1e9  # CTRL_CLK_ADJ's range, as the log's clk_adj_ms (measlog.LIMITS)
+CLOCK_ADJUST_MAX_MS = LIMITS["clk_adj_ms"]   # CTRL_CLK_ADJ's range: the log's own
 
 # every received frame lands in exactly one of these (Counters.frames_received is their sum)
 FRAME_CATEGORIES = ("frames_bad_length", "frames_unknown_id", "frames_undecodable", "frames_ignored",
