@@ -135,11 +135,40 @@ def guest_script(command: list[str], env: dict[str, str], cwd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_in_vm(command: list[str], *, timeout_s: float = 900.0, env: dict[str, str] | None = None,
-              cwd: str | Path | None = None, out_dir: str | Path | None = None, cache_dir: str | Path | None = None,
-              memory: str = "2G", cpus: int = 2) -> VmResult:
-    """Boot the VM, bring up vcan0, run ``command`` inside; raises VmUnavailable when it cannot
-    boot here and subprocess.TimeoutExpired when the whole run exceeds ``timeout_s``.
+class VmRun:
+    """A booted VM running one command (``start_vm``); ``wait`` for its result or ``kill`` it."""
+
+    def __init__(self, proc: subprocess.Popen, args: list[str], kernel: str, script_dir: str):
+        self.proc, self.args, self.kernel, self._script_dir = proc, args, kernel, script_dir
+        self._t0 = time.monotonic()
+
+    def wait(self, timeout_s: float) -> VmResult:
+        """The command's result; subprocess.TimeoutExpired (the VM killed) when it runs past ``timeout_s``
+        from the boot."""
+        left = max(0.0, timeout_s - (time.monotonic() - self._t0))
+        try:
+            out, err = self.proc.communicate(timeout=left)
+        except subprocess.TimeoutExpired:
+            out, err = self.kill()
+            raise subprocess.TimeoutExpired(self.args, timeout_s, output=out, stderr=err) from None
+        finally:
+            shutil.rmtree(self._script_dir, ignore_errors=True)
+        return VmResult(self.proc.returncode, out, err, time.monotonic() - self._t0, self.kernel)
+
+    def kill(self) -> tuple[str, str]:
+        """End vng and the qemu it started (their own process group, nothing else); their output so far."""
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        out, err = self.proc.communicate(timeout=30)
+        shutil.rmtree(self._script_dir, ignore_errors=True)
+        return out, err
+
+
+def start_vm(command: list[str], *, env: dict[str, str] | None = None, cwd: str | Path | None = None,
+             out_dir: str | Path | None = None, cache_dir: str | Path | None = None,
+             memory: str = "2G", cpus: int = 2) -> VmRun:
+    """Boot the VM, bring up vcan0 and start ``command`` inside; returns at once (``VmRun.wait``).
+    Raises VmUnavailable when it cannot boot here.
 
     ``env`` is exported inside (the guest starts with a bare environment); with ``cache_dir`` numba
     loads a generic-CPU cache from there (see ``warm_cache``).
@@ -164,19 +193,17 @@ def run_in_vm(command: list[str], *, timeout_s: float = 900.0, env: dict[str, st
         args += ["--overlay-rwdir", str(Path(cache_dir).resolve())]
     args += ["--exec", f"sh {shlex.quote(str(script))}"]
     host_env = dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}")
-    t0 = time.monotonic()
-    # /dev/kvm exists on some of these machines but a KVM guest hangs in early boot: TCG only
+    # /dev/kvm exists on some of these machines but a KVM guest hangs in early boot (seen again
+    # 2026-12-20: no output in 90 s): TCG only
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=host_env,
                             start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)   # vng and the qemu it started, nothing else
-        out, err = proc.communicate(timeout=30)
-        raise subprocess.TimeoutExpired(args, timeout_s, output=out, stderr=err) from None
-    finally:
-        shutil.rmtree(script_dir, ignore_errors=True)
-    return VmResult(proc.returncode, out, err, time.monotonic() - t0, kernel)
+    return VmRun(proc, args, kernel, script_dir)
+
+
+def run_in_vm(command: list[str], *, timeout_s: float = 900.0, **options) -> VmResult:
+    """``start_vm`` and wait: raises VmUnavailable when it cannot boot here and
+    subprocess.TimeoutExpired when the whole run exceeds ``timeout_s``."""
+    return start_vm(command, **options).wait(timeout_s)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,6 +12,19 @@ if os.environ.get("CI"):
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+import vcan_vm_background  # noqa: E402  (a sibling module: the line above puts it on the path)
+
+
+@pytest.hookimpl(trylast=True)   # after -m and -k have deselected
+def pytest_collection_modifyitems(config, items):
+    # the vcan VM boots now, beside the rest of the suite (tests/vcan_vm_background.py)
+    if not config.option.collectonly:
+        vcan_vm_background.start_if_selected(items)
+
+
+def pytest_unconfigure(config):
+    vcan_vm_background.end_session()
+
 @pytest.fixture(scope="session")
 def real_data_dir() -> Path:
     """The real receiver logs licensed apart from the project (the Iridium log, GPL-3.0), not in the

@@ -1,5 +1,6 @@
 """Issues 7 and 17: the SocketCAN tests (tests/vcan) on a real kernel vcan0, in one QEMU boot
-(hil.vcan_vm): the reference node as a process, and the C port's node (built here first).
+(hil.vcan_vm): the reference node as a process, and the C port's node (built on the host first).
+The boot starts at collection and runs beside the rest of the suite (tests/vcan_vm_background.py).
 
 Skipped, with what is missing, where the VM cannot run; ``SSP_REQUIRE_VCAN_VM=1`` (set by
 .ci/run) turns that skip into a failure, so CI cannot pass without having run them. Skipped too
@@ -13,14 +14,14 @@ import sys
 from pathlib import Path
 
 import pytest
+import vcan_vm_background
 
 from hil import vcan_vm
 
 ROOT = Path(__file__).resolve().parents[1]
-VM_TIMEOUT_S = 1500
 
 
-def test_socketcan_tests_pass_in_a_vm_with_vcan0(tmp_path):
+def test_socketcan_tests_pass_in_a_vm_with_vcan0():
     if Path("/sys/class/net/vcan0").exists():
         pytest.skip("this host has vcan0: tests/vcan ran directly")
     missing = vcan_vm.missing_prerequisites()
@@ -29,31 +30,20 @@ def test_socketcan_tests_pass_in_a_vm_with_vcan0(tmp_path):
         if os.environ.get("SSP_REQUIRE_VCAN_VM") == "1":
             pytest.fail(reason + " (SSP_REQUIRE_VCAN_VM=1)")
         pytest.skip(reason)
-    # the C port's SocketCAN node (tests/vcan/test_c_node_vcan.py), built here: under QEMU's
-    # emulated CPU the compiler would take minutes
-    c_build = tmp_path / "c_build"
-    make = subprocess.run(["make", "-C", str(ROOT / "ports" / "c"), f"BUILD={c_build}", str(c_build / "ssp_node")],
-                          capture_output=True, text=True)
-    assert make.returncode == 0, make.stdout[-2000:] + make.stderr[-2000:]
-    cache = vcan_vm.generic_cache_dir()
-    vcan_vm.warm_cache(cache)
-    figures = tmp_path / "figures.jsonl"
-    junit = tmp_path / "vcan.xml"
-    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", "tests/vcan",
-               f"--junitxml={junit}"]
-    r = vcan_vm.run_in_vm(command, timeout_s=VM_TIMEOUT_S, cwd=ROOT, out_dir=tmp_path, cache_dir=cache,
-                          env={"SSP_VCAN_FIGURES": str(figures), "SSP_BUDGET_TABLE": "iov-outdoor-vm",
-                               "SSP_C_NODE": str(c_build / "ssp_node"), "CI": os.environ.get("CI", "")})
+    # booted at collection (tests/vcan_vm_background.py): the guest ran beside the suite
+    run = vcan_vm_background.current()
+    r = run.outcome()
     tail = (r.stdout + r.stderr)[-6000:]
     assert r.returncode == 0, f"tests/vcan failed inside the VM ({r.kernel}, {r.seconds:.0f} s):\n{tail}"
-    xml = junit.read_text()
+    xml = run.junit.read_text()
     assert 'skipped="0"' in xml and 'failures="0"' in xml and 'errors="0"' in xml, xml[:2000]
-    lines = [json.loads(x) for x in figures.read_text().splitlines()]
+    lines = [json.loads(x) for x in run.figures.read_text().splitlines()]
     assert {f["test"] for f in lines} >= {"stream_vs_offline", "hil_classic", "hil_fd", "faults",
                                           "c_node_iov-outdoor_classic", "c_node_iov-outdoor_fd",
                                           "c_node_iov-outdoor-3pass_classic", "c_node_faults"}
     # pytest -s shows what the VM measured (CI time, solution difference against the virtual bus)
     print(f"\nvcan VM: {r.kernel}, {r.seconds:.0f} s boot to exit")
+    print("\n".join(line for line in r.stdout.splitlines() if " call " in line or "slowest" in line))
     for f in lines:
         print("  " + json.dumps(f))
 

@@ -37,6 +37,9 @@ BUDGET_TABLE = os.environ.get("SSP_BUDGET_TABLE", "iov-outdoor")
 SEED = 1
 # under QEMU's emulated CPU a Python process takes 10-20 s to import numpy, numba and python-can
 PROCESS_TIMEOUT_S = 600
+# a solution's wait: under the emulated CPU, beside the rest of the suite on a loaded CI machine,
+# the node took over 120 s (2026-12-19) to take 1853 frames and solve
+SOLUTION_WAIT_S = 480
 
 _sysfs = Path("/sys/class/net") / CHANNEL
 pytestmark = pytest.mark.skipif(not _sysfs.exists(), reason=f"no SocketCAN interface {CHANNEL} on this host "
@@ -81,7 +84,7 @@ def virtual_bus_solution(meas, fd: bool) -> np.ndarray:
     with virtual_node("vcan-compare", fd) as (node, host_bus, collector):
         stream(host_bus, meas, fd=fd, speed=0.0)
         send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 1})
-        answer = collector.expect(1, 120.0)
+        answer = collector.expect(1, SOLUTION_WAIT_S)
         assert answer is not None, node.counters.as_dict()
     v = answer.values
     return np.array([v["POS_X"], v["POS_Y"], v["POS_Z"]])
@@ -111,10 +114,11 @@ def test_stream_to_a_node_process_matches_offline_ssp_solve(session, offline):
     try:
         streamer = subprocess.run([sys.executable, "-m", "host_tools.cli", "stream", "iov-outdoor", "--seed",
                                    str(SEED), "--interface", "socketcan", "--channel", CHANNEL, "--speed", "0",
-                                   "--wait", "120"], capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+                                   "--wait", str(SOLUTION_WAIT_S)], capture_output=True, text=True,
+                                  timeout=PROCESS_TIMEOUT_S)
         assert streamer.returncode == 0, streamer.stderr
         got = json.loads(streamer.stdout.strip().splitlines()[-1])["frames"]
-        node_out, _ = node.communicate(timeout=120)
+        node_out, _ = node.communicate(timeout=SOLUTION_WAIT_S)
     finally:
         end_process(node, grace_s=20.0)
     assert node.returncode == 0
