@@ -44,6 +44,7 @@ def lib(tmp_path_factory):
     lib.host_node_init.argtypes = [ctypes.c_int, ctypes.c_long, FRAME_FN]
     lib.host_node_frame.argtypes = [ctypes.c_uint32, ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_long]
     lib.host_node_counters.argtypes = [ctypes.POINTER(ctypes.c_long)]
+    lib.host_node_poll.argtypes = [ctypes.c_long]
     return lib
 
 
@@ -54,6 +55,9 @@ class CNode:
         self.lib, self.sent = lib, []
         self._cb = FRAME_FN(lambda fid, data, n: self.sent.append((fid, bytes(data[:n]))))
         lib.host_node_init(int(fd), 500, self._cb)
+
+    def send(self, msg: can.Message):   # as a bus: host_tools.canbus.stream sends to it
+        self.frame(msg)
 
     def frame(self, msg: can.Message):
         special = int(msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame)
@@ -123,6 +127,17 @@ def assert_same(ref, ref_sol, cnode, c_sol):
     want = ref.counters.as_dict()
     assert cnode.counters() == {k: want[k] for k in C_COUNTERS}
     assert sum(cnode.counters()[k] for k in FRAME_CATEGORIES) == cnode.counters()["frames_received"]
+
+
+def test_c_node_solves_when_idle_only_with_a_positive_idle_time(lib):
+    """As the reference node: idle_solve_ms N solves once the bus has been quiet N ms, 0 never."""
+    meas = emulate(scenario("iov-outdoor"), 1).meas.select(np.arange(60))
+    for idle_ms, expect_answer in ((500, True), (0, False)):
+        cnode = CNode(lib, True)
+        lib.host_node_init(1, idle_ms, cnode._cb)
+        stream(cnode, meas, fd=True)
+        lib.host_node_poll(10_000)
+        assert (solution(cnode.sent, 0) is not None) == expect_answer, idle_ms
 
 
 @pytest.mark.parametrize("name,fd", [("iov-outdoor", False), ("iov-outdoor", True), ("iov-outdoor-3pass", False)])

@@ -139,6 +139,24 @@ def test_node_solves_at_pass_end_with_per_pass_clocks():
     assert [s.solve_id for s in col.received()] == [0, 0]
 
 
+def test_idle_solves_come_after_the_stated_quiet_and_never_with_0(session):
+    """A node solves on its own once the bus has been quiet idle_solve_s with new data; with 0 it
+    never does (a process stopping after its first answer then answers the request, not a pause)."""
+    for idle, expect_own in ((0.05, True), (0.0, False)):
+        with virtual_node(f"idle-{idle}") as (node, host_bus, collector):
+            node.idle_solve_s = idle
+            stream_rows(host_bus, session.meas.select(np.arange(60)), fd=True, speed=0.0)
+            assert wait_for(lambda: node.counters.groups_accepted + len(node.pending) == 60, 20.0)
+            time.sleep(0.2)
+            node.poll()
+            assert [s.solve_id for s in node.solutions] == ([0] if expect_own else [])
+            send_control(host_bus, "CTRL_SOLVE", {"SOLVE_ID": 7})
+            assert collector.expect(7, 20.0) is not None
+    from firmware_ref.can import cli as node_cli
+    for bad in ("-1", "nan"):
+        assert node_cli.main(["--idle-solve", bad]) == 2
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -173,7 +191,8 @@ def test_two_processes_over_remote(tmp_path, remote_server, offline, session):
     log = tmp_path / "s.csv"
     write_log(log, session.meas)
     node = subprocess.Popen([sys.executable, "-m", "firmware_ref.can.cli", "--interface", "remote",
-                             "--channel", remote_server, "--stop-after", "1"], stdout=subprocess.PIPE,
+                             "--channel", remote_server, "--stop-after", "1", "--idle-solve", "0"],
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(3.0)   # the node connects (and loads its compiled kernels)

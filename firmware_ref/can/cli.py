@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -38,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", default="ssp", help="python-can channel (default ssp)")
     p.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode (MEAS_FD frames)")
     p.add_argument("--idle-solve", type=float, default=0.5, metavar="S",
-                   help="solve when no frame came for this long and new data is in (default 0.5 s)")
+                   help="solve when no frame came for this long and new data is in (default 0.5 s; 0: "
+                        "never, only on CTRL_SOLVE, at a pass's end or with --solve-every)")
     p.add_argument("--solver", choices=("gn", "lm"), default="lm")
     p.add_argument("--no-tropo", action="store_true")
     p.add_argument("--solve-every", type=int, default=0, metavar="N",
@@ -53,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
     from .codec import signal_range
+    if not (math.isfinite(args.idle_solve) and args.idle_solve >= 0):
+        print(f"ssp-node: error: --idle-solve takes seconds >= 0 (0: never), got {args.idle_solve:g}", file=sys.stderr)
+        return 2
     low, high = signal_range("CTRL_SETTINGS", "SOLVE_EVERY")
     if not low <= args.solve_every <= high:
         print(f"ssp-node: error: --solve-every {args.solve_every} outside {low:g}..{high:g} (the CTRL_SETTINGS "

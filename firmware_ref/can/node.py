@@ -481,9 +481,10 @@ class ReferenceNode(can.Listener):
 
     # -- solving -------------------------------------------------------------------------------
     def poll(self) -> None:
-        """Call periodically: solves when the bus has been idle for idle_solve_s with new data."""
+        """Call periodically: solves when the bus has been idle for idle_solve_s with new data
+        (never with idle_solve_s 0)."""
         with self.lock:
-            if self.dirty and time.monotonic() - self.last_frame_time > self.idle_solve_s:
+            if self.idle_solve_s > 0 and self.dirty and time.monotonic() - self.last_frame_time > self.idle_solve_s:
                 self._flush(all_of_it=True)
                 self._solve(AUTONOMOUS_SOLVE_ID)
 

@@ -90,11 +90,14 @@ def virtual_bus_solution(meas, fd: bool) -> np.ndarray:
     return np.array([v["POS_X"], v["POS_Y"], v["POS_Z"]])
 
 
-def start_node(fd: bool) -> subprocess.Popen:
-    """ssp-node on the kernel bus, returned once it listens."""
+def start_node(fd: bool, idle_solve_s: float) -> subprocess.Popen:
+    """ssp-node on the kernel bus, returned once it listens; it exits after its first solution,
+    so a test that wants the answer to its CTRL_SOLVE turns the idle solve off (under the emulated
+    CPU the stream paused past 0.5 s: the node solved on its own, exited, and left the request
+    unanswered, 2026-12-19 and 2026-12-20)."""
     try:
-        return start_node_process("socketcan", CHANNEL, fd, PROCESS_TIMEOUT_S, ("--stop-after", "1"),
-                                  stdout=subprocess.PIPE)
+        return start_node_process("socketcan", CHANNEL, fd, PROCESS_TIMEOUT_S,
+                                  ("--stop-after", "1", "--idle-solve", str(idle_solve_s)), stdout=subprocess.PIPE)
     except DutError as exc:
         pytest.fail(str(exc))
 
@@ -110,7 +113,7 @@ def test_the_kernel_bus_is_socketcan():
 def test_stream_to_a_node_process_matches_offline_ssp_solve(session, offline):
     """ssp-emu stream and ssp-node as two processes on the kernel's vcan0; the node's solution is
     the offline solver's to 1 cm, and the in-process virtual bus's too."""
-    node = start_node(fd=False)
+    node = start_node(fd=False, idle_solve_s=0)
     try:
         streamer = subprocess.run([sys.executable, "-m", "host_tools.cli", "stream", "iov-outdoor", "--seed",
                                    str(SEED), "--interface", "socketcan", "--channel", CHANNEL, "--speed", "0",

@@ -784,7 +784,7 @@ void node_frame(node_t *n, uint32_t id, int is_special, const uint8_t *data, siz
 
 void node_poll(node_t *n, long now_ms)
 {
-    if (n->dirty && now_ms - n->last_frame_ms > n->idle_solve_ms) {
+    if (n->idle_solve_ms > 0 && n->dirty && now_ms - n->last_frame_ms > n->idle_solve_ms) {
         flush(n, 1);
         solve(n, NODE_AUTONOMOUS_SOLVE_ID, 0);
     }

@@ -53,7 +53,7 @@ static int usage(void)
     fprintf(stderr, "usage: ssp_node IFACE [--fd] [--idle-solve-ms N]\n"
                     "  the SSP solver's C port as a SocketCAN node on IFACE (e.g. vcan0)\n"
                     "  --fd               accept CAN FD frames (MEAS_FD, EPH_FD)\n"
-                    "  --idle-solve-ms N  solve when the bus has been idle N ms with new data (500)\n");
+                    "  --idle-solve-ms N  solve when the bus has been idle N ms with new data (500; 0: never)\n");
     return 2;
 }
 
