@@ -58,7 +58,7 @@ class VcanVmRun:
             vcan_vm.warm_cache(cache)
             if self._cancelled.is_set():
                 return
-            command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", "--durations=5",
+            command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs",
                        "tests/vcan", f"--junitxml={self.junit}"]
             self._vm = vcan_vm.start_vm(command, cwd=ROOT, out_dir=self.out_dir, cache_dir=cache,
                                         env={"SSP_VCAN_FIGURES": str(self.figures),
