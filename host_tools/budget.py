@@ -9,8 +9,15 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from .emulator import ERROR_SOURCES, Errors, Scenario
+from .emulator import ERROR_SOURCES, Errors, Scenario, only_source
 from .progress import progress_line
+
+
+def budget_variants(sc: Scenario) -> list[tuple[str, Errors]]:
+    """(source, errors) for each source alone with the scenario's own sizes, then ("all", the
+    scenario's errors). Until 2026-12-20 'alone' started from the default sizes, so a typical
+    day's budget showed the constant residual's ionosphere row."""
+    return [(src, replace(sc.errors, **only_source(src))) for src in ERROR_SOURCES] + [("all", sc.errors)]
 
 
 def error_budget(sc: Scenario, seeds, progress=None) -> list[dict]:
@@ -20,8 +27,7 @@ def error_budget(sc: Scenario, seeds, progress=None) -> list[dict]:
     from .campaign.definitions import json_safe, pct
 
     rows = []
-    variants = [(src, replace(Errors.none(), **{src: True})) for src in ERROR_SOURCES]
-    variants.append(("all", sc.errors))
+    variants = budget_variants(sc)
     for k, (src, err) in enumerate(variants):
         recs = solve_seeds(replace(sc, errors=err), seeds)
         h = [r["h_m"] for r in recs]

@@ -87,6 +87,14 @@ class Errors:
         return cls(**{k: False for k in ERROR_SOURCES})
 
 
+def only_source(src: str) -> dict[str, bool]:
+    """The source flags with ``src`` alone on, for ``replace(scenario.errors, **only_source(src))``:
+    an error budget's row, the scenario's sizes kept (a typical day's ionosphere stays that day's)."""
+    if src not in ERROR_SOURCES:
+        raise ValueError(f"unknown error source {src!r} (one of {', '.join(ERROR_SOURCES)})")
+    return {s: s == src for s in ERROR_SOURCES}
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything an emulated session depends on (written to the truth sidecar)."""

@@ -266,6 +266,34 @@ def test_budget_cli_names_every_source():
     assert emu_cli("budget", "iov-outdoor", "--seeds", 0).returncode == 2
 
 
+def test_a_budget_row_keeps_the_scenario_s_sizes():
+    """Each source alone keeps the scenario's own sizes: a typical day's ionosphere row is that
+    day's truth (the row once started from the default sizes, the constant residual)."""
+    from host_tools.budget import budget_variants
+    from host_tools.emulator import ERROR_SOURCES, only_source
+
+    sc = scenario("iov-outdoor-typical")
+    variants = dict(budget_variants(sc))
+    assert list(variants) == [*ERROR_SOURCES, "all"] and variants["all"] == sc.errors
+    iono = variants["ionosphere"]
+    assert iono.iono_level == "typical" and [s for s in ERROR_SOURCES if getattr(iono, s)] == ["ionosphere"]
+    assert variants["troposphere"].tropo_scale_sigma == sc.errors.tropo_scale_sigma
+    # the typical day's ionosphere alone moves the fix as that day's weather does, seed by seed
+    h = [solve_h(replace(sc, errors=iono), seed) for seed in (1, 2)]
+    assert abs(h[0] - h[1]) > 0.01, h
+    with pytest.raises(ValueError, match="unknown error source 'iono'"):
+        only_source("iono")
+
+
+def solve_h(sc, seed: int) -> float:
+    from firmware_ref.api import enu_error
+
+    ses = emulate(sc, seed)
+    s = SspSolver()
+    s.load(ses.meas)
+    return float(np.hypot(*enu_error(s.solve().ecef_m, ses.user_ecef)[:2]))
+
+
 def test_campaign_knobs_do_what_they_say():
     """oscillator_scale scales the Allan deviation, fll_bw_hz the Doppler noise as its square root,
     eph_vel_sigma_mps adds a broadcast velocity error (and its integral to the position: a broadcast

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..emulator import ERROR_SOURCES, Scenario
+from ..emulator import ERROR_SOURCES, Scenario, only_source
 from ..orbits import constellation
 from ..scenarios import scenario
 from .cases import error_config
@@ -255,9 +255,8 @@ def _table4_chunks(o: dict) -> list[Chunk]:
     for name in TABLE4_BUDGETS:
         prefix = "budget" if name == "iov-outdoor" else f"budget-{name}"
         for src in ERROR_SOURCES:
-            alone = {s: s == src for s in ERROR_SOURCES}
             out += _seed_chunks(f"{prefix}-{src}", name, _seeds(o)[: o["budget_seeds"]], 10,
-                                error_overrides=alone, label=f"budget|{name}|{src}")
+                                error_overrides=only_source(src), label=f"budget|{name}|{src}")
     return out
 
 
