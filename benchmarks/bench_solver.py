@@ -37,6 +37,9 @@ from firmware_ref.kernels.models import tropo_zenith_m  # noqa: E402
 from firmware_ref.kernels.normal import ACC_CONSIDER, ACC_COST, ACC_WEIGHTED, accumulate  # noqa: E402
 
 START_OFFSET_M = np.array([2000.0, -1500.0, 800.0])
+# a baseline whose fix lands farther than this from ours did not solve the same problem to the end
+# (scipy+kernel's finite differences see the kernel's single-precision residuals: 0.1-0.2 m apart)
+SAME_FIX_M = 1.0
 
 
 def noisy(cols, rng, sigma_pr=1.0, sigma_rr=0.02):
@@ -245,11 +248,18 @@ def main(argv=None) -> int:
         s.load(meas)
         t_ours, code, x_ours, iters = time_ours(s, args.repeat)
         row = f"{name:26s} {t_ours * 1e3:9.3f} {iters:3d}"
-        for make in (numpy_residuals, kernel_residuals):
+        apart = []
+        for label, make in (("scipy+numpy", numpy_residuals), ("scipy+kernel", kernel_residuals)):
             t_sp, res = time_scipy(s, make, max(1, args.repeat // 4), meas)
             dpos = np.linalg.norm(x_ours[:3] - res.x[:3])
             row += f" | {t_sp * 1e3:12.2f} {t_sp / t_ours:5.0f}x {dpos:8.1e}"
+            if dpos > SAME_FIX_M:
+                apart.append(label)
         print(row + f"   (status {code})")
+        if apart:
+            # a ratio against a solve that stopped elsewhere times a different amount of work
+            print(f"  {name}: {' and '.join(apart)} stopped more than {SAME_FIX_M:g} m from this solver's fix: "
+                  "that ratio does not compare the same solve")
     print(f"{'case':26s} {'cold start':>10s} {'edge':>8s}   (cold start in ms, default settings; "
           "SspSolver.solve() less the kernel, in us)")
     for name, meas in cases(np.random.default_rng(5)).items():
