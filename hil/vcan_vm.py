@@ -141,6 +141,7 @@ class VmRun:
     def __init__(self, proc: subprocess.Popen, args: list[str], kernel: str, script_dir: str):
         self.proc, self.args, self.kernel, self._script_dir = proc, args, kernel, script_dir
         self._t0 = time.monotonic()
+        self._collected = False    # its output read to the end (by wait or kill)
 
     def wait(self, timeout_s: float) -> VmResult:
         """The command's result; subprocess.TimeoutExpired (the VM killed) when it runs past ``timeout_s``
@@ -148,6 +149,7 @@ class VmRun:
         left = max(0.0, timeout_s - (time.monotonic() - self._t0))
         try:
             out, err = self.proc.communicate(timeout=left)
+            self._collected = True
         except subprocess.TimeoutExpired:
             out, err = self.kill()
             raise subprocess.TimeoutExpired(self.args, timeout_s, output=out, stderr=err) from None
@@ -156,10 +158,14 @@ class VmRun:
         return VmResult(self.proc.returncode, out, err, time.monotonic() - self._t0, self.kernel)
 
     def kill(self) -> tuple[str, str]:
-        """End vng and the qemu it started (their own process group, nothing else); their output so far."""
+        """End vng and the qemu it started (their own process group, nothing else); their output so
+        far ("" once wait has read it)."""
+        if self._collected:
+            return "", ""
         if self.proc.poll() is None:
             os.killpg(self.proc.pid, signal.SIGKILL)
         out, err = self.proc.communicate(timeout=30)
+        self._collected = True
         shutil.rmtree(self._script_dir, ignore_errors=True)
         return out, err
 

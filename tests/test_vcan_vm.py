@@ -64,3 +64,25 @@ def test_guest_script_brings_up_vcan_then_runs_the_command_in_the_project():
     lines = s.splitlines()
     assert lines[0] == "set -e" and "ip link set vcan0 mtu 72" in lines[1] and lines[2] == "set +e"
     assert "cd '/work/x y'" in s and "export X='1 2'" in s and lines[-1] == "python -m pytest 'a b'"
+
+
+def test_a_vm_run_is_waited_for_or_killed_by_its_own_process_group(tmp_path):
+    """VmRun on stand-in processes (no VM): wait returns the result and a later kill is a no-op;
+    a run past its time is killed with its group and raises; a kill ends a running one."""
+    def start(cmd):
+        d = tmp_path / f"script{len(list(tmp_path.iterdir()))}"
+        d.mkdir()
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        return vcan_vm.VmRun(proc, cmd, "stand-in", str(d)), d
+
+    run, d = start(["sh", "-c", "echo up; exit 3"])
+    r = run.wait(30)
+    assert (r.returncode, r.stdout, r.kernel) == (3, "up\n", "stand-in") and not d.exists()
+    assert run.kill() == ("", "")
+    run, _ = start(["sh", "-c", "sleep 60 & wait"])
+    with pytest.raises(subprocess.TimeoutExpired):
+        run.wait(0.5)
+    assert run.proc.poll() is not None
+    run, _ = start(["sleep", "60"])
+    run.kill()
+    assert run.proc.returncode == -9
