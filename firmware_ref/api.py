@@ -146,6 +146,10 @@ class Solution:
                                                # ionosphere's shape whitened out (= chi2 when off)
     chi2_test_passed: bool | None = None
     horizontal_error_bound_m: float | None = None
+    # whether the bound's covariance carries the receiver clock's wander within each pass
+    # (consider_clock, the oscillator stated); without it a wandering clock can take the error past
+    # the bound (iov-outdoor: 1 of 100 fixes, Table 4)
+    bound_covers_clock: bool | None = None
     weak_geometry: bool | None = None          # the formal sigma is unreliable (thin error ellipse)
     init_rejected: bool = False                # the given start's fit failed; this is the cold start's
     excluded_pr_rows: list[int] = field(default_factory=list)   # fault detection's exclusions
@@ -189,6 +193,7 @@ class Solution:
             "integrity": {"chi2_test": f(self.chi2_test), "chi2_threshold": f(self.chi2_threshold),
                           "chi2_test_passed": self.chi2_test_passed,
                           "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
+                          "bound_covers_clock": self.bound_covers_clock,
                           "weak_geometry": self.weak_geometry, "init_rejected": self.init_rejected,
                           "n_excluded": self.n_rejected,
                           "excluded_pr_rows": self.excluded_pr_rows, "excluded_rr_rows": self.excluded_rr_rows},
@@ -567,6 +572,7 @@ class SspSolver:
             chi2_test=float(v.chi2_test[0]) if ok else None,
             chi2_test_passed=not (integrity & 1) if ok else None,
             horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
+            bound_covers_clock=bool(self.st["consider_clock"]) if ok else None,
             weak_geometry=bool(integrity & 2) if ok else None,
             n_iono_free=n_iono_free,
             n_unpaired=int(np.count_nonzero(flags & wsp.UNPAIRED)),

@@ -225,8 +225,9 @@ def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
     out.append(f"integrity   chi2 test {'passed' if sol.chi2_test_passed else 'FAILED'} "
                f"({sol.chi2_test:.1f}{whitened}, threshold {sol.chi2_threshold:.1f}), "
                f"{sol.n_rejected} excluded, horizontal error bound "
-               f"{sol.horizontal_error_bound_m:.1f} m" + (", WEAK GEOMETRY: the formal sigma is unreliable"
-                                                         if sol.weak_geometry else ""))
+               f"{sol.horizontal_error_bound_m:.1f} m"
+               + ("" if sol.bound_covers_clock else " (without the clock's wander: --clock-q states the oscillator)")
+               + (", WEAK GEOMETRY: the formal sigma is unreliable" if sol.weak_geometry else ""))
     if truth and "ecef_m" in truth:
         e, n, u = enu_error(sol.ecef_m, truth["ecef_m"])
         out.append(f"truth       east {e:.2f} m, north {n:.2f} m, up {u:.2f} m; horizontal "

@@ -37,6 +37,25 @@ def test_ssp_solve_json_follows_the_schema(tmp_path):
     assert out["status"] == "converged" and len(out["ecef_m"]) == 3
 
 
+def test_the_solution_says_whether_its_error_bound_carries_the_clock_s_wander(capsys):
+    """integrity.bound_covers_clock: false by default (no oscillator stated: the bound leaves the
+    clock's wander out, and the report says so), true with --clock-q; the bound grows with it."""
+    from firmware_ref import cli as ssp_solve
+
+    log = str(ROOT / "examples" / "iov-outdoor.csv")
+    got = {}
+    for extra in ([], ["--clock-q", "3.6e-7,7.1e-8"]):
+        ssp_solve.main([log, "--json", *extra])
+        got[bool(extra)] = json.loads(capsys.readouterr().out)
+        validate(got[bool(extra)])
+        ssp_solve.main([log, *extra])
+        report = capsys.readouterr().out
+        assert ("without the clock's wander" in report) != bool(extra), report
+    assert got[False]["integrity"]["bound_covers_clock"] is False
+    assert got[True]["integrity"]["bound_covers_clock"] is True
+    assert got[True]["integrity"]["horizontal_error_bound_m"] > got[False]["integrity"]["horizontal_error_bound_m"]
+
+
 def test_the_node_and_the_stream_print_the_same_object(session):
     with virtual_node("schema") as (node, host_bus, col):
         stream(host_bus, session.meas, fd=True, speed=0.0)

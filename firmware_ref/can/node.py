@@ -123,6 +123,7 @@ class NodeSolution:
     init_rejected: bool = False
     n_excluded: int = 0
     hor_error_bound_m: float | None = None
+    bound_covers_clock: bool | None = None   # Solution's: the oscillator stated (CONSIDER_CLOCK)
 
     def to_json_dict(self) -> dict:
         """The solution object of docs/solution.schema.json (ssp-solve --json's names), with the
@@ -138,7 +139,7 @@ class NodeSolution:
             "integrity": None if not ok else {
                 "chi2_test_passed": self.chi2_pass, "weak_geometry": self.weak_geometry,
                 "init_rejected": self.init_rejected, "n_excluded": self.n_excluded,
-                "horizontal_error_bound_m": self.hor_error_bound_m},
+                "horizontal_error_bound_m": self.hor_error_bound_m, "bound_covers_clock": self.bound_covers_clock},
             "latency_ms": self.latency_ms, "rows": self.n_rows, "workspace_bytes": self.workspace_bytes,
         }
 
@@ -507,7 +508,8 @@ class ReferenceNode(can.Listener):
                           sol.sigma_h_m, sol.sigma_v_m, sol.clocks, latency, self.solver.workspace_bytes,
                           int(ws.n_meas), chi2_pass=bool(ok and sol.chi2_test_passed),
                           weak_geometry=bool(ok and sol.weak_geometry), init_rejected=sol.init_rejected,
-                          n_excluded=sol.n_rejected, hor_error_bound_m=sol.horizontal_error_bound_m)
+                          n_excluded=sol.n_rejected, hor_error_bound_m=sol.horizontal_error_bound_m,
+                          bound_covers_clock=sol.bound_covers_clock)
         self.solutions.append(ns)
         if self.bus is not None:
             for arb, data in self.solution_frames(ns):
