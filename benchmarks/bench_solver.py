@@ -181,7 +181,7 @@ def time_scipy(s: SspSolver, make_residuals, repeat: int, meas):
 
 def time_cold_and_edge(meas, repeat: int):
     """A cold start (default settings: the scan, every candidate, the robust stages), and the
-    Python edge of SspSolver.solve(): its time less the kernel's, from the same start, with the
+    Python edge of SspSolver.solve(): everything but the kernel call, from the same start, with the
     benchmark's own noise as the fixed sigmas (so that the start's fit passes its chi-square test
     and no cold start follows)."""
     s = SspSolver(use_tropo=1)
@@ -196,11 +196,17 @@ def time_cold_and_edge(meas, repeat: int):
         e.ws.x[:3] = start
         return kern.solve_init(e.ws, e.st)
 
-    kernel_only()
+    code = kernel_only()
     e.solve(start)
-    t_kernel = best_time(kernel_only, repeat)
-    t_api = best_time(lambda: e.solve(start), repeat)
-    return t_cold, t_api - t_kernel, int(s.ws.status)
+    # the edge alone: solve() with its kernel call answered by the kernel's last status (an
+    # instance attribute shadows the method), so the figure is not the difference of two timings
+    # ~1 ms each, whose noise here is larger than the edge
+    e._solve_once = lambda _init: code
+    try:
+        t_edge = best_time(lambda: e.solve(start), repeat)
+    finally:
+        del e._solve_once
+    return t_cold, t_edge, int(s.ws.status)
 
 
 @numba.njit(error_model="numpy")
