@@ -224,6 +224,36 @@ def test_the_receiver_states_its_oscillator_to_both_nodes_alike(lib):
     assert abs(ref_sol["POS_X"] - plain["POS_X"]) < 1e-3
 
 
+def test_the_models_error_sizes_travel_in_ctrl_consider_to_both_nodes_alike(lib):
+    """CTRL_CONSIDER (the troposphere's, ionosphere's and ephemeris's error sizes, the ionosphere's
+    shape): both nodes apply it as the offline solver's settings (the same sigma_h and error bound
+    as SspSolver with those settings, a larger bound than the defaults', the same fix); a frame
+    with a shape time below its range or an ephemeris error above its range is refused whole."""
+    meas = emulate(scenario("iov-outdoor-typical"), 1).meas
+    sizes = {"TROPO_REL": 0.05, "IONO_REL": 1.0, "EPH": 2.0, "SHAPE_REL": 0.2, "SHAPE_TC": 10.0}
+    good = ctrl_msg("CTRL_CONSIDER", sizes)
+    short_tc = bytearray(good.data)
+    short_tc[6] &= 0x03                     # SHAPE_TC (bits 50-63) 0 s, below 0.1 s
+    short_tc[7] = 0
+    far_eph = bytearray(ctrl_msg("CTRL_CONSIDER", {**sizes, "EPH": 0.0}).data)
+    far_eph[3] = 0xFF                       # EPH (bits 24-37) 1638.3 m, above 1000 m
+    far_eph[4] |= 0x3F
+    bad = [can.Message(arbitration_id=codec.ID_CTRL_CONSIDER, data=bytes(d), is_extended_id=False)
+           for d in (short_tc, far_eph)]
+    ref, ref_sol, cnode, c_sol = run_both(lib, meas, False, extra=[good, *bad])
+    assert cnode.counters()["frames_control_rejected"] == 2 == ref.counters.frames_control_rejected
+    assert ref.solver.st.consider_iono_shape_tc_s == 10.0 and ref.solver.st.consider_eph_m == pytest.approx(2.0)
+    assert_same(ref, ref_sol, cnode, c_sol)
+    offline = SspSolver(consider_tropo_rel=0.05, consider_iono_rel=1.0, consider_eph_m=2.0,
+                        consider_iono_shape_rel=0.2, consider_iono_shape_tc_s=10.0)
+    offline.load(meas)
+    want = offline.solve()
+    assert ref_sol["SIGMA_H"] == pytest.approx(want.sigma_h_m, rel=1e-3)
+    assert ref_sol["HEB"] == pytest.approx(want.horizontal_error_bound_m, rel=1e-3)
+    plain = run_both(lib, meas, False)[1]
+    assert ref_sol["HEB"] > plain["HEB"] and abs(ref_sol["POS_X"] - plain["POS_X"]) < 1e-3
+
+
 def test_the_clock_prior_over_the_bus_is_the_offline_one(lib):
     """Two passes of one receiver (standard OCXO): CTRL_CLOCK, CTRL_SETTINGS's CLOCK_PRIOR and each
     pass's CTRL_CLK_ADJ give both nodes the fix of an offline solve with the prior and the log's

@@ -45,6 +45,9 @@ REORDER_DEPTH = 16       # complete groups held back to restore time order
 SEQ_MOD = 256
 
 
+# CTRL_CONSIDER's signals and the settings they carry
+CONSIDER_SIGNALS = {"TROPO_REL": "consider_tropo_rel", "IONO_REL": "consider_iono_rel", "EPH": "consider_eph_m",
+                    "SHAPE_REL": "consider_iono_shape_rel", "SHAPE_TC": "consider_iono_shape_tc_s"}
 AUTONOMOUS_SOLVE_ID = 0   # SOLVE_ID of a solve the node made by itself; requests use 1-255
 CLOCK_ADJUST_MAX_MS = LIMITS["clk_adj_ms"]   # CTRL_CLK_ADJ's range: the log's own
 
@@ -275,6 +278,8 @@ class ReferenceNode(can.Listener):
             self._ionosphere(v)
         elif fid == codec.ID_CTRL_CLOCK:
             self._clock(v)
+        elif fid == codec.ID_CTRL_CONSIDER:
+            self._apply("CTRL_CONSIDER", {setting: float(v[signal]) for signal, setting in CONSIDER_SIGNALS.items()})
         elif fid == codec.ID_CTRL_CLK_ADJ:
             adj = int(v["ADJ_MS"])
             if abs(adj) > CLOCK_ADJUST_MAX_MS:

@@ -670,6 +670,22 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         n->clk_adj_ms[v.pass & 15] = adj;
         return 1;
     }
+    if (fid == SSP_DBC_CTRL_CONSIDER_FRAME_ID) {
+        /* CTRL_CONSIDER: what the covariance and the tests assume of the models' errors, through
+           the settings' range check, or nothing (node.py CONSIDER_SIGNALS) */
+        struct ssp_dbc_ctrl_consider_t v;
+        ssp_settings_t st = n->st;
+        ssp_dbc_ctrl_consider_unpack(&v, data, SSP_DBC_CTRL_CONSIDER_LENGTH);
+        st.consider_tropo_rel = ssp_dbc_ctrl_consider_tropo_rel_decode(v.tropo_rel);
+        st.consider_iono_rel = ssp_dbc_ctrl_consider_iono_rel_decode(v.iono_rel);
+        st.consider_eph_m = ssp_dbc_ctrl_consider_eph_decode(v.eph);
+        st.consider_iono_shape_rel = ssp_dbc_ctrl_consider_shape_rel_decode(v.shape_rel);
+        st.consider_iono_shape_tc_s = ssp_dbc_ctrl_consider_shape_tc_decode(v.shape_tc);
+        if (!ssp_settings_in_range(&st))
+            return 0;
+        n->st = st;
+        return 1;
+    }
     if (fid == SSP_DBC_CTRL_CLOCK_FRAME_ID) {
         /* CTRL_CLOCK: the receiver's oscillator, through the settings' range check, or nothing */
         struct ssp_dbc_ctrl_clock_t v;
@@ -717,6 +733,7 @@ static size_t expected_length(uint32_t id)
     case SSP_DBC_CTRL_ION_FRAME_ID: return SSP_DBC_CTRL_ION_LENGTH;
     case SSP_DBC_CTRL_CLOCK_FRAME_ID: return SSP_DBC_CTRL_CLOCK_LENGTH;
     case SSP_DBC_CTRL_CLK_ADJ_FRAME_ID: return SSP_DBC_CTRL_CLK_ADJ_LENGTH;
+    case SSP_DBC_CTRL_CONSIDER_FRAME_ID: return SSP_DBC_CTRL_CONSIDER_LENGTH;
     case SSP_DBC_MEAS_C_FRAME_ID: return SSP_DBC_MEAS_C_LENGTH;
     case SSP_DBC_MEAS_FD_FRAME_ID: return SSP_DBC_MEAS_FD_LENGTH;
     case SSP_DBC_EPH_C_FRAME_ID: return SSP_DBC_EPH_C_LENGTH;
@@ -772,7 +789,7 @@ void node_frame(node_t *n, uint32_t id, int is_special, const uint8_t *data, siz
         }
         n->c.frames_ephemeris += 1;
         segment_frame(n, id, count, mux, seq, data, len);
-    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_CLK_ADJ_FRAME_ID) {
+    } else if (id >= SSP_DBC_CTRL_RESET_FRAME_ID && id <= SSP_DBC_CTRL_CONSIDER_FRAME_ID) {
         if (control(n, id, data))
             n->c.frames_control += 1;
         else
