@@ -582,6 +582,15 @@ static void segment_frame(node_t *n, uint32_t fid, int count, int mux, int seq, 
 /* ---- control frames ---------------------------------------------------------------------- */
 
 /* 1 applied, 0 refused (counted by the caller) */
+/* a control frame's settings, applied only when every one is in its range (the whole frame or nothing) */
+static int apply_settings(node_t *n, const ssp_settings_t *st)
+{
+    if (!ssp_settings_in_range(st))
+        return 0;
+    n->st = *st;
+    return 1;
+}
+
 static int control(node_t *n, uint32_t fid, const uint8_t *data)
 {
     if (fid == SSP_DBC_CTRL_SOLVE_FRAME_ID) {
@@ -681,10 +690,7 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         st.consider_eph_m = ssp_dbc_ctrl_consider_eph_decode(v.eph);
         st.consider_iono_shape_rel = ssp_dbc_ctrl_consider_shape_rel_decode(v.shape_rel);
         st.consider_iono_shape_tc_s = ssp_dbc_ctrl_consider_shape_tc_decode(v.shape_tc);
-        if (!ssp_settings_in_range(&st))
-            return 0;
-        n->st = st;
-        return 1;
+        return apply_settings(n, &st);
     }
     if (fid == SSP_DBC_CTRL_CLOCK_FRAME_ID) {
         /* CTRL_CLOCK: the receiver's oscillator, through the settings' range check, or nothing */
@@ -693,10 +699,7 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         ssp_dbc_ctrl_clock_unpack(&v, data, SSP_DBC_CTRL_CLOCK_LENGTH);
         st.clock_q_white_m2ps = ssp_dbc_ctrl_clock_q_white_decode(v.q_white);
         st.clock_q_rw_m2ps3 = ssp_dbc_ctrl_clock_q_rw_decode(v.q_rw);
-        if (!ssp_settings_in_range(&st))
-            return 0;
-        n->st = st;
-        return 1;
+        return apply_settings(n, &st);
     }
     {
         /* CTRL_SETTINGS: the whole frame through the settings' range check, or nothing of it */
