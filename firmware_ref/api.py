@@ -522,14 +522,14 @@ class SspSolver:
         estimate = ns == sizes.n_state(n_pass, True) and n_pass > 0
         cov = v.cov[:ns, :ns].copy() if ok else None
         # a pass's scale the kernel pinned (iono_scale_pinned) has a zero covariance row: not reported
-        var = [cov[k, k] if ok and estimate else 0.0 for k in (sizes.iono_index(n_pass, p) for p in range(n_pass))]
-        clocks = [PassClock(pass_id=pid,
-                            bias_m=x[sizes.bias_index(p)] if ok and not bias_pinned[p] else None,
-                            drift_mps=x[sizes.drift_index(p)] if ok else None,
-                            bias_pinned=bool(bias_pinned[p]), t0_s=t0[p],
-                            iono_scale=x[sizes.iono_index(n_pass, p)] if var[p] > 0.0 else None,
-                            iono_scale_sigma=math.sqrt(var[p]) if var[p] > 0.0 else None)
-                  for p, pid in enumerate(self._pass_ids)]
+        diag = cov.diagonal().tolist() if ok and estimate else None
+        clocks = []
+        for p, pid in enumerate(self._pass_ids):   # positional: PassClock's field order
+            k = sizes.iono_index(n_pass, p)
+            var = diag[k] if diag is not None else 0.0
+            clocks.append(PassClock(pid, x[sizes.bias_index(p)] if ok and not bias_pinned[p] else None,
+                                    x[sizes.drift_index(p)] if ok else None, bool(bias_pinned[p]), t0[p],
+                                    x[k] if var > 0.0 else None, math.sqrt(var) if var > 0.0 else None))
         flags = v.meas_flags[:int(v.n_meas[0])]
         n_excluded = int(v.n_excluded[0])
         if ok:
@@ -545,7 +545,11 @@ class SspSolver:
         integrity = int(v.integrity_flags[0])
         ambiguous = status == Status.AMBIGUOUS
         excluded = np.flatnonzero(flags & (wsp.EXCL_PR | wsp.EXCL_RR)).tolist() if n_excluded else []
-        n_iono_free = int(np.count_nonzero(v.carrier_pair_hz[v.meas_carrier[: flags.size]] > 0.0))
+        # rows of a carrier paired into ionosphere-free rows, and single-carrier rows left unpaired:
+        # none unless some carrier is paired (the row scans cost ~6 us of the edge)
+        paired = max(v.carrier_pair_hz.tolist()) > 0.0   # a few carriers: cheaper than a numpy reduction
+        n_iono_free = int(np.count_nonzero(v.carrier_pair_hz[v.meas_carrier[: flags.size]] > 0.0)) if paired else 0
+        n_unpaired = int(np.count_nonzero(flags & wsp.UNPAIRED)) if paired else 0
         return Solution(
             status=status,
             iterations=int(v.iterations[0]),
@@ -575,7 +579,7 @@ class SspSolver:
             bound_covers_clock=bool(self.st["consider_clock"]) if ok else None,
             weak_geometry=bool(integrity & 2) if ok else None,
             n_iono_free=n_iono_free,
-            n_unpaired=int(np.count_nonzero(flags & wsp.UNPAIRED)),
+            n_unpaired=n_unpaired,
             excluded_pr_rows=[i for i in excluded if flags[i] & wsp.EXCL_PR],
             excluded_rr_rows=[i for i in excluded if flags[i] & wsp.EXCL_RR],
             init_rejected=bool(v.init_rejected[0]),
