@@ -37,8 +37,8 @@ BUDGET_TABLE = os.environ.get("SSP_BUDGET_TABLE", "iov-outdoor")
 SEED = 1
 # under QEMU's emulated CPU a Python process takes 10-20 s to import numpy, numba and python-can
 PROCESS_TIMEOUT_S = 600
-# a solution's wait: under the emulated CPU, beside the rest of the suite on a loaded CI machine,
-# the node took over 120 s (2026-12-19) to take 1853 frames and solve
+# a solution's wait under the emulated CPU, beside the rest of the suite: generous (the 120 s
+# that ran out in CI on 2026-12-19 was the idle-solve race of start_node, not the node's speed)
 SOLUTION_WAIT_S = 480
 
 _sysfs = Path("/sys/class/net") / CHANNEL
