@@ -51,10 +51,10 @@ def lib(tmp_path_factory):
 class CNode:
     """The C node core behind a python-can-like send(): the frames it answers with, collected."""
 
-    def __init__(self, lib, fd):
+    def __init__(self, lib, fd, idle_solve_ms=500):
         self.lib, self.sent = lib, []
         self._cb = FRAME_FN(lambda fid, data, n: self.sent.append((fid, bytes(data[:n]))))
-        lib.host_node_init(int(fd), 500, self._cb)
+        lib.host_node_init(int(fd), idle_solve_ms, self._cb)
 
     def send(self, msg: can.Message):   # as a bus: host_tools.canbus.stream sends to it
         self.frame(msg)
@@ -133,8 +133,7 @@ def test_c_node_solves_when_idle_only_with_a_positive_idle_time(lib):
     """As the reference node: idle_solve_ms N solves once the bus has been quiet N ms, 0 never."""
     meas = emulate(scenario("iov-outdoor"), 1).meas.select(np.arange(60))
     for idle_ms, expect_answer in ((500, True), (0, False)):
-        cnode = CNode(lib, True)
-        lib.host_node_init(1, idle_ms, cnode._cb)
+        cnode = CNode(lib, True, idle_ms)
         stream(cnode, meas, fd=True)
         lib.host_node_poll(10_000)
         assert (solution(cnode.sent, 0) is not None) == expect_answer, idle_ms

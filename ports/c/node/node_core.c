@@ -581,7 +581,6 @@ static void segment_frame(node_t *n, uint32_t fid, int count, int mux, int seq, 
 
 /* ---- control frames ---------------------------------------------------------------------- */
 
-/* 1 applied, 0 refused (counted by the caller) */
 /* a control frame's settings, applied only when every one is in its range (the whole frame or nothing) */
 static int apply_settings(node_t *n, const ssp_settings_t *st)
 {
@@ -591,6 +590,7 @@ static int apply_settings(node_t *n, const ssp_settings_t *st)
     return 1;
 }
 
+/* 1 applied, 0 refused (counted by the caller) */
 static int control(node_t *n, uint32_t fid, const uint8_t *data)
 {
     if (fid == SSP_DBC_CTRL_SOLVE_FRAME_ID) {
