@@ -128,6 +128,8 @@ def test_unreachable_dask_scheduler_is_a_clear_error():
     (["table3", "--set", "days=-1"], "must be at least 0"),
     (["table3", "--executor", "mpi"], "unknown executor 'mpi'"),
     (["table3", "--workers", "0"], "--workers 0: at least 1"),
+    (["table4", "--set", "cases=dual,nope"], "unknown case nope; known: all or outdoor, typical-as-given"),
+    (["table4", "--set", "cases=,"], "unknown case (none given)"),
 ])
 def test_bad_input_exits_2_with_one_line(args, msg, tmp_path):
     p = campaign_cli(*args, "--out", tmp_path / "o")
@@ -173,6 +175,19 @@ def test_every_campaign_runs_small(name, tmp_path):
         assert case["runs"] == len(mine) == 2
         assert case["chi2_failed"] == sum(r["chi2_pass"] == "False" for r in mine)
         assert case["bound_missed"] == sum(float(r["h_m"]) > float(r["bound_m"]) for r in mine)
+
+
+def test_table4_runs_the_cases_asked_for(tmp_path):
+    """--set cases runs those cases alone (the no-ionosphere reference among them), and
+    budget_seeds=0 leaves the budgets out of the chunks and the table."""
+    p = campaign_cli("table4", "--set", "seeds=1", "--set", "budget_seeds=0", "--set", "cases=no-ionosphere,dual",
+                     "--out", tmp_path, "--workers", "1", "--quiet")
+    assert p.returncode == 0, p.stderr
+    recs = list(csv.DictReader((tmp_path / "records.csv").open()))
+    assert sorted(r["label"] for r in recs) == ["iov-outdoor-dual|cold", "iov-outdoor|cold|no-ionosphere"]
+    table = (tmp_path / "table.md").read_text()
+    assert "no ionosphere at all (reference)" in table and "X1 + X5" in table
+    assert "Error budget" not in table and "indoor" not in table
 
 
 def test_exact_data_through_the_campaign_path_gives_millimetres():

@@ -95,7 +95,9 @@ def prepare(ws, st):
         n_p = ws.pass_n_pr[p] + ws.pass_n_rr[p]
         ws.pass_bias_pinned[p] = 1 if ws.pass_n_pr[p] == 0 else 0
         ws.pass_drift_pinned[p] = 1 if n_p == 0 else 0
-        clock_unknowns = 2 - ws.pass_bias_pinned[p] - ws.pass_drift_pinned[p]
+        # int(): the flags are uint8, and numpy's promotion would carry that type into the counts
+        # (NUMBA_DISABLE_JIT then overflowed at 256 observations)
+        clock_unknowns = 2 - int(ws.pass_bias_pinned[p]) - int(ws.pass_drift_pinned[p])
         if n_p > 0 and (n_p < clock_unknowns + PASS_MIN_EXTRA_OBS
                         or _single_satellite_span(ws, p) < st.pass_min_span_s):
             if st.short_pass == SHORT_PASS_PIN_DRIFT:

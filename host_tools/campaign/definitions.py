@@ -228,15 +228,21 @@ def _seeds(o: dict) -> list[int]:
     return list(range(o["seed"] * 10_000, o["seed"] * 10_000 + o["seeds"]))
 
 
-# (the paper's case, scenario, initialisation, prior offset, solver variant); the typical day's outdoor
-# cases are the same pass with the whole truth ionosphere: X1 with its broadcast set as given, X1 with
-# the set's scale estimated per pass (the default), and X1 + X5 combined
-TABLE4_CASES = [("outdoor", "iov-outdoor", "cold", 0.0, ""),
-                ("outdoor", "iov-outdoor-typical", "cold", 0.0, "set-as-given"),
-                ("outdoor", "iov-outdoor-typical", "cold", 0.0, ""),
-                ("outdoor", "iov-outdoor-dual", "cold", 0.0, ""),
-                ("indoor", "iov-indoor", "cold", 0.0, ""), ("indoor", "iov-indoor", "offset", 1000.0, "")]
-TABLE4_VARIANTS = {"": {}, "set-as-given": {"iono_estimate": 0}}   # the solver settings of each variant
+# (case id, the paper's case, scenario, initialisation, prior offset, variant); the typical day's
+# outdoor cases are the same pass with the whole truth ionosphere: X1 with its broadcast set as given,
+# X1 with the set's scale estimated per pass (the default), and X1 + X5 combined; "no-ionosphere" is
+# the outdoor pass with no ionosphere at all, which the solver is told: the fix no ionosphere model,
+# and no second carrier, can beat (the reference for the X1 + X5 row)
+TABLE4_CASES = [("outdoor", "outdoor", "iov-outdoor", "cold", 0.0, ""),
+                ("typical-as-given", "outdoor", "iov-outdoor-typical", "cold", 0.0, "set-as-given"),
+                ("typical", "outdoor", "iov-outdoor-typical", "cold", 0.0, ""),
+                ("dual", "outdoor", "iov-outdoor-dual", "cold", 0.0, ""),
+                ("no-ionosphere", "outdoor", "iov-outdoor", "cold", 0.0, "no-ionosphere"),
+                ("indoor", "indoor", "iov-indoor", "cold", 0.0, ""),
+                ("indoor-prior", "indoor", "iov-indoor", "offset", 1000.0, "")]
+# each variant's solver settings and emulator error overrides
+TABLE4_VARIANTS = {"": ({}, {}), "set-as-given": ({"iono_estimate": 0}, {}),
+                   "no-ionosphere": ({"iono_estimate": 0}, {"ionosphere": False})}
 
 
 def _table4_key(name: str, init: str, variant: str) -> str:
@@ -244,11 +250,25 @@ def _table4_key(name: str, init: str, variant: str) -> str:
 TABLE4_BUDGETS = ("iov-outdoor", "iov-outdoor-typical", "iov-outdoor-dual")   # the outdoor cases' error budgets
 
 
+def _table4_selected(o: dict) -> list[tuple]:
+    """The cases option ("all", or case ids separated by commas) as TABLE4_CASES entries."""
+    ids = [c[0] for c in TABLE4_CASES]
+    if o["cases"] == "all":
+        return list(TABLE4_CASES)
+    want = [w.strip() for w in o["cases"].split(",") if w.strip()]
+    unknown = [w for w in want if w not in ids]
+    if unknown or not want:
+        raise ValueError(f"--set cases={o['cases']!r}: unknown case {', '.join(unknown) or '(none given)'}; "
+                         f"known: all or {', '.join(ids)}")
+    return [c for c in TABLE4_CASES if c[0] in want]
+
+
 def _table4_chunks(o: dict) -> list[Chunk]:
     out = []
-    for _label, name, init, off, variant in TABLE4_CASES:
+    for _id, _label, name, init, off, variant in _table4_selected(o):
+        solver_settings, errors = TABLE4_VARIANTS[variant]
         out += _seed_chunks(f"{name}-{init}" + (f"-{variant}" if variant else ""), name, _seeds(o), 10, init=init,
-                            init_offset_m=off, solver_settings=TABLE4_VARIANTS[variant],
+                            init_offset_m=off, solver_settings=solver_settings, error_overrides=errors,
                             label=_table4_key(name, init, variant))
     # error budgets of the outdoor cases: each source alone over the first seeds (the typical day's
     # ionosphere alone is its truth with the broadcast set applied)
@@ -283,7 +303,7 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
     for r in records:
         by.setdefault(r["label"], []).append(r)
     rows, summary = [], {}
-    for label, name, init, _off, variant in TABLE4_CASES:
+    for _id, label, name, init, _off, variant in _table4_selected(o):
         key = _table4_key(name, init, variant)
         rs = by.get(key, [])
         st = _axis_stats(rs)
@@ -294,6 +314,8 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                "iov-outdoor-dual": ", typical day, X1 + X5 ionosphere-free"}.get(name, "")
         if name == "iov-outdoor-typical":
             day += " as given" if variant == "set-as-given" else ", its scale estimated per pass"
+        if variant == "no-ionosphere":
+            day = ", no ionosphere at all (reference)"
         failed, missed = _integrity_counts(rs)
         summary[key].update(chi2_failed=failed, bound_missed=missed)
         rows.append([f"{label}{day} ({init_txt})", len(rs)]
@@ -301,7 +323,7 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                        for k in ("east", "north", "up", "h", "3d")]
                     + [fmt_m(summary[key]["median_sigma_h_m"]), failed, missed])
     budgets = []
-    for name in TABLE4_BUDGETS:
+    for name in TABLE4_BUDGETS if o["budget_seeds"] > 0 else ():
         brows = []
         for src in ERROR_SOURCES:
             rs = by.get(f"budget|{name}|{src}", [])
@@ -312,9 +334,10 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
                     md_table(["source alone", "runs", "h50", "h68", "h95"], brows),
                     budget_md(scenario(name), "cold start")]
     write_summary(summary, out)
-    _scatter_plot({lab: by.get(_table4_key(name, ini, var), [])
-                   for lab, name, ini, _, var in (TABLE4_CASES[0], TABLE4_CASES[4])},
-                  out / "table4_scatter.png")
+    scatter = {lab: by[_table4_key(name, ini, var)] for _id, lab, name, ini, _, var in _table4_selected(o)
+               if _id in ("outdoor", "indoor") and _table4_key(name, ini, var) in by}
+    if scatter:
+        _scatter_plot(scatter, out / "table4_scatter.png")
     return "\n\n".join([
         f"### Table 4: Pulsar-0, one pass over Montreal, {o['seeds']} seeds",
         "Each cell: median |error| / 68th percentile |error| [m] over the seeds (the paper's single signed "
@@ -327,7 +350,7 @@ def _table4_report(records: list[dict], o: dict, out: Path) -> str:
         md_table(["case", "runs", "east", "north", "up", "horizontal", "3D", "formal sigma_h [m]", "test failed",
                   "bound missed"], rows),
         *budgets,
-        "![Table 4 scatter](table4_scatter.png)"])
+        *(["![Table 4 scatter](table4_scatter.png)"] if scatter else [])])
 
 
 def _scatter_plot(cases: dict, path: Path) -> None:
@@ -591,7 +614,10 @@ CAMPAIGNS = {c.name: c for c in (
     Campaign("table3", "paper Table 3 and Figure 1: FOC, latitudes 0/30/60, every pass alone and with the "
              "next one and two", _table3_chunks, _table3_report, TABLE3_OPTIONS),
     Campaign("table4", "paper Table 4: Pulsar-0 outdoor and indoor over seeds, with the outdoor error budget",
-             _table4_chunks, _table4_report, {**SEEDS_OPTIONS, "budget_seeds": (20, "seeds per budget source")}),
+             _table4_chunks, _table4_report,
+             {**SEEDS_OPTIONS, "budget_seeds": (20, "seeds per budget source (0: no budgets)"),
+              "cases": ("all", "the cases to run: all, or ids separated by commas ("
+                        + ", ".join(c[0] for c in TABLE4_CASES) + ")")}),
     Campaign("table5", "paper Table 5: Pulsar-0 window and stairwell passes from a prior near the user",
              _table5_chunks, _table5_report, {**SEEDS_OPTIONS, "prior_m": (1000.0, "prior offset [m]")}),
     Campaign("oscillator", "horizontal error for 1/2/3 passes against the oscillator's Allan deviation, and "
