@@ -172,7 +172,8 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
                  chi2_pass=_flag(v, "CHI2_PASS"), weak_geometry=_flag(v, "WEAK_GEOMETRY"),
                  init_rejected=_flag(v, "INIT_REJECTED"),
                  n_excluded=None if "N_EXCLUDED" not in v else int(v["N_EXCLUDED"]),
-                 horizontal_error_bound_m=None if "HEB" not in v else float(v["HEB"]))
+                 horizontal_error_bound_m=None if "HEB" not in v else float(v["HEB"]),
+                 bound_covers_clock=_flag(v, "HEB_COVERS_CLOCK"))
     stats["faults_detected"] = {"drop": int(v["GROUPS_MISSING"]), "dup": int(v["GROUPS_DUPLICATE"]),
                                 "reorder": int(v["GROUPS_OUT_OF_ORDER"]), "corrupt": int(v["GROUPS_CORRUPT"])}
     if status >= 0 and truth_ecef is not None:

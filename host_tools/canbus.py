@@ -219,7 +219,8 @@ class CollectedSolution:
             "integrity": None if "CHI2_PASS" not in v or not ok else {
                 "chi2_test_passed": bool(v["CHI2_PASS"]), "weak_geometry": bool(v["WEAK_GEOMETRY"]),
                 "init_rejected": bool(v["INIT_REJECTED"]), "n_excluded": int(v["N_EXCLUDED"]),
-                "horizontal_error_bound_m": float(v["HEB"])},
+                "horizontal_error_bound_m": float(v["HEB"]),
+                "bound_covers_clock": bool(v["HEB_COVERS_CLOCK"]) if "HEB_COVERS_CLOCK" in v else None},
             "frames": v,
         }
 

@@ -201,7 +201,8 @@ def test_c_node_refuses_hostile_frames_as_the_reference_node(lib):
 def test_the_receiver_states_its_oscillator_to_both_nodes_alike(lib):
     """CTRL_CLOCK (the oscillator's densities) and CTRL_SETTINGS's CONSIDER_CLOCK: both nodes'
     covariances then carry the clock's wander (a larger sigma_h and error bound, the same fix);
-    a negative density and the clock prior with Gauss-Newton are refused whole by both."""
+    a negative density and the clock prior with Gauss-Newton are refused whole by both; SOL_INTEGRITY's
+    HEB_COVERS_CLOCK says the bound carries the wander."""
     from host_tools.clock import clock_prior_q, oscillator
 
     meas = emulate(scenario("iov-outdoor-typical"), 1).meas
@@ -220,6 +221,8 @@ def test_the_receiver_states_its_oscillator_to_both_nodes_alike(lib):
     assert_same(ref, ref_sol, cnode, c_sol)
     plain = run_both(lib, meas, False, extra=[ctrl_msg("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 0})])[1]
     assert ref_sol["SIGMA_H"] > 1.2 * plain["SIGMA_H"] and ref_sol["HEB"] > plain["HEB"]
+    # SOL_INTEGRITY says which bound is which (assert_same: the C node's bit is the reference's)
+    assert ref_sol["HEB_COVERS_CLOCK"] == 1 and plain["HEB_COVERS_CLOCK"] == 0
     assert abs(ref_sol["POS_X"] - plain["POS_X"]) < 1e-3
 
 

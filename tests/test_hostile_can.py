@@ -152,6 +152,8 @@ def test_the_solution_frames_carry_the_integrity_outputs(session, offline):
     assert got["chi2_test_passed"] is offline.chi2_test_passed and got["weak_geometry"] == offline.weak_geometry
     assert got["n_excluded"] == offline.n_rejected and got["init_rejected"] is False
     assert abs(got["horizontal_error_bound_m"] - offline.horizontal_error_bound_m) <= 0.05
+    # no oscillator stated: the frames say the bound leaves the clock's wander out, as the offline solve
+    assert got["bound_covers_clock"] is False and offline.bound_covers_clock is False
 
 
 def test_the_harness_fails_a_failed_chi_square_test_unless_allowed(tmp_path):

@@ -549,6 +549,7 @@ class ReferenceNode(can.Listener):
         frames.append(enc("SOL_INTEGRITY", {"SOLVE_ID": ns.solve_id, "CHI2_PASS": int(ns.chi2_pass),
                                             "WEAK_GEOMETRY": int(ns.weak_geometry),
                                             "INIT_REJECTED": int(ns.init_rejected),
+                                            "HEB_COVERS_CLOCK": int(bool(ns.bound_covers_clock)),
                                             "N_EXCLUDED": min(ns.n_excluded, 65535),
                                             "HEB": min(ns.hor_error_bound_m or 0.0, 1677721.5),
                                             "FRAMES_CTRL_REJECTED": min(c.frames_control_rejected, 255)}))
