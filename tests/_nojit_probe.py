@@ -20,8 +20,8 @@ cols["pr_m"] = cols["pr_m"] + rng.normal(0.0, 2.0, cols["pr_m"].shape)
 cols["dopp_hz"] = cols["dopp_hz"] + rng.normal(0.0, 0.1, cols["dopp_hz"].shape)
 cols["cn0_dbhz"] = np.full(cols["pr_m"].shape, 44.0)
 out = {}
-# as given, and with the broadcast ionosphere model on (a typical day's Klobuchar set)
-# (plain: no ionosphere scale state, whose int32 pass count would hide the uint8 overflow above)
+# without the ionosphere scale (its int32 pass count would hide the uint8 overflow above), and with
+# the broadcast ionosphere model on (a typical day's Klobuchar set) and its scale, the default
 TYPICAL_DAY_SET = {"iono_model": 1, "iono_alpha0": 8.9e-9, "iono_alpha2": -5.9e-8, "iono_beta0": 88204.0,
                    "iono_beta2": -371889.0, "iono_tod0_s": 64800.0}
 for name, extra in (("plain", {"iono_estimate": 0}), ("iono", TYPICAL_DAY_SET)):
