@@ -60,19 +60,24 @@ def cases(rng):
     return {"single pass, 600 epochs": stack(single), "three passes, 430 epochs": stack(*parts)}
 
 
-def best_time(fn, repeat: int, rounds: int = 5) -> float:
-    """Seconds per call, the best of ``rounds`` batches of ``repeat`` calls: the least disturbed
-    estimate on a shared machine (both solvers are timed the same way)."""
-    best = float("inf")
+def interleaved_best(calls: dict, rounds: int = 5) -> dict:
+    """Seconds per call of each entry of ``calls`` (name -> (fn, repeat)): the best of ``rounds``
+    batches, the least disturbed estimate on a shared machine (every solver timed the same way).
+    Within a round the entries' batches are taken in turn, so that a slow stretch of the machine
+    touches all of them alike and their ratio holds (timed one solver after the other, the ratio
+    moved 38x -> 70x between runs a minute apart: scipy's own time 23 -> 43 ms)."""
+    best = {name: float("inf") for name in calls}
     for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(repeat):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / repeat)
+        for name, (fn, repeat) in calls.items():
+            t0 = time.perf_counter()
+            for _ in range(repeat):
+                fn()
+            best[name] = min(best[name], (time.perf_counter() - t0) / repeat)
     return best
 
 
-def time_ours(s: SspSolver, repeat: int):
+def ours_once(s: SspSolver):
+    """One warm solve of ours from the benchmark's start, as a callable."""
     start = USER_ECEF + START_OFFSET_M
     ws, st = s.ws, s.st
 
@@ -80,10 +85,7 @@ def time_ours(s: SspSolver, repeat: int):
         ws.x[:3] = start
         return kern.solve_from(ws, st)
 
-    once()                            # compiled already by the edge; warm caches
-    dt = best_time(once, repeat)
-    code = once()
-    return dt, code, ws.x[: ws.n_state].copy(), int(ws.iterations)
+    return once
 
 
 def row_sigmas(ws, st):
@@ -163,20 +165,20 @@ def kernel_residuals(ws, st, _meas):
     return residuals
 
 
-def time_scipy(s: SspSolver, make_residuals, repeat: int, meas):
+def scipy_once(s: SspSolver, make_residuals, meas):
+    """One scipy least_squares solve of the same problem from the same start (the position offset,
+    the clocks initialised the way the solver does it), as a callable."""
     ws, st = s.ws, s.st
-    ns = int(ws.n_state)
-    # the same start: position offset, clocks initialised the way the solver does it
     ws.x[:3] = USER_ECEF + START_OFFSET_M
     kern.prepare(ws, st)
     kern.init_clocks(ws, st)
-    x0 = ws.x[:ns].copy()
+    x0 = ws.x[: int(ws.n_state)].copy()
     fun = make_residuals(ws, st, meas)
+
     def once():
         return least_squares(fun, x0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
 
-    res = once()
-    return best_time(once, repeat), res
+    return once
 
 
 def time_cold_and_edge(meas, repeat: int):
@@ -187,7 +189,7 @@ def time_cold_and_edge(meas, repeat: int):
     s = SspSolver(use_tropo=1)
     s.load(meas)
     kern.solve_cold(s.ws, s.st)
-    t_cold = best_time(lambda: kern.solve_cold(s.ws, s.st), max(1, repeat // 4))
+    t_cold = interleaved_best({"cold": (lambda: kern.solve_cold(s.ws, s.st), max(1, repeat // 4))})["cold"]
     e = SspSolver(use_tropo=1, weight_mode=0, sigma_pr_m=1.0, sigma_rr_mps=0.02)
     e.load(meas)
     start = USER_ECEF + START_OFFSET_M
@@ -203,7 +205,7 @@ def time_cold_and_edge(meas, repeat: int):
     # ~1 ms each, whose noise here is larger than the edge
     e._solve_once = lambda _init: code
     try:
-        t_edge = best_time(lambda: e.solve(start), repeat)
+        t_edge = interleaved_best({"edge": (lambda: e.solve(start), repeat)})["edge"]
     finally:
         del e._solve_once
     return t_cold, t_edge, int(s.ws.status)
@@ -234,7 +236,8 @@ def ns_per_row(meas, repeat: int, **settings) -> list[float]:
     out = []
     for _name, mode in PASS_KINDS:
         _passes(s.ws, s.st, mode, 1)
-        out.append(best_time(lambda m=mode: _passes(s.ws, s.st, m, 10 * repeat), 1) / (10 * repeat) / n * 1e9)
+        t = interleaved_best({"pass": (lambda m=mode: _passes(s.ws, s.st, m, 10 * repeat), 1)})["pass"]
+        out.append(t / (10 * repeat) / n * 1e9)
     return out
 
 
@@ -252,13 +255,19 @@ def main(argv=None) -> int:
         # baseline's model (no ionosphere: its scale, estimated by default, off)
         s = SspSolver(use_tropo=1, fde=0, reweight=0, iono_estimate=0)
         s.load(meas)
-        t_ours, code, x_ours, iters = time_ours(s, args.repeat)
-        row = f"{name:26s} {t_ours * 1e3:9.3f} {iters:3d}"
+        baselines = {"scipy+numpy": scipy_once(s, numpy_residuals, meas),
+                     "scipy+kernel": scipy_once(s, kernel_residuals, meas)}
+        ours = ours_once(s)
+        code = ours()                  # compiled already by the edge; warm caches
+        x_ours, iters = s.ws.x[: s.ws.n_state].copy(), int(s.ws.iterations)
+        fixes = {label: once().x for label, once in baselines.items()}
+        calls = {"ours": (ours, args.repeat), **{k: (f, max(1, args.repeat // 4)) for k, f in baselines.items()}}
+        t = interleaved_best(calls)
+        row = f"{name:26s} {t['ours'] * 1e3:9.3f} {iters:3d}"
         apart = []
-        for label, make in (("scipy+numpy", numpy_residuals), ("scipy+kernel", kernel_residuals)):
-            t_sp, res = time_scipy(s, make, max(1, args.repeat // 4), meas)
-            dpos = np.linalg.norm(x_ours[:3] - res.x[:3])
-            row += f" | {t_sp * 1e3:12.2f} {t_sp / t_ours:5.0f}x {dpos:8.1e}"
+        for label in baselines:
+            dpos = np.linalg.norm(x_ours[:3] - fixes[label][:3])
+            row += f" | {t[label] * 1e3:12.2f} {t[label] / t['ours']:5.0f}x {dpos:8.1e}"
             if dpos > SAME_FIX_M:
                 apart.append(label)
         print(row + f"   (status {code})")
