@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
@@ -86,12 +87,24 @@ def ionosphere_delay_m(lat_deg, lon_deg, az_rad, sin_el, t_s, atm: Atmosphere):
     return IONO_K * atm.vtec_tecu * TECU * below / atm.freq_hz**2 * obliq
 
 
+@numba.njit(cache=True)
+def _mapping(sin_el):
+    """The solver's troposphere mapping (models.tropo_mapping) at each elevation, in compiled code:
+    the same values as a call a sample from Python, which cost ~10 % of an emulation."""
+    out = np.empty(sin_el.shape[0])
+    for k in range(sin_el.shape[0]):
+        out[k] = tropo_mapping(sin_el[k])[0]
+    return out
+
+
 def _light_time(orbit, user_ecef: np.ndarray, t_rx: np.ndarray):
     r_i = ecef_to_eci_position(np.asarray(user_ecef, float), t_rx)
     tau = np.zeros_like(t_rx)
     for _ in range(LIGHT_TIME_ITER):
-        s_i, _v = orbit.eci(t_rx - tau)
-        tau = np.linalg.norm(s_i - r_i, axis=-1) / C_MPS
+        new = np.linalg.norm(orbit.eci_position(t_rx - tau) - r_i, axis=-1) / C_MPS
+        if np.array_equal(new, tau):
+            break   # an exact fixed point (4-5 iterations): every further one would repeat it
+        tau = new
     return tau, r_i
 
 
@@ -99,8 +112,7 @@ def _paths(orbit, user_ecef, t_rx, atm: Atmosphere):
     """(geometric range, troposphere, ionosphere, elevation, light time) at receive times t_rx."""
     tau, r_i = _light_time(orbit, user_ecef, t_rx)
     rng = C_MPS * tau
-    s_i, _ = orbit.eci(t_rx - tau)
-    los_i = s_i - r_i
+    los_i = orbit.eci_position(t_rx - tau) - r_i
     # line of sight in the receive-time ECEF frame
     th = OMEGA_E_RADPS * t_rx
     c, s = np.cos(th), np.sin(th)
@@ -113,7 +125,7 @@ def _paths(orbit, user_ecef, t_rx, atm: Atmosphere):
     az = np.arctan2(los_e @ east, los_e @ north)
     if atm.tropo_scale != 0.0:
         zen = atm.tropo_scale * tropo_zenith_m(lat, h)
-        trop = np.array([zen * tropo_mapping(v)[0] for v in sin_el])
+        trop = zen * _mapping(sin_el)
     else:
         trop = np.zeros_like(rng)
     iono = ionosphere_delay_m(math.degrees(lat), math.degrees(lon), az, sin_el, t_rx, atm)

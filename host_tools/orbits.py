@@ -48,17 +48,28 @@ class CircularOrbit:
         m_dot = n * (1.0 + 0.5 * k * (3.0 * ci * ci - 1.0))
         return raan_dot, argp_dot + m_dot
 
-    def eci(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Position [m] and velocity [m/s] in the inertial frame, shape (n, 3)."""
+    def _angles(self, t_s):
+        """cos and sin of the argument of latitude and of the node at t_s, and of the inclination."""
         t = np.asarray(t_s, dtype=float)
         raan_dot, u_dot = self._rates()
         raan = self.raan_rad + raan_dot * t
         u = self.arg_lat_rad + u_dot * t
-        cu, su = np.cos(u), np.sin(u)
-        co, so = np.cos(raan), np.sin(raan)
-        ci, si = math.cos(self.inc_rad), math.sin(self.inc_rad)
+        return np.cos(u), np.sin(u), np.cos(raan), np.sin(raan), math.cos(self.inc_rad), math.sin(self.inc_rad)
+
+    def eci_position(self, t_s: np.ndarray) -> np.ndarray:
+        """Position [m] in the inertial frame, shape (n, 3): eci's, without the velocity (the light
+        time iterates on the position alone)."""
+        return self._position(*self._angles(t_s))
+
+    def _position(self, cu, su, co, so, ci, si) -> np.ndarray:
+        return self.a_m * np.stack([co * cu - so * su * ci, so * cu + co * su * ci, su * si], axis=-1)
+
+    def eci(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position [m] and velocity [m/s] in the inertial frame, shape (n, 3)."""
+        raan_dot, u_dot = self._rates()
+        cu, su, co, so, ci, si = self._angles(t_s)
         a = self.a_m
-        pos = a * np.stack([co * cu - so * su * ci, so * cu + co * su * ci, su * si], axis=-1)
+        pos = self._position(cu, su, co, so, ci, si)
         # d/dt with both u and raan moving
         dpos_du = a * np.stack([-co * su - so * cu * ci, -so * su + co * cu * ci, cu * si], axis=-1)
         dpos_draan = a * np.stack([-so * cu - co * su * ci, co * cu - so * su * ci, 0.0 * cu], axis=-1)
@@ -68,15 +79,19 @@ class CircularOrbit:
 
 def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, np.ndarray]:
     """Inertial -> ECEF at time t: r_e = Rz(theta) r_i, v_e = Rz(theta) v_i - omega x r_e."""
-    th = OMEGA_E_RADPS * np.asarray(t_s, dtype=float)
-    c, s = np.cos(th), np.sin(th)
-    x, y, z = pos_i[..., 0], pos_i[..., 1], pos_i[..., 2]
-    pe = np.stack([c * x + s * y, -s * x + c * y, z], axis=-1)
+    c, s = _rotation(np.asarray(t_s, dtype=float))
+    pe = _rotated(pos_i, c, s)
     vx, vy, vz = vel_i[..., 0], vel_i[..., 1], vel_i[..., 2]
     ve = np.stack([c * vx + s * vy, -s * vx + c * vy, vz], axis=-1)
     ve[..., 0] += OMEGA_E_RADPS * pe[..., 1]
     ve[..., 1] -= OMEGA_E_RADPS * pe[..., 0]
     return pe, ve
+
+
+def _rotated(pos_i, c, s):
+    """Inertial position -> ECEF at t (c, s: _rotation(t)): Rz(theta) r_i."""
+    x, y, z = pos_i[..., 0], pos_i[..., 1], pos_i[..., 2]
+    return np.stack([c * x + s * y, -s * x + c * y, z], axis=-1)
 
 
 def ecef_to_eci_position(pos_e: np.ndarray, t_s) -> np.ndarray:
@@ -191,14 +206,29 @@ class TleOrbit:
         """State in the frozen-at-t=0 ECEF frame (see class doc), via ECEF at each instant."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         pe, ve = self.ecef(t)
-        th = OMEGA_E_RADPS * t
-        c, s = np.cos(th), np.sin(th)
+        c, s = _rotation(t)
         vi = ve.copy()
         vi[:, 0] -= OMEGA_E_RADPS * pe[:, 1]
         vi[:, 1] += OMEGA_E_RADPS * pe[:, 0]
-        pos = np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
         vel = np.column_stack([c * vi[:, 0] - s * vi[:, 1], s * vi[:, 0] + c * vi[:, 1], vi[:, 2]])
-        return pos, vel
+        return _unrotated(pe, c, s), vel
+
+    def eci_position(self, t_s) -> np.ndarray:
+        """eci's position alone: one SGP4 evaluation a time instead of ecef's five (its velocity
+        stencil), for the light time, which iterates on the position."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        return _unrotated(self._itrs(t), *_rotation(t))
+
+
+def _rotation(t):
+    """cos and sin of the Earth's rotation angle since t = 0."""
+    th = OMEGA_E_RADPS * t
+    return np.cos(th), np.sin(th)
+
+
+def _unrotated(pe, c, s):
+    """An ECEF position at t in the frame of the ECEF axes frozen at t = 0 (c, s: _rotation(t))."""
+    return np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,7 +296,7 @@ def elevation_deg(orbit, user_ecef, t_s) -> np.ndarray:
     if isinstance(orbit, TleOrbit):
         pe, _ = orbit.ecef(t)
     else:
-        pe, _ = eci_to_ecef(*orbit.eci(t), t)
+        pe = _rotated(orbit.eci_position(t), *_rotation(t))
     user = np.asarray(user_ecef, dtype=float)
     lat, lon, _ = geodetic_from_ecef(*user)
     up = np.array(enu_basis(lat, lon)[6:9])
