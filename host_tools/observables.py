@@ -103,7 +103,7 @@ def _light_time(orbit, user_ecef: np.ndarray, t_rx: np.ndarray):
     for _ in range(LIGHT_TIME_ITER):
         new = np.linalg.norm(orbit.eci_position(t_rx - tau) - r_i, axis=-1) / C_MPS
         if np.array_equal(new, tau):
-            break   # an exact fixed point (4-5 iterations): every further one would repeat it
+            break   # an exact fixed point (the fifth iteration repeats the fourth): every further one would too
         tau = new
     return tau, r_i
 

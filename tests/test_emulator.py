@@ -111,6 +111,27 @@ def test_tle_orbit_exact_round_trip():
     assert sol.status == 0 and np.linalg.norm(sol.ecef_m - ses.user_ecef) < 0.01
 
 
+def test_the_light_time_stops_at_its_exact_fixed_point():
+    """The emulator's light time stops when an iteration returns its input bit for bit (the fifth,
+    measured): the same tau, to the bit, as all LIGHT_TIME_ITER iterations on eci's position, for a
+    circular and a TLE orbit; eci_position is eci's position to the bit."""
+    from host_tools import observables
+    from host_tools.emulator import lla_to_ecef
+    from host_tools.orbits import constellation, ecef_to_eci_position
+
+    line1, line2 = [ln for ln in (DATA / "iss-2008.tle").read_text().splitlines() if ln[:2] in ("1 ", "2 ")]
+    user = lla_to_ecef(*scenario("iov-outdoor").user_lla)
+    t = np.arange(0.0, 6000.0, 7.0)
+    for orbit in (constellation("pulsar-iov")[0][1], TleOrbit(line1, line2)):
+        assert orbit.eci_position(t).tobytes() == orbit.eci(t)[0].tobytes()
+        r_i = ecef_to_eci_position(user, t)
+        tau = np.zeros_like(t)
+        for _ in range(observables.LIGHT_TIME_ITER):
+            tau = np.linalg.norm(orbit.eci(t - tau)[0] - r_i, axis=-1) / C_MPS
+        got, _r = observables._light_time(orbit, user, t)
+        assert got.tobytes() == tau.tobytes(), type(orbit).__name__
+
+
 def test_a_real_tle_lands_where_skyfield_puts_it():
     """TEME -> ECEF through skyfield's frame and timescale: within 1 m of skyfield's own
     EarthSatellite over three days (measured 0.06 m; GMST from UTC, as before, was 237 m off)."""
