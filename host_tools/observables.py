@@ -29,7 +29,7 @@ from firmware_ref.kernels.models import tropo_mapping, tropo_zenith_m
 from .ionosphere import EARTH_RADIUS_M, IONO_K, IONO_SHELL_M, TECU, KlobucharTruth, TruthIonosphere
 from .orbits import ecef_to_eci_position, eci_to_ecef
 
-LIGHT_TIME_ITER = 12   # plenty: the fixed point contracts by v/c ~ 3e-5 per iteration
+LIGHT_TIME_ITER = 12   # at most: the fixed point contracts by v/c ~ 3e-5 an iteration, and the loop stops on it
 DERIV_STEP_S = 1.0     # seven-point stencil step: truncation h^6 / 140 times the range's 7th
                        # derivative (2 s left +-9e-6 m/s around an ISS pass's closest approach, a
                        # systematic that moved the exact-data fix 3.8 cm; 1 s leaves 1e-7), and
