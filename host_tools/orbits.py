@@ -77,6 +77,24 @@ class CircularOrbit:
         return pos, vel
 
 
+def _rotation(t):
+    """cos and sin of the Earth's rotation angle since t = 0."""
+    th = OMEGA_E_RADPS * t
+    return np.cos(th), np.sin(th)
+
+
+def _rotated(pos_i, c, s):
+    """Inertial position -> ECEF at t (c, s: _rotation(t)): Rz(theta) r_i."""
+    x, y, z = pos_i[..., 0], pos_i[..., 1], pos_i[..., 2]
+    return np.stack([c * x + s * y, -s * x + c * y, z], axis=-1)
+
+
+def _unrotated(pe, c, s):
+    """An ECEF position at t in the frame of the ECEF axes frozen at t = 0 (c, s: _rotation(t)):
+    _rotated's inverse."""
+    return np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
+
+
 def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, np.ndarray]:
     """Inertial -> ECEF at time t: r_e = Rz(theta) r_i, v_e = Rz(theta) v_i - omega x r_e."""
     c, s = _rotation(np.asarray(t_s, dtype=float))
@@ -88,16 +106,9 @@ def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, 
     return pe, ve
 
 
-def _rotated(pos_i, c, s):
-    """Inertial position -> ECEF at t (c, s: _rotation(t)): Rz(theta) r_i."""
-    x, y, z = pos_i[..., 0], pos_i[..., 1], pos_i[..., 2]
-    return np.stack([c * x + s * y, -s * x + c * y, z], axis=-1)
-
-
 def ecef_to_eci_position(pos_e: np.ndarray, t_s) -> np.ndarray:
     """ECEF -> inertial position at time t (a static receiver's inertial position)."""
-    th = OMEGA_E_RADPS * np.asarray(t_s, dtype=float)
-    c, s = np.cos(th), np.sin(th)
+    c, s = _rotation(np.asarray(t_s, dtype=float))
     x, y, z = pos_e[..., 0], pos_e[..., 1], pos_e[..., 2]
     return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, np.shape(c * x))], axis=-1)
 
@@ -200,7 +211,11 @@ class TleOrbit:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         h = 1.0
         f = [self._itrs(t + k * h) for k in (-2, -1, 1, 2)]
-        return self._itrs(t), (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3]) / (12.0 * h)
+        return self.ecef_position(t), (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3]) / (12.0 * h)
+
+    def ecef_position(self, t_s) -> np.ndarray:
+        """ecef's position alone (one SGP4 evaluation a time; ecef's velocity stencil takes four more)."""
+        return self._itrs(np.atleast_1d(np.asarray(t_s, dtype=float)))
 
     def eci(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """State in the frozen-at-t=0 ECEF frame (see class doc), via ECEF at each instant."""
@@ -214,21 +229,9 @@ class TleOrbit:
         return _unrotated(pe, c, s), vel
 
     def eci_position(self, t_s) -> np.ndarray:
-        """eci's position alone: one SGP4 evaluation a time instead of ecef's five (its velocity
-        stencil), for the light time, which iterates on the position."""
+        """eci's position alone (ecef_position's), for the light time, which iterates on the position."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        return _unrotated(self._itrs(t), *_rotation(t))
-
-
-def _rotation(t):
-    """cos and sin of the Earth's rotation angle since t = 0."""
-    th = OMEGA_E_RADPS * t
-    return np.cos(th), np.sin(th)
-
-
-def _unrotated(pe, c, s):
-    """An ECEF position at t in the frame of the ECEF axes frozen at t = 0 (c, s: _rotation(t))."""
-    return np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
+        return _unrotated(self.ecef_position(t), *_rotation(t))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -294,7 +297,7 @@ def elevation_deg(orbit, user_ecef, t_s) -> np.ndarray:
 
     t = np.atleast_1d(np.asarray(t_s, dtype=float))
     if isinstance(orbit, TleOrbit):
-        pe, _ = orbit.ecef(t)
+        pe = orbit.ecef_position(t)
     else:
         pe = _rotated(orbit.eci_position(t), *_rotation(t))
     user = np.asarray(user_ecef, dtype=float)
