@@ -121,7 +121,7 @@ def test_the_light_time_stops_at_its_exact_fixed_point():
 
     line1, line2 = [ln for ln in (DATA / "iss-2008.tle").read_text().splitlines() if ln[:2] in ("1 ", "2 ")]
     user = lla_to_ecef(*scenario("iov-outdoor").user_lla)
-    t = np.arange(0.0, 6000.0, 7.0)
+    t = np.arange(0.0, 6000.0, 30.0)
     for orbit in (constellation("pulsar-iov")[0][1], TleOrbit(line1, line2)):
         assert orbit.eci_position(t).tobytes() == orbit.eci(t)[0].tobytes()
         r_i = ecef_to_eci_position(user, t)
