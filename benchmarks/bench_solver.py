@@ -258,7 +258,7 @@ def main(argv=None) -> int:
         baselines = {"scipy+numpy": scipy_once(s, numpy_residuals, meas),
                      "scipy+kernel": scipy_once(s, kernel_residuals, meas)}
         ours = ours_once(s)
-        code = ours()                  # compiled already by the edge; warm caches
+        code = ours()                  # compiled (or loaded from the numba cache), caches warm
         x_ours, iters = s.ws.x[: s.ws.n_state].copy(), int(s.ws.iterations)
         fixes = {label: once().x for label, once in baselines.items()}
         calls = {"ours": (ours, args.repeat), **{k: (f, max(1, args.repeat // 4)) for k, f in baselines.items()}}
