@@ -21,13 +21,13 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from firmware_ref.constants import C_MPS, OMEGA_E_RADPS
+from firmware_ref.constants import C_MPS
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.kernels.ionosphere import share_below
 from firmware_ref.kernels.models import tropo_mapping, tropo_zenith_m
 
 from .ionosphere import EARTH_RADIUS_M, IONO_K, IONO_SHELL_M, TECU, KlobucharTruth, TruthIonosphere
-from .orbits import ecef_to_eci_position, eci_to_ecef
+from .orbits import ecef_to_eci_position, eci_to_ecef, rotated_to_ecef, rotation
 
 LIGHT_TIME_ITER = 12   # at most: the fixed point contracts by v/c ~ 3e-5 an iteration, and the loop stops on it
 DERIV_STEP_S = 1.0     # seven-point stencil step: truncation h^6 / 140 times the range's 7th
@@ -114,10 +114,7 @@ def _paths(orbit, user_ecef, t_rx, atm: Atmosphere):
     rng = C_MPS * tau
     los_i = orbit.eci_position(t_rx - tau) - r_i
     # line of sight in the receive-time ECEF frame
-    th = OMEGA_E_RADPS * t_rx
-    c, s = np.cos(th), np.sin(th)
-    los_e = np.stack([c * los_i[:, 0] + s * los_i[:, 1], -s * los_i[:, 0] + c * los_i[:, 1],
-                      los_i[:, 2]], axis=-1)
+    los_e = rotated_to_ecef(los_i, *rotation(t_rx))
     lat, lon, h = geodetic_from_ecef(*map(float, user_ecef))
     basis = enu_basis(lat, lon)
     east, north, up = np.array(basis[0:3]), np.array(basis[3:6]), np.array(basis[6:9])

@@ -48,10 +48,10 @@ class CircularOrbit:
         m_dot = n * (1.0 + 0.5 * k * (3.0 * ci * ci - 1.0))
         return raan_dot, argp_dot + m_dot
 
-    def _angles(self, t_s):
-        """cos and sin of the argument of latitude and of the node at t_s, and of the inclination."""
+    def _angles(self, t_s, raan_dot, u_dot):
+        """cos and sin of the argument of latitude and of the node at t_s (their rates from _rates),
+        and of the inclination."""
         t = np.asarray(t_s, dtype=float)
-        raan_dot, u_dot = self._rates()
         raan = self.raan_rad + raan_dot * t
         u = self.arg_lat_rad + u_dot * t
         return np.cos(u), np.sin(u), np.cos(raan), np.sin(raan), math.cos(self.inc_rad), math.sin(self.inc_rad)
@@ -59,7 +59,7 @@ class CircularOrbit:
     def eci_position(self, t_s: np.ndarray) -> np.ndarray:
         """Position [m] in the inertial frame, shape (n, 3): eci's, without the velocity (the light
         time iterates on the position alone)."""
-        return self._position(*self._angles(t_s))
+        return self._position(*self._angles(t_s, *self._rates()))
 
     def _position(self, cu, su, co, so, ci, si) -> np.ndarray:
         return self.a_m * np.stack([co * cu - so * su * ci, so * cu + co * su * ci, su * si], axis=-1)
@@ -67,7 +67,7 @@ class CircularOrbit:
     def eci(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position [m] and velocity [m/s] in the inertial frame, shape (n, 3)."""
         raan_dot, u_dot = self._rates()
-        cu, su, co, so, ci, si = self._angles(t_s)
+        cu, su, co, so, ci, si = self._angles(t_s, raan_dot, u_dot)
         a = self.a_m
         pos = self._position(cu, su, co, so, ci, si)
         # d/dt with both u and raan moving
@@ -77,28 +77,28 @@ class CircularOrbit:
         return pos, vel
 
 
-def _rotation(t):
+def rotation(t):
     """cos and sin of the Earth's rotation angle since t = 0."""
     th = OMEGA_E_RADPS * t
     return np.cos(th), np.sin(th)
 
 
-def _rotated(pos_i, c, s):
-    """Inertial position -> ECEF at t (c, s: _rotation(t)): Rz(theta) r_i."""
+def rotated_to_ecef(pos_i, c, s):
+    """Inertial position -> ECEF at t (c, s: rotation(t)): Rz(theta) r_i."""
     x, y, z = pos_i[..., 0], pos_i[..., 1], pos_i[..., 2]
     return np.stack([c * x + s * y, -s * x + c * y, z], axis=-1)
 
 
 def _unrotated(pe, c, s):
-    """An ECEF position at t in the frame of the ECEF axes frozen at t = 0 (c, s: _rotation(t)):
-    _rotated's inverse."""
+    """An ECEF position at t in the frame of the ECEF axes frozen at t = 0 (c, s: rotation(t)):
+    rotated_to_ecef's inverse."""
     return np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
 
 
 def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, np.ndarray]:
     """Inertial -> ECEF at time t: r_e = Rz(theta) r_i, v_e = Rz(theta) v_i - omega x r_e."""
-    c, s = _rotation(np.asarray(t_s, dtype=float))
-    pe = _rotated(pos_i, c, s)
+    c, s = rotation(np.asarray(t_s, dtype=float))
+    pe = rotated_to_ecef(pos_i, c, s)
     vx, vy, vz = vel_i[..., 0], vel_i[..., 1], vel_i[..., 2]
     ve = np.stack([c * vx + s * vy, -s * vx + c * vy, vz], axis=-1)
     ve[..., 0] += OMEGA_E_RADPS * pe[..., 1]
@@ -108,7 +108,7 @@ def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, 
 
 def ecef_to_eci_position(pos_e: np.ndarray, t_s) -> np.ndarray:
     """ECEF -> inertial position at time t (a static receiver's inertial position)."""
-    c, s = _rotation(np.asarray(t_s, dtype=float))
+    c, s = rotation(np.asarray(t_s, dtype=float))
     x, y, z = pos_e[..., 0], pos_e[..., 1], pos_e[..., 2]
     return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, np.shape(c * x))], axis=-1)
 
@@ -221,7 +221,7 @@ class TleOrbit:
         """State in the frozen-at-t=0 ECEF frame (see class doc), via ECEF at each instant."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         pe, ve = self.ecef(t)
-        c, s = _rotation(t)
+        c, s = rotation(t)
         vi = ve.copy()
         vi[:, 0] -= OMEGA_E_RADPS * pe[:, 1]
         vi[:, 1] += OMEGA_E_RADPS * pe[:, 0]
@@ -231,7 +231,7 @@ class TleOrbit:
     def eci_position(self, t_s) -> np.ndarray:
         """eci's position alone (ecef_position's), for the light time, which iterates on the position."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        return _unrotated(self.ecef_position(t), *_rotation(t))
+        return _unrotated(self.ecef_position(t), *rotation(t))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -299,7 +299,7 @@ def elevation_deg(orbit, user_ecef, t_s) -> np.ndarray:
     if isinstance(orbit, TleOrbit):
         pe = orbit.ecef_position(t)
     else:
-        pe = _rotated(orbit.eci_position(t), *_rotation(t))
+        pe = rotated_to_ecef(orbit.eci_position(t), *rotation(t))
     user = np.asarray(user_ecef, dtype=float)
     lat, lon, _ = geodetic_from_ecef(*user)
     up = np.array(enu_basis(lat, lon)[6:9])
