@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
                                        "process device (default: a python-can-remote server on 127.0.0.1)")
     r.add_argument("--channel", help="python-can channel (external default ssp; socketcan: vcan0, can0)")
     r.add_argument("--fd", action="store_true", help="CAN FD measurement frames")
+    r.add_argument("--start-timeout", type=float, metavar="S",
+                   help="seconds a starting device may take: until a --dut process node says it listens "
+                        "(default 120) or a --dut command program answers CTRL_SOLVE (default 30); raise "
+                        "it under an emulated CPU, where the node's imports alone can take minutes")
     r.add_argument("--faults", help="fault injection spec (see below)")
     r.add_argument("--seed", type=int, default=1, help="scenario and fault seed (default 1)")
     r.add_argument("--report", type=Path, help="write the JSON report here")
@@ -95,16 +100,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.dut == "reference" and (args.interface or args.channel):
         return _fail("--interface/--channel name the bus of a process or external device, not of the "
                      "in-process reference (use --dut process)")
+    timeout = args.start_timeout
+    if timeout is not None:
+        if args.dut not in ("process", "command"):
+            return _fail("--start-timeout is the start wait of --dut process or --dut command")
+        if not (math.isfinite(timeout) and timeout > 0):
+            return _fail(f"--start-timeout must be a positive number of seconds, not {timeout:g}")
     try:
         if args.dut_cmd and args.dut != "command":
             return _fail("--dut-cmd names the program of --dut command")
         if args.dut == "command" and not (args.interface and args.channel):
             return _fail("--dut command needs the bus it shares with the program: --interface and --channel "
                          "(e.g. socketcan vcan0)")
+        wait = {} if timeout is None else {"start_timeout_s": timeout}
         dut = {"reference": lambda: ReferenceDut(args.fd),
-               "process": lambda: ProcessDut(args.fd, args.interface, args.channel),
+               "process": lambda: ProcessDut(args.fd, args.interface, args.channel, **wait),
                "external": lambda: ExternalDut(args.interface or "virtual", args.channel or "ssp", args.fd),
-               "command": lambda: CommandDut(args.dut_cmd or "", args.interface, args.channel, args.fd)}[args.dut]()
+               "command": lambda: CommandDut(args.dut_cmd or "", args.interface, args.channel, args.fd,
+                                             **wait)}[args.dut]()
     except DutError as exc:
         return _fail(str(exc))
     try:

@@ -246,6 +246,10 @@ def test_unknown_scenario_and_missing_log_exit_2(tmp_path):
     (["--interface", "socketcan"], "not of the in-process reference"),
     (["--dut", "process", "--interface", "socketcan"], "both an interface and a channel"),
     (["--dut", "process", "--interface", "virtual", "--channel", "x"], "does not cross processes"),
+    (["--start-timeout", "60"], "the start wait of --dut process or --dut command"),
+    (["--dut", "process", "--start-timeout", "0"], "must be a positive number of seconds, not 0"),
+    (["--dut", "process", "--start-timeout", "nan"], "must be a positive number of seconds, not nan"),
+    (["--dut", "process", "--start-timeout", "-5"], "must be a positive number of seconds, not -5"),
 ])
 def test_bus_options_that_cannot_work_exit_2(args, msg):
     p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, *args)
@@ -278,6 +282,11 @@ def test_command_device_is_started_probed_and_stopped(tmp_path):
         bad = CommandDut(f"{sys.executable} -c 'import sys; sys.exit(3)'", "remote", url, start_timeout_s=30)
         with pytest.raises(Exception, match="exited with 3"):
             bad.start()
+        # ssp-hil's --start-timeout is the wait that runs out on a program that never answers
+        mute = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--dut", "command",
+                       "--dut-cmd", f"{sys.executable} -c 'import time; time.sleep(60)'",
+                       "--interface", "remote", "--channel", url, "--start-timeout", "1.5")
+        assert mute.returncode == 2 and "did not answer CTRL_SOLVE within 1.5 s" in mute.stderr, mute.stderr
     finally:
         end_process(server)
     p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--dut", "command")

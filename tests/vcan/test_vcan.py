@@ -35,7 +35,9 @@ BUDGETS = ROOT / "hil" / "budgets.toml"
 CHANNEL = os.environ.get("SSP_VCAN_CHANNEL", "vcan0")
 BUDGET_TABLE = os.environ.get("SSP_BUDGET_TABLE", "iov-outdoor")
 SEED = 1
-# under QEMU's emulated CPU a Python process takes 10-20 s to import numpy, numba and python-can
+# under QEMU's emulated CPU a Python process takes 10-20 s to import numpy, numba and python-can, and
+# beside the rest of the suite a node's start took over 120 s once in CI (2026-12-20): every start
+# here, the harness's too (ssp-hil --start-timeout), waits this long
 PROCESS_TIMEOUT_S = 600
 # a solution's wait under the emulated CPU, beside the rest of the suite: generous (the 120 s
 # that ran out in CI on 2026-12-19 was the idle-solve race of start_node, not the node's speed)
@@ -146,7 +148,7 @@ def test_hil_run_with_the_shipped_budgets(tmp_path, fd):
     report = tmp_path / "report.json"
     cmd = [sys.executable, "-m", "hil.cli", "run", "--scenario", "iov-outdoor", "--budgets", str(BUDGETS),
            "--budget-table", BUDGET_TABLE, "--dut", "process", "--interface", "socketcan", "--channel", CHANNEL,
-           "--report", str(report)]
+           "--report", str(report), "--start-timeout", str(PROCESS_TIMEOUT_S)]
     p = subprocess.run(cmd + (["--fd"] if fd else []), capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
     assert p.returncode == 0, p.stdout + p.stderr
     r = json.loads(report.read_text())
@@ -164,8 +166,8 @@ def test_fault_injection_over_vcan_accounts_like_the_virtual_bus():
     fd = fd_capable()
     budgets = load_budgets(BUDGETS, BUDGET_TABLE)
     faults = FaultSpec.parse(ALL_FAULTS)
-    on_vcan = run(ProcessDut(fd, "socketcan", CHANNEL), budgets, scenario="iov-outdoor", seed=4, fd=fd,
-                  faults=faults)
+    on_vcan = run(ProcessDut(fd, "socketcan", CHANNEL, start_timeout_s=PROCESS_TIMEOUT_S), budgets,
+                  scenario="iov-outdoor", seed=4, fd=fd, faults=faults)
     on_virtual = run(ReferenceDut(fd), budgets, scenario="iov-outdoor", seed=4, fd=fd, faults=faults)
     assert on_vcan.verdict == "pass", [c.as_dict() for c in on_vcan.checks if not c.passed]
     assert_fault_accounting(on_vcan.stats)
