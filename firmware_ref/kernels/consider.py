@@ -100,24 +100,65 @@ def _shape_state(ws):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def consider_observation(ws, st, middle, p, b, is_code, tau, w, h, v, d_tropo, d_iono):
-    """One used observation's share: h its six partials (position, its pass's bias and drift at
-    b, b + 1, its ionosphere scale at v: zero and not summed without iono_estimate), w its weight
-    (1 for Gauss-Newton), tau its time in its pass, d_tropo and d_iono what the troposphere's and
-    the ionosphere's model put on it."""
+def consider_load(ws, p, b, v):
+    """The considered sums pass p's observations add to, as values (normal._sums_load's reason: the
+    row loop holds them over the pass's run of rows and stores them once, consider_store; through
+    memory with run-time indices they cost as much as the weighted pass's own sums, measured):
+    (the troposphere's g row, the pass's ionosphere g row, each over the entries (0, 1, 2, b, b + 1,
+    v)), and the pass's 3 x 3 position block (row-major)."""
     g = ws.cov
     sums = ws.chol.reshape(ws.chol.size)
-    o = p * SUMS_PER_PASS
+    o = p * SUMS_PER_PASS + _EPH
+    q = 1 + p
+    c = b + 1
+    return ((g[0, 0], g[0, 1], g[0, 2], g[0, b], g[0, c], g[0, v]),
+            (g[q, 0], g[q, 1], g[q, 2], g[q, b], g[q, c], g[q, v]),
+            (sums[o], sums[o + 1], sums[o + 2], sums[o + 3], sums[o + 4], sums[o + 5], sums[o + 6],
+             sums[o + 7], sums[o + 8]))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def consider_store(ws, p, b, v, held, ne):
+    """consider_load's sums back (the sixth entry, the pass's ionosphere scale, only when
+    ne == 6: without iono_estimate v is b, which the fourth holds)."""
+    t, d, e = held
+    g = ws.cov
+    sums = ws.chol.reshape(ws.chol.size)
+    o = p * SUMS_PER_PASS + _EPH
+    q = 1 + p
+    c = b + 1
+    g[0, 0], g[0, 1], g[0, 2], g[0, b], g[0, c] = t[:5]
+    g[q, 0], g[q, 1], g[q, 2], g[q, b], g[q, c] = d[:5]
+    if ne == 6:
+        g[0, v] = t[5]
+        g[q, v] = d[5]
+    (sums[o], sums[o + 1], sums[o + 2], sums[o + 3], sums[o + 4], sums[o + 5], sums[o + 6], sums[o + 7],
+     sums[o + 8]) = e
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def consider_observation(held, w, h0, h1, h2, h3, h4, h5, d_tropo, d_iono):
+    """One used observation's share of the held sums (consider_load): w its weight (1 for
+    Gauss-Newton), h its six partials (position, its pass's bias and drift, its ionosphere scale:
+    zero without iono_estimate, and then not stored), d_tropo and d_iono what the troposphere's
+    and the ionosphere's model put on it. The clock's wander is consider_clock_observation's."""
+    t, d, e = held
+    wt, wd = w * d_tropo, w * d_iono
+    w0, w1, w2 = w * h0, w * h1, w * h2
+    return ((t[0] + wt * h0, t[1] + wt * h1, t[2] + wt * h2, t[3] + wt * h3, t[4] + wt * h4, t[5] + wt * h5),
+            (d[0] + wd * h0, d[1] + wd * h1, d[2] + wd * h2, d[3] + wd * h3, d[4] + wd * h4, d[5] + wd * h5),
+            (e[0] + w0 * h0, e[1] + w0 * h1, e[2] + w0 * h2, e[3] + w1 * h0, e[4] + w1 * h1, e[5] + w1 * h2,
+             e[6] + w2 * h0, e[7] + w2 * h1, e[8] + w2 * h2))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def consider_clock_observation(ws, st, middle, p, b, is_code, tau, w, h, v):
+    """One used observation's share of the clock's wander (st.consider_clock), h its six partials as
+    consider_observation's, tau its time in its pass."""
+    sums = ws.chol.reshape(ws.chol.size)
     ne = 6 if iono_estimated(st) else 5
-    for e in range(ne):
-        ia = _entry(e, b, v)
-        g[0, ia] += w * d_tropo * h[e]
-        g[1 + p, ia] += w * d_iono * h[e]
-    for a in range(3):
-        for k in range(3):
-            sums[o + _EPH + a * 3 + k] += w * h[a] * h[k]
-    if st.consider_clock == 1:
-        _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, st.clock_q_white_m2ps, st.clock_q_rw_m2ps3)
+    _clock_wander(middle, sums, p * SUMS_PER_PASS, b, v, ne, is_code, tau, w, h, st.clock_q_white_m2ps,
+                  st.clock_q_rw_m2ps3)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")

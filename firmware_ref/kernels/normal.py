@@ -16,7 +16,15 @@ import numpy as np
 from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
-from .consider import consider_begin, consider_observation, shape_observation, shape_on
+from .consider import (
+    consider_begin,
+    consider_clock_observation,
+    consider_load,
+    consider_observation,
+    consider_store,
+    shape_observation,
+    shape_on,
+)
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
@@ -314,6 +322,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     if considered:
         consider_begin(ws, aux)
     shape = considered and shape_on(st)   # the chi-square test's ionosphere shape filter (consider.py)
+    wander = considered and st.consider_clock == 1
     rx, ry, rz = x[0], x[1], x[2]
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
@@ -337,6 +346,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         vi = v0 + p if estimate else bi
         scale = x[vi] if estimate else 1.0
         sums, col = _sums_load(nmat, rhs, bi, vi)
+        held = consider_load(ws, p, bi, vi)   # loaded always (a few loads a pass): one type for numba
         while i0 < ws.n_meas and pass_of[i0] == p:
             m = block_len(ws, i0, 1)
             # i0 typed, not literal: numba compiles a callee once more for each literal argument type
@@ -369,9 +379,11 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                         if column:
                             col = _sums_column(col, gx, gy, gz, 1.0, dt, d, res, var)
                         if considered:
-                            consider_observation(ws, st, aux, p, bi, True, dt, w,
-                                                 (gx, gy, gz, 1.0, dt, d if estimate else 0.0), vi,
-                                                 blk[BLK_TROP + j], d)
+                            dv = d if estimate else 0.0
+                            held = consider_observation(held, w, gx, gy, gz, 1.0, dt, dv, blk[BLK_TROP + j], d)
+                            if wander:
+                                consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv),
+                                                           vi)
                         if shape:
                             shape_observation(ws, st, p, dt, res, var, scale * d, scale * d, 0.0)
                 if f & HAS_DOPP:
@@ -390,15 +402,20 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                         if column:
                             col = _sums_column(col, hx, hy, hz, 0.0, 1.0, -d_rate, res, var)
                         if considered:
-                            consider_observation(ws, st, aux, p, bi, False, dt, w,
-                                                 (hx, hy, hz, 0.0, 1.0, -d_rate if estimate else 0.0), vi,
-                                                 blk[BLK_TROP_RATE + j], -d_rate)
+                            dv = -d_rate if estimate else 0.0
+                            held = consider_observation(held, w, hx, hy, hz, 0.0, 1.0, dv, blk[BLK_TROP_RATE + j],
+                                                        -d_rate)
+                            if wander:
+                                consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv),
+                                                           vi)
                         if shape:
                             shape_observation(ws, st, p, dt, res, var, -scale * d_rate, -scale * d_rate,
                                               -scale * d)
             i0 += m
         if build:
             _sums_store(nmat, rhs, bi, vi, sums, col, column)
+        if considered:
+            consider_store(ws, p, bi, vi, held, 6 if estimate else 5)
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)
         res = st.height_aid_m - h
