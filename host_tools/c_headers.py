@@ -182,7 +182,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", "DAY_S",
         "INV_DAY_S", "INV_PI", "ONE_24TH", prefix="IONO_")
     add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH", "ACC_CONSIDER")
-    add(estimators, "COST_REL_EPS")
+    add(estimators, "COST_REL_EPS", "CLOCK_INIT_ROWS")
     add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY")
     add(robust, "REINCLUDE_FRACTION", "MEDIAN_BISECTIONS")
     add(coldstart, "EARTH_RADIUS_M", "SCAN_LINES", "SCAN_LINE_RAD", "SCAN_HORIZON_MARGIN_RAD", "SCAN_STEPS",

@@ -246,12 +246,13 @@ def test_many_robust_rounds_keep_the_iteration_record_bounded():
 @pytest.mark.parametrize("k_max", [pytest.param(0, marks=pytest.mark.slow), 1,
                                    pytest.param(2, marks=pytest.mark.slow), 4])
 def test_the_scan_chi_square_is_the_solvers_at_every_state_size(k_max):
-    """scan_chi2 (one model pass, the clocks from per-pass sums) equals the chi-square of the
-    clock initialisation followed by a full evaluation, for workspaces of every K_MAX: its sums
+    """scan_chi2 (one model pass, each pass's clocks and the chi-square from per-pass sums) equals
+    the chi-square of a full evaluation at those clocks, for workspaces of every K_MAX: the sums
     live in the normal matrices, whose rows are narrower than the sums at small K_MAX (read by row,
     pass 0's sums ran into pass 1's: 3.8e6 times the chi-square at K_MAX 1)."""
     from firmware_ref import solver as kern
     from firmware_ref.kernels.coldstart import scan_chi2
+    from firmware_ref.kernels.passclocks import clock_sums, pass_clocks
 
     rng = np.random.default_rng(2)
     ses = emulate(replace(scenario("iov-outdoor-3pass"), errors=WHITE), 3)
@@ -264,12 +265,38 @@ def test_the_scan_chi_square_is_the_solvers_at_every_state_size(k_max):
     for offset in (np.zeros(3), rng.normal(0.0, 2e4, 3)):
         r = ses.user_ecef + offset
         ws.x[:3] = r
-        kern.init_clocks(ws, st)
+        kern.init_clocks(ws, st)   # the ionosphere scales' start
+        pr_sums, rr_sums, _h = clock_sums(ws, st, *r, 1)
+        for p in range(ws.n_pass):
+            ws.x[3 + 2 * p], ws.x[4 + 2 * p] = pass_clocks(ws, pr_sums, rr_sums, p)[:2]
         full, _cost = kern.accumulate(ws, st, ws.x, kern.ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
-        # init_clocks takes its means from the single-precision stored residuals (a clock bias of
-        # 1e5 m leaves them 8 mm coarse), scan_chi2 from double sums: 5e-5 apart at the truth; the
-        # overlap this guards against was 1 % at K_MAX 2
-        assert scan_chi2(ws, st, *r, 1) == pytest.approx(full, rel=1e-3)
+        # both in double precision (5e-12 apart, measured); the overlap this guards against was 1 % at K_MAX 2
+        assert scan_chi2(ws, st, *r, 1) == pytest.approx(full, rel=1e-8)
+
+
+def test_the_clock_start_reads_every_nth_row_so_that_the_shortest_pass_keeps_its_minimum():
+    """init_clocks takes each pass's clocks by the scan's rule from every n-th row, n such that the
+    shortest pass keeps CLOCK_INIT_ROWS: a 454-row pass is read every 14th row, near the all-row
+    clocks at the truth (measured 0.32 m, 1 mm/s) and, 2.6 km off, within the km-size trends the
+    position puts in the residuals (31 m, 0.10 m/s); a pass shorter than twice that minimum is read
+    row by row, the all-row clocks exactly."""
+    from firmware_ref import solver as kern
+    from firmware_ref.kernels.estimators import CLOCK_INIT_ROWS
+    from firmware_ref.kernels.passclocks import clock_sums, pass_clocks
+
+    ses = emulate(replace(scenario("iov-outdoor"), errors=WHITE), 3)
+    for rows, (bias_tol, drift_tol) in ((len(ses.meas), (1.0, 0.005)), (2 * CLOCK_INIT_ROWS - 1, (0.0, 0.0))):
+        s = SspSolver()
+        s.load(ses.meas.select(np.arange(rows)))
+        ws, st = s.ws, s.st
+        assert kern.prepare(ws, st) == 0
+        for offset, scale in ((np.zeros(3), 1.0), (np.array([2000.0, -1500.0, 800.0]), 40.0)):
+            ws.x[:3] = ses.user_ecef + offset
+            kern.init_clocks(ws, st)
+            pr_sums, rr_sums, _h = clock_sums(ws, st, *ws.x[:3], 1)
+            every_row = np.array(pass_clocks(ws, pr_sums, rr_sums, 0)[:2])
+            off = np.abs(ws.x[3:5] - every_row)
+            assert off[0] <= scale * bias_tol and off[1] <= scale * drift_tol, (rows, offset, off)
 
 
 def test_same_fit_rule_tells_one_optimum_from_two():

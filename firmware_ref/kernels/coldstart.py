@@ -5,7 +5,6 @@ start that falls back to the cold start when its fit fails."""
 import math
 
 import numba
-import numpy as np
 
 from .. import status as st_codes
 from ..constants import WGS84_A_M, WGS84_E2
@@ -13,8 +12,23 @@ from ..workspace import HAS_DOPP, HAS_PR
 from .covariance import FLAG_CHI2_FAILED
 from .ephemeris import eph_state, row_sv
 from .estimators import COST_REL_EPS
-from .normal import BLK_RATE, BLK_RNG, block_len, model_block, site
-from .prepare import pr_variance, prepare, rr_variance
+from .passclocks import (
+    N_PR,
+    PR_STRIDE,
+    RR_STRIDE,
+    W_PR,
+    W_RR,
+    WDT,
+    WDTT,
+    WR_PR,
+    WR_RR,
+    WRDT,
+    WRR_PR,
+    WRR_RR,
+    clock_sums,
+    pass_clocks,
+)
+from .prepare import prepare
 from .robust import _clear_exclusions
 from .solve import solve_from
 
@@ -118,92 +132,22 @@ def _longest_doppler_pass(ws, sv):
     return best_p
 
 
-# per-pass sums of scan_chi2 in ws.normal and ws.normal_trial (free until a candidate is solved),
-# read as flat arrays: pass p's sums at p * stride + column. Flat, not by matrix row: a row of an
-# N_STATE-wide matrix (5 at K_MAX 0) is narrower than the 10 sums, and pass p's would run into
-# pass p + 1's (a test covers K_MAX 1 and 2). (K_MAX + 1) * 10 <= N_STATE^2 for every K_MAX.
-_N_PR, _REF_PR, _S_PR, _S_DT, _W_PR, _WR_PR, _WRR_PR, _WDT, _WDTT, _WRDT = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
-_N_RR, _REF_RR, _S_RR, _W_RR, _WR_RR, _WRR_RR = 0, 1, 2, 3, 4, 5
-_PR_STRIDE, _RR_STRIDE = 10, 6
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _scan_add(ws, st, pr_sums, rr_sums, i, rng, rate):
-    """Row i's zero-clock residuals into its pass's scan sums (scan_chi2)."""
-    f = ws.meas_flags[i]
-    p = ws.meas_pass[i]
-    q, r = p * _PR_STRIDE, p * _RR_STRIDE
-    if f & HAS_PR:
-        res = ws.meas_pr_m[i] - rng
-        if pr_sums[q + _N_PR] == 0.0:
-            pr_sums[q + _REF_PR] = res
-        res -= pr_sums[q + _REF_PR]
-        dt = ws.meas_t_s[i] - ws.pass_t0_s[p]
-        w = 1.0 / pr_variance(ws, st, i)
-        pr_sums[q + _N_PR] += 1.0
-        pr_sums[q + _S_PR] += res
-        pr_sums[q + _S_DT] += dt
-        pr_sums[q + _W_PR] += w
-        pr_sums[q + _WR_PR] += w * res
-        pr_sums[q + _WRR_PR] += w * res * res
-        pr_sums[q + _WDT] += w * dt
-        pr_sums[q + _WDTT] += w * dt * dt
-        pr_sums[q + _WRDT] += w * res * dt
-    if f & HAS_DOPP:
-        res = ws.meas_rr_mps[i] - rate
-        if rr_sums[r + _N_RR] == 0.0:
-            rr_sums[r + _REF_RR] = res
-        res -= rr_sums[r + _REF_RR]
-        w = 1.0 / rr_variance(ws, st, i)
-        rr_sums[r + _N_RR] += 1.0
-        rr_sums[r + _S_RR] += res
-        rr_sums[r + _W_RR] += w
-        rr_sums[r + _WR_RR] += w * res
-        rr_sums[r + _WRR_RR] += w * res * res
-
-
 @numba.njit(cache=True, error_model="numpy")
 def scan_chi2(ws, st, rx, ry, rz, stride):
-    """chi-square at receiver position r over every stride-th row, each pass's clock set by
-    init_clocks' rule (drift = mean range-rate residual, bias = mean pseudorange residual after the
-    drift), in one model pass: the zero-clock residuals are summed per pass and chi-square follows
-    from the sums. Residuals are taken relative to the pass's first one, so the sums of squares
-    do not cancel a clock bias of thousands of km."""
-    pr_sums, rr_sums = ws.normal.reshape(ws.normal.size), ws.normal_trial.reshape(ws.normal_trial.size)
-    for k in range(ws.n_pass * _PR_STRIDE):
-        pr_sums[k] = 0.0
-    for k in range(ws.n_pass * _RR_STRIDE):
-        rr_sums[k] = 0.0
-    h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
-    blk = ws.block_scratch
-    i0 = 0
-    while i0 < ws.n_meas:
-        m = block_len(ws, i0, stride)
-        # i0 typed, not literal (normal.accumulate says why)
-        model_block(ws, np.int64(i0), stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
-        for j in range(m):
-            i = i0 + j * stride
-            _scan_add(ws, st, pr_sums, rr_sums, i, blk[BLK_RNG + j], blk[BLK_RATE + j])
-        i0 += m * stride
+    """chi-square at receiver position r over every stride-th row, each pass's clocks by
+    init_clocks' rule (passclocks: one model pass, chi-square from the per-pass sums)."""
+    pr_sums, rr_sums, h = clock_sums(ws, st, rx, ry, rz, stride)
     chi2 = ((st.height_aid_m - h) / st.height_aid_sigma_m) ** 2 if st.use_height_aid else 0.0
     for p in range(ws.n_pass):
-        q, r = p * _PR_STRIDE, p * _RR_STRIDE
-        # drift d = ref + d_c (d_c of the centred residuals); chi2_rr = sum w (res_c - d_c)^2
-        d_c = 0.0
-        if rr_sums[r + _N_RR] > 0.0 and not ws.pass_drift_pinned[p]:
-            d_c = rr_sums[r + _S_RR] / rr_sums[r + _N_RR]
-            drift = rr_sums[r + _REF_RR] + d_c
-        else:
-            drift = 0.0
-            d_c = -rr_sums[r + _REF_RR]
-        chi2 += rr_sums[r + _WRR_RR] - 2.0 * d_c * rr_sums[r + _WR_RR] + d_c * d_c * rr_sums[r + _W_RR]
-        n_pr = pr_sums[q + _N_PR]
-        if n_pr > 0.0:
-            # centred bias b_c = mean(res_c) - drift mean(dt); chi2_pr = sum w (res_c - b_c - drift dt)^2
-            b_c = (pr_sums[q + _S_PR] - drift * pr_sums[q + _S_DT]) / n_pr
-            chi2 += (pr_sums[q + _WRR_PR] + b_c * b_c * pr_sums[q + _W_PR] + drift * drift * pr_sums[q + _WDTT]
-                     - 2.0 * b_c * pr_sums[q + _WR_PR] - 2.0 * drift * pr_sums[q + _WRDT]
-                     + 2.0 * b_c * drift * pr_sums[q + _WDT])
+        q, r = p * PR_STRIDE, p * RR_STRIDE
+        _bias, drift, b_c, d_c = pass_clocks(ws, pr_sums, rr_sums, p)
+        # chi2_rr = sum w (res_c - d_c)^2 over the centred residuals
+        chi2 += rr_sums[r + WRR_RR] - 2.0 * d_c * rr_sums[r + WR_RR] + d_c * d_c * rr_sums[r + W_RR]
+        if pr_sums[q + N_PR] > 0.0:
+            # chi2_pr = sum w (res_c - b_c - drift dt)^2
+            chi2 += (pr_sums[q + WRR_PR] + b_c * b_c * pr_sums[q + W_PR] + drift * drift * pr_sums[q + WDTT]
+                     - 2.0 * b_c * pr_sums[q + WR_PR] - 2.0 * drift * pr_sums[q + WRDT]
+                     + 2.0 * b_c * drift * pr_sums[q + WDT])
     return chi2
 
 

@@ -4,15 +4,14 @@ with the clock initialisation and the iteration record."""
 import math
 
 import numba
-import numpy as np
 
 from .. import status as st_codes
 from ..settings import SOLVER_GN
-from ..workspace import HAS_DOPP, HAS_PR
 from .ephemeris import _finite
 from .ionosphere import iono_estimated, iono_scale_prior
 from .linalg import cholesky, cholesky_solve
-from .normal import ACC_COST, ACC_UNWEIGHTED, ACC_WEIGHTED, _radius, accumulate
+from .normal import ACC_UNWEIGHTED, ACC_WEIGHTED, _radius, accumulate
+from .passclocks import clock_sums, pass_clocks
 
 # LM: a predicted gain below this fraction of the cost cannot be judged by a trial. The residual of
 # a 2,000 km range carries ~1e-9 m of rounding, which gives chi-square a noise of ~1e-10 of itself
@@ -20,31 +19,33 @@ from .normal import ACC_COST, ACC_UNWEIGHTED, ACC_WEIGHTED, _radius, accumulate
 # on a 1 mm step whose promised gain, 1.2e-10, was below that noise. A chi-square change of 1e-9
 # of itself is statistically nothing; the step is applied and the solve ends CONVERGED.
 COST_REL_EPS = 1e-9
+# rows of the shortest pass the clock initialisation reads at least (every n-th row): measured
+# against every row on the golden vectors and the cold-start tests (iterations and fixes)
+CLOCK_INIT_ROWS = 32
 
 
 @numba.njit(cache=True, error_model="numpy")
 def init_clocks(ws, st):
     """Clock states from the data at the current position: drift = mean range-rate residual,
-    bias = mean pseudorange residual after the drift, per pass. Linear, so one pass over the data
-    spares the estimator iterations (and LM damping) on states it could solve exactly. The
+    bias = mean pseudorange residual after the drift, per pass (passclocks), from every stride-th
+    row, the stride such that the shortest pass keeps CLOCK_INIT_ROWS. Linear, so one pass over
+    the data spares the estimator iterations (and LM damping) on states it could solve exactly;
+    the means of a few dozen rows do that as well as all of them, at a fraction of a pass. The
     ionosphere scales (iono_estimate) start at their prior (1 with a broadcast set, 0 without)."""
+    shortest = ws.n_meas
     for p in range(ws.n_pass):
         ws.x[3 + 2 * p] = 0.0
         ws.x[4 + 2 * p] = 0.0
         if iono_estimated(st):
             ws.x[3 + 2 * ws.n_pass + p] = iono_scale_prior(st)
-    accumulate(ws, st, ws.x, ACC_COST, ws.normal, ws.rhs, ws.normal_trial)
+        n_p = max(ws.pass_n_pr[p], ws.pass_n_rr[p])
+        if n_p > 0:
+            shortest = min(shortest, n_p)
+    stride = max(1, shortest // CLOCK_INIT_ROWS)
+    pr_sums, rr_sums, _h = clock_sums(ws, st, ws.x[0], ws.x[1], ws.x[2], stride)
     for p in range(ws.n_pass):
-        s_rr = 0.0
-        for i in range(ws.n_meas):
-            if ws.meas_pass[i] == p and ws.meas_flags[i] & HAS_DOPP:
-                s_rr += np.float64(ws.meas_res_rr_mps[i])
-        drift = s_rr / ws.pass_n_rr[p] if ws.pass_n_rr[p] > 0 and not ws.pass_drift_pinned[p] else 0.0
-        s_pr = 0.0
-        for i in range(ws.n_meas):
-            if ws.meas_pass[i] == p and ws.meas_flags[i] & HAS_PR:
-                s_pr += np.float64(ws.meas_res_pr_m[i]) - drift * (ws.meas_t_s[i] - ws.pass_t0_s[p])
-        ws.x[3 + 2 * p] = s_pr / ws.pass_n_pr[p] if ws.pass_n_pr[p] > 0 else 0.0
+        bias, drift, _b_c, _d_c = pass_clocks(ws, pr_sums, rr_sums, p)
+        ws.x[3 + 2 * p] = bias
         ws.x[4 + 2 * p] = drift
 
 

@@ -50,6 +50,7 @@
 #define SSP_ACC_SANDWICH 3  /* firmware_ref.kernels.normal.ACC_SANDWICH = 3 */
 #define SSP_ACC_CONSIDER 4  /* firmware_ref.kernels.normal.ACC_CONSIDER = 4 */
 #define SSP_COST_REL_EPS (0x1.12e0be826d695p-30)  /* firmware_ref.kernels.estimators.COST_REL_EPS = 1e-09 */
+#define SSP_CLOCK_INIT_ROWS 32  /* firmware_ref.kernels.estimators.CLOCK_INIT_ROWS = 32 */
 #define SSP_CHI2_Z (0x1.8b8bac710cb29p+1)  /* firmware_ref.kernels.covariance.CHI2_Z = 3.0902 */
 #define SSP_K_MD (0x1.551eb851eb852p+2)  /* firmware_ref.kernels.covariance.K_MD = 5.33 */
 #define SSP_WEAK_AXIS_RATIO (0x1.4000000000000p+4)  /* firmware_ref.kernels.covariance.WEAK_AXIS_RATIO = 20.0 */

@@ -5,10 +5,6 @@
 
 #include "ssp_internal.h"
 
-/* per-pass sums of scan_chi2, flat in ws->normal (pseudorange, stride 10) and ws->normal_trial
- * (range-rate, stride 6): free until a candidate is solved */
-enum { N_PR, REF_PR, S_PR, S_DT, W_PR, WR_PR, WRR_PR, WDT, WDTT, WRDT, PR_STRIDE };
-enum { N_RR, REF_RR, S_RR, W_RR, WR_RR, WRR_RR, RR_STRIDE };
 
 static int passes_test(const ssp_workspace_t *ws)
 {
@@ -60,87 +56,28 @@ static int longest_doppler_pass(const ssp_workspace_t *ws, int sv)
     return best_p;
 }
 
-/* row i's zero-clock residuals into its pass's scan sums (relative to the pass's first one) */
-static void scan_add(const ssp_workspace_t *ws, const ssp_settings_t *st, double *pr_sums, double *rr_sums, int i,
-                     double rng, double rate)
-{
-    unsigned f = ws->meas_flags[i];
-    int p = ws->meas_pass[i], q = p * PR_STRIDE, r = p * RR_STRIDE;
-    if (f & SSP_HAS_PR) {
-        double res = ws->meas_pr_m[i] - rng, dt, w;
-        if (pr_sums[q + N_PR] == 0.0)
-            pr_sums[q + REF_PR] = res;
-        res -= pr_sums[q + REF_PR];
-        dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
-        w = 1.0 / ssp_pr_variance(ws, st, i);
-        pr_sums[q + N_PR] += 1.0;
-        pr_sums[q + S_PR] += res;
-        pr_sums[q + S_DT] += dt;
-        pr_sums[q + W_PR] += w;
-        pr_sums[q + WR_PR] += w * res;
-        pr_sums[q + WRR_PR] += w * res * res;
-        pr_sums[q + WDT] += w * dt;
-        pr_sums[q + WDTT] += w * dt * dt;
-        pr_sums[q + WRDT] += w * res * dt;
-    }
-    if (f & SSP_HAS_DOPP) {
-        double res = ws->meas_rr_mps[i] - rate, w;
-        if (rr_sums[r + N_RR] == 0.0)
-            rr_sums[r + REF_RR] = res;
-        res -= rr_sums[r + REF_RR];
-        w = 1.0 / ssp_rr_variance(ws, st, i);
-        rr_sums[r + N_RR] += 1.0;
-        rr_sums[r + S_RR] += res;
-        rr_sums[r + W_RR] += w;
-        rr_sums[r + WR_RR] += w * res;
-        rr_sums[r + WRR_RR] += w * res * res;
-    }
-}
-
 /* chi-square at r over every stride-th row, each pass's clocks by init_clocks' rule, from the
- * per-pass sums of one model pass */
+ * per-pass sums of one model pass (passclocks.c) */
 static double scan_chi2(ssp_workspace_t *ws, const ssp_settings_t *st, double rx, double ry, double rz, int stride)
 {
-    double *pr_sums = &ws->normal[0][0], *rr_sums = &ws->normal_trial[0][0], chi2;
-    ssp_site_t site;
-    int k, p, i0 = 0;
-    for (k = 0; k < ws->n_pass * PR_STRIDE; k++)
-        pr_sums[k] = 0.0;
-    for (k = 0; k < ws->n_pass * RR_STRIDE; k++)
-        rr_sums[k] = 0.0;
-    ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
-    while (i0 < ws->n_meas) {
-        int m = ssp_block_len(ws, i0, stride), j;
-        ssp_model_block(ws, i0, stride, m, rx, ry, rz, &site, 0, NULL, st, 1.0);
-        for (j = 0; j < m; j++)
-            scan_add(ws, st, pr_sums, rr_sums, i0 + j * stride, ws->block_scratch[0 * SSP_BLOCK_ROWS + j],
-                     ws->block_scratch[1 * SSP_BLOCK_ROWS + j]);
-        i0 += m * stride;
-    }
+    double *pr_sums = &ws->normal[0][0], *rr_sums = &ws->normal_trial[0][0], chi2, h;
+    int p;
+    h = ssp_clock_sums(ws, st, rx, ry, rz, stride);
     if (st->use_height_aid) {
-        double z = (st->height_aid_m - site.h) / st->height_aid_sigma_m;
+        double z = (st->height_aid_m - h) / st->height_aid_sigma_m;
         chi2 = z * z;
     } else {
         chi2 = 0.0;
     }
     for (p = 0; p < ws->n_pass; p++) {
-        int q = p * PR_STRIDE, r = p * RR_STRIDE;
-        double d_c = 0.0, drift, n_pr;
-        if (rr_sums[r + N_RR] > 0.0 && !ws->pass_drift_pinned[p]) {
-            d_c = rr_sums[r + S_RR] / rr_sums[r + N_RR];
-            drift = rr_sums[r + REF_RR] + d_c;
-        } else {
-            drift = 0.0;
-            d_c = -rr_sums[r + REF_RR];
-        }
-        chi2 += rr_sums[r + WRR_RR] - 2.0 * d_c * rr_sums[r + WR_RR] + d_c * d_c * rr_sums[r + W_RR];
-        n_pr = pr_sums[q + N_PR];
-        if (n_pr > 0.0) {
-            double b_c = (pr_sums[q + S_PR] - drift * pr_sums[q + S_DT]) / n_pr;
-            chi2 += (pr_sums[q + WRR_PR] + b_c * b_c * pr_sums[q + W_PR] + drift * drift * pr_sums[q + WDTT]
-                     - 2.0 * b_c * pr_sums[q + WR_PR] - 2.0 * drift * pr_sums[q + WRDT]
-                     + 2.0 * b_c * drift * pr_sums[q + WDT]);
-        }
+        int q = p * SSP_PR_STRIDE, r = p * SSP_RR_STRIDE;
+        double bias, drift, b_c, d_c;
+        ssp_pass_clocks(ws, pr_sums, rr_sums, p, &bias, &drift, &b_c, &d_c);
+        chi2 += rr_sums[r + SSP_WRR_RR] - 2.0 * d_c * rr_sums[r + SSP_WR_RR] + d_c * d_c * rr_sums[r + SSP_W_RR];
+        if (pr_sums[q + SSP_N_PR] > 0.0)
+            chi2 += (pr_sums[q + SSP_WRR_PR] + b_c * b_c * pr_sums[q + SSP_W_PR]
+                     + drift * drift * pr_sums[q + SSP_WDTT] - 2.0 * b_c * pr_sums[q + SSP_WR_PR]
+                     - 2.0 * drift * pr_sums[q + SSP_WRDT] + 2.0 * b_c * drift * pr_sums[q + SSP_WDT]);
     }
     return chi2;
 }

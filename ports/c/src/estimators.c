@@ -6,27 +6,26 @@
 
 SSP_API void ssp_init_clocks(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
-    /* drift = mean range-rate residual, bias = mean pseudorange residual after the drift */
-    double chi2, cost;
-    int p, i;
+    /* drift = mean range-rate residual, bias = mean pseudorange residual after the drift, from
+     * every stride-th row: the shortest pass keeps SSP_CLOCK_INIT_ROWS (estimators.py) */
+    int p, shortest = ws->n_meas, stride;
     for (p = 0; p < ws->n_pass; p++) {
+        int n_p = ws->pass_n_pr[p] > ws->pass_n_rr[p] ? ws->pass_n_pr[p] : ws->pass_n_rr[p];
         ws->x[3 + 2 * p] = 0.0;
         ws->x[4 + 2 * p] = 0.0;
         if (ssp_iono_estimated(st))
             ws->x[3 + 2 * ws->n_pass + p] = ssp_iono_scale_prior(st);   /* 1 with a broadcast set, 0 without */
+        if (n_p > 0 && n_p < shortest)
+            shortest = n_p;
     }
-    ssp_accumulate(ws, st, ws->x, SSP_ACC_COST, ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
+    stride = shortest / SSP_CLOCK_INIT_ROWS;
+    if (stride < 1)
+        stride = 1;
+    ssp_clock_sums(ws, st, ws->x[0], ws->x[1], ws->x[2], stride);
     for (p = 0; p < ws->n_pass; p++) {
-        double s_rr = 0.0, s_pr = 0.0, drift;
-        for (i = 0; i < ws->n_meas; i++)
-            if (ws->meas_pass[i] == p && (ws->meas_flags[i] & SSP_HAS_DOPP))
-                s_rr += ws->meas_res_rr_mps[i];
-        drift = ws->pass_n_rr[p] > 0 && !ws->pass_drift_pinned[p] ? s_rr / ws->pass_n_rr[p] : 0.0;
-        for (i = 0; i < ws->n_meas; i++)
-            if (ws->meas_pass[i] == p && (ws->meas_flags[i] & SSP_HAS_PR))
-                s_pr += (double)ws->meas_res_pr_m[i] - drift * (ws->meas_t_s[i] - ws->pass_t0_s[p]);
-        ws->x[3 + 2 * p] = ws->pass_n_pr[p] > 0 ? s_pr / ws->pass_n_pr[p] : 0.0;
-        ws->x[4 + 2 * p] = drift;
+        double b_c, d_c;
+        ssp_pass_clocks(ws, &ws->normal[0][0], &ws->normal_trial[0][0], p, &ws->x[3 + 2 * p], &ws->x[4 + 2 * p],
+                        &b_c, &d_c);
     }
 }
 

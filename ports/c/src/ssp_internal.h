@@ -91,6 +91,15 @@ SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel
 SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);
 SSP_API void ssp_cholesky_inverse(ssp_mat_t *lower, ssp_mat_t *inv, double *col, int n);
 SSP_API void ssp_matmul(ssp_mat_t *a, ssp_mat_t *b, ssp_mat_t *out, int n);
+/* passclocks.c: per-pass sums, flat in ws->normal (code, stride SSP_PR_STRIDE) and ws->normal_trial
+ * (Doppler, stride SSP_RR_STRIDE), free until the estimator's first pass over the rows */
+enum { SSP_N_PR, SSP_REF_PR, SSP_S_PR, SSP_S_DT, SSP_W_PR, SSP_WR_PR, SSP_WRR_PR, SSP_WDT, SSP_WDTT, SSP_WRDT,
+       SSP_PR_STRIDE };
+enum { SSP_N_RR, SSP_REF_RR, SSP_S_RR, SSP_W_RR, SSP_WR_RR, SSP_WRR_RR, SSP_RR_STRIDE };
+SSP_API double ssp_clock_sums(ssp_workspace_t *ws, const ssp_settings_t *st, double rx, double ry, double rz,
+                              int stride);
+SSP_API void ssp_pass_clocks(const ssp_workspace_t *ws, const double *pr_sums, const double *rr_sums, int p,
+                             double *bias, double *drift, double *b_c, double *d_c);
 /* estimators.c */
 SSP_API void ssp_init_clocks(ssp_workspace_t *ws, const ssp_settings_t *st);
 SSP_API void ssp_record(ssp_workspace_t *ws, int k, double cost, double step, double mu, int accepted);

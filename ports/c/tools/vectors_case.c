@@ -19,6 +19,7 @@
 #include "../src/linalg.c"
 #include "../src/models.c"
 #include "../src/normal.c"
+#include "../src/passclocks.c"
 #include "../src/prepare.c"
 #include "../src/robust.c"
 #include "../src/solve.c"
