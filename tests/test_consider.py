@@ -9,7 +9,7 @@ import numpy as np
 
 from firmware_ref import workspace as wsp
 from firmware_ref.api import SspSolver, enu_error
-from firmware_ref.kernels.consider import _clock_wander, shape_excess, shape_observation
+from firmware_ref.kernels.consider import _clock_wander, shape_excess, shape_load, shape_observation, shape_store
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
 from firmware_ref.settings import make_settings
 from host_tools.clock import clock_prior_q, oscillator
@@ -138,8 +138,10 @@ def _shape_run(ws, st, tau, res, var, h):
     cov = ws.cov.reshape(ws.cov.size)
     for k in range(cov.size):
         cov[k] = 0.0
+    f = shape_load(ws, 0)
     for i in range(tau.shape[0]):
-        shape_observation(ws, st, 0, tau[i], res[i], var[i], h[i, 0], h[i, 1], h[i, 2])
+        f = shape_observation(st, f, tau[i], res[i], var[i], h[i, 0], h[i, 1], h[i, 2])
+    shape_store(ws, 0, f)
     return shape_excess(ws)
 
 

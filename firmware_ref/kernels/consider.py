@@ -206,60 +206,65 @@ def _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, q1, q2):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def shape_observation(ws, st, p, tau, res, var, h0, h1, h2):
-    """One used observation of pass p at tau (residual res, variance var) through the pass's shape
-    filter: h its partials of (c, delta, delta') (code: D, D, 0; Doppler: -D', -D', -D). Adds the
-    observation's nu^2 / S - res^2 / var to the pass's excess."""
+def shape_load(ws, p):
+    """Pass p's shape filter (SHAPE_PER_PASS entries) as values, for the row loop to hold over the
+    pass's run of rows (consider_load's reason: the filter is a chain of dependent updates, which
+    through memory waits on every store): z (c, delta, delta'), P (00 01 02 11 12 22), its last
+    time, its started flag, the pass's chi-square excess."""
     s, base = _shape_state(ws)
     o = base + p * SHAPE_PER_PASS
+    return (s[o], s[o + 1], s[o + 2], s[o + 3], s[o + 4], s[o + 5], s[o + 6], s[o + 7], s[o + 8], s[o + 9],
+            s[o + 10], s[o + 11])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def shape_store(ws, p, f):
+    """shape_load's values back."""
+    s, base = _shape_state(ws)
+    o = base + p * SHAPE_PER_PASS
+    (s[o], s[o + 1], s[o + 2], s[o + 3], s[o + 4], s[o + 5], s[o + 6], s[o + 7], s[o + 8], s[o + 9], s[o + 10],
+     s[o + 11]) = f
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def shape_observation(st, f, tau, res, var, h0, h1, h2):
+    """One used observation at tau (residual res, variance var) through its pass's shape filter f
+    (shape_load): h its partials of (c, delta, delta') (code: D, D, 0; Doppler: -D', -D', -D).
+    Returns the filter after it, the observation's nu^2 / S - res^2 / var added to the excess."""
+    z0, z1, z2, p00, p01, p02, p11, p12, p22, t_last, started, excess = f
     sig = st.consider_iono_shape_rel
     a = 1.0 / st.consider_iono_shape_tc_s
     q1, q2 = sig * sig, a * a * sig * sig        # the stationary variances of delta and delta'
-    if s[o + 10] == 0.0:
+    if started == 0.0:
         c_sig = st.consider_iono_rel if not iono_estimated(st) else 0.0
-        for k in range(9):
-            s[o + k] = 0.0
-        s[o + 3] = c_sig * c_sig
-        s[o + 6] = q1
-        s[o + 8] = q2
-        s[o + 9] = tau
-        s[o + 10] = 1.0
-    dt = tau - s[o + 9]
+        z0 = z1 = z2 = 0.0
+        p00, p01, p02, p11, p12, p22 = c_sig * c_sig, 0.0, 0.0, q1, 0.0, q2
+        t_last, started = tau, 1.0
+    dt = tau - t_last
     if dt != 0.0:
         # delta's transition over dt: e^(-a dt) [[1 + a dt, dt], [-a^2 dt, 1 - a dt]]; the stationary
         # process's P <- F (P - P_inf) F^T + P_inf (c is a constant: its cross terms P_c. F^T)
         e = math.exp(-a * dt)
         f00, f01, f10, f11 = e * (1.0 + a * dt), e * dt, -e * a * a * dt, e * (1.0 - a * dt)
-        z1, z2 = s[o + 1], s[o + 2]
-        s[o + 1] = f00 * z1 + f01 * z2
-        s[o + 2] = f10 * z1 + f11 * z2
-        p01, p02 = s[o + 4], s[o + 5]
-        s[o + 4] = f00 * p01 + f01 * p02
-        s[o + 5] = f10 * p01 + f11 * p02
-        m11, m12, m22 = s[o + 6] - q1, s[o + 7], s[o + 8] - q2
+        z1, z2 = f00 * z1 + f01 * z2, f10 * z1 + f11 * z2
+        p01, p02 = f00 * p01 + f01 * p02, f10 * p01 + f11 * p02
+        m11, m12, m22 = p11 - q1, p12, p22 - q2
         t00, t01 = f00 * m11 + f01 * m12, f00 * m12 + f01 * m22      # F M
         t10, t11 = f10 * m11 + f11 * m12, f10 * m12 + f11 * m22
-        s[o + 6] = t00 * f00 + t01 * f01 + q1
-        s[o + 7] = t00 * f10 + t01 * f11
-        s[o + 8] = t10 * f10 + t11 * f11 + q2
-        s[o + 9] = tau
-    p00, p01, p02, p11, p12, p22 = s[o + 3], s[o + 4], s[o + 5], s[o + 6], s[o + 7], s[o + 8]
+        p11 = t00 * f00 + t01 * f01 + q1
+        p12 = t00 * f10 + t01 * f11
+        p22 = t10 * f10 + t11 * f11 + q2
+        t_last = tau
     ph0 = p00 * h0 + p01 * h1 + p02 * h2
     ph1 = p01 * h0 + p11 * h1 + p12 * h2
     ph2 = p02 * h0 + p12 * h1 + p22 * h2
     sv = h0 * ph0 + h1 * ph1 + h2 * ph2 + var
-    nu = res - (h0 * s[o] + h1 * s[o + 1] + h2 * s[o + 2])
-    s[o + 11] += nu * nu / sv - res * res / var
+    nu = res - (h0 * z0 + h1 * z1 + h2 * z2)
+    excess += nu * nu / sv - res * res / var
     g = nu / sv
-    s[o] += ph0 * g
-    s[o + 1] += ph1 * g
-    s[o + 2] += ph2 * g
-    s[o + 3] = p00 - ph0 * ph0 / sv
-    s[o + 4] = p01 - ph0 * ph1 / sv
-    s[o + 5] = p02 - ph0 * ph2 / sv
-    s[o + 6] = p11 - ph1 * ph1 / sv
-    s[o + 7] = p12 - ph1 * ph2 / sv
-    s[o + 8] = p22 - ph2 * ph2 / sv
+    return (z0 + ph0 * g, z1 + ph1 * g, z2 + ph2 * g, p00 - ph0 * ph0 / sv, p01 - ph0 * ph1 / sv,
+            p02 - ph0 * ph2 / sv, p11 - ph1 * ph1 / sv, p12 - ph1 * ph2 / sv, p22 - ph2 * ph2 / sv, t_last,
+            started, excess)
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -22,8 +22,10 @@ from .consider import (
     consider_load,
     consider_observation,
     consider_store,
+    shape_load,
     shape_observation,
     shape_on,
+    shape_store,
 )
 from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
@@ -347,6 +349,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         scale = x[vi] if estimate else 1.0
         sums, col = _sums_load(nmat, rhs, bi, vi)
         held = consider_load(ws, p, bi, vi)   # loaded always (a few loads a pass): one type for numba
+        filt = shape_load(ws, p)
         while i0 < ws.n_meas and pass_of[i0] == p:
             m = block_len(ws, i0, 1)
             # i0 typed, not literal: numba compiles a callee once more for each literal argument type
@@ -385,7 +388,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                                 consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv),
                                                            vi)
                         if shape:
-                            shape_observation(ws, st, p, dt, res, var, scale * d, scale * d, 0.0)
+                            filt = shape_observation(st, filt, dt, res, var, scale * d, scale * d, 0.0)
                 if f & HAS_DOPP:
                     res = rr_mps[i] - (rate + x[bi + 1])
                     res_rr[i] = res
@@ -409,13 +412,15 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                                 consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv),
                                                            vi)
                         if shape:
-                            shape_observation(ws, st, p, dt, res, var, -scale * d_rate, -scale * d_rate,
-                                              -scale * d)
+                            filt = shape_observation(st, filt, dt, res, var, -scale * d_rate, -scale * d_rate,
+                                                     -scale * d)
             i0 += m
         if build:
             _sums_store(nmat, rhs, bi, vi, sums, col, column)
         if considered:
             consider_store(ws, p, bi, vi, held, 6 if estimate else 5)
+        if shape:
+            shape_store(ws, p, filt)
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)
         res = st.height_aid_m - h
