@@ -19,8 +19,8 @@ from .passclocks import clock_sums, pass_clocks
 # on a 1 mm step whose promised gain, 1.2e-10, was below that noise. A chi-square change of 1e-9
 # of itself is statistically nothing; the step is applied and the solve ends CONVERGED.
 COST_REL_EPS = 1e-9
-# rows of the shortest pass the clock initialisation reads at least (every n-th row): measured
-# against every row on the golden vectors and the cold-start tests (iterations and fixes)
+# rows of the shortest pass the clock initialisation reads at least (every n-th row): against every
+# row, 370 emulated sessions kept their statuses and iterations (docs/solver.md, "The clocks' start")
 CLOCK_INIT_ROWS = 32
 
 
