@@ -5,7 +5,6 @@
 
 #include "ssp_internal.h"
 
-
 static int passes_test(const ssp_workspace_t *ws)
 {
     return (ws->integrity_flags & SSP_FLAG_CHI2_FAILED) == 0;
