@@ -89,18 +89,18 @@ def rotated_to_ecef(pos_i, c, s):
     return np.stack([c * x + s * y, -s * x + c * y, z], axis=-1)
 
 
-def _unrotated(pe, c, s):
-    """An ECEF position at t in the frame of the ECEF axes frozen at t = 0 (c, s: rotation(t)):
-    rotated_to_ecef's inverse."""
-    return np.column_stack([c * pe[:, 0] - s * pe[:, 1], s * pe[:, 0] + c * pe[:, 1], pe[:, 2]])
+def unrotated(vec_e, c, s):
+    """A vector in ECEF axes at t in the axes frozen at t = 0 (c, s: rotation(t)), rotated_to_ecef's
+    inverse: Rz(-theta) v. One vector against many instants broadcasts."""
+    x, y, z = vec_e[..., 0], vec_e[..., 1], vec_e[..., 2]
+    return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, np.shape(c * x))], axis=-1)
 
 
 def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, np.ndarray]:
     """Inertial -> ECEF at time t: r_e = Rz(theta) r_i, v_e = Rz(theta) v_i - omega x r_e."""
     c, s = rotation(np.asarray(t_s, dtype=float))
     pe = rotated_to_ecef(pos_i, c, s)
-    vx, vy, vz = vel_i[..., 0], vel_i[..., 1], vel_i[..., 2]
-    ve = np.stack([c * vx + s * vy, -s * vx + c * vy, vz], axis=-1)
+    ve = rotated_to_ecef(vel_i, c, s)
     ve[..., 0] += OMEGA_E_RADPS * pe[..., 1]
     ve[..., 1] -= OMEGA_E_RADPS * pe[..., 0]
     return pe, ve
@@ -108,9 +108,7 @@ def eci_to_ecef(pos_i: np.ndarray, vel_i: np.ndarray, t_s) -> tuple[np.ndarray, 
 
 def ecef_to_eci_position(pos_e: np.ndarray, t_s) -> np.ndarray:
     """ECEF -> inertial position at time t (a static receiver's inertial position)."""
-    c, s = rotation(np.asarray(t_s, dtype=float))
-    x, y, z = pos_e[..., 0], pos_e[..., 1], pos_e[..., 2]
-    return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, np.shape(c * x))], axis=-1)
+    return unrotated(pos_e, *rotation(np.asarray(t_s, dtype=float)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -225,13 +223,12 @@ class TleOrbit:
         vi = ve.copy()
         vi[:, 0] -= OMEGA_E_RADPS * pe[:, 1]
         vi[:, 1] += OMEGA_E_RADPS * pe[:, 0]
-        vel = np.column_stack([c * vi[:, 0] - s * vi[:, 1], s * vi[:, 0] + c * vi[:, 1], vi[:, 2]])
-        return _unrotated(pe, c, s), vel
+        return unrotated(pe, c, s), unrotated(vi, c, s)
 
     def eci_position(self, t_s) -> np.ndarray:
         """eci's position alone (ecef_position's), for the light time, which iterates on the position."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        return _unrotated(self.ecef_position(t), *rotation(t))
+        return unrotated(self.ecef_position(t), *rotation(t))
 
 
 # ---------------------------------------------------------------------------------------------
