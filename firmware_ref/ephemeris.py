@@ -23,6 +23,7 @@ import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
 from .constants import C_MPS, OMEGA_E_RADPS, WGS84_A_M
+from .kernels.ephemeris import power_series as kernel_power_series
 from .sizes import EPH_DEGREE, EPH_MAX_SPAN_S, EPH_NCOEF
 
 FIT_SIGMA_POS_M = 1e-3       # weights of the least-squares fit: the targets of the fit error
@@ -105,6 +106,16 @@ class Ephemeris:
                 raise EphemerisError(f"sv {sv}: no segment covers t = {ti!r} s")
             pos[i], vel[i] = _evaluate(self.coef[j], self.t0_s[j], self.t1_s[j], np.array([ti]))
         return pos, vel
+
+    def power_series(self) -> np.ndarray:
+        """The table's series as the workspace keeps them after eph_push (ws.eph_poly): (n, 3,
+        EPH_NCOEF) coefficients of u^0 .. u^EPH_DEGREE, for a host calling the kernels' evaluation
+        (eph_state, models.predict) on this table directly."""
+        out = np.zeros_like(self.coef)
+        for j in range(len(self)):
+            for a in range(3):
+                kernel_power_series(np.ascontiguousarray(self.coef[j]), a, out[j, a])
+        return out
 
     def summary(self) -> str:
         """One line: segments, satellites and the largest fit errors."""

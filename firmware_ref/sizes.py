@@ -18,7 +18,7 @@ N_STATE = max_state(K_MAX)
 MAX_ITER = 50         # slots in the iteration record; settings.max_iter may not exceed it
 MAX_CANDIDATES = 8    # cold-start candidates tried at most (see solver.cold_start_candidates)
 MAX_CARRIERS = 4      # distinct carrier frequencies the buffer holds (X1, X5 and two more)
-# Light time: the ephemeris gives position and three derivatives at t_rx (one Clenshaw sweep), and
+# Light time: the ephemeris gives position and three derivatives at t_rx (one Horner sweep), and
 # tau follows from the satellite moving along that cubic (models.predict). The first guess
 # |s(t_rx) - r| / c is off by |rho_dot| tau / c (~3e-7 s); each fixed-point iteration contracts the
 # error by |rho_dot| / c ~ 3e-5, so after LIGHT_TIME_ITER = 2 it is ~3e-16 s (the range to 2e-12 m).

@@ -90,10 +90,11 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("carrier_rr_lin_m2ps2hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_rr_quad_hz", f8, (sizes.MAX_CARRIERS,)),
         ("carrier_iono_scale", f8, (sizes.MAX_CARRIERS,)),   # (f_L1 / f)^2: the model's L1 delay on it
-        # -- ephemeris table: per segment, ECEF position = sum_k c[axis, k] T_k(u) over [t0, t1]
+        # -- ephemeris table: per segment, ECEF position = sum_k c[axis, k] T_k(u) over [t0, t1],
+        #    kept as sum_j a[axis, j] u^j (eph_push converts; kernels/ephemeris.py says why)
         ("eph_t0_s", f8, (n_seg,)),
         ("eph_t1_s", f8, (n_seg,)),
-        ("eph_coef", f8, (n_seg, 3, sizes.EPH_NCOEF)),
+        ("eph_poly", f8, (n_seg, 3, sizes.EPH_NCOEF)),
         ("eph_iono_share", f8, (n_seg,)),     # share of the ionosphere below the satellite (eph_push)
         ("eph_sv", u2, (n_seg,)),
         # -- the row loop's block scratch (normal.model_block): BLOCK_COLS columns of BLOCK_ROWS

@@ -42,27 +42,30 @@ def test_fit_meets_the_targets_everywhere_in_a_segment(name):
     t = np.linspace(1000.0, 1000.0 + EPH_MAX_SPAN_S, 997)
     pos, vel = ecef_state(orbit, t)
     for i, ti in enumerate(t):
-        got = kern.eph_state(eph.coef, 0, eph.t0_s[0], eph.t1_s[0], ti)
+        got = kern.eph_state(eph.power_series(), 0, eph.t0_s[0], eph.t1_s[0], ti)
         assert np.max(np.abs(np.array(got[:3]) - pos[i])) < 1e-3
         assert np.max(np.abs(np.array(got[3:]) - vel[i])) < 1e-4
 
 
 def test_kernel_evaluation_equals_numpy():
-    """eph_state (value and first derivative) and eph_motion_at (up to the third, one sweep for all
-    axes and orders) against numpy's Chebyshev series and its derivatives."""
+    """The table's power series (the pushed Chebyshev series converted) against numpy's
+    conversion, and eph_state (value and first derivative) and eph_motion_at (up to the third, one
+    sweep for all axes and orders) on it against numpy's Chebyshev series and its derivatives."""
     from numpy.polynomial import chebyshev as cheb
 
     from firmware_ref.kernels.ephemeris import eph_motion_at, eph_normalised_time
 
     eph = fit_orbit(1, iov_orbit(), 100.0, 900.0)
     t0, t1, c = eph.t0_s[0], eph.t1_s[0], eph.coef[0]
+    poly = eph.power_series()
+    np.testing.assert_allclose(poly[0], [cheb.cheb2poly(c[a]) for a in range(3)], rtol=1e-15, atol=1e-9)
     for t in np.linspace(100.0, 900.0, 17):
         p, v = eph.state(1, t)
-        got = np.array(kern.eph_state(eph.coef, 0, t0, t1, t))
+        got = np.array(kern.eph_state(poly, 0, t0, t1, t))
         np.testing.assert_allclose(got[:3], p[0], atol=1e-7)
         np.testing.assert_allclose(got[3:], v[0], atol=1e-10)
         u, du = eph_normalised_time(t0, t1, t)
-        motion = np.array(eph_motion_at(eph.coef, 0, u, du)).reshape(4, 3)
+        motion = np.array(eph_motion_at(poly, 0, u, du)).reshape(4, 3)
         for n in range(4):
             want = [cheb.chebval(u, cheb.chebder(c[a], n)) * du**n for a in range(3)]
             np.testing.assert_allclose(motion[n], want, rtol=1e-12, atol=1e-7 * 1e-3**n)
@@ -79,7 +82,7 @@ def test_the_table_refuses_overlap_overflow_and_nonsense():
     moved = c.copy()
     moved[0, 0] += 5.0
     assert kern.eph_push(ws, 7, t0, t1, moved) == Status.CONVERGED and ws.n_seg == 1
-    assert ws.eph_coef[0, 0, 0] == moved[0, 0]
+    assert ws.eph_poly[0, 0, 0] == moved[0, 0] - moved[0, 2] + moved[0, 4] - moved[0, 6] + moved[0, 8] - moved[0, 10]
     assert kern.eph_push(ws, 8, t0, t1, c) == Status.CONVERGED        # another satellite may overlap
     assert kern.eph_push(ws, 9, t0, t1, c) == Status.EPHEMERIS_FULL
     ws = wsp.allocate(16, 0)

@@ -24,7 +24,7 @@ def rows():
 
 def _seg(rows):
     e = rows["ephemeris"]
-    return e.coef, 0, e.t0_s[0], e.t1_s[0]
+    return e.power_series(), 0, e.t0_s[0], e.t1_s[0]
 
 
 def test_partials_match_finite_differences(rows):
@@ -88,7 +88,7 @@ def test_footprint_formula_and_report():
         assert 0 <= exact - wsp.footprint_estimate(n_max, k_max, n_seg) < 32   # alignment padding only
         assert sum(b for _n, _o, b in wsp.footprint(n_max, k_max, n_seg)) <= exact
     table = wsp.footprint_table()
-    assert "eph_coef" in table and "meas_rr_mps" in table and str(wsp.footprint_bytes()) in table
+    assert "eph_poly" in table and "meas_rr_mps" in table and str(wsp.footprint_bytes()) in table
     # the low-power targets: the whole workspace in 64 KiB at N_MAX 1024, K_MAX 4 and in 100 kB
     # at N_MAX 2048
     assert wsp.footprint_bytes(1024, 4) <= 64 * 1024

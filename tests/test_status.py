@@ -160,7 +160,7 @@ def test_bulk_load_equals_row_by_row_push():
         assert rows.push(meas.t_rx_s[i], int(meas.sv[i]), int(meas.pass_id[i]), meas.pr_m[i], meas.dopp_hz[i],
                          meas.cn0_dbhz[i], meas.freq_hz[i]) == 0
     assert bulk._pass_ids == rows._pass_ids == [7, 3, 9]
-    for name in ("meas_t_s", "meas_pass", "meas_seg", "meas_pr_m", "meas_rr_mps", "meas_flags", "eph_coef",
+    for name in ("meas_t_s", "meas_pass", "meas_seg", "meas_pr_m", "meas_rr_mps", "meas_flags", "eph_poly",
                  "pass_t0_s", "pass_n_pr", "pass_n_rr"):
         assert np.array_equal(getattr(bulk.ws, name), getattr(rows.ws, name)), name
     a, b = bulk.solve(), rows.solve()

@@ -218,7 +218,7 @@ def cold_start_candidates(ws, st):
             continue
         # the satellite at the row's time tag (a candidate needs no light time)
         g = ws.meas_seg[best]
-        px, py, pz, vx, vy, vz = eph_state(ws.eph_coef, g, ws.eph_t0_s[g], ws.eph_t1_s[g], ws.meas_t_s[best])
+        px, py, pz, vx, vy, vz = eph_state(ws.eph_poly, g, ws.eph_t0_s[g], ws.eph_t1_s[g], ws.meas_t_s[best])
         v = math.sqrt(vx * vx + vy * vy + vz * vz)
         rr = ws.meas_rr_mps[best]
         sin_a = max(-0.99, min(0.99, rr / v))
@@ -267,7 +267,7 @@ def cold_start_candidates(ws, st):
             n = _add_candidate(ws, n, best_x, best_y, best_z)
     if n == 0 and ws.n_meas > 0:
         g = ws.meas_seg[0]
-        sx, sy, sz, _vx, _vy, _vz = eph_state(ws.eph_coef, g, ws.eph_t0_s[g], ws.eph_t1_s[g], ws.meas_t_s[0])
+        sx, sy, sz, _vx, _vy, _vz = eph_state(ws.eph_poly, g, ws.eph_t0_s[g], ws.eph_t1_s[g], ws.meas_t_s[0])
         rs = math.sqrt(sx * sx + sy * sy + sz * sz)
         n = _add_candidate(ws, n, EARTH_RADIUS_M * sx / rs, EARTH_RADIUS_M * sy / rs,
                            EARTH_RADIUS_M * sz / rs)

@@ -2,16 +2,22 @@
 
 A segment covers [t0, t1] (receiver time scale, at most EPH_MAX_SPAN_S) with
     p_axis(t) = sum_k c[axis, k] T_k(u),  u = (2 t - t0 - t1) / (t1 - t0),
-the satellite's ECEF position in the ECEF frame of time t; the velocity is the series' derivative
-(Clenshaw's recurrence gives both in one sweep). A row is tied at push time to the segment that
-covers its time tag; its transmit time t_rx - tau lies up to tau (~10 ms) before that, so a row at a
-segment's very start evaluates the series slightly outside [-1, 1], where it stays as accurate (the
-error of a degree-n series grows like n^2 |u - 1|: 1e-3 relative at 10 ms of a 900 s segment).
+the satellite's ECEF position in the ECEF frame of time t. The series arrives in Chebyshev form
+(what a fit gives and a message carries); the table keeps the same polynomial in powers of u
+(eph_poly: eph_push converts it once, with the T_k's integer power coefficients), which the
+model evaluates with its first three derivatives in one Horner sweep of four chains: 40
+multiply-adds an axis, against 110 operations for Clenshaw's recurrence and its three
+derivatives (docs/ephemeris.md, "Evaluation": the same accuracy, the row model ~8 ns faster).
+A row is tied at push time to the segment that covers its time tag; its transmit time t_rx - tau
+lies up to tau (~10 ms) before that, so a row at a segment's very start evaluates the series
+slightly outside [-1, 1], where it stays as accurate (the error of a degree-n series grows like
+n^2 |u - 1|: 1e-3 relative at 10 ms of a 900 s segment).
 """
 
 import math
 
 import numba
+import numpy as np
 
 from .. import status as st_codes
 from ..sizes import EPH_MAX_SPAN_S, EPH_NCOEF
@@ -26,12 +32,12 @@ SPAN_TOLERANCE = 1e-9       # relative: a segment of exactly EPH_MAX_SPAN_S surv
 
 
 @numba.njit(cache=True, error_model="numpy")
-def eph_state(coef, seg, t0, t1, t):
-    """ECEF position [m] and velocity [m/s] of segment ``seg`` at time t: (px, py, pz, vx, vy, vz)
-    (the first six of eph_motion_at: the cold start reads a state twice per satellite, the model
-    every row through eph_motion_at itself)."""
+def eph_state(poly, seg, t0, t1, t):
+    """ECEF position [m] and velocity [m/s] of segment ``seg`` of a table of power series (ws.eph_poly)
+    at time t: (px, py, pz, vx, vy, vz) (the first six of eph_motion_at: the cold start reads a
+    state twice per satellite, the model every row through eph_motion_at itself)."""
     u, inv_half = eph_normalised_time(t0, t1, t)
-    m = eph_motion_at(coef, seg, u, inv_half)
+    m = eph_motion_at(poly, seg, u, inv_half)
     return m[0], m[1], m[2], m[3], m[4], m[5]
 
 
@@ -45,58 +51,85 @@ def eph_normalised_time(t0, t1, t):
     return (t - 0.5 * (t0 + t1)) * inv_half, inv_half
 
 
+def _chebyshev_powers(n: int) -> np.ndarray:
+    """Row k: T_k's coefficients of u^0 .. u^(n-1), from T_0 = 1, T_1 = u and
+    T_{k+1} = 2 u T_k - T_{k-1} (integers, exact in doubles far beyond degree 10)."""
+    m = np.zeros((n, n))
+    m[0, 0] = 1.0
+    if n > 1:
+        m[1, 1] = 1.0
+    for k in range(1, n - 1):
+        m[k + 1, 1:] = 2.0 * m[k, :-1]
+        m[k + 1] -= m[k - 1]
+    return m
+
+
+CHEBYSHEV_POWERS = _chebyshev_powers(EPH_NCOEF)   # a global array: numba compiles it in as a constant
+
+
+@numba.njit(cache=True, error_model="numpy")
+def power_series(coef, a, out):
+    """Axis a of a 3 x EPH_NCOEF Chebyshev series as its coefficients of u^0 .. u^EPH_DEGREE into
+    ``out``: out[j] = sum over k = j, j + 1, ... of coef[a, k] times T_k's coefficient of u^j, in
+    that order (a port sums in the same order and stores the same bits)."""
+    for j in range(EPH_NCOEF):
+        acc = 0.0
+        for k in range(j, EPH_NCOEF):
+            acc += coef[a, k] * CHEBYSHEV_POWERS[k, j]
+        out[j] = acc
+
+
 if EPH_NCOEF != 11:
-    raise ImportError("eph_axis_coef writes the series' 11 coefficients out: change it with EPH_DEGREE")
+    raise ImportError("eph_axis_poly writes the series' 11 coefficients out: change it with EPH_DEGREE")
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def eph_axis_coef(coef, seg, a):
-    """The coefficients of one axis of a segment as a tuple: values, not memory, so that a loop
-    over rows of one segment holds them in registers (a load from the workspace inside the loop
-    could alias its outputs, and LLVM then does not vectorise it)."""
-    c = coef[seg, a]
+def eph_axis_poly(poly, seg, a):
+    """The power coefficients of one axis of a segment as a tuple: values, not memory, so that a
+    loop over rows of one segment holds them in registers (a load from the workspace inside the
+    loop could alias its outputs, and LLVM then does not vectorise it)."""
+    c = poly[seg, a]
     return (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10])
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def clenshaw_axis(cc, u):
-    """One axis's series and its first three derivatives with respect to u at u (cc from
-    eph_axis_coef). Differentiating b_k = 2u b_{k+1} - b_{k+2} + c_k n times gives
-    b^(n)_k = 2n b^(n-1)_{k+1} + 2u b^(n)_{k+1} - b^(n)_{k+2}, and
-    f^(n) = n b^(n-1)_1 + u b^(n)_1 - b^(n)_2: four independent recurrences in one loop."""
-    b1 = b2 = d1 = d2 = e1 = e2 = g1 = g2 = 0.0
-    two_u = 2.0 * u
-    for k in range(EPH_NCOEF - 1, 0, -1):
-        g0 = 6.0 * e1 + two_u * g1 - g2
-        e0 = 4.0 * d1 + two_u * e1 - e2
-        d0 = 2.0 * b1 + two_u * d1 - d2
-        b0 = two_u * b1 - b2 + cc[k]
-        g2, g1, e2, e1, d2, d1, b2, b1 = g1, g0, e1, e0, d1, d0, b1, b0
-    return cc[0] + u * b1 - b2, b1 + u * d1 - d2, 2.0 * d1 + u * e1 - e2, 3.0 * e1 + u * g1 - g2
+def horner_axis(pp, u):
+    """One axis's polynomial (pp from eph_axis_poly) and its first three derivatives with respect
+    to u at u, the second halved and the third divided by six. Horner's b_k = u b_(k+1) + a_k,
+    differentiated n times and divided by n!, is b[n]_k = u b[n]_(k+1) + b[n-1]_(k+1): four
+    chains of multiply-adds in one loop, each a step behind the one it reads."""
+    b = pp[EPH_NCOEF - 1]
+    d = e = g = 0.0
+    for k in range(EPH_NCOEF - 2, -1, -1):
+        g = g * u + e
+        e = e * u + d
+        d = d * u + b
+        b = b * u + pp[k]
+    return b, d, e, g
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def eph_motion_at(coef, seg, u, inv_half):
+def eph_motion_at(poly, seg, u, inv_half):
     """Position, velocity, acceleration and jerk (ECEF, frame of the instant) of segment ``seg``
     at normalised time u: eph_motion on its coefficients."""
-    return eph_motion(eph_axis_coef(coef, seg, 0), eph_axis_coef(coef, seg, 1), eph_axis_coef(coef, seg, 2),
+    return eph_motion(eph_axis_poly(poly, seg, 0), eph_axis_poly(poly, seg, 1), eph_axis_poly(poly, seg, 2),
                       u, inv_half)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def eph_motion(cx, cy, cz, u, inv_half):
     """(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz) at normalised time u from the three axes'
-    coefficient tuples (eph_axis_coef), by clenshaw_axis, the derivatives scaled to seconds. The
+    coefficient tuples (eph_axis_poly), by horner_axis, the derivatives scaled to seconds. The
     light time moves the satellite along the cubic they define (models.predict): over 15 ms the
     next term is ~1e-14 m. Measured on the way: point-mass gravity instead of the second
     derivative left the velocity 8e-5 m/s off after 5 ms (J2), and dropping the jerk 1e-7 m/s
     (0.5 mm on an exact fix)."""
-    px, vx, ax, jx = clenshaw_axis(cx, u)
-    py, vy, ay, jy = clenshaw_axis(cy, u)
-    pz, vz, az, jz = clenshaw_axis(cz, u)
+    px, vx, ax, jx = horner_axis(cx, u)
+    py, vy, ay, jy = horner_axis(cy, u)
+    pz, vz, az, jz = horner_axis(cz, u)
     h1 = inv_half
-    h2 = h1 * h1
-    h3 = h2 * h1
+    h2 = 2.0 * h1 * h1     # horner_axis's f'' / 2 and f''' / 6 to f'' and f''' in seconds
+    h3 = 3.0 * h1 * h2
     return px, py, pz, vx * h1, vy * h1, vz * h1, ax * h2, ay * h2, az * h2, jx * h3, jy * h3, jz * h3
 
 
@@ -144,19 +177,20 @@ def _plausible(coef, t0, t1):
 
 @numba.njit(cache=True, error_model="numpy")
 def eph_push(ws, sv, t0, t1, coef):
-    """Add one segment (coef: 3 x EPH_NCOEF, position per axis), or replace the coefficients of the
-    held segment of the same satellite and exactly the same span (a changed ephemeris: the rows
-    tied to it use the new one from the next solve). Returns 0 or a status, the table unchanged:
-    INVALID_INPUT (non-finite, an empty span or one beyond EPH_MAX_SPAN_S, a satellite id outside
-    0..SV_MAX, or a series that leaves the plausible radius or speed at the start, middle or end),
-    EPHEMERIS_OVERLAP (the same satellite's segment covers part of [t0, t1] with another span;
-    touching ends are allowed), EPHEMERIS_FULL."""
+    """Add one segment (coef: 3 x EPH_NCOEF, a Chebyshev series of the position per axis, kept as
+    its power series: power_series), or replace the coefficients of the held segment of the same
+    satellite and exactly the same span (a changed ephemeris: the rows tied to it use the new one
+    from the next solve). Returns 0 or a status, the table unchanged: INVALID_INPUT (non-finite, an
+    empty span or one beyond EPH_MAX_SPAN_S, a satellite id outside 0..SV_MAX, or a series that
+    leaves the plausible radius or speed at the start, middle or end), EPHEMERIS_OVERLAP (the same
+    satellite's segment covers part of [t0, t1] with another span; touching ends are allowed),
+    EPHEMERIS_FULL."""
     n = ws.n_seg
     if sv < 0 or sv > SV_MAX or not (_finite(t0) and _finite(t1)):
         return st_codes.INVALID_INPUT
     if not (t1 > t0 and t1 - t0 <= EPH_MAX_SPAN_S * (1.0 + SPAN_TOLERANCE)):
         return st_codes.INVALID_INPUT
-    if coef.shape[0] != 3 or coef.shape[1] != ws.eph_coef.shape[2]:
+    if coef.shape[0] != 3 or coef.shape[1] != ws.eph_poly.shape[2]:
         return st_codes.INVALID_INPUT
     for a in range(3):
         for k in range(coef.shape[1]):
@@ -173,8 +207,7 @@ def eph_push(ws, sv, t0, t1, coef):
     if slot == n and n >= ws.eph_t0_s.shape[0]:
         return st_codes.EPHEMERIS_FULL
     for a in range(3):
-        for k in range(coef.shape[1]):
-            ws.eph_coef[slot, a, k] = coef[a, k]
+        power_series(coef, a, ws.eph_poly[slot, a])
     ws.eph_t0_s[slot] = t0
     ws.eph_t1_s[slot] = t1
     ws.eph_sv[slot] = sv

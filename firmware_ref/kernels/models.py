@@ -78,12 +78,13 @@ def _back(f, df, half_d2f, sixth_d3f, tau):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def predict(coef, seg, t0, t1, t_rx, rx, ry, rz):
-    """Geometric range [m] and range-rate [m/s] of the satellite of ephemeris segment ``seg`` seen
+def predict(poly, seg, t0, t1, t_rx, rx, ry, rz):
+    """Geometric range [m] and range-rate [m/s] of the satellite of ephemeris segment ``seg`` (of a
+    table of power series, ws.eph_poly) seen
     at receive time t_rx from receiver r (ECEF, receive-time frame), and partials: predict_motion
     on the segment's motion at t_rx (ephemeris.eph_motion_at)."""
     u_rx, du_dt = eph_normalised_time(t0, t1, t_rx)
-    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_motion_at(coef, seg, u_rx, du_dt)
+    px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz = eph_motion_at(poly, seg, u_rx, du_dt)
     return predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
 
 

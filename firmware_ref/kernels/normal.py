@@ -27,7 +27,7 @@ from .consider import (
     shape_on,
     shape_store,
 )
-from .ephemeris import eph_axis_coef, eph_motion, eph_normalised_time
+from .ephemeris import eph_axis_poly, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
 from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
@@ -244,8 +244,8 @@ def _stage_block(ws, i, stride, m, iono):
         if iono:
             blk[BLK_IONO + j] = ws.meas_t_s[k]
             blk[BLK_IONO_RATE + j] = ws.carrier_iono_scale[ws.meas_carrier[k]] * share
-    return (inv_half, eph_axis_coef(ws.eph_coef, g, 0), eph_axis_coef(ws.eph_coef, g, 1),
-            eph_axis_coef(ws.eph_coef, g, 2))
+    return (inv_half, eph_axis_poly(ws.eph_poly, g, 0), eph_axis_poly(ws.eph_poly, g, 1),
+            eph_axis_poly(ws.eph_poly, g, 2))
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")

@@ -74,7 +74,7 @@ typedef struct {
     double carrier_iono_scale[SSP_MAX_CARRIERS];
     double eph_t0_s[SSP_MAX_SEGMENTS];
     double eph_t1_s[SSP_MAX_SEGMENTS];
-    double eph_coef[SSP_MAX_SEGMENTS][3][SSP_EPH_NCOEF];
+    double eph_poly[SSP_MAX_SEGMENTS][3][SSP_EPH_NCOEF];
     double eph_iono_share[SSP_MAX_SEGMENTS];
     uint16_t eph_sv[SSP_MAX_SEGMENTS];
     double block_scratch[SSP_BLOCK_COLS * SSP_BLOCK_ROWS];

@@ -1,12 +1,13 @@
 /* The receiver's ephemeris (firmware_ref/kernels/ephemeris.py): per satellite and pass segment,
- * a Chebyshev series per ECEF axis over [t0, t1]; Clenshaw's recurrence gives the position and
- * its first three derivatives in one sweep. */
+ * a Chebyshev series per ECEF axis over [t0, t1], kept as the same polynomial in powers of u
+ * (converted at push); one Horner sweep of four chains gives the position and its first three
+ * derivatives. */
 #include <math.h>
 
 #include "ssp_internal.h"
 
 #if SSP_EPH_NCOEF != 11
-#error "the Clenshaw sweep below is written for EPH_DEGREE 10"
+#error "the ephemeris evaluation below is written for EPH_DEGREE 10"
 #endif
 
 SSP_API int ssp_finite(double v)
@@ -21,33 +22,53 @@ SSP_API void ssp_eph_normalised_time(double t0, double t1, double t, double *u, 
     *u = (t - 0.5 * (t0 + t1)) * *inv_half;
 }
 
-/* one axis: the series and its first three derivatives with respect to u (f, f', f'', f''') */
-static void clenshaw_axis(const double cc[SSP_EPH_NCOEF], double u, double f[4])
+/* one axis's polynomial and its first three derivatives with respect to u, the second halved and
+ * the third divided by six (f, f', f''/2, f'''/6): Horner's chain differentiated (horner_axis) */
+static void horner_axis(const double pp[SSP_EPH_NCOEF], double u, double f[4])
 {
-    double b1 = 0.0, b2 = 0.0, d1 = 0.0, d2 = 0.0, e1 = 0.0, e2 = 0.0, g1 = 0.0, g2 = 0.0;
-    double two_u = 2.0 * u;
+    double b = pp[SSP_EPH_NCOEF - 1], d = 0.0, e = 0.0, g = 0.0;
     int k;
-    for (k = SSP_EPH_NCOEF - 1; k > 0; k--) {
-        double g0 = 6.0 * e1 + two_u * g1 - g2;
-        double e0 = 4.0 * d1 + two_u * e1 - e2;
-        double d0 = 2.0 * b1 + two_u * d1 - d2;
-        double b0 = two_u * b1 - b2 + cc[k];
-        g2 = g1; g1 = g0; e2 = e1; e1 = e0; d2 = d1; d1 = d0; b2 = b1; b1 = b0;
+    for (k = SSP_EPH_NCOEF - 2; k >= 0; k--) {
+        g = g * u + e;
+        e = e * u + d;
+        d = d * u + b;
+        b = b * u + pp[k];
     }
-    f[0] = cc[0] + u * b1 - b2;
-    f[1] = b1 + u * d1 - d2;
-    f[2] = 2.0 * d1 + u * e1 - e2;
-    f[3] = 3.0 * e1 + u * g1 - g2;
+    f[0] = b;
+    f[1] = d;
+    f[2] = e;
+    f[3] = g;
+}
+
+/* axis a of a Chebyshev series (coef[a * NCOEF + k]) as its power coefficients: out[j] sums
+ * coef[a, k] times T_k's coefficient of u^j over k = j, j + 1, ... in that order (power_series:
+ * the same bits), the T_k from T_{k+1} = 2 u T_k - T_{k-1} (integers) */
+static void power_series(const double *coef, int a, double out[SSP_EPH_NCOEF])
+{
+    double t[SSP_EPH_NCOEF][SSP_EPH_NCOEF] = {{0.0}};
+    int j, k;
+    t[0][0] = 1.0;
+    t[1][1] = 1.0;
+    for (k = 1; k < SSP_EPH_NCOEF - 1; k++)
+        for (j = 0; j < SSP_EPH_NCOEF; j++)
+            t[k + 1][j] = (j > 0 ? 2.0 * t[k][j - 1] : 0.0) - t[k - 1][j];
+    for (j = 0; j < SSP_EPH_NCOEF; j++) {
+        double acc = 0.0;
+        for (k = j; k < SSP_EPH_NCOEF; k++)
+            acc += coef[a * SSP_EPH_NCOEF + k] * t[k][j];
+        out[j] = acc;
+    }
 }
 
 SSP_API void ssp_eph_motion(const double cx[SSP_EPH_NCOEF], const double cy[SSP_EPH_NCOEF],
                             const double cz[SSP_EPH_NCOEF], double u, double inv_half, double out[12])
 {
     double fx[4], fy[4], fz[4];
-    double h1 = inv_half, h2 = h1 * h1, h3 = h2 * h1;
-    clenshaw_axis(cx, u, fx);
-    clenshaw_axis(cy, u, fy);
-    clenshaw_axis(cz, u, fz);
+    /* f''/2 and f'''/6 to f'' and f''' in seconds */
+    double h1 = inv_half, h2 = 2.0 * h1 * h1, h3 = 3.0 * h1 * h2;
+    horner_axis(cx, u, fx);
+    horner_axis(cy, u, fy);
+    horner_axis(cz, u, fz);
     out[0] = fx[0]; out[1] = fy[0]; out[2] = fz[0];
     out[3] = fx[1] * h1; out[4] = fy[1] * h1; out[5] = fz[1] * h1;
     out[6] = fx[2] * h2; out[7] = fy[2] * h2; out[8] = fz[2] * h2;
@@ -59,7 +80,7 @@ SSP_API void ssp_eph_state(const ssp_workspace_t *ws, int seg, double t, double 
     double u, inv_half, m[12];
     int a;
     ssp_eph_normalised_time(ws->eph_t0_s[seg], ws->eph_t1_s[seg], t, &u, &inv_half);
-    ssp_eph_motion(ws->eph_coef[seg][0], ws->eph_coef[seg][1], ws->eph_coef[seg][2], u, inv_half, m);
+    ssp_eph_motion(ws->eph_poly[seg][0], ws->eph_poly[seg][1], ws->eph_poly[seg][2], u, inv_half, m);
     for (a = 0; a < 6; a++)
         out[a] = m[a];
 }
@@ -129,8 +150,7 @@ SSP_API int ssp_eph_push(ssp_workspace_t *ws, int sv, double t0, double t1, cons
     if (slot == n && n >= SSP_MAX_SEGMENTS)
         return SSP_EPHEMERIS_FULL;
     for (a = 0; a < 3; a++)
-        for (k = 0; k < SSP_EPH_NCOEF; k++)
-            ws->eph_coef[slot][a][k] = coef[a * SSP_EPH_NCOEF + k];
+        power_series(coef, a, ws->eph_poly[slot][a]);
     ws->eph_t0_s[slot] = t0;
     ws->eph_t1_s[slot] = t1;
     ws->eph_sv[slot] = (uint16_t)sv;

@@ -129,7 +129,7 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
         ssp_eph_normalised_time(ws->eph_t0_s[g], ws->eph_t1_s[g], ws->meas_t_s[i + j * stride], &u[j], &inv_half);
     for (j = 0; j < m; j++) {
         double mot[12], p[14], t[8], inv_rho, uv, k, rng, rate, gr[3];
-        ssp_eph_motion(ws->eph_coef[g][0], ws->eph_coef[g][1], ws->eph_coef[g][2], u[j], inv_half, mot);
+        ssp_eph_motion(ws->eph_poly[g][0], ws->eph_poly[g][1], ws->eph_poly[g][2], u[j], inv_half, mot);
         ssp_predict_motion(mot, rx, ry, rz, p);
         inv_rho = 1.0 / p[0];
         ssp_tropo_delay_and_rate(site->zenith, site->dzen_dh, site->up, &p[8], &p[11], inv_rho, site->inv_r, t);
