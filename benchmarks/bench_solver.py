@@ -77,13 +77,15 @@ def interleaved_best(calls: dict, rounds: int = 5) -> dict:
 
 
 def ours_once(s: SspSolver):
-    """One warm solve of ours from the benchmark's start, as a callable."""
+    """One warm solve of ours from the benchmark's start, as a callable: called with the records'
+    handles, as SspSolver calls it (workspace.handle; the records themselves add ~25 us of numba's
+    argument typing to every call)."""
     start = USER_ECEF + START_OFFSET_M
-    ws, st = s.ws, s.st
+    ws, handles = s.ws, (wsp.handle(s.ws), wsp.handle(s.st))
 
     def once():
         ws.x[:3] = start
-        return kern.solve_from(ws, st)
+        return kern.solve_from(*handles)
 
     return once
 
@@ -188,8 +190,9 @@ def time_cold_and_edge(meas, repeat: int):
     and no cold start follows)."""
     s = SspSolver(use_tropo=1)
     s.load(meas)
-    kern.solve_cold(s.ws, s.st)
-    t_cold = interleaved_best({"cold": (lambda: kern.solve_cold(s.ws, s.st), max(1, repeat // 4))})["cold"]
+    handles = wsp.handle(s.ws), wsp.handle(s.st)
+    kern.solve_cold(*handles)
+    t_cold = interleaved_best({"cold": (lambda: kern.solve_cold(*handles), max(1, repeat // 4))})["cold"]
     e = SspSolver(use_tropo=1, weight_mode=0, sigma_pr_m=1.0, sigma_rr_mps=0.02)
     e.load(meas)
     start = USER_ECEF + START_OFFSET_M

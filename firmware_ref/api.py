@@ -246,6 +246,8 @@ class SspSolver:
         # given the ionosphere settings explicitly
         self._own_iono = ignore_broadcast_iono or any(k in IONO_KEYS for k in settings)
         self.st = make_settings(**settings)
+        # what the solves are called with: the records' 1-element arrays (workspace.handle)
+        self._ws_handle, self._st_handle = wsp.handle(self.ws), wsp.handle(self.st)
         self._base_iono = {k: self.st[k] for k in IONO_KEYS}
         self._pass_ids: list[int] = []
         self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
@@ -504,9 +506,9 @@ class SspSolver:
 
     def _solve_once(self, init_ecef) -> int:
         if init_ecef is None:
-            return solver.solve_cold(self.ws, self.st)
+            return solver.solve_cold(self._ws_handle, self._st_handle)
         self._out.x[:3] = init_ecef
-        return solver.solve_init(self.ws, self.st)
+        return solver.solve_init(self._ws_handle, self._st_handle)
 
     def _solution(self, status: Status) -> Solution:
         """The outputs, read through the views made at allocation (workspace.allocate_with_views)."""

@@ -171,6 +171,17 @@ def allocate_with_views(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX,
     return ws, views
 
 
+def handle(rec: np.record) -> np.ndarray:
+    """The 1-element array a record (the workspace, the settings) lives in, as a plain ndarray:
+    what a host passes to the solve entry points once per solve (solver.py; numba dispatches it in
+    ~1 us, the record itself in ~15 us). It shares the record's memory: writes through either are
+    seen by both."""
+    base = rec.base
+    if not (isinstance(base, np.ndarray) and base.shape == (1,) and base.dtype == rec.dtype):
+        raise ValueError("not a record allocated by workspace.allocate or settings.make_settings")
+    return base.view(np.ndarray)
+
+
 def footprint(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX,
               max_segments: int | None = None) -> list[tuple[str, int, int]]:
     """(field, byte offset, bytes) for every workspace field, in C order."""

@@ -191,9 +191,12 @@ def _constants() -> list[tuple[str, float | int, str]]:
 
 
 # (C name, tuple of doubles, where it is defined): the kernels' coefficient tables, as initialisers
+# (a 2-D table row by row)
 def _tables() -> list[tuple[str, tuple[float, ...], str]]:
     return [(f"SSP_{n}", getattr(trig, n), f"{trig.__name__}.{n}")
-            for n in ("SIN_TAYLOR", "COS_TAYLOR", "ASIN_TAYLOR_LO", "ASIN_TAYLOR_HI")]
+            for n in ("SIN_TAYLOR", "COS_TAYLOR", "ASIN_TAYLOR_LO", "ASIN_TAYLOR_HI")] + [
+        ("SSP_CHEBYSHEV_POWERS", tuple(ephemeris.CHEBYSHEV_POWERS.ravel()),
+         f"{ephemeris.__name__}.CHEBYSHEV_POWERS, row k: T_k's coefficients of u^0 .. u^{sizes.EPH_DEGREE}")]
 
 
 def constants_header() -> str:

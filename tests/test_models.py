@@ -82,6 +82,33 @@ def test_tracking_noise_formulas_at_45_dbhz():
     assert dll_sigma_m(35.0, 1.023e6, 1.0, 0.5, 0.02) > 3 * dll   # noise grows as C/N0 falls
 
 
+def test_the_solves_take_a_record_or_its_handle_alike(rows):
+    """solve_from, solve_init and solve_cold on the records' 1-element arrays (workspace.handle,
+    what SspSolver passes) leave the workspace exactly as on the records; a record that no
+    allocation made has no handle."""
+    from scenarios import stack
+
+    from firmware_ref.api import SspSolver
+
+    meas = stack(rows)
+    outputs = []
+    for use_handle in (False, True):
+        s = SspSolver()
+        s.load(meas)
+        ws, st = (wsp.handle(s.ws), wsp.handle(s.st)) if use_handle else (s.ws, s.st)
+        got = []
+        s.ws.x[:3] = USER_ECEF + 900.0
+        got.append((kern.solve_from(ws, st), s.ws.x.copy(), s.ws.cov.copy()))
+        s.ws.x[:3] = USER_ECEF + 900.0
+        got.append((kern.solve_init(ws, st), s.ws.x.copy(), s.ws.cov.copy()))
+        got.append((kern.solve_cold(ws, st), s.ws.x.copy(), s.ws.cov.copy()))
+        outputs.append(got)
+    for (c0, x0, p0), (c1, x1, p1) in zip(*outputs):
+        assert c0 == c1 and np.array_equal(x0, x1) and np.array_equal(p0, p1)
+    with pytest.raises(ValueError, match="not a record allocated"):
+        wsp.handle(np.zeros(2, dtype=wsp.workspace_dtype(16, 0))[1])
+
+
 def test_footprint_formula_and_report():
     for n_max, k_max, n_seg in [(1, 0, None), (64, 1, None), (2048, 4, None), (4096, 8, 40), (1024, 4, 3)]:
         exact = wsp.footprint_bytes(n_max, k_max, n_seg)

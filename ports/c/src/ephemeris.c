@@ -40,22 +40,19 @@ static void horner_axis(const double pp[SSP_EPH_NCOEF], double u, double f[4])
     f[3] = g;
 }
 
+/* T_k's coefficients of u^j at [k * NCOEF + j] (generated from the reference's table) */
+static const double cheb_powers[SSP_CHEBYSHEV_POWERS_N] = SSP_CHEBYSHEV_POWERS;
+
 /* axis a of a Chebyshev series (coef[a * NCOEF + k]) as its power coefficients: out[j] sums
  * coef[a, k] times T_k's coefficient of u^j over k = j, j + 1, ... in that order (power_series:
- * the same bits), the T_k from T_{k+1} = 2 u T_k - T_{k-1} (integers) */
+ * the same bits) */
 static void power_series(const double *coef, int a, double out[SSP_EPH_NCOEF])
 {
-    double t[SSP_EPH_NCOEF][SSP_EPH_NCOEF] = {{0.0}};
     int j, k;
-    t[0][0] = 1.0;
-    t[1][1] = 1.0;
-    for (k = 1; k < SSP_EPH_NCOEF - 1; k++)
-        for (j = 0; j < SSP_EPH_NCOEF; j++)
-            t[k + 1][j] = (j > 0 ? 2.0 * t[k][j - 1] : 0.0) - t[k - 1][j];
     for (j = 0; j < SSP_EPH_NCOEF; j++) {
         double acc = 0.0;
         for (k = j; k < SSP_EPH_NCOEF; k++)
-            acc += coef[a * SSP_EPH_NCOEF + k] * t[k][j];
+            acc += coef[a * SSP_EPH_NCOEF + k] * cheb_powers[k * SSP_EPH_NCOEF + j];
         out[j] = acc;
     }
 }
