@@ -251,8 +251,9 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(5)
     print(f"workspace: {wsp.footprint_bytes()} bytes (N_MAX 2048, K_MAX 4); "
           f"{wsp.footprint_bytes(1024, 4)} at N_MAX 1024")
-    print(f"{'case':26s} {'ours':>9s} {'it':>3s} | {'scipy+numpy':>11s} {'ratio':>6s} {'|dpos|':>8s} "
-          f"| {'scipy+kernel':>12s} {'ratio':>6s} {'|dpos|':>8s}   (times per solve, ms; |dpos| in m)")
+    print(f"{'case':26s} {'ours':>9s} {'it':>3s} | {'scipy+numpy':>11s} {'ratio':>6s} {'|dpos|':>8s} {'nfev':>5s} "
+          f"| {'scipy+kernel':>12s} {'ratio':>6s} {'|dpos|':>8s} {'nfev':>5s}   (times per solve, ms; |dpos| in m; "
+          "nfev: scipy's residual evaluations, which move with its start's last bits)")
     for name, meas in cases(rng).items():
         # the plain estimator, as scipy runs it: no exclusion or reweighting rounds, and the numpy
         # baseline's model (no ionosphere: its scale, estimated by default, off)
@@ -263,14 +264,14 @@ def main(argv=None) -> int:
         ours = ours_once(s)
         code = ours()                  # compiled (or loaded from the numba cache), caches warm
         x_ours, iters = s.ws.x[: s.ws.n_state].copy(), int(s.ws.iterations)
-        fixes = {label: once().x for label, once in baselines.items()}
+        fits = {label: once() for label, once in baselines.items()}
         calls = {"ours": (ours, args.repeat), **{k: (f, max(1, args.repeat // 4)) for k, f in baselines.items()}}
         t = interleaved_best(calls)
         row = f"{name:26s} {t['ours'] * 1e3:9.3f} {iters:3d}"
         apart = []
         for label in baselines:
-            dpos = np.linalg.norm(x_ours[:3] - fixes[label][:3])
-            row += f" | {t[label] * 1e3:12.2f} {t[label] / t['ours']:5.0f}x {dpos:8.1e}"
+            dpos = np.linalg.norm(x_ours[:3] - fits[label].x[:3])
+            row += f" | {t[label] * 1e3:12.2f} {t[label] / t['ours']:5.0f}x {dpos:8.1e} {fits[label].nfev:5d}"
             if dpos > SAME_FIX_M:
                 apart.append(label)
         print(row + f"   (status {code})")
