@@ -35,8 +35,9 @@ EPH_MAX_SPAN_S = 1200.0
 # chain of dependent square roots and divisions. Its scratch, BLOCK_COLS columns of BLOCK_ROWS
 # doubles, is in the workspace. 4 rows fill one AVX2 vector of doubles. With the model's
 # ephemeris a Horner sweep (2026-12-22), 8 rows (two vectors a value, which the compiler
-# interleaves) made the passes over the rows 8-9 % faster on this machine's AVX2 code (cost pass
-# 61-62 -> 56-58 ns a row, best of four runs each, alternated), the results bit for bit the same;
+# interleaves) made the passes over the rows 5-9 % faster on this machine's AVX2 code (the cost
+# pass 61.5 -> 55.8 ns a row, best of four runs each, alternated; 62.6 -> 57.9-59.4 in the
+# benchmark's runs), the results bit for bit the same;
 # with Clenshaw's longer body 8, 16 and 32 had been no faster (within 10 %). 8 costs 384 B of
 # workspace and keeps N_MAX 1024, K_MAX 4 within 64 KiB. A port without double-precision SIMD may
 # set it to 1.
