@@ -113,8 +113,9 @@ class Ephemeris:
         (eph_state, models.predict) on this table directly."""
         out = np.zeros_like(self.coef)
         for j in range(len(self)):
+            c = np.ascontiguousarray(self.coef[j])
             for a in range(3):
-                kernel_power_series(np.ascontiguousarray(self.coef[j]), a, out[j, a])
+                kernel_power_series(c, a, out[j, a])
         return out
 
     def summary(self) -> str:
