@@ -184,7 +184,8 @@ def scipy_once(s: SspSolver, make_residuals, meas):
 
 
 def time_cold_and_edge(meas, repeat: int):
-    """A cold start (default settings: the scan, every candidate, the robust stages), and the
+    """A cold start (default settings: the scan, every candidate, the robust stages), a warm solve
+    with the same settings from the benchmark's start (the robust stages on, as a user runs it), and the
     Python edge of SspSolver.solve(): everything but the kernel call, from the same start, with the
     benchmark's own noise as the fixed sigmas (so that the start's fit passes its chi-square test
     and no cold start follows)."""
@@ -193,6 +194,9 @@ def time_cold_and_edge(meas, repeat: int):
     handles = wsp.handle(s.ws), wsp.handle(s.st)
     kern.solve_cold(*handles)
     t_cold = interleaved_best({"cold": (lambda: kern.solve_cold(*handles), max(1, repeat // 4))})["cold"]
+    warm = ours_once(s)
+    warm()
+    t_warm = interleaved_best({"warm": (warm, repeat)})["warm"]
     e = SspSolver(use_tropo=1, weight_mode=0, sigma_pr_m=1.0, sigma_rr_mps=0.02)
     e.load(meas)
     start = USER_ECEF + START_OFFSET_M
@@ -211,7 +215,7 @@ def time_cold_and_edge(meas, repeat: int):
         t_edge = interleaved_best({"edge": (lambda: e.solve(start), repeat)})["edge"]
     finally:
         del e._solve_once
-    return t_cold, t_edge, int(s.ws.status)
+    return t_cold, t_warm, t_edge, int(s.ws.status)
 
 
 @numba.njit(error_model="numpy")
@@ -279,11 +283,11 @@ def main(argv=None) -> int:
             # a ratio against a solve that stopped elsewhere times a different amount of work
             print(f"  {name}: {' and '.join(apart)} stopped more than {SAME_FIX_M:g} m from this solver's fix: "
                   "that ratio does not compare the same solve")
-    print(f"{'case':26s} {'cold start':>10s} {'edge':>8s}   (cold start in ms, default settings; "
-          "SspSolver.solve() less the kernel, in us)")
+    print(f"{'case':26s} {'cold start':>10s} {'warm':>7s} {'edge':>8s}   (default settings, the robust stages "
+          "on: a cold start and a solve from the start above, in ms; SspSolver.solve() less the kernel, in us)")
     for name, meas in cases(np.random.default_rng(5)).items():
-        t_cold, t_edge, code = time_cold_and_edge(meas, args.repeat)
-        print(f"{name:26s} {t_cold * 1e3:10.2f} {t_edge * 1e6:8.1f}   (status {code})")
+        t_cold, t_warm, t_edge, code = time_cold_and_edge(meas, args.repeat)
+        print(f"{name:26s} {t_cold * 1e3:10.2f} {t_warm * 1e3:7.3f} {t_edge * 1e6:8.1f}   (status {code})")
     print(f"{'case':26s} {'scale':>9s} " + " ".join(f"{k:>18s}" for k, _m in PASS_KINDS)
           + "   (ns a row of each pass over the rows; scale: each pass's ionosphere scale estimated, the default)")
     for name, meas in cases(np.random.default_rng(5)).items():

@@ -184,7 +184,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH", "ACC_CONSIDER")
     add(estimators, "COST_REL_EPS", "CLOCK_INIT_ROWS")
     add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY")
-    add(robust, "REINCLUDE_FRACTION", "MEDIAN_BISECTIONS")
+    add(robust, "REINCLUDE_FRACTION", "MEDIAN_BISECTIONS", "MEDIAN_LEVELS")
     add(coldstart, "EARTH_RADIUS_M", "SCAN_LINES", "SCAN_LINE_RAD", "SCAN_HORIZON_MARGIN_RAD", "SCAN_STEPS",
         "SCAN_ROWS")
     return c

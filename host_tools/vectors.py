@@ -49,7 +49,11 @@ TOLERANCES = {
                   "why": "chi2, chi2_test (the shape filter's whitened sum), the test's threshold and the "
                          "horizontal error bound at the solution: sums like the cost, the bound from the "
                          "covariance (cov_diag's tolerance); abs for exact data, whose chi2 is rounding"},
-    "cost": {"rel": 1e-9, "abs": 1e-9, "why": "a sum of squares: relative rounding of the sum"},
+    "cost": {"rel": 1e-8, "abs": 1e-9,
+             "why": "a sum of squares (and chi2 alike) at each traced state: its own rounding is ~1e-10 of "
+                    "it, but at a trial away from the optimum it moves with the state's own difference "
+                    "between builds (cost gradient times the step's rounding): measured 1.1e-9 of the cost "
+                    "on lm-iov-mid's first trial with fused multiply-adds"},
     "normal": {"rel_of_max_diag": 1e-9, "why": "entries of J^T W J accumulated in another order"},
     "rhs": {"rel_of_diag": 1e-7, "abs": 1e-9,
             "why": "entry i within 1e-7 of the normal matrix's diagonal N_ii: a difference worth a state change "

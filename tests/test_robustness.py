@@ -322,3 +322,79 @@ def test_same_fit_rule_tells_one_optimum_from_two():
     assert not pair(2.0 * tol, 1548.8)
     assert not pair(0.0, 1548.8 * (1 + 3 * COST_REL_EPS))
     assert not pair(0.0, 1548.8, status_b=int(Status.ITERATION_CAP))
+
+
+def _bisection_median(z2, steps):
+    """The robust scale's median as the plain bisection takes it, one step a pass (the reference
+    its one-pass-for-four-steps form must equal bit for bit)."""
+    k = len(z2) // 2
+    lo, hi = 0.0, float(np.sqrt(z2.max()))
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if np.count_nonzero(z2 <= mid * mid) >= k + 1:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def test_the_robust_scale_takes_the_plain_bisections_steps():
+    """_robust_scale (four bisection steps a pass over the rows) returns what the bisection taken
+    step by step returns, to the last bit, over heavy-tailed residuals, tied ones, one pass's rows
+    and both observables; and that median is the sorted one's to the bisection's 2^-40."""
+    from firmware_ref.kernels.robust import MEDIAN_BISECTIONS, _abs_z2, _robust_scale
+
+    ses = emulate(replace(scenario("iov-outdoor-3pass", "none"), errors=WHITE), 1)
+    s = SspSolver(use_tropo=0)
+    s.load(ses.meas)
+    s.solve()
+    ws, st = s.ws, s.st
+    n = int(ws.n_meas)
+    compared = 0
+    for trial in range(12):
+        rng = np.random.default_rng(trial)
+        ws.meas_res_pr_m[:n] = (rng.standard_t(2, n) * 10.0 ** rng.uniform(-1, 2)).astype(np.float32)
+        ws.meas_res_rr_mps[:n] = rng.normal(0.0, 0.05, n).astype(np.float32)
+        if trial % 3 == 0:
+            ws.meas_res_pr_m[:n] = np.round(ws.meas_res_pr_m[:n])      # ties, and zeros
+        for use_pr in (True, False):
+            for p in range(-1, int(ws.n_pass)):
+                z2 = np.array([_abs_z2(ws, st, i, use_pr, p) for i in range(n)])
+                z2 = z2[z2 >= 0.0]
+                hi = _bisection_median(z2, MEDIAN_BISECTIONS)
+                assert _robust_scale(ws, st, use_pr, p) == max(1.0, 1.4826 * hi)
+                assert abs(hi - np.sort(np.sqrt(z2))[len(z2) // 2]) <= 2.0 ** -39 * np.sqrt(z2.max())
+                compared += 1
+    assert compared == 12 * 2 * (1 + int(ws.n_pass))
+
+
+@pytest.mark.parametrize("case", ["clean", "outliers", "noisy pass"])
+def test_the_covariance_is_the_final_estimates(case):
+    """The covariance is formed before the robust stages (they start from its residuals) and again
+    when they exclude or reweight: what the solve reports is what a fresh evaluation at its
+    estimate and weights gives, bit for bit, whether they changed something or not."""
+    from firmware_ref.constants import C_MPS
+    from firmware_ref.kernels.covariance import _covariance
+
+    ses = emulate(replace(scenario("iov-outdoor-3pass", "none"), errors=WHITE, oscillator="ideal"), 3)
+    m = ses.meas
+    rng = np.random.default_rng(3)
+    if case == "outliers":
+        bad = rng.choice(len(m), len(m) // 20, replace=False)
+        m.pr_m = m.pr_m.copy()
+        m.pr_m[bad] += 100.0
+    elif case == "noisy pass":
+        k = np.where(m.pass_id == 2, 10.0, 1.0)
+        m.dopp_hz = m.dopp_hz - rng.standard_normal(len(m)) * ses.sigma_rr_mps * k * m.freq_hz / C_MPS
+    s = SspSolver(use_tropo=0)
+    s.load(m)
+    sol = s.solve(ses.user_ecef + 500.0)
+    assert sol.status == Status.CONVERGED
+    changed = {"clean": sol.n_rejected == 0 and s.ws.pass_scale_rr[2] == 1.0,
+               "outliers": sol.n_rejected >= len(m) // 20, "noisy pass": s.ws.pass_scale_rr[2] > 3.0}
+    assert changed[case]
+    reported = (s.ws.cov.copy(), float(s.ws.chi2), float(s.ws.hor_error_bound_m), s.ws.meas_res_pr_m.copy())
+    assert _covariance(s.ws, s.st) == 0
+    again = (s.ws.cov, float(s.ws.chi2), float(s.ws.hor_error_bound_m), s.ws.meas_res_pr_m)
+    assert np.array_equal(reported[0], again[0]) and reported[1:3] == again[1:3]
+    assert np.array_equal(reported[3], again[3])

@@ -31,14 +31,21 @@ def solve_from(ws, st):
         ws.x[a] = 0.0
     init_clocks(ws, st)
     s = _iterate(ws, st)
+    # the covariance's pass leaves every row's residual at the estimate: the robust stages start
+    # from those (one pass over the rows less each), and the covariance is formed again only when
+    # they moved the estimate or its weights
+    c = _covariance(ws, st) if s >= 0 else st_codes.CONVERGED
+    current = True   # the rows' residuals and the covariance are those at ws.x
     if s >= 0 and st.reweight:
-        s = _reweight_passes(ws, st, s)
+        s, changed = _reweight_passes(ws, st, s)
+        current = not changed
     if s >= 0 and st.fde:
-        s = _fault_exclusion(ws, st, s)
-    if s >= 0:
+        s, changed = _fault_exclusion(ws, st, s, current)
+        current = current and not changed
+    if s >= 0 and not current:
         c = _covariance(ws, st)
-        if c != st_codes.CONVERGED:
-            s = c
+    if s >= 0 and c != st_codes.CONVERGED:
+        s = c
     if s >= 0 and not _plausible(ws, st):
         s = st_codes.DIVERGED
     ws.status = s

@@ -58,6 +58,7 @@
 #define SSP_FLAG_WEAK_GEOMETRY 2  /* firmware_ref.kernels.covariance.FLAG_WEAK_GEOMETRY = 2 */
 #define SSP_REINCLUDE_FRACTION (0x1.999999999999ap-1)  /* firmware_ref.kernels.robust.REINCLUDE_FRACTION = 0.8 */
 #define SSP_MEDIAN_BISECTIONS 40  /* firmware_ref.kernels.robust.MEDIAN_BISECTIONS = 40 */
+#define SSP_MEDIAN_LEVELS 4  /* firmware_ref.kernels.robust.MEDIAN_LEVELS = 4 */
 #define SSP_EARTH_RADIUS_M (0x1.84dae00000000p+22)  /* firmware_ref.kernels.coldstart.EARTH_RADIUS_M = 6371000.0 */
 #define SSP_SCAN_LINES 1  /* firmware_ref.kernels.coldstart.SCAN_LINES = 1 */
 #define SSP_SCAN_LINE_RAD (0x1.57254c2c98977p-9)  /* firmware_ref.kernels.coldstart.SCAN_LINE_RAD = 0.002617993877991494 */

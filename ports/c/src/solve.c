@@ -12,7 +12,7 @@ static int estimate_plausible(const ssp_workspace_t *ws, const ssp_settings_t *s
 
 SSP_API int ssp_solve_from(ssp_workspace_t *ws, const ssp_settings_t *st)
 {
-    int s, k, a;
+    int s, k, a, c, current = 1, changed;
     ssp_clear_exclusions(ws);
     s = ssp_prepare(ws, st);
     if (s != SSP_CONVERGED) {
@@ -27,15 +27,22 @@ SSP_API int ssp_solve_from(ssp_workspace_t *ws, const ssp_settings_t *st)
         ws->x[a] = 0.0;
     ssp_init_clocks(ws, st);
     s = ssp_iterate(ws, st);
-    if (s >= 0 && st->reweight)
-        s = ssp_reweight_passes(ws, st, s);
-    if (s >= 0 && st->fde)
-        s = ssp_fault_exclusion(ws, st, s);
-    if (s >= 0) {
-        int c = ssp_covariance(ws, st);
-        if (c != SSP_CONVERGED)
-            s = c;
+    /* the covariance's pass leaves every row's residual at the estimate: the robust stages start
+     * from those (one pass over the rows less each), the covariance formed again only when they
+     * moved the estimate or its weights */
+    c = s >= 0 ? ssp_covariance(ws, st) : SSP_CONVERGED;
+    if (s >= 0 && st->reweight) {
+        s = ssp_reweight_passes(ws, st, s, &changed);
+        current = !changed;
     }
+    if (s >= 0 && st->fde) {
+        s = ssp_fault_exclusion(ws, st, s, current, &changed);
+        current = current && !changed;
+    }
+    if (s >= 0 && !current)
+        c = ssp_covariance(ws, st);
+    if (s >= 0 && c != SSP_CONVERGED)
+        s = c;
     if (s >= 0 && !estimate_plausible(ws, st))
         s = SSP_DIVERGED;
     ws->status = s;

@@ -106,8 +106,11 @@ SSP_API void ssp_record(ssp_workspace_t *ws, int k, double cost, double step, do
 SSP_API int ssp_iterate(ssp_workspace_t *ws, const ssp_settings_t *st);
 /* robust.c */
 SSP_API void ssp_clear_exclusions(ssp_workspace_t *ws);
-SSP_API int ssp_reweight_passes(ssp_workspace_t *ws, const ssp_settings_t *st, int s);
-SSP_API int ssp_fault_exclusion(ssp_workspace_t *ws, const ssp_settings_t *st, int s);
+/* the robust stages read the rows' residuals at ws->x as the covariance's pass left them (fault
+ * exclusion with current 0: from a pass of its own); *changed: whether a pass scale (an exclusion)
+ * changed */
+SSP_API int ssp_reweight_passes(ssp_workspace_t *ws, const ssp_settings_t *st, int s, int *changed);
+SSP_API int ssp_fault_exclusion(ssp_workspace_t *ws, const ssp_settings_t *st, int s, int current, int *changed);
 /* covariance.c */
 SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st);
 
