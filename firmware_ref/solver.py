@@ -6,7 +6,7 @@ runner) calls. The kernels live in ``kernels/``, one module per concern (and per
     models       light time, Earth rotation, range-rate, troposphere, tracking-noise sigmas
     geometry     WGS-84 frame conversions
     prepare      settings check, sigmas per row, pass table, observation counts
-    normal       residuals and normal equations, row by row
+    normal       residuals and normal equations, block by block
     linalg       Cholesky factor, solve, inverse (fixed size, pivot-checked)
     estimators   clock initialisation, Gauss-Newton, Levenberg-Marquardt
     robust       per-pass reweighting, fault detection and exclusion

@@ -101,9 +101,9 @@ def _shape_state(ws):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def consider_load(ws, p, b, v):
-    """The considered sums pass p's observations add to, as values (normal._sums_load's reason: the
-    row loop holds them over the pass's run of rows and stores them once, consider_store; through
-    memory with run-time indices they cost as much as the weighted pass's own sums, measured):
+    """The considered sums pass p's observations add to, as values (the row loop holds them over
+    the pass's run of rows and stores them once, consider_store; through memory with run-time
+    indices they cost as much as the weighted pass's own sums, measured):
     (the troposphere's g row, the pass's ionosphere g row, each over the entries (0, 1, 2, b, b + 1,
     v)), and the pass's 3 x 3 position block (row-major)."""
     g = ws.cov

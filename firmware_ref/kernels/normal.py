@@ -1,11 +1,14 @@
-"""Residuals and normal equations, accumulated row by row.
+"""Residuals and normal equations, accumulated block by block.
 
 A row touches five state entries (position, its pass's bias and drift), so no Jacobian is stored
 and memory is O(N_STATE^2). The satellite state of each row comes from the ephemeris inside the
 model, at the row's own transmit time. The model runs for blocks of consecutive rows of one
 segment and pass (model_block, model_block_iono with the broadcast ionosphere: vectorised across
-rows), the sums row by row after each block, in the buffer's order, held as values over each
-pass's run of rows: the results are the row-by-row loop's, bit for bit.
+rows); the residuals, chi-square and weights follow row by row in the buffer's order
+(_stage_residuals), and the normal equations' sums of a pass's run of rows are kept lane by lane,
+the block's row j on lane j (_lane_sums: vectorised like the model), the lanes added in order when
+the run ends. That order of additions is the reference's; a port may add in another within the
+vectors' tolerances (the normal matrix 1e-9 of its largest diagonal entry).
 """
 
 import math
@@ -14,7 +17,7 @@ import numba
 import numpy as np
 
 from ..settings import SOLVER_GN
-from ..sizes import BLOCK_COLS, BLOCK_ROWS
+from ..sizes import BLOCK_COLS, BLOCK_ROWS, LANE_SUMS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .consider import (
     consider_begin,
@@ -33,9 +36,17 @@ from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_s
 from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
-# columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j)
+# columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j): the
+# model's (model_block), the rows' times and weights (_stage_residuals), then the lane sums
 (BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ,
- BLK_TROP, BLK_TROP_RATE, BLK_IONO, BLK_IONO_RATE) = (c * BLOCK_ROWS for c in range(BLOCK_COLS))
+ BLK_TROP, BLK_TROP_RATE, BLK_IONO, BLK_IONO_RATE,
+ BLK_DT, BLK_W_PR, BLK_W_RR) = (c * BLOCK_ROWS for c in range(BLOCK_COLS - LANE_SUMS))
+BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of the model they are taken from
+# The normal equations' sums of a pass's run of rows, lane by lane: entry e of lane j at
+# BLK_LANES + e * BLOCK_ROWS + j, the block's row j added to lane j (_lane_sums), the lanes added in
+# order once the run ends (_lanes_store). Entries: the upper triangle over the state entries (0, 1,
+# 2, b, b + 1) (LANE_TRIANGLE), the right-hand side's five, then the ionosphere scale's column (seven).
+BLK_LANES = (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -49,8 +60,8 @@ ACC_CONSIDER = 4    # a flag on ACC_WEIGHTED or ACC_SANDWICH: the consider covar
 @numba.njit(cache=True, error_model="numpy")
 def _add_outer(m, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4):
     """Upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1), written out (the
-    Gauss-Newton sandwich's aux): a loop over a tuple indexed at run time kept the five in memory
-    (~40 ns a row, measured); zero entries add 0.0, which leaves every sum as it was."""
+    Gauss-Newton sandwich's aux, the height aid): a loop over a tuple indexed at run time kept the
+    five in memory (~40 ns a row, measured); zero entries add 0.0, which leaves every sum as it was."""
     c = b + 1
     m[0, 0] += w0 * h0
     m[0, 1] += w0 * h1
@@ -70,63 +81,20 @@ def _add_outer(m, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _sums_load(nmat, rhs, b, v):
-    """The entries one pass's rows add to (the fifteen of the upper triangle and five of
-    the right-hand side over (0, 1, 2, b, b + 1), _sums_column's seven on the scale's state v), as values: the row loop
-    holds them in registers over a run of the pass's rows and stores them once after it
-    (_sums_store), the same additions in the same order as row by row into memory, which cost
-    ~20 ns a row in loads and stores (measured)."""
-    c = b + 1
-    return ((nmat[0, 0], nmat[0, 1], nmat[0, 2], nmat[0, b], nmat[0, c], nmat[1, 1], nmat[1, 2], nmat[1, b],
-             nmat[1, c], nmat[2, 2], nmat[2, b], nmat[2, c], nmat[b, b], nmat[b, c], nmat[c, c],
-             rhs[0], rhs[1], rhs[2], rhs[b], rhs[c]),
-            (nmat[0, v], nmat[1, v], nmat[2, v], nmat[b, v], nmat[c, v], nmat[v, v], rhs[v]))
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def _sums_store(nmat, rhs, b, v, a, e, with_column):
-    """_sums_load's entries back into the normal equations (column v only when it was summed)."""
-    c = b + 1
-    (nmat[0, 0], nmat[0, 1], nmat[0, 2], nmat[0, b], nmat[0, c], nmat[1, 1], nmat[1, 2], nmat[1, b],
-     nmat[1, c], nmat[2, 2], nmat[2, b], nmat[2, c], nmat[b, b], nmat[b, c], nmat[c, c]) = a[:15]
-    rhs[0], rhs[1], rhs[2], rhs[b], rhs[c] = a[15:]
-    if with_column:
-        nmat[0, v], nmat[1, v], nmat[2, v], nmat[b, v], nmat[c, v], nmat[v, v], rhs[v] = e
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def _sums_row(a, h0, h1, h2, h3, h4, w, res):
-    """A row's terms on the held sums (_sums_load): a += w h h^T over the five entries (upper
-    triangle), and w h res."""
-    w0, w1, w2, w3, w4 = w * h0, w * h1, w * h2, w * h3, w * h4
-    return (a[0] + w0 * h0, a[1] + w0 * h1, a[2] + w0 * h2, a[3] + w0 * h3, a[4] + w0 * h4,
-            a[5] + w1 * h1, a[6] + w1 * h2, a[7] + w1 * h3, a[8] + w1 * h4,
-            a[9] + w2 * h2, a[10] + w2 * h3, a[11] + w2 * h4,
-            a[12] + w3 * h3, a[13] + w3 * h4, a[14] + w4 * h4,
-            a[15] + w0 * res, a[16] + w1 * res, a[17] + w2 * res, a[18] + w3 * res, a[19] + w4 * res)
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def _sums_column(e, h0, h1, h2, h3, h4, hv, res, var):
-    """A weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv)
-    on the held sums, beside the five _sums_row added: column v of the upper triangle (entries 0,
-    1, 2, b, b + 1, v) and rhs[v]. (LM only: iono_estimated is false for Gauss-Newton, whose
-    sandwich never meets a scale.)"""
-    wv = hv / var
-    return (e[0] + wv * h0, e[1] + wv * h1, e[2] + wv * h2, e[3] + wv * h3, e[4] + wv * h4, e[5] + wv * hv,
-            e[6] + wv * res)
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
 def _observe(nmat, rhs, aux, mode, b, h0, h1, h2, h3, h4, res, var):
     """One observation outside the row loop (the height aid): its chi-square term (returned) and, by
     mode, its terms of the normal equations over the entries (0, 1, 2, b, b + 1) (weight 1 for
-    Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2 = var), by the row loop's
-    own _sums_row. Upper triangles only: the lower is filled once per accumulation by _symmetrize."""
+    Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2 = var). Upper triangles
+    only: the lower is filled once per accumulation by _symmetrize."""
     if mode != ACC_COST:
         w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
-        sums, col = _sums_load(nmat, rhs, b, b)
-        _sums_store(nmat, rhs, b, b, _sums_row(sums, h0, h1, h2, h3, h4, w, res), col, False)
+        w0, w1, w2, w3, w4 = w * h0, w * h1, w * h2, w * h3, w * h4
+        _add_outer(nmat, b, h0, h1, h2, h3, h4, w0, w1, w2, w3, w4)
+        rhs[0] += w0 * res
+        rhs[1] += w1 * res
+        rhs[2] += w2 * res
+        rhs[b] += w3 * res
+        rhs[b + 1] += w4 * res
         if mode == ACC_SANDWICH:
             _add_outer(aux, b, h0, h1, h2, h3, h4, var * h0, var * h1, var * h2, var * h3, var * h4)
     return res * res / var
@@ -291,6 +259,181 @@ def _model_rows_iono(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, 
                    gry + iono_scale * dgy, grz + iono_scale * dgz, hx, hy, hz, trop, trop_rate)
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _stage_residuals(ws, st, i0, m, p, bias, drift, weighted, chi2, cost_unw):
+    """The block's residuals at the model of its rows (model_block) into ws.meas_res_* (excluded
+    observations keep theirs, for the report) and, for _lane_sums, into the scratch with each
+    row's time in its pass and its weights: 1 / sigma^2 (LM) or 1 (Gauss-Newton) where the
+    observation is used, 0 where it is absent or excluded (its residual 0 there too). Returns
+    chi2 and the unweighted sum of squares with the block's used observations added, row by row."""
+    blk = ws.block_scratch
+    t_s, t0, flags = ws.meas_t_s, ws.pass_t0_s[p], ws.meas_flags
+    for j in range(m):
+        i = i0 + j
+        dt = t_s[i] - t0
+        f = flags[i]
+        blk[BLK_DT + j] = dt
+        res_pr = ws.meas_pr_m[i] - (blk[BLK_RNG + j] + bias + drift * dt)
+        res_rr = ws.meas_rr_mps[i] - (blk[BLK_RATE + j] + drift)
+        if f & HAS_PR:
+            ws.meas_res_pr_m[i] = res_pr
+        if f & HAS_DOPP:
+            ws.meas_res_rr_mps[i] = res_rr
+        blk[BLK_RES_PR + j], blk[BLK_W_PR + j], chi2, cost_unw = _weigh(
+            (f & HAS_PR) != 0 and (f & EXCL_PR) == 0, res_pr, pr_variance(ws, st, i), weighted, chi2, cost_unw)
+        blk[BLK_RES_RR + j], blk[BLK_W_RR + j], chi2, cost_unw = _weigh(
+            (f & HAS_DOPP) != 0 and (f & EXCL_RR) == 0, res_rr, rr_variance(ws, st, i), weighted, chi2, cost_unw)
+    return chi2, cost_unw
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _weigh(used, res, var, weighted, chi2, cost_unw):
+    """An observation's residual and weight for _lane_sums, (res, 1 / var or 1) when used and (0, 0)
+    when not, and chi2 and the unweighted sum of squares with its terms."""
+    if not used:
+        return 0.0, 0.0, chi2, cost_unw
+    return res, 1.0 / var if weighted else 1.0, chi2 + res * res / var, cost_unw + res * res
+
+
+# _lane_sums' upper triangle: the entries' (row, column) over the state indices (0, 1, 2, b, b + 1),
+# B and C standing for b and b + 1
+_B, _C = -1, -2
+LANE_TRIANGLE = ((0, 0), (0, 1), (0, 2), (0, _B), (0, _C), (1, 1), (1, 2), (1, _B), (1, _C), (2, 2), (2, _B),
+                 (2, _C), (_B, _B), (_B, _C), (_C, _C))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _lanes_clear(blk):
+    for k in range(BLK_LANES, BLK_LANES + LANE_SUMS * BLOCK_ROWS):
+        blk[k] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _lane_sums(blk, m):
+    """The block's rows' terms of the normal equations, row j's on lane j: w h h^T (upper
+    triangle) and w h res over (0, 1, 2, b, b + 1), the code's partials h = (g, 1, dt) and the
+    Doppler's (h, 0, 1), from _stage_residuals' weights (0 where unused: adds nothing). Each lane is
+    a sum of its own, so the loop is one vector operation a term for the block's rows (a sum held
+    over the rows is a chain the compiler may not reorder)."""
+    for j in range(m):
+        dt = blk[BLK_DT + j]
+        gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
+        hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
+        w, r = blk[BLK_W_PR + j], blk[BLK_RES_PR + j]
+        v, q = blk[BLK_W_RR + j], blk[BLK_RES_RR + j]
+        w0, w1, w2, w4 = w * gx, w * gy, w * gz, w * dt
+        v0, v1, v2 = v * hx, v * hy, v * hz
+        a = BLK_LANES + j
+        blk[a] += w0 * gx + v0 * hx
+        blk[a + 1 * BLOCK_ROWS] += w0 * gy + v0 * hy
+        blk[a + 2 * BLOCK_ROWS] += w0 * gz + v0 * hz
+        blk[a + 3 * BLOCK_ROWS] += w0
+        blk[a + 4 * BLOCK_ROWS] += w0 * dt + v0
+        blk[a + 5 * BLOCK_ROWS] += w1 * gy + v1 * hy
+        blk[a + 6 * BLOCK_ROWS] += w1 * gz + v1 * hz
+        blk[a + 7 * BLOCK_ROWS] += w1
+        blk[a + 8 * BLOCK_ROWS] += w1 * dt + v1
+        blk[a + 9 * BLOCK_ROWS] += w2 * gz + v2 * hz
+        blk[a + 10 * BLOCK_ROWS] += w2
+        blk[a + 11 * BLOCK_ROWS] += w2 * dt + v2
+        blk[a + 12 * BLOCK_ROWS] += w
+        blk[a + 13 * BLOCK_ROWS] += w4
+        blk[a + 14 * BLOCK_ROWS] += w4 * dt + v
+        blk[a + 15 * BLOCK_ROWS] += w0 * r + v0 * q
+        blk[a + 16 * BLOCK_ROWS] += w1 * r + v1 * q
+        blk[a + 17 * BLOCK_ROWS] += w2 * r + v2 * q
+        blk[a + 18 * BLOCK_ROWS] += w * r
+        blk[a + 19 * BLOCK_ROWS] += w4 * r + v * q
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _lane_column(blk, m):
+    """_lane_sums' terms on the pass's ionosphere scale v (LM's weights; its partial the delay D
+    for the code, -D' for the Doppler): column v over (0, 1, 2, b, b + 1, v) and rhs[v]."""
+    for j in range(m):
+        dt = blk[BLK_DT + j]
+        wv = blk[BLK_W_PR + j] * blk[BLK_IONO + j]
+        vv = -blk[BLK_W_RR + j] * blk[BLK_IONO_RATE + j]
+        a = BLK_LANES + 20 * BLOCK_ROWS + j
+        blk[a] += wv * blk[BLK_GX + j] + vv * blk[BLK_HX + j]
+        blk[a + 1 * BLOCK_ROWS] += wv * blk[BLK_GY + j] + vv * blk[BLK_HY + j]
+        blk[a + 2 * BLOCK_ROWS] += wv * blk[BLK_GZ + j] + vv * blk[BLK_HZ + j]
+        blk[a + 3 * BLOCK_ROWS] += wv
+        blk[a + 4 * BLOCK_ROWS] += wv * dt + vv
+        blk[a + 5 * BLOCK_ROWS] += wv * blk[BLK_IONO + j] - vv * blk[BLK_IONO_RATE + j]
+        blk[a + 6 * BLOCK_ROWS] += wv * blk[BLK_RES_PR + j] + vv * blk[BLK_RES_RR + j]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _lane_total(blk, e):
+    """Entry e's lanes added in order."""
+    a = BLK_LANES + e * BLOCK_ROWS
+    t = blk[a]
+    for j in range(1, BLOCK_ROWS):
+        t += blk[a + j]
+    return t
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _lanes_store(nmat, rhs, blk, b, v, column):
+    """The run's lane sums added to the normal equations (column v only when it was summed)."""
+    for e in range(15):
+        r, c = LANE_TRIANGLE[e]
+        r = b if r == _B else (b + 1 if r == _C else r)
+        c = b if c == _B else (b + 1 if c == _C else c)
+        nmat[r, c] += _lane_total(blk, e)
+    for e, k in enumerate((0, 1, 2, b, b + 1)):
+        rhs[k] += _lane_total(blk, 15 + e)
+    if column:
+        for e, k in enumerate((0, 1, 2, b, b + 1, v)):
+            nmat[k, v] += _lane_total(blk, 20 + e)
+        rhs[v] += _lane_total(blk, 26)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _row_extras(ws, st, aux, i0, m, p, bi, vi, held, filt, scale, iono, estimate, with_aux, considered,
+                wander, shape):
+    """The block's used observations, row by row, in the sums beyond the normal equations: the
+    Gauss-Newton sandwich's J^T Sigma J (aux), the consider covariance's (held, and the clock's
+    wander into aux) and the chi-square test's shape filter (filt), with _stage_residuals' weights.
+    Returns (held, filt)."""
+    blk = ws.block_scratch
+    flags = ws.meas_flags
+    for j in range(m):
+        i = i0 + j
+        f = flags[i]
+        dt = blk[BLK_DT + j]
+        gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
+        d, d_rate = (blk[BLK_IONO + j], blk[BLK_IONO_RATE + j]) if iono else (0.0, 0.0)
+        if f & HAS_PR and not f & EXCL_PR:
+            w = blk[BLK_W_PR + j]
+            var = pr_variance(ws, st, i) if with_aux or shape else 0.0
+            if with_aux:
+                _add_outer(aux, bi, gx, gy, gz, 1.0, dt, var * gx, var * gy, var * gz, var, var * dt)
+            if considered:
+                dv = d if estimate else 0.0
+                held = consider_observation(held, w, gx, gy, gz, 1.0, dt, dv, blk[BLK_TROP + j], d)
+                if wander:
+                    consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv), vi)
+            if shape:
+                filt = shape_observation(st, filt, dt, blk[BLK_RES_PR + j], var, scale * d, scale * d, 0.0)
+        if f & HAS_DOPP and not f & EXCL_RR:
+            w = blk[BLK_W_RR + j]
+            var = rr_variance(ws, st, i) if with_aux or shape else 0.0
+            hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
+            if with_aux:
+                _add_outer(aux, bi, hx, hy, hz, 0.0, 1.0, var * hx, var * hy, var * hz, 0.0, var)
+            if considered:
+                dv = -d_rate if estimate else 0.0
+                held = consider_observation(held, w, hx, hy, hz, 0.0, 1.0, dv, blk[BLK_TROP_RATE + j], -d_rate)
+                if wander:
+                    consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv), vi)
+            if shape:
+                filt = shape_observation(st, filt, dt, blk[BLK_RES_RR + j], var, -scale * d_rate, -scale * d_rate,
+                                         -scale * d)
+    return held, filt
+
+
 @numba.njit(cache=True, error_model="numpy")
 def iono_site(rx, ry, rz):
     """The receiver's geodetic latitude and longitude in semicircles and its east and north unit
@@ -329,10 +472,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
     cost_unw = 0.0
-    # the record's arrays, taken once (a view per row access would be rebuilt inside the loop)
-    t_s, t0_s, pass_of, flags = ws.meas_t_s, ws.pass_t0_s, ws.meas_pass, ws.meas_flags
-    pr_m, rr_mps = ws.meas_pr_m, ws.meas_rr_mps
-    res_pr, res_rr = ws.meas_res_pr_m, ws.meas_res_rr_mps
+    pass_of = ws.meas_pass
     blk = ws.block_scratch
     iono = iono_modelled(st)
     estimate = iono_estimated(st)   # pass p's scale at x[v0 + p]
@@ -340,14 +480,17 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     isite = iono_site(rx, ry, rz) if iono else (0.0,) * 8
     kc = klobuchar_set(st)
     column = estimate and build
+    weighted = mode == ACC_WEIGHTED
+    extras = with_aux or considered or shape
     i0 = 0
     while i0 < ws.n_meas:
-        # a run of one pass's rows, its sums held as values (_sums_load), block by block
+        # a run of one pass's rows, block by block: its sums lane by lane in the scratch (_lane_sums)
         p = pass_of[i0]
         bi = 3 + 2 * p
         vi = v0 + p if estimate else bi
         scale = x[vi] if estimate else 1.0
-        sums, col = _sums_load(nmat, rhs, bi, vi)
+        if build:
+            _lanes_clear(blk)
         held = consider_load(ws, p, bi, vi)   # loaded always (a few loads a pass): one type for numba
         filt = shape_load(ws, p)
         while i0 < ws.n_meas and pass_of[i0] == p:
@@ -359,64 +502,17 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                                  scale)
             else:
                 model_block(ws, np.int64(i0), np.int64(1), m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
-            for j in range(m):
-                i = i0 + j
-                dt = t_s[i] - t0_s[p]
-                f = flags[i]
-                rng, rate = blk[BLK_RNG + j], blk[BLK_RATE + j]
-                gx, gy, gz = blk[BLK_GX + j], blk[BLK_GY + j], blk[BLK_GZ + j]
-                d, d_rate = (blk[BLK_IONO + j], blk[BLK_IONO_RATE + j]) if iono else (0.0, 0.0)
-                # excluded observations keep their residual (for the report) and contribute nothing
-                if f & HAS_PR:
-                    res = pr_m[i] - (rng + x[bi] + x[bi + 1] * dt)
-                    res_pr[i] = res
-                    if not f & EXCL_PR:
-                        var = pr_variance(ws, st, i)
-                        chi2 += res * res / var
-                        cost_unw += res * res
-                        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
-                        if build:
-                            sums = _sums_row(sums, gx, gy, gz, 1.0, dt, w, res)
-                            if with_aux:
-                                _add_outer(aux, bi, gx, gy, gz, 1.0, dt, var * gx, var * gy, var * gz, var, var * dt)
-                        if column:
-                            col = _sums_column(col, gx, gy, gz, 1.0, dt, d, res, var)
-                        if considered:
-                            dv = d if estimate else 0.0
-                            held = consider_observation(held, w, gx, gy, gz, 1.0, dt, dv, blk[BLK_TROP + j], d)
-                            if wander:
-                                consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv),
-                                                           vi)
-                        if shape:
-                            filt = shape_observation(st, filt, dt, res, var, scale * d, scale * d, 0.0)
-                if f & HAS_DOPP:
-                    res = rr_mps[i] - (rate + x[bi + 1])
-                    res_rr[i] = res
-                    if not f & EXCL_RR:
-                        var = rr_variance(ws, st, i)
-                        hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
-                        chi2 += res * res / var
-                        cost_unw += res * res
-                        w = 1.0 if mode != ACC_WEIGHTED else 1.0 / var
-                        if build:
-                            sums = _sums_row(sums, hx, hy, hz, 0.0, 1.0, w, res)
-                            if with_aux:
-                                _add_outer(aux, bi, hx, hy, hz, 0.0, 1.0, var * hx, var * hy, var * hz, 0.0, var)
-                        if column:
-                            col = _sums_column(col, hx, hy, hz, 0.0, 1.0, -d_rate, res, var)
-                        if considered:
-                            dv = -d_rate if estimate else 0.0
-                            held = consider_observation(held, w, hx, hy, hz, 0.0, 1.0, dv, blk[BLK_TROP_RATE + j],
-                                                        -d_rate)
-                            if wander:
-                                consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv),
-                                                           vi)
-                        if shape:
-                            filt = shape_observation(st, filt, dt, res, var, -scale * d_rate, -scale * d_rate,
-                                                     -scale * d)
+            chi2, cost_unw = _stage_residuals(ws, st, np.int64(i0), m, p, x[bi], x[bi + 1], weighted, chi2, cost_unw)
+            if build:
+                _lane_sums(blk, m)
+                if column:
+                    _lane_column(blk, m)
+            if extras:
+                held, filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, held, filt, scale, iono,
+                                         estimate, with_aux, considered, wander, shape)
             i0 += m
         if build:
-            _sums_store(nmat, rhs, bi, vi, sums, col, column)
+            _lanes_store(nmat, rhs, blk, bi, vi, column)
         if considered:
             consider_store(ws, p, bi, vi, held, 6 if estimate else 5)
         if shape:

@@ -1,20 +1,28 @@
-/* Residuals and normal equations, accumulated row by row (firmware_ref/kernels/normal.py).
+/* Residuals and normal equations (firmware_ref/kernels/normal.py).
  * A row touches five state entries (position, its pass's bias and drift): no Jacobian is stored.
  * The model runs for blocks of up to SSP_BLOCK_ROWS consecutive rows of one segment into the
- * workspace's block scratch (a compiler may vectorise it across rows), the sums row by row after
- * each block in the buffer's order: the results do not depend on the block size. */
+ * workspace's block scratch (a compiler may vectorise it across rows); the residuals and weights
+ * follow into the scratch, and the normal equations' sums of a pass's run of rows are kept lane
+ * by lane (the block's row j on lane j), the lanes added in order when the run ends: the
+ * reference's order of additions. */
 #include <math.h>
 
 #include "ssp_internal.h"
 
-/* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j */
+/* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j; the model's,
+ * the rows' time in their pass and weights, then the lane sums */
 enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_IONO,
-       BLK_IONO_RATE };
+       BLK_IONO_RATE, BLK_DT, BLK_W_PR, BLK_W_RR, BLK_LANES };
+/* the residuals take the place of the model they are taken from */
+enum { BLK_RES_PR = BLK_RNG, BLK_RES_RR = BLK_RATE };
+/* the lane sums' entries: the upper triangle over (0, 1, 2, b, b + 1) in lane_triangle's order, the
+ * right-hand side's five, the ionosphere scale's column over (0, 1, 2, b, b + 1, v) and rhs[v] */
+enum { LANE_RHS = 15, LANE_COLUMN = 20, LANE_SUMS = 27 };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
+#define LANE(ws, e, j) ((ws)->block_scratch[(BLK_LANES + (e)) * SSP_BLOCK_ROWS + (j)])
 
-#if SSP_BLOCK_COLS != 12
-#error "the block scratch holds the twelve columns above"
-#endif
+/* the block scratch holds the columns above and the lane sums (a negative size fails to compile) */
+typedef char ssp_block_cols_match[SSP_BLOCK_COLS == BLK_LANES + LANE_SUMS ? 1 : -1];
 
 /* upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1) */
 static void add_outer(ssp_mat_t *m, int b, const double h[5], const double w[5])
@@ -37,6 +45,16 @@ static void add_outer(ssp_mat_t *m, int b, const double h[5], const double w[5])
     m[c][c] += w[4] * h[4];
 }
 
+/* the Gauss-Newton sandwich's terms of a used observation of variance var: aux += var h h^T */
+static void add_sandwich(ssp_mat_t *aux, int b, const double h[5], double var)
+{
+    double wa[5];
+    int a;
+    for (a = 0; a < 5; a++)
+        wa[a] = var * h[a];
+    add_outer(aux, b, h, wa);
+}
+
 /* one used observation: its chi-square term, and by mode its terms of the normal equations
  * (weight 1 for Gauss-Newton, 1 / sigma^2 for LM; the sandwich's aux takes sigma^2 = var) */
 static double observe(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int mode, int b, const double h[5], double res,
@@ -54,12 +72,8 @@ static double observe(ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, int mode, in
         rhs[b] += wh[3] * res;
         rhs[b + 1] += wh[4] * res;
         add_outer(nmat, b, h, wh);
-        if (mode == SSP_ACC_SANDWICH) {
-            double w_aux = var, wa[5];
-            for (a = 0; a < 5; a++)
-                wa[a] = w_aux * h[a];
-            add_outer(aux, b, h, wa);
-        }
+        if (mode == SSP_ACC_SANDWICH)
+            add_sandwich(aux, b, h, var);
     }
     return res * res / var;
 }
@@ -170,32 +184,178 @@ SSP_API void ssp_model_block(ssp_workspace_t *ws, int i, int stride, int m, doub
     }
 }
 
-/* row j of the block: pseudorange less the clock, range-rate less the drift, the pseudorange's
- * gradient [3], the ionosphere's delay and rate at scale 1 (0 without it) */
-static void row_model(const ssp_workspace_t *ws, int j, int iono, double out[7])
+/* an observation's residual and weight for lane_sums, (res, 1 / var or 1) when used and (0, 0) when
+ * not, and its terms of chi2 and of the unweighted sum of squares */
+static void weigh(int used, double res, double var, int weighted, double *res_out, double *w_out, double *chi2,
+                  double *cost_unw)
 {
-    out[0] = BLK(ws, BLK_RNG, j);
-    out[1] = BLK(ws, BLK_RATE, j);
-    out[2] = BLK(ws, BLK_GX, j);
-    out[3] = BLK(ws, BLK_GY, j);
-    out[4] = BLK(ws, BLK_GZ, j);
-    out[5] = iono ? BLK(ws, BLK_IONO, j) : 0.0;
-    out[6] = iono ? BLK(ws, BLK_IONO_RATE, j) : 0.0;
+    *res_out = 0.0;
+    *w_out = 0.0;
+    if (!used)
+        return;
+    *res_out = res;
+    *w_out = weighted ? 1.0 / var : 1.0;
+    *chi2 += res * res / var;
+    *cost_unw += res * res;
 }
 
-/* a weighted observation's terms on its pass's ionosphere scale (state v > b + 1, partial hv),
- * beside observe's five (normal.py _sums_column; LM only) */
-static void add_column(ssp_mat_t *nmat, double *rhs, int b, int v, const double h[5], double hv, double res,
-                       double var)
+/* the block's residuals at its rows' model into ws->meas_res_* (excluded observations keep theirs)
+ * and, for lane_sums, into the scratch with each row's time in its pass and its weights (weigh);
+ * chi2 and the unweighted sum of squares with the used observations added, row by row */
+static void stage_residuals(ssp_workspace_t *ws, const ssp_settings_t *st, int i0, int m, int p, double bias,
+                            double drift, int weighted, double *chi2, double *cost_unw)
 {
-    double wv = hv / var;
-    rhs[v] += wv * res;
-    nmat[0][v] += wv * h[0];
-    nmat[1][v] += wv * h[1];
-    nmat[2][v] += wv * h[2];
-    nmat[b][v] += wv * h[3];
-    nmat[b + 1][v] += wv * h[4];
-    nmat[v][v] += wv * hv;
+    int j;
+    for (j = 0; j < m; j++) {
+        int i = i0 + j;
+        unsigned f = ws->meas_flags[i];
+        double dt = ws->meas_t_s[i] - ws->pass_t0_s[p];
+        double res_pr = ws->meas_pr_m[i] - (BLK(ws, BLK_RNG, j) + bias + drift * dt);
+        double res_rr = ws->meas_rr_mps[i] - (BLK(ws, BLK_RATE, j) + drift);
+        BLK(ws, BLK_DT, j) = dt;
+        if (f & SSP_HAS_PR)
+            ws->meas_res_pr_m[i] = (float)res_pr;
+        if (f & SSP_HAS_DOPP)
+            ws->meas_res_rr_mps[i] = (float)res_rr;
+        weigh((f & SSP_HAS_PR) && !(f & SSP_EXCL_PR), res_pr, ssp_pr_variance(ws, st, i), weighted,
+              &BLK(ws, BLK_RES_PR, j), &BLK(ws, BLK_W_PR, j), chi2, cost_unw);
+        weigh((f & SSP_HAS_DOPP) && !(f & SSP_EXCL_RR), res_rr, ssp_rr_variance(ws, st, i), weighted,
+              &BLK(ws, BLK_RES_RR, j), &BLK(ws, BLK_W_RR, j), chi2, cost_unw);
+    }
+}
+
+static void lanes_clear(ssp_workspace_t *ws)
+{
+    int k;
+    for (k = BLK_LANES * SSP_BLOCK_ROWS; k < (BLK_LANES + LANE_SUMS) * SSP_BLOCK_ROWS; k++)
+        ws->block_scratch[k] = 0.0;
+}
+
+/* the block's rows' terms of the normal equations, row j's on lane j: w h h^T (upper triangle) and
+ * w h res over (0, 1, 2, b, b + 1), the code's partials (g, 1, dt), the Doppler's (h, 0, 1) */
+static void lane_sums(ssp_workspace_t *ws, int m)
+{
+    double *blk = ws->block_scratch, *a = blk + BLK_LANES * SSP_BLOCK_ROWS;
+    int j;
+    for (j = 0; j < m; j++) {
+        double dt = blk[BLK_DT * SSP_BLOCK_ROWS + j];
+        double gx = blk[BLK_GX * SSP_BLOCK_ROWS + j], gy = blk[BLK_GY * SSP_BLOCK_ROWS + j];
+        double gz = blk[BLK_GZ * SSP_BLOCK_ROWS + j], hx = blk[BLK_HX * SSP_BLOCK_ROWS + j];
+        double hy = blk[BLK_HY * SSP_BLOCK_ROWS + j], hz = blk[BLK_HZ * SSP_BLOCK_ROWS + j];
+        double w = blk[BLK_W_PR * SSP_BLOCK_ROWS + j], r = blk[BLK_RES_PR * SSP_BLOCK_ROWS + j];
+        double v = blk[BLK_W_RR * SSP_BLOCK_ROWS + j], q = blk[BLK_RES_RR * SSP_BLOCK_ROWS + j];
+        double w0 = w * gx, w1 = w * gy, w2 = w * gz, w4 = w * dt, v0 = v * hx, v1 = v * hy, v2 = v * hz;
+        a[0 * SSP_BLOCK_ROWS + j] += w0 * gx + v0 * hx;
+        a[1 * SSP_BLOCK_ROWS + j] += w0 * gy + v0 * hy;
+        a[2 * SSP_BLOCK_ROWS + j] += w0 * gz + v0 * hz;
+        a[3 * SSP_BLOCK_ROWS + j] += w0;
+        a[4 * SSP_BLOCK_ROWS + j] += w0 * dt + v0;
+        a[5 * SSP_BLOCK_ROWS + j] += w1 * gy + v1 * hy;
+        a[6 * SSP_BLOCK_ROWS + j] += w1 * gz + v1 * hz;
+        a[7 * SSP_BLOCK_ROWS + j] += w1;
+        a[8 * SSP_BLOCK_ROWS + j] += w1 * dt + v1;
+        a[9 * SSP_BLOCK_ROWS + j] += w2 * gz + v2 * hz;
+        a[10 * SSP_BLOCK_ROWS + j] += w2;
+        a[11 * SSP_BLOCK_ROWS + j] += w2 * dt + v2;
+        a[12 * SSP_BLOCK_ROWS + j] += w;
+        a[13 * SSP_BLOCK_ROWS + j] += w4;
+        a[14 * SSP_BLOCK_ROWS + j] += w4 * dt + v;
+        a[15 * SSP_BLOCK_ROWS + j] += w0 * r + v0 * q;
+        a[16 * SSP_BLOCK_ROWS + j] += w1 * r + v1 * q;
+        a[17 * SSP_BLOCK_ROWS + j] += w2 * r + v2 * q;
+        a[18 * SSP_BLOCK_ROWS + j] += w * r;
+        a[19 * SSP_BLOCK_ROWS + j] += w4 * r + v * q;
+    }
+}
+
+/* lane_sums' terms on the pass's ionosphere scale (LM; its partial D for the code, -D' for the Doppler) */
+static void lane_column(ssp_workspace_t *ws, int m)
+{
+    int j;
+    for (j = 0; j < m; j++) {
+        double dt = BLK(ws, BLK_DT, j), d = BLK(ws, BLK_IONO, j), d_rate = BLK(ws, BLK_IONO_RATE, j);
+        double wv = BLK(ws, BLK_W_PR, j) * d, vv = -BLK(ws, BLK_W_RR, j) * d_rate;
+        LANE(ws, LANE_COLUMN, j) += wv * BLK(ws, BLK_GX, j) + vv * BLK(ws, BLK_HX, j);
+        LANE(ws, LANE_COLUMN + 1, j) += wv * BLK(ws, BLK_GY, j) + vv * BLK(ws, BLK_HY, j);
+        LANE(ws, LANE_COLUMN + 2, j) += wv * BLK(ws, BLK_GZ, j) + vv * BLK(ws, BLK_HZ, j);
+        LANE(ws, LANE_COLUMN + 3, j) += wv;
+        LANE(ws, LANE_COLUMN + 4, j) += wv * dt + vv;
+        LANE(ws, LANE_COLUMN + 5, j) += wv * d - vv * d_rate;
+        LANE(ws, LANE_COLUMN + 6, j) += wv * BLK(ws, BLK_RES_PR, j) + vv * BLK(ws, BLK_RES_RR, j);
+    }
+}
+
+/* entry e's lanes added in order */
+static double lane_total(const ssp_workspace_t *ws, int e)
+{
+    double t = LANE(ws, e, 0);
+    int j;
+    for (j = 1; j < SSP_BLOCK_ROWS; j++)
+        t += LANE(ws, e, j);
+    return t;
+}
+
+/* the run's lane sums into the normal equations (column v only when it was summed) */
+static void lanes_store(ssp_mat_t *nmat, double *rhs, const ssp_workspace_t *ws, int b, int v, int column)
+{
+    /* the triangle's (row, column), -1 and -2 standing for b and b + 1 */
+    static const signed char lane_triangle[15][2] = {{0, 0}, {0, 1}, {0, 2}, {0, -1}, {0, -2}, {1, 1}, {1, 2},
+                                                     {1, -1}, {1, -2}, {2, 2}, {2, -1}, {2, -2}, {-1, -1},
+                                                     {-1, -2}, {-2, -2}};
+    int idx[6], e;
+    idx[0] = 0; idx[1] = 1; idx[2] = 2; idx[3] = b; idx[4] = b + 1; idx[5] = v;
+    for (e = 0; e < 15; e++) {
+        int r = lane_triangle[e][0], c = lane_triangle[e][1];
+        nmat[r < 0 ? b - 1 - r : r][c < 0 ? b - 1 - c : c] += lane_total(ws, e);
+    }
+    for (e = 0; e < 5; e++)
+        rhs[idx[e]] += lane_total(ws, LANE_RHS + e);
+    if (column) {
+        for (e = 0; e < 6; e++)
+            nmat[idx[e]][v] += lane_total(ws, LANE_COLUMN + e);
+        rhs[v] += lane_total(ws, LANE_COLUMN + 6);
+    }
+}
+
+/* the block's used observations, row by row, in the sums beyond the normal equations: the
+ * Gauss-Newton sandwich's aux, the consider covariance's and the chi-square test's shape filter, with
+ * stage_residuals' weights */
+static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *aux, int i0, int m, int p, int bi,
+                       int vi, double scale, int iono, int estimate, int with_aux, int considered,
+                       int shape)
+{
+    int j;
+    for (j = 0; j < m; j++) {
+        int i = i0 + j;
+        unsigned f = ws->meas_flags[i];
+        double dt = BLK(ws, BLK_DT, j), h[6];
+        double d = iono ? BLK(ws, BLK_IONO, j) : 0.0, d_rate = iono ? BLK(ws, BLK_IONO_RATE, j) : 0.0;
+        if ((f & SSP_HAS_PR) && !(f & SSP_EXCL_PR)) {
+            double var = with_aux || shape ? ssp_pr_variance(ws, st, i) : 0.0;
+            h[0] = BLK(ws, BLK_GX, j); h[1] = BLK(ws, BLK_GY, j); h[2] = BLK(ws, BLK_GZ, j);
+            h[3] = 1.0; h[4] = dt; h[5] = estimate ? d : 0.0;
+            if (with_aux)
+                add_sandwich(aux, bi, h, var);
+            if (considered)
+                ssp_consider_observation(ws, st, aux, p, bi, 1, dt, BLK(ws, BLK_W_PR, j), h,
+                                         vi, BLK(ws, BLK_TROP, j), d);
+            if (shape)
+                ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_PR, j), var, scale * d, scale * d, 0.0);
+        }
+        if ((f & SSP_HAS_DOPP) && !(f & SSP_EXCL_RR)) {
+            double var = with_aux || shape ? ssp_rr_variance(ws, st, i) : 0.0;
+            h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
+            h[3] = 0.0; h[4] = 1.0; h[5] = estimate ? -d_rate : 0.0;
+            if (with_aux)
+                add_sandwich(aux, bi, h, var);
+            if (considered)
+                ssp_consider_observation(ws, st, aux, p, bi, 0, dt, BLK(ws, BLK_W_RR, j), h,
+                                         vi, BLK(ws, BLK_TROP_RATE, j), -d_rate);
+            if (shape)
+                ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_RR, j), var, -scale * d_rate, -scale * d_rate,
+                                      -scale * d);
+        }
+    }
 }
 
 /* each pass's ionosphere scale observed as its prior with sigma iono_scale_sigma (normal.py _iono_scale_prior) */
@@ -321,59 +481,26 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     if (iono)
         iono_site(rx, ry, rz, &is);
     while (i0 < ws->n_meas) {
-        int m = ssp_block_len(ws, i0, 1), j, p0 = ws->meas_pass[i0];   /* a block is of one pass */
-        ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site, iono, &is, st, estimate ? x[v0 + p0] : 1.0);
-        for (j = 0; j < m; j++) {
-            int i = i0 + j, p = ws->meas_pass[i], bi = 3 + 2 * p, vi = estimate ? v0 + p : bi;
-            double dt = ws->meas_t_s[i] - ws->pass_t0_s[p], scale = estimate ? x[vi] : 1.0;
-            double mod[7], rng, rate, g[3];
-            unsigned f = ws->meas_flags[i];
-            row_model(ws, j, iono, mod);
-            rng = mod[0];
-            rate = mod[1];
-            g[0] = mod[2];
-            g[1] = mod[3];
-            g[2] = mod[4];
-            /* excluded observations keep their residual (for the report) and contribute nothing */
-            if (f & SSP_HAS_PR) {
-                double res = ws->meas_pr_m[i] - (rng + x[bi] + x[bi + 1] * dt);
-                ws->meas_res_pr_m[i] = (float)res;
-                if (!(f & SSP_EXCL_PR)) {
-                    double h[6], var = ssp_pr_variance(ws, st, i);
-                    h[0] = g[0]; h[1] = g[1]; h[2] = g[2];
-                    h[3] = 1.0; h[4] = dt; h[5] = estimate ? mod[5] : 0.0;
-                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, var);
-                    cost_unw += res * res;
-                    if (estimate && build)
-                        add_column(nmat, rhs, bi, vi, h, mod[5], res, var);
-                    if (considered)
-                        ssp_consider_observation(ws, st, aux, p, bi, 1, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
-                                                 h, vi, BLK(ws, BLK_TROP, j), mod[5]);
-                    if (shape)
-                        ssp_shape_observation(ws, st, p, dt, res, var, scale * mod[5], scale * mod[5], 0.0);
-                }
+        /* a run of one pass's rows, block by block, its sums lane by lane */
+        int p = ws->meas_pass[i0], bi = 3 + 2 * p, vi = estimate ? v0 + p : bi;
+        double scale = estimate ? x[vi] : 1.0;
+        if (build)
+            lanes_clear(ws);
+        while (i0 < ws->n_meas && ws->meas_pass[i0] == p) {
+            int m = ssp_block_len(ws, i0, 1);
+            ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site, iono, &is, st, scale);
+            stage_residuals(ws, st, i0, m, p, x[bi], x[bi + 1], mode == SSP_ACC_WEIGHTED, &chi2, &cost_unw);
+            if (build) {
+                lane_sums(ws, m);
+                if (estimate)
+                    lane_column(ws, m);
             }
-            if (f & SSP_HAS_DOPP) {
-                double res = ws->meas_rr_mps[i] - (rate + x[bi + 1]);
-                ws->meas_res_rr_mps[i] = (float)res;
-                if (!(f & SSP_EXCL_RR)) {
-                    double h[6], var = ssp_rr_variance(ws, st, i);
-                    h[0] = BLK(ws, BLK_HX, j); h[1] = BLK(ws, BLK_HY, j); h[2] = BLK(ws, BLK_HZ, j);
-                    h[3] = 0.0; h[4] = 1.0; h[5] = estimate ? -mod[6] : 0.0;
-                    chi2 += observe(nmat, rhs, aux, mode, bi, h, res, var);
-                    cost_unw += res * res;
-                    if (estimate && build)
-                        add_column(nmat, rhs, bi, vi, h, -mod[6], res, var);
-                    if (considered)
-                        ssp_consider_observation(ws, st, aux, p, bi, 0, dt, mode != SSP_ACC_WEIGHTED ? 1.0 : 1.0 / var,
-                                                 h, vi, BLK(ws, BLK_TROP_RATE, j), -mod[6]);
-                    if (shape)
-                        ssp_shape_observation(ws, st, p, dt, res, var, -scale * mod[6], -scale * mod[6],
-                                              -scale * mod[5]);
-                }
-            }
+            if (with_aux || considered || shape)
+                row_extras(ws, st, aux, i0, m, p, bi, vi, scale, iono, estimate, with_aux, considered, shape);
+            i0 += m;
         }
-        i0 += m;
+        if (build)
+            lanes_store(nmat, rhs, ws, bi, vi, estimate);
     }
     if (st->use_height_aid) {
         /* height pseudo-measurement: d h / d r is the local up vector */
