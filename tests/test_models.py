@@ -163,7 +163,8 @@ def test_the_normal_equations_are_the_rows_partials_summed():
             for j in range(m):
                 i, f = i0 + j, flags[i0 + j]
                 dt = ws.meas_t_s[i] - ws.pass_t0_s[p]
-                g = [blk[c * BLOCK_ROWS + j] for c in range(2, 8)]
+                g = [blk[c + j] for c in (normal.BLK_GX, normal.BLK_GY, normal.BLK_GZ, normal.BLK_HX, normal.BLK_HY,
+                                          normal.BLK_HZ)]
                 d = (blk[normal.BLK_IONO + j], blk[normal.BLK_IONO_RATE + j]) if estimate else (0.0, 0.0)
                 if f & wsp.HAS_PR and not f & wsp.EXCL_PR:
                     row = np.zeros(ns)

@@ -47,6 +47,7 @@ BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of t
 # order once the run ends (_lanes_store). Entries: the upper triangle over the state entries (0, 1,
 # 2, b, b + 1) (LANE_TRIANGLE), the right-hand side's five, then the ionosphere scale's column (seven).
 BLK_LANES = (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS
+LANE_RHS, LANE_COLUMN = 15, 20   # the lane entries where the right-hand side's and the column's start
 
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
@@ -354,7 +355,7 @@ def _lane_column(blk, m):
         dt = blk[BLK_DT + j]
         wv = blk[BLK_W_PR + j] * blk[BLK_IONO + j]
         vv = -blk[BLK_W_RR + j] * blk[BLK_IONO_RATE + j]
-        a = BLK_LANES + 20 * BLOCK_ROWS + j
+        a = BLK_LANES + LANE_COLUMN * BLOCK_ROWS + j
         blk[a] += wv * blk[BLK_GX + j] + vv * blk[BLK_HX + j]
         blk[a + 1 * BLOCK_ROWS] += wv * blk[BLK_GY + j] + vv * blk[BLK_HY + j]
         blk[a + 2 * BLOCK_ROWS] += wv * blk[BLK_GZ + j] + vv * blk[BLK_HZ + j]
@@ -377,17 +378,17 @@ def _lane_total(blk, e):
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _lanes_store(nmat, rhs, blk, b, v, column):
     """The run's lane sums added to the normal equations (column v only when it was summed)."""
-    for e in range(15):
+    for e in range(LANE_RHS):
         r, c = LANE_TRIANGLE[e]
         r = b if r == _B else (b + 1 if r == _C else r)
         c = b if c == _B else (b + 1 if c == _C else c)
         nmat[r, c] += _lane_total(blk, e)
     for e, k in enumerate((0, 1, 2, b, b + 1)):
-        rhs[k] += _lane_total(blk, 15 + e)
+        rhs[k] += _lane_total(blk, LANE_RHS + e)
     if column:
         for e, k in enumerate((0, 1, 2, b, b + 1, v)):
-            nmat[k, v] += _lane_total(blk, 20 + e)
-        rhs[v] += _lane_total(blk, 26)
+            nmat[k, v] += _lane_total(blk, LANE_COLUMN + e)
+        rhs[v] += _lane_total(blk, LANE_COLUMN + 6)
 
 
 @numba.njit(cache=True, error_model="numpy")
