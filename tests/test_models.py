@@ -207,7 +207,8 @@ def test_footprint_formula_and_report():
     assert "eph_poly" in table and "meas_rr_mps" in table and str(wsp.footprint_bytes()) in table
     # the low-power targets: the whole workspace in 64 KiB at N_MAX 1024, K_MAX 4 and in 100 KiB
     # at N_MAX 2048 (read as 100 kB, 100,000 B, until the normal equations' lane sums, 2026-12-22:
-    # 101,184 B; 99,840 B with BLOCK_ROWS 4, ~10 % slower passes on the host)
+    # 101,184 B, then 101,248 B with the model as four loops over the block; 99,872 B with
+    # BLOCK_ROWS 4, ~10 % slower passes on the host)
     assert wsp.footprint_bytes(1024, 4) <= 64 * 1024
     assert wsp.footprint_bytes(2048, 4) <= 100 * 1024
     with pytest.raises(ValueError):

@@ -111,7 +111,13 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
     d rho_dot / d r, the unit line of sight u (receiver to satellite) and the satellite's velocity
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
-    # 1. light time, along the cubic of the segment's motion at t_rx (see above)
+    tau = light_time(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+    return predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def light_time(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz):
+    """predict_motion's step 1: the light time tau [s] from the satellite's motion at t_rx."""
     hax, hay, haz = 0.5 * ax, 0.5 * ay, 0.5 * az
     sjx, sjy, sjz = jx * ONE_SIXTH, jy * ONE_SIXTH, jz * ONE_SIXTH
     dx, dy, dz = px - rx, py - ry, pz - rz
@@ -123,6 +129,14 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
         dy = sy * c - sx * s - ry
         dz = sz - rz
         tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
+    return tau
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz):
+    """predict_motion's steps 2 to 4 at the light time tau (light_time)."""
+    hax, hay, haz = 0.5 * ax, 0.5 * ay, 0.5 * az
+    sjx, sjy, sjz = jx * ONE_SIXTH, jy * ONE_SIXTH, jz * ONE_SIXTH
     # the satellite at t_rx - tau: position, velocity and (for the partials) acceleration
     sx, sy, sz = _back(px, qvx, hax, sjx, tau), _back(py, qvy, hay, sjy, tau), _back(pz, qvz, haz, sjz, tau)
     vx, vy, vz = (_back(qvx, ax, 0.5 * jx, 0.0, tau), _back(qvy, ay, 0.5 * jy, 0.0, tau),

@@ -33,14 +33,14 @@ from .consider import (
 from .ephemeris import eph_axis_poly, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
-from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
+from .models import INV_C, light_time, predict_motion_at, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j): the
 # model's (model_block), the rows' times and weights (_stage_residuals), then the lane sums
 (BLK_RNG, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ,
  BLK_TROP, BLK_TROP_RATE, BLK_IONO, BLK_IONO_RATE,
- BLK_DT, BLK_W_PR, BLK_W_RR) = (c * BLOCK_ROWS for c in range(BLOCK_COLS - LANE_SUMS))
+ BLK_DT, BLK_W_PR, BLK_W_RR, BLK_SPARE) = (c * BLOCK_ROWS for c in range(BLOCK_COLS - LANE_SUMS))
 BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of the model they are taken from
 # The normal equations' sums of a pass's run of rows, lane by lane: entry e of lane j at
 # BLK_LANES + e * BLOCK_ROWS + j, the block's row j added to lane j (_lane_sums), the lanes added in
@@ -127,16 +127,13 @@ def site(rx, ry, rz, use_tropo):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def row_model_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz,
-                     inv_r):
+def row_model(rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz, zenith, dzen_dh, upx, upy, upz, inv_r):
     """One row's modelled pseudorange less the clock (range + troposphere) [m] and range-rate
     less the drift [m/s], with their gradients with respect to r, the line of sight's rate and the
     troposphere's own share: (range, rate, d range / d r [3], d rate / d r [3], d u / d t [3],
-    troposphere delay, its rate), from the satellite's motion
-    at t_rx (ephemeris.eph_motion) and the site terms of site(). No branches: the troposphere is
-    evaluated always (zero when zenith is 0)."""
-    rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz = predict_motion(
-        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+    troposphere delay, its rate), from the row's geometry (models.predict_motion_at's results) and
+    the site terms of site(). No branches: the troposphere is evaluated always (zero when zenith
+    is 0)."""
     inv_rho = 1.0 / rho
     trop, trop_rate, tgx, tgy, tgz, thx, thy, thz = tropo_delay_and_rate(
         zenith, dzen_dh, upx, upy, upz, ux, uy, uz, vrx, vry, vrz, inv_rho, inv_r)
@@ -164,18 +161,19 @@ def block_len(ws, i, stride):
 
 @numba.njit(cache=True, error_model="numpy")
 def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
-    """row_model_motion for the m rows i, i + stride, ... of one segment and pass (block_len) into
-    the columns of ws.block_scratch (entry j of column BLK_* is the block's row j); the rows'
+    """The model (the satellite's motion from the ephemeris, the light time, predict_motion_at and
+    row_model) for the m rows i, i + stride, ... of one segment and pass (block_len) into the
+    columns of ws.block_scratch (entry j of column BLK_* is the block's row j); the rows'
     ionosphere is model_block_iono's.
 
-    The compute loop reads and writes the scratch alone, at offsets fixed at compile time, and
-    holds the segment's coefficients and the model's inputs as values: LLVM then proves its
-    accesses apart and vectorises it across rows (measured: ~45 ns a row for the geometry, against
-    ~145 ns row by row, where each row is a chain of dependent square roots that the processor
-    cannot overlap). Loads from the workspace's other arrays in that loop could alias the scratch,
-    and a 2-D scratch's run-time strides too: LLVM then reports "too many memory checks" and stays
-    scalar. The first loop (_stage_block) stages what the second needs per row in the columns the
-    second overwrites."""
+    The compute loops read and write the scratch alone, at offsets fixed at compile time, and hold
+    the segment's coefficients and the model's inputs as values: LLVM then proves their accesses
+    apart and vectorises them across rows (measured: ~45 ns a row for the geometry, against ~145 ns
+    row by row, where each row is a chain of dependent square roots that the processor cannot
+    overlap). Loads from the workspace's other arrays in those loops could alias the scratch, and
+    a 2-D scratch's run-time strides too: LLVM then reports "too many memory checks" and stays
+    scalar. The first loop (_stage_block) stages what the others need per row in the columns they
+    overwrite; the model itself is four loops (_model_loops)."""
     inv_half, cx, cy, cz = _stage_block(ws, i, stride, m, False)
     _model_rows(ws.block_scratch, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
 
@@ -231,26 +229,100 @@ def _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate):
     blk[BLK_TROP_RATE + j] = trop_rate
 
 
+# The model runs as four loops over the block: the satellite's motion at t_rx (ephemeris.eph_motion),
+# the light time (models.light_time), the geometry at the light time (models.predict_motion_at),
+# then the troposphere and the outputs (row_model). One loop over the whole model was one long
+# chain of dependent square roots and divisions per vector of rows, too long for the processor to
+# overlap with the next (measured with the loops apart: the model 44 -> 37-40 ns a row, the
+# motion and light time 22 -> 18, the geometry and the rest 20 -> 18). The loops hand over in
+# the columns the outputs take later: the motion (position, velocity, acceleration, jerk) in
+# BLK_MOTION, the light time in BLK_RNG, then predict_motion_at's 14 results in BLK_GEOMETRY
+# (BLK_SPARE the column they need beyond the outputs'). The arithmetic is the one-loop model's,
+# operation for operation: the same bits.
+BLK_MOTION = (BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_DT, BLK_W_PR,
+              BLK_W_RR)
+BLK_GEOMETRY = (BLK_RNG,) + BLK_MOTION + (BLK_SPARE,)
+
+
+# The loops store a row's results column by column, written out: a loop over the column tuple
+# indexed at run time left the row loops scalar (the motion's loop 9.6 -> 38 ns a row, measured).
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _motion_rows(blk, m, cx, cy, cz, inv_half):
+    """Each row's satellite motion at t_rx into BLK_MOTION."""
+    c = BLK_MOTION
+    for j in range(m):
+        (blk[c[0] + j], blk[c[1] + j], blk[c[2] + j], blk[c[3] + j], blk[c[4] + j], blk[c[5] + j], blk[c[6] + j],
+         blk[c[7] + j], blk[c[8] + j], blk[c[9] + j], blk[c[10] + j], blk[c[11] + j]) = eph_motion(
+            cx, cy, cz, blk[BLK_RNG + j], inv_half)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _motion(blk, j):
+    c = BLK_MOTION
+    return (blk[c[0] + j], blk[c[1] + j], blk[c[2] + j], blk[c[3] + j], blk[c[4] + j], blk[c[5] + j], blk[c[6] + j],
+            blk[c[7] + j], blk[c[8] + j], blk[c[9] + j], blk[c[10] + j], blk[c[11] + j])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _light_time_rows(blk, m, rx, ry, rz):
+    """Each row's light time (models.light_time) into BLK_RNG."""
+    for j in range(m):
+        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = _motion(blk, j)
+        blk[BLK_RNG + j] = light_time(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _geometry_rows(blk, m, rx, ry, rz):
+    """Each row's predict_motion_at into BLK_GEOMETRY."""
+    c = BLK_GEOMETRY
+    for j in range(m):
+        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = _motion(blk, j)
+        (blk[c[0] + j], blk[c[1] + j], blk[c[2] + j], blk[c[3] + j], blk[c[4] + j], blk[c[5] + j], blk[c[6] + j],
+         blk[c[7] + j], blk[c[8] + j], blk[c[9] + j], blk[c[10] + j], blk[c[11] + j], blk[c[12] + j],
+         blk[c[13] + j]) = predict_motion_at(blk[BLK_RNG + j], px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx,
+                                             ry, rz)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _row_model_staged(blk, j, zenith, dzen_dh, upx, upy, upz, inv_r):
+    """row_model for row j from _geometry_rows' columns (the model's last loop, its outputs
+    written by the caller)."""
+    c = BLK_GEOMETRY
+    return row_model(blk[c[0] + j], blk[c[1] + j], blk[c[2] + j], blk[c[3] + j], blk[c[4] + j], blk[c[5] + j],
+                     blk[c[6] + j], blk[c[7] + j], blk[c[8] + j], blk[c[9] + j], blk[c[10] + j], blk[c[11] + j],
+                     blk[c[12] + j], blk[c[13] + j], zenith, dzen_dh, upx, upy, upz, inv_r)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _model_loops(blk, m, cx, cy, cz, inv_half, rx, ry, rz):
+    """The model's first three loops: motion, light time, geometry (BLK_GEOMETRY)."""
+    _motion_rows(blk, m, cx, cy, cz, inv_half)
+    _light_time_rows(blk, m, rx, ry, rz)
+    _geometry_rows(blk, m, rx, ry, rz)
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _model_rows(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
-    """model_block's compute loop."""
+    """model_block's compute loops: _model_loops, then row_model."""
+    _model_loops(blk, m, cx, cy, cz, inv_half, rx, ry, rz)
     for j in range(m):
-        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
-        rng, rate, grx, gry, grz, hx, hy, hz, _udx, _udy, _udz, trop, trop_rate = row_model_motion(
-            px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        rng, rate, grx, gry, grz, hx, hy, hz, _udx, _udy, _udz, trop, trop_rate = _row_model_staged(
+            blk, j, zenith, dzen_dh, upx, upy, upz, inv_r)
         _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _model_rows_iono(blk, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, isite, kc,
                      iono_scale):
-    """model_block_iono's compute loop (a function of its own, not a flag on _model_rows: numba
+    """model_block_iono's compute loops (a function of its own, not a flag on _model_rows: numba
     inlines a function's whole code at each call, the ionosphere's included)."""
     lat_sc, lon_sc, ex, ey, ez, nx, ny, nz = isite
+    _model_loops(blk, m, cx, cy, cz, inv_half, rx, ry, rz)
     for j in range(m):
-        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = eph_motion(cx, cy, cz, blk[BLK_RNG + j], inv_half)
-        rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz, trop, trop_rate = row_model_motion(
-            px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+        rng, rate, grx, gry, grz, hx, hy, hz, udx, udy, udz, trop, trop_rate = _row_model_staged(
+            blk, j, zenith, dzen_dh, upx, upy, upz, inv_r)
         d, d_rate, dgx, dgy, dgz = row_iono(
             kc, lat_sc, lon_sc, ex, ey, ez, nx, ny, nz, upx, upy, upz, grx, gry, grz, udx, udy, udz, rng,
             blk[BLK_IONO + j], blk[BLK_IONO_RATE + j])

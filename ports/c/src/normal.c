@@ -10,9 +10,11 @@
 #include "ssp_internal.h"
 
 /* columns of the block scratch: column c of the block's row j at c * SSP_BLOCK_ROWS + j; the model's,
- * the rows' time in their pass and weights, then the lane sums */
+ * the rows' time in their pass and weights, then the lane sums. BLK_SPARE is the reference's: its
+ * model hands its loops' results over in these columns and needs one more (normal.py); this port
+ * evaluates a row's model in one piece and leaves it unused, so that the layouts match */
 enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_IONO,
-       BLK_IONO_RATE, BLK_DT, BLK_W_PR, BLK_W_RR, BLK_LANES };
+       BLK_IONO_RATE, BLK_DT, BLK_W_PR, BLK_W_RR, BLK_SPARE, BLK_LANES };
 /* the residuals take the place of the model they are taken from */
 enum { BLK_RES_PR = BLK_RNG, BLK_RES_RR = BLK_RATE };
 /* the lane sums' entries: the upper triangle over (0, 1, 2, b, b + 1) in lane_triangle's order, the
