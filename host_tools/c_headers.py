@@ -194,7 +194,8 @@ def _constants() -> list[tuple[str, float | int, str]]:
 # (a 2-D table row by row)
 def _tables() -> list[tuple[str, tuple[float, ...], str]]:
     return [(f"SSP_{n}", getattr(trig, n), f"{trig.__name__}.{n}")
-            for n in ("SIN_TAYLOR", "COS_TAYLOR", "ASIN_TAYLOR_LO", "ASIN_TAYLOR_HI")] + [
+            for n in ("SIN_TAYLOR_EVEN", "SIN_TAYLOR_ODD", "COS_TAYLOR_EVEN", "COS_TAYLOR_ODD",
+                      "ASIN_TAYLOR_EVEN", "ASIN_TAYLOR_ODD")] + [
         ("SSP_CHEBYSHEV_POWERS", tuple(ephemeris.CHEBYSHEV_POWERS.ravel()),
          f"{ephemeris.__name__}.CHEBYSHEV_POWERS, row k: T_k's coefficients of u^0 .. u^{sizes.EPH_DEGREE}")]
 

@@ -5,11 +5,12 @@ model's five calls (measured). These are polynomials and selects only, the same 
 
 - sin_cos(x): Cody-Waite reduction by pi/2 (pi/2 in three parts of 33 bits each, so k * part is
   exact for |k| < 2^20), then the Taylor series on |r| <= pi/4, to r^15 for sin and r^16 for cos (the
-  first terms left out are below 5e-17 and 2e-18). Valid for |x| <= TRIG_MAX_ARG: the model's
-  arguments stay below 10 rad.
+  first terms left out are below 5e-17 and 2e-18), each summed as its even and odd halves. Valid
+  for |x| <= TRIG_MAX_ARG: the model's arguments stay below 10 rad.
 - asin(s): the Taylor series asin(a) = a sum c_n a^(2n), c_n = (2n)! / (4^n n!^2 (2n + 1)), on
   a = |s| <= 1/2, and asin(a) = pi/2 - 2 asin(sqrt((1 - a) / 2)) above (one series, its argument
-  selected); 24 terms leave out less than 1e-17 at a^2 = 1/4.
+  selected); 24 terms leave out less than 1e-17 at a^2 = 1/4, summed as their even and odd
+  halves in a^4.
 
 Measured against math.sin / cos / asin (tests/test_models.py): within 4e-16 absolute.
 """
@@ -47,10 +48,14 @@ ASIN_TAYLOR = tuple(float(Fraction(math.factorial(2 * n), 4 ** n * math.factoria
                     for n in range(1, 25))
 
 
-# the arcsine's series in two loops of 12: LLVM unrolls a loop over a constant tuple before it
-# vectorises the loop around it only up to ~12 terms (measured); one of 24 left the whole row
-# loop scalar
-ASIN_TAYLOR_LO, ASIN_TAYLOR_HI = ASIN_TAYLOR[:12], ASIN_TAYLOR[12:]
+# Each series summed as its even and odd terms, two Horner chains in z^2 (_series): half the chain
+# of dependent multiply-adds of one sweep in z, which is what bounds the ionosphere's row loop (not
+# its number of operations); and the arcsine's 24 terms as two loops of 12, which LLVM unrolls
+# before it vectorises the row loop around them (it does so only up to ~12 terms, measured; one
+# of 24 left the whole row loop scalar)
+SIN_TAYLOR_EVEN, SIN_TAYLOR_ODD = SIN_TAYLOR[0::2], SIN_TAYLOR[1::2]
+COS_TAYLOR_EVEN, COS_TAYLOR_ODD = COS_TAYLOR[0::2], COS_TAYLOR[1::2]
+ASIN_TAYLOR_EVEN, ASIN_TAYLOR_ODD = ASIN_TAYLOR[0::2], ASIN_TAYLOR[1::2]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -62,13 +67,21 @@ def _horner_from(coefs, z, p):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def _series(even, odd, z, w):
+    """even[0] + odd[0] z + even[1] z^2 + odd[1] z^3 + ... at w = z^2, as E(w) + z O(w): two
+    chains of Horner's scheme, each half as long as one over all the terms."""
+    return _horner_from(even[:-1], w, even[-1]) + z * _horner_from(odd[:-1], w, odd[-1])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def sin_cos(x):
     """(sin x, cos x) for |x| <= TRIG_MAX_ARG, within 4e-16 of libm's."""
     k = math.floor(x * TWO_OVER_PI + 0.5)
     r = ((x - k * PIO2_1) - k * PIO2_2) - k * PIO2_3
     z = r * r
-    s = r + r * z * _horner_from(SIN_TAYLOR[:-1], z, SIN_TAYLOR[-1])
-    c = 1.0 + z * _horner_from(COS_TAYLOR[:-1], z, COS_TAYLOR[-1])
+    w = z * z
+    s = r + r * z * _series(SIN_TAYLOR_EVEN, SIN_TAYLOR_ODD, z, w)
+    c = 1.0 + z * _series(COS_TAYLOR_EVEN, COS_TAYLOR_ODD, z, w)
     q = k - 4.0 * math.floor(k * 0.25)    # quadrant 0..3
     sin_x = s if q == 0.0 else (c if q == 1.0 else (-s if q == 2.0 else -c))
     cos_x = c if q == 0.0 else (-s if q == 1.0 else (-c if q == 2.0 else s))
@@ -83,6 +96,6 @@ def asin(s):
     small = a <= 0.5
     z = a * a if small else 0.5 * (1.0 - a)
     t = a if small else math.sqrt(z)
-    p = t + t * z * _horner_from(ASIN_TAYLOR_LO, z, _horner_from(ASIN_TAYLOR_HI[:-1], z, ASIN_TAYLOR_HI[-1]))
+    p = t + t * z * _series(ASIN_TAYLOR_EVEN, ASIN_TAYLOR_ODD, z, z * z)
     v = p if small else PI_HALF - 2.0 * p
     return v if s >= 0.0 else -v

@@ -67,14 +67,18 @@
 #define SSP_SCAN_ROWS 32  /* firmware_ref.kernels.coldstart.SCAN_ROWS = 32 */
 
 /* coefficient tables: an initialiser and its length each */
-#define SSP_SIN_TAYLOR_N 7  /* len(firmware_ref.kernels.trig.SIN_TAYLOR) */
-#define SSP_SIN_TAYLOR {-0x1.5555555555555p-3, 0x1.1111111111111p-7, -0x1.a01a01a01a01ap-13, 0x1.71de3a556c734p-19, -0x1.ae64567f544e4p-26, 0x1.6124613a86d09p-33, -0x1.ae7f3e733b81fp-41}
-#define SSP_COS_TAYLOR_N 8  /* len(firmware_ref.kernels.trig.COS_TAYLOR) */
-#define SSP_COS_TAYLOR {-0x1.0000000000000p-1, 0x1.5555555555555p-5, -0x1.6c16c16c16c17p-10, 0x1.a01a01a01a01ap-16, -0x1.27e4fb7789f5cp-22, 0x1.1eed8eff8d898p-29, -0x1.93974a8c07c9dp-37, 0x1.ae7f3e733b81fp-45}
-#define SSP_ASIN_TAYLOR_LO_N 12  /* len(firmware_ref.kernels.trig.ASIN_TAYLOR_LO) */
-#define SSP_ASIN_TAYLOR_LO {0x1.5555555555555p-3, 0x1.3333333333333p-4, 0x1.6db6db6db6db7p-5, 0x1.f1c71c71c71c7p-6, 0x1.6e8ba2e8ba2e9p-6, 0x1.1c4ec4ec4ec4fp-6, 0x1.c99999999999ap-7, 0x1.7a87878787878p-7, 0x1.3fde50d79435ep-7, 0x1.12ef3cf3cf3cfp-7, 0x1.df3bd37a6f4dfp-8, 0x1.a6863d70a3d71p-8}
-#define SSP_ASIN_TAYLOR_HI_N 12  /* len(firmware_ref.kernels.trig.ASIN_TAYLOR_HI) */
-#define SSP_ASIN_TAYLOR_HI {0x1.782dda12f684cp-8, 0x1.51ba308d3dcb1p-8, 0x1.31683bdef7bdfp-8, 0x1.15ee9d45d1746p-8, 0x1.fcaf8fb6db6dbp-9, 0x1.d3d2a8e0dd67dp-9, 0x1.b026f57b13b14p-9, 0x1.90cb77f60c7cep-9, 0x1.750de64d7d05fp-9, 0x1.5c5f56efaaaabp-9, 0x1.464c0950f7d47p-9, 0x1.3275586c5f2f0p-9}
+#define SSP_SIN_TAYLOR_EVEN_N 4  /* len(firmware_ref.kernels.trig.SIN_TAYLOR_EVEN) */
+#define SSP_SIN_TAYLOR_EVEN {-0x1.5555555555555p-3, -0x1.a01a01a01a01ap-13, -0x1.ae64567f544e4p-26, -0x1.ae7f3e733b81fp-41}
+#define SSP_SIN_TAYLOR_ODD_N 3  /* len(firmware_ref.kernels.trig.SIN_TAYLOR_ODD) */
+#define SSP_SIN_TAYLOR_ODD {0x1.1111111111111p-7, 0x1.71de3a556c734p-19, 0x1.6124613a86d09p-33}
+#define SSP_COS_TAYLOR_EVEN_N 4  /* len(firmware_ref.kernels.trig.COS_TAYLOR_EVEN) */
+#define SSP_COS_TAYLOR_EVEN {-0x1.0000000000000p-1, -0x1.6c16c16c16c17p-10, -0x1.27e4fb7789f5cp-22, -0x1.93974a8c07c9dp-37}
+#define SSP_COS_TAYLOR_ODD_N 4  /* len(firmware_ref.kernels.trig.COS_TAYLOR_ODD) */
+#define SSP_COS_TAYLOR_ODD {0x1.5555555555555p-5, 0x1.a01a01a01a01ap-16, 0x1.1eed8eff8d898p-29, 0x1.ae7f3e733b81fp-45}
+#define SSP_ASIN_TAYLOR_EVEN_N 12  /* len(firmware_ref.kernels.trig.ASIN_TAYLOR_EVEN) */
+#define SSP_ASIN_TAYLOR_EVEN {0x1.5555555555555p-3, 0x1.6db6db6db6db7p-5, 0x1.6e8ba2e8ba2e9p-6, 0x1.c99999999999ap-7, 0x1.3fde50d79435ep-7, 0x1.df3bd37a6f4dfp-8, 0x1.782dda12f684cp-8, 0x1.31683bdef7bdfp-8, 0x1.fcaf8fb6db6dbp-9, 0x1.b026f57b13b14p-9, 0x1.750de64d7d05fp-9, 0x1.464c0950f7d47p-9}
+#define SSP_ASIN_TAYLOR_ODD_N 12  /* len(firmware_ref.kernels.trig.ASIN_TAYLOR_ODD) */
+#define SSP_ASIN_TAYLOR_ODD {0x1.3333333333333p-4, 0x1.f1c71c71c71c7p-6, 0x1.1c4ec4ec4ec4fp-6, 0x1.7a87878787878p-7, 0x1.12ef3cf3cf3cfp-7, 0x1.a6863d70a3d71p-8, 0x1.51ba308d3dcb1p-8, 0x1.15ee9d45d1746p-8, 0x1.d3d2a8e0dd67dp-9, 0x1.90cb77f60c7cep-9, 0x1.5c5f56efaaaabp-9, 0x1.3275586c5f2f0p-9}
 #define SSP_CHEBYSHEV_POWERS_N 121  /* len(firmware_ref.kernels.ephemeris.CHEBYSHEV_POWERS, row k: T_k's coefficients of u^0 .. u^10) */
 #define SSP_CHEBYSHEV_POWERS {0x1.0000000000000p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x1.0000000000000p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, -0x1.0000000000000p+0, 0x0.0p+0, 0x1.0000000000000p+1, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, -0x1.8000000000000p+1, 0x0.0p+0, 0x1.0000000000000p+2, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x1.0000000000000p+0, 0x0.0p+0, -0x1.0000000000000p+3, 0x0.0p+0, 0x1.0000000000000p+3, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x1.4000000000000p+2, 0x0.0p+0, -0x1.4000000000000p+4, 0x0.0p+0, 0x1.0000000000000p+4, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, -0x1.0000000000000p+0, 0x0.0p+0, 0x1.2000000000000p+4, 0x0.0p+0, -0x1.8000000000000p+5, 0x0.0p+0, 0x1.0000000000000p+5, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, -0x1.c000000000000p+2, 0x0.0p+0, 0x1.c000000000000p+5, 0x0.0p+0, -0x1.c000000000000p+6, 0x0.0p+0, 0x1.0000000000000p+6, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x1.0000000000000p+0, 0x0.0p+0, -0x1.0000000000000p+5, 0x0.0p+0, 0x1.4000000000000p+7, 0x0.0p+0, -0x1.0000000000000p+8, 0x0.0p+0, 0x1.0000000000000p+7, 0x0.0p+0, 0x0.0p+0, 0x0.0p+0, 0x1.2000000000000p+3, 0x0.0p+0, -0x1.e000000000000p+6, 0x0.0p+0, 0x1.b000000000000p+8, 0x0.0p+0, -0x1.2000000000000p+9, 0x0.0p+0, 0x1.0000000000000p+8, 0x0.0p+0, -0x1.0000000000000p+0, 0x0.0p+0, 0x1.9000000000000p+5, 0x0.0p+0, -0x1.9000000000000p+8, 0x0.0p+0, 0x1.1800000000000p+10, 0x0.0p+0, -0x1.4000000000000p+10, 0x0.0p+0, 0x1.0000000000000p+9}
 
