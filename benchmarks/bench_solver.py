@@ -174,7 +174,9 @@ def scipy_once(s: SspSolver, make_residuals, meas):
     ws.x[:3] = USER_ECEF + START_OFFSET_M
     kern.prepare(ws, st)
     kern.init_clocks(ws, st)
-    x0 = ws.x[: int(ws.n_state)].copy()
+    # rounded to the millimetre: scipy's path (its number of evaluations, 5 or 7 here) moves with
+    # its start's last bits, which the clock initialisation's arithmetic (fused or not) sets
+    x0 = np.round(ws.x[: int(ws.n_state)], 3)
     fun = make_residuals(ws, st, meas)
 
     def once():

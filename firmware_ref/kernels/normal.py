@@ -49,6 +49,11 @@ BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of t
 BLK_LANES = (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS
 LANE_RHS, LANE_COLUMN = 15, 20   # the lane entries where the right-hand side's and the column's start
 
+# The model's two kernels may fuse a multiplication and an addition into one rounding (LLVM's
+# "contract", where the CPU has FMA; never the rest of fast-math, which would fold the
+# finiteness checks away): see model_block.
+MODEL_FASTMATH = {"contract"}
+
 # Accumulation modes
 ACC_COST = 0        # residuals and cost only
 ACC_UNWEIGHTED = 1  # J^T J, J^T r (Gauss-Newton)
@@ -159,7 +164,7 @@ def block_len(ws, i, stride):
     return m
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", fastmath=MODEL_FASTMATH)
 def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
     """The model (the satellite's motion from the ephemeris, the light time, predict_motion_at and
     row_model) for the m rows i, i + stride, ... of one segment and pass (block_len) into the
@@ -173,12 +178,19 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
     overlap). Loads from the workspace's other arrays in those loops could alias the scratch, and
     a 2-D scratch's run-time strides too: LLVM then reports "too many memory checks" and stays
     scalar. The first loop (_stage_block) stages what the others need per row in the columns they
-    overwrite; the model itself is four loops (_model_loops)."""
+    overwrite; the model itself is four loops (_model_loops).
+
+    Compiled with fused multiply-adds where the CPU has them (MODEL_FASTMATH; the rest of the
+    kernels without): measured 2026-12-22, the model 17 % faster (40.7 -> 33.9 ns a row), with
+    the ionosphere 23 % (99.8 -> 77.0), a weighted pass 14-16 %; over the full vector set every
+    status, iteration count and LM acceptance as without, the positions within 5.0e-8 m. A CPU
+    without FMA runs the same code unfused: its last bits differ, inside the vectors' tolerances,
+    as a port's fused or unfused build does."""
     inv_half, cx, cy, cz = _stage_block(ws, i, stride, m, False)
     _model_rows(ws.block_scratch, m, cx, cy, cz, inv_half, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", fastmath=MODEL_FASTMATH)
 def model_block_iono(ws, i, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r, isite, kc, iono_scale):
     """model_block for the m consecutive rows from i, with the broadcast ionosphere (isite from
     iono_site, kc from ionosphere.klobuchar_set): the range, rate and range gradient carry it times

@@ -1,6 +1,7 @@
 /* Sine, cosine and arcsine by polynomials (firmware_ref/kernels/trig.py): the same reduction, series
  * and order of operations as the reference, so that a port's ionosphere is the reference's to the
- * last bits, whatever its C library does (and a microcontroller's libm sin is no cheaper). */
+ * last bits that fusing multiply-adds leaves (the reference's model is fused where its CPU has FMA),
+ * whatever its C library does (and a microcontroller's libm sin is no cheaper). */
 #include <math.h>
 
 #include "ssp_internal.h"
