@@ -245,12 +245,14 @@ def _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate):
 # the light time (models.light_time), the geometry at the light time (models.predict_motion_at),
 # then the troposphere and the outputs (row_model). One loop over the whole model was one long
 # chain of dependent square roots and divisions per vector of rows, too long for the processor to
-# overlap with the next (measured with the loops apart, before the model was fused: the model 44 ->
-# 37-40 ns a row, the motion and light time 22 -> 18, the geometry and the rest 20 -> 18). The loops hand over in
-# the columns the outputs take later: the motion (position, velocity, acceleration, jerk) in
-# BLK_MOTION, the light time in BLK_RNG, then predict_motion_at's 14 results in BLK_GEOMETRY
-# (BLK_SPARE the column they need beyond the outputs'). The arithmetic is the one-loop model's,
-# operation for operation: the same bits.
+# overlap with the next (measured with the loops apart, before the model was fused: the model
+# 44 -> 37-40 ns a row, the motion and light time 22 -> 18, the geometry and the rest 20 -> 18).
+# The loops hand over in the columns the outputs take later: the motion (position, velocity,
+# acceleration, jerk) in BLK_MOTION, the light time in BLK_RNG, then predict_motion_at's 14 results
+# in BLK_GEOMETRY (BLK_SPARE the column they need beyond the outputs'). The arithmetic is the
+# one-loop model's, operation for operation: the same bits (the geometry's loop forms the halved
+# acceleration and the sixth of the jerk again, six multiplications a row, which the light time's
+# loop formed too: handing them over would take six more columns).
 BLK_MOTION = (BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_DT, BLK_W_PR,
               BLK_W_RR)
 BLK_GEOMETRY = (BLK_RNG,) + BLK_MOTION + (BLK_SPARE,)
