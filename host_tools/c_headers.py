@@ -170,7 +170,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
             c.append((f"SSP_{prefix}{n.lstrip('_')}", getattr(module, n), f"{module.__name__}.{n}"))
 
     add(constants, "C_MPS", "OMEGA_E_RADPS", "WGS84_A_M", "WGS84_E2")
-    add(sizes, "LIGHT_TIME_ITER", "EPH_MAX_SPAN_S")
+    add(sizes, "EPH_MAX_SPAN_S")
     add(ephemeris, "SAT_RADIUS_MIN_M", "SAT_RADIUS_MAX_M", "SAT_SPEED_MAX_MPS", "SV_MAX", "SPAN_TOLERANCE")
     add(buffer, "CN0_MAX_DBHZ", "IONO_FREE_MIN_SEPARATION")
     add(geometry, "GEODETIC_ITER")

@@ -11,7 +11,6 @@ import math
 import numba
 
 from ..constants import C_MPS, OMEGA_E_RADPS
-from ..sizes import LIGHT_TIME_ITER
 from .ephemeris import eph_motion_at, eph_normalised_time
 from .trig import ONE_SIXTH
 
@@ -96,45 +95,46 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
     Steps:
       1. light time tau from |R(omega tau) s(t_rx - tau) - r| = c tau, s moving along the cubic of
          the segment's position and three derivatives at t_rx (the next term is ~1e-14 m over
-         15 ms), LIGHT_TIME_ITER fixed-point iterations
-         (each contracts the error by |rho_dot| / c ~ 3e-5). The series is evaluated at t_rx, which
-         does not depend on the receiver: evaluated at t_rx - tau, its rounding (and a double's
-         7e-12 s resolution at t ~ 5e4 s, 5e-8 m of flight) jittered the range as the iterate
-         moved, and LM's cost test rejected good steps;
+         15 ms): the first guess |s(t_rx) - r| / c (light_time), then one Newton step folded into
+         step 5. The series is evaluated at t_rx, which does not depend on the receiver:
+         evaluated at t_rx - tau, its rounding (and a double's 7e-12 s resolution at t ~ 5e4 s,
+         5e-8 m of flight) jittered the range as the iterate moved, and LM's cost test rejected
+         good steps;
       2. rotate s and the inertial velocity v + omega x s by theta = omega tau;
       3. range-rate u . (v_I - omega x r) / (1 + u . v_I / c);
       4. exact partials with respect to r, the light time's own dependence on r included: the
          signal leaves earlier from a farther receiver, so d s' / d tau = -v_I' and
          d v_I' / d tau = -a_I' (the inertial acceleration, from the segment's second derivative),
-         with d tau / d r = (d rho / d r) / c.
+         with d tau / d r = (d rho / d r) / c;
+      5. the Newton step: tau's error delta = (rho / c - tau) / (1 + u . v_I / c) (the fixed
+         point's residual over its slope), and the range, the rate, the line of sight and the
+         relative velocity moved along their derivatives in tau by delta. The first guess is off
+         by up to |rho_dot| tau / c ~ 3e-7 s; what the step leaves is second order, d^2 rho / d tau^2
+         delta^2 / 2 < 1e-11 m (the curvature < 130 m/s^2 at LEO). Measured on 20,000 random LEO
+         geometries against the fixed point iterated six times: the range within 1.9e-9 m, the rate
+         1.3e-11 m/s, the line of sight 2e-15, a few units in the last place of the satellite's
+         coordinates (a 1e-16 s nudge of tau moves the range by 9e-10 m, the rate by 5e-12 m/s).
+         The partials stay at the first guess, 5e-9 of themselves: the Jacobian's error alone,
+         which moves an iterate, not the fixed point (the residual's).
     Returns (rho, rho_dot, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz): d rho / d r,
     d rho_dot / d r, the unit line of sight u (receiver to satellite) and the satellite's velocity
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
-    tau = light_time(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
+    tau = light_time(px, py, pz, rx, ry, rz)
     return predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def light_time(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz):
-    """predict_motion's step 1: the light time tau [s] from the satellite's motion at t_rx."""
-    hax, hay, haz = 0.5 * ax, 0.5 * ay, 0.5 * az
-    sjx, sjy, sjz = jx * ONE_SIXTH, jy * ONE_SIXTH, jz * ONE_SIXTH
+def light_time(px, py, pz, rx, ry, rz):
+    """predict_motion's step 1: the light time's first guess |s(t_rx) - r| / c [s] (the satellite's
+    position at t_rx); predict_motion_at's Newton step finishes it."""
     dx, dy, dz = px - rx, py - ry, pz - rz
-    tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
-    for _ in range(LIGHT_TIME_ITER):
-        sx, sy, sz = _back(px, qvx, hax, sjx, tau), _back(py, qvy, hay, sjy, tau), _back(pz, qvz, haz, sjz, tau)
-        c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)
-        dx = sx * c + sy * s - rx
-        dy = sy * c - sx * s - ry
-        dz = sz - rz
-        tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
-    return tau
+    return math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz):
-    """predict_motion's steps 2 to 4 at the light time tau (light_time)."""
+    """predict_motion's steps 2 to 5 from the light time's first guess tau (light_time)."""
     hax, hay, haz = 0.5 * ax, 0.5 * ay, 0.5 * az
     sjx, sjy, sjz = jx * ONE_SIXTH, jy * ONE_SIXTH, jz * ONE_SIXTH
     # the satellite at t_rx - tau: position, velocity and (for the partials) acceleration
@@ -192,6 +192,20 @@ def predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx
     # satellite velocity relative to the static receiver in the rotating frame: R(theta) v
     vrx = vx * c + vy * s
     vry = vy * c - vx * s
+    # 5. the Newton step: tau + delta is the light time to second order in delta; the outputs move
+    # by their derivatives: d rho / d tau = -u . v_I', d u / d tau = -P v_I' / rho,
+    # d num / d tau = -(v_I' . P w) / rho - u . a_I', d den / d tau = (-(v_I' . P v_I') / rho - u . a_I') / c,
+    # d (R v) / d tau = -R a + omega (R v)_y, -omega (R v)_x (R's own turn)
+    delta = (rho * INV_C - tau) * inv_den
+    dnum = -vpw * inv_rho - ua
+    dden = (-vpv * inv_rho - ua) * INV_C
+    rr = rr + delta * (dnum - rr * dden) * inv_den
+    rho = rho - uv * delta
+    k = delta * inv_rho
+    ux, uy, uz = ux - k * pvx, uy - k * pvy, uz - k * pvz
+    vrx, vry = (vrx - delta * (ax * c + ay * s - OMEGA_E_RADPS * vry),
+                vry - delta * (ay * c - ax * s + OMEGA_E_RADPS * vrx))
+    vz = vz - delta * az
     return rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vz
 
 

@@ -33,7 +33,7 @@ from .consider import (
 from .ephemeris import eph_axis_poly, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
-from .models import INV_C, light_time, predict_motion_at, tropo_delay_and_rate, tropo_zenith_m
+from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j): the
@@ -136,7 +136,7 @@ def row_model(rho, rr, grx, gry, grz, hx, hy, hz, ux, uy, uz, vrx, vry, vrz, zen
     """One row's modelled pseudorange less the clock (range + troposphere) [m] and range-rate
     less the drift [m/s], with their gradients with respect to r, the line of sight's rate and the
     troposphere's own share: (range, rate, d range / d r [3], d rate / d r [3], d u / d t [3],
-    troposphere delay, its rate), from the row's geometry (models.predict_motion_at's results) and
+    troposphere delay, its rate), from the row's geometry (models.predict_motion's results) and
     the site terms of site(). No branches: the troposphere is evaluated always (zero when zenith
     is 0)."""
     inv_rho = 1.0 / rho
@@ -166,10 +166,10 @@ def block_len(ws, i, stride):
 
 @numba.njit(cache=True, error_model="numpy", fastmath=MODEL_FASTMATH)
 def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r):
-    """The model (the satellite's motion from the ephemeris, the light time, predict_motion_at and
-    row_model) for the m rows i, i + stride, ... of one segment and pass (block_len) into the
-    columns of ws.block_scratch (entry j of column BLK_* is the block's row j); the rows'
-    ionosphere is model_block_iono's.
+    """The model (the satellite's motion from the ephemeris, predict_motion and row_model) for the
+    m rows i, i + stride, ... of one segment and pass (block_len) into the columns of
+    ws.block_scratch (entry j of column BLK_* is the block's row j); the rows' ionosphere is
+    model_block_iono's.
 
     The compute loops read and write the scratch alone, at offsets fixed at compile time, and hold
     the segment's coefficients and the model's inputs as values: LLVM then proves their accesses
@@ -178,7 +178,7 @@ def model_block(ws, i, stride, m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, in
     overlap). Loads from the workspace's other arrays in those loops could alias the scratch, and
     a 2-D scratch's run-time strides too: LLVM then reports "too many memory checks" and stays
     scalar. The first loop (_stage_block) stages what the others need per row in the columns they
-    overwrite; the model itself is four loops (_model_loops).
+    overwrite; the model itself is three loops (_model_loops).
 
     Compiled with fused multiply-adds where the CPU has them (MODEL_FASTMATH; the rest of the
     kernels without): measured 2026-12-22, the model 17 % faster (40.7 -> 33.9 ns a row), with
@@ -241,18 +241,17 @@ def _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate):
     blk[BLK_TROP_RATE + j] = trop_rate
 
 
-# The model runs as four loops over the block: the satellite's motion at t_rx (ephemeris.eph_motion),
-# the light time (models.light_time), the geometry at the light time (models.predict_motion_at),
-# then the troposphere and the outputs (row_model). One loop over the whole model was one long
-# chain of dependent square roots and divisions per vector of rows, too long for the processor to
-# overlap with the next (measured with the loops apart, before the model was fused: the model
-# 44 -> 37-40 ns a row, the motion and light time 22 -> 18, the geometry and the rest 20 -> 18).
-# The loops hand over in the columns the outputs take later: the motion (position, velocity,
-# acceleration, jerk) in BLK_MOTION, the light time in BLK_RNG, then predict_motion_at's 14 results
-# in BLK_GEOMETRY (BLK_SPARE the column they need beyond the outputs'). The arithmetic is the
-# one-loop model's, operation for operation: the same bits (the geometry's loop forms the halved
-# acceleration and the sixth of the jerk again, six multiplications a row, which the light time's
-# loop formed too: handing them over would take six more columns).
+# The model runs as three loops over the block: the satellite's motion at t_rx (ephemeris.eph_motion),
+# the light time and the geometry (models.predict_motion: light_time's first guess, then
+# predict_motion_at with its Newton step), then the troposphere and the outputs (row_model). One
+# loop over the whole model was one long chain of dependent square roots and divisions per vector
+# of rows, too long for the processor to overlap with the next (measured with the loops apart,
+# before the model was fused: the model 44 -> 37-40 ns a row). The loops hand over in the columns
+# the outputs take later: the motion (position, velocity, acceleration, jerk) in BLK_MOTION, then
+# predict_motion's 14 results in BLK_GEOMETRY (BLK_SPARE the column they need beyond the
+# outputs'). Measured 2026-12-22, fused: the light time's two fixed-point iterations in a loop of
+# their own cost 7.0 ns a row; its first guess and the Newton step in the geometry's loop, 1.4 ns
+# more there, the model 33.0 -> 28.5 ns a row (with the first guess in a loop of its own, 30.0-30.5).
 BLK_MOTION = (BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_DT, BLK_W_PR,
               BLK_W_RR)
 BLK_GEOMETRY = (BLK_RNG,) + BLK_MOTION + (BLK_SPARE,)
@@ -281,23 +280,14 @@ def _motion(blk, j):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _light_time_rows(blk, m, rx, ry, rz):
-    """Each row's light time (models.light_time) into BLK_RNG."""
-    for j in range(m):
-        px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = _motion(blk, j)
-        blk[BLK_RNG + j] = light_time(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz)
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
 def _geometry_rows(blk, m, rx, ry, rz):
-    """Each row's predict_motion_at into BLK_GEOMETRY."""
+    """Each row's predict_motion (the light time and the geometry) into BLK_GEOMETRY."""
     c = BLK_GEOMETRY
     for j in range(m):
         px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz = _motion(blk, j)
         (blk[c[0] + j], blk[c[1] + j], blk[c[2] + j], blk[c[3] + j], blk[c[4] + j], blk[c[5] + j], blk[c[6] + j],
          blk[c[7] + j], blk[c[8] + j], blk[c[9] + j], blk[c[10] + j], blk[c[11] + j], blk[c[12] + j],
-         blk[c[13] + j]) = predict_motion_at(blk[BLK_RNG + j], px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx,
-                                             ry, rz)
+         blk[c[13] + j]) = predict_motion(px, py, pz, vx, vy, vz, ax, ay, az, jx, jy, jz, rx, ry, rz)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -312,9 +302,8 @@ def _row_model_staged(blk, j, zenith, dzen_dh, upx, upy, upz, inv_r):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _model_loops(blk, m, cx, cy, cz, inv_half, rx, ry, rz):
-    """The model's first three loops: motion, light time, geometry (BLK_GEOMETRY)."""
+    """The model's first two loops: the motion, then the light time and the geometry (BLK_GEOMETRY)."""
     _motion_rows(blk, m, cx, cy, cz, inv_half)
-    _light_time_rows(blk, m, rx, ry, rz)
     _geometry_rows(blk, m, rx, ry, rz)
 
 

@@ -9,7 +9,6 @@
 #define SSP_OMEGA_E_RADPS (0x1.31da7d7cb8d5bp-14)  /* firmware_ref.constants.OMEGA_E_RADPS = 7.2921151467e-05 */
 #define SSP_WGS84_A_M (0x1.854a640000000p+22)  /* firmware_ref.constants.WGS84_A_M = 6378137.0 */
 #define SSP_WGS84_E2 (0x1.b6b90f1fe94f0p-8)  /* firmware_ref.constants.WGS84_E2 = 0.0066943799901413165 */
-#define SSP_LIGHT_TIME_ITER 2  /* firmware_ref.sizes.LIGHT_TIME_ITER = 2 */
 #define SSP_EPH_MAX_SPAN_S (0x1.2c00000000000p+10)  /* firmware_ref.sizes.EPH_MAX_SPAN_S = 1200.0 */
 #define SSP_SAT_RADIUS_MIN_M (0x1.7a6b000000000p+22)  /* firmware_ref.kernels.ephemeris.SAT_RADIUS_MIN_M = 6200000.0 */
 #define SSP_SAT_RADIUS_MAX_M (0x1.7d78400000000p+26)  /* firmware_ref.kernels.ephemeris.SAT_RADIUS_MAX_M = 100000000.0 */

@@ -66,18 +66,8 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
     double gnx, gny, gnz, gdx, gdy, gdz, rr_d;
     double hax = 0.5 * ax, hay = 0.5 * ay, haz = 0.5 * az;
     double sjx = jx * SSP_ONE_SIXTH, sjy = jy * SSP_ONE_SIXTH, sjz = jz * SSP_ONE_SIXTH;
-    int k;
-    /* 1. light time along the cubic of the segment's motion at t_rx */
-    for (k = 0; k < SSP_LIGHT_TIME_ITER; k++) {
-        sx = back(px, qvx, hax, sjx, tau);
-        sy = back(py, qvy, hay, sjy, tau);
-        sz = back(pz, qvz, haz, sjz, tau);
-        small_angle_cos_sin(SSP_OMEGA_E_RADPS * tau, &c, &s);
-        dx = sx * c + sy * s - rx;
-        dy = sy * c - sx * s - ry;
-        dz = sz - rz;
-        tau = sqrt(dx * dx + dy * dy + dz * dz) * SSP_INV_C;
-    }
+    double delta, dnum, dden, k, vrx, vry;
+    /* 1. the light time's first guess, |s(t_rx) - r| / c (above); its Newton step is step 5 */
     /* the satellite at t_rx - tau: position, velocity, acceleration */
     sx = back(px, qvx, hax, sjx, tau);
     sy = back(py, qvy, hay, sjy, tau);
@@ -88,7 +78,7 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
     ax = ax - jx * tau;
     ay = ay - jy * tau;
     az = az - jz * tau;
-    /* 2. rotation with the converged tau */
+    /* 2. rotation with the first guess */
     small_angle_cos_sin(SSP_OMEGA_E_RADPS * tau, &c, &s);
     spx = sx * c + sy * s;
     spy = sy * c - sx * s;
@@ -149,20 +139,27 @@ SSP_API void ssp_predict_motion(const double m[12], double rx, double ry, double
     gdy = (-(pvy + vpv * qy) * inv_rho - ua * qy) * SSP_INV_C;
     gdz = (-(pvz + vpv * qz) * inv_rho - ua * qz) * SSP_INV_C;
     rr_d = rr * inv_den;
-    out[0] = rho;
-    out[1] = rr;
     out[2] = grx;
     out[3] = gry;
     out[4] = grz;
     out[5] = gnx * inv_den - rr_d * gdx;
     out[6] = gny * inv_den - rr_d * gdy;
     out[7] = gnz * inv_den - rr_d * gdz;
-    out[8] = ux;
-    out[9] = uy;
-    out[10] = uz;
-    out[11] = vx * c + vy * s;   /* satellite velocity relative to the static receiver, rotating frame */
-    out[12] = vy * c - vx * s;
-    out[13] = vz;
+    vrx = vx * c + vy * s;   /* satellite velocity relative to the static receiver, rotating frame */
+    vry = vy * c - vx * s;
+    /* 5. the Newton step: tau's error delta, the outputs moved along their derivatives in tau */
+    delta = (rho * SSP_INV_C - tau) * inv_den;
+    dnum = -vpw * inv_rho - ua;
+    dden = (-vpv * inv_rho - ua) * SSP_INV_C;
+    out[0] = rho - uv * delta;
+    out[1] = rr + delta * (dnum - rr * dden) * inv_den;
+    k = delta * inv_rho;
+    out[8] = ux - k * pvx;
+    out[9] = uy - k * pvy;
+    out[10] = uz - k * pvz;
+    out[11] = vrx - delta * (ax * c + ay * s - SSP_OMEGA_E_RADPS * vry);
+    out[12] = vry - delta * (ay * c - ax * s + SSP_OMEGA_E_RADPS * vrx);
+    out[13] = vz - delta * az;
 }
 
 SSP_API void ssp_tropo_delay_and_rate(double zenith_m, double dzenith_dh, const double up[3], const double u[3],

@@ -86,6 +86,6 @@ static const double ssp_vec_gn_iov_mid_seg_coef[1][3][11] = {
     {{0x1.0adb6db256c12p+20, -0x1.341e858b9857fp+19, -0x1.fc78e2f135808p+12, 0x1.026dcf3c96980p+11, -0x1.929fc2a040000p-1, -0x1.f71728f540000p+0, 0x1.9931eb0000000p-8, 0x1.c8cde3c000000p-11, -0x1.c470000000000p-19, -0x1.dcf0000000000p-23, 0x1.c000000000000p-31}, {-0x1.1d68a38905125p+22, 0x1.0611f7e285d6bp+20, 0x1.324c842e65d87p+16, -0x1.55eadc4d505f0p+11, -0x1.b79e62d15a000p+6, 0x1.0fad6b9ad0000p+1, 0x1.fd433d9000000p-5, -0x1.a21ea78000000p-11, -0x1.3e95000000000p-16, 0x1.7d90000000000p-23, 0x1.f000000000000p-29}, {0x1.24ef07043d8f9p+22, 0x1.226f382c4c8fcp+20, -0x1.268a0407da83dp+16, -0x1.82d5c4db53ef0p+11, 0x1.8796bc50f5800p+6, 0x1.345658f4a0000p+1, -0x1.9fffb84000000p-5, -0x1.d3d3af8000000p-11, 0x1.d94d000000000p-17, 0x1.9d80000000000p-23, -0x1.3000000000000p-29}}};
 static const int ssp_vec_gn_iov_mid_expected_iterations = 3;
 static const int ssp_vec_gn_iov_mid_expected_n_state = 5;
-static const double ssp_vec_gn_iov_mid_expected_state[5] = {0x1.354abcf8e6425p+20, -0x1.0626f49fada74p+22, 0x1.14492e3af3794p+22, -0x1.e347791486ab1p+16, 0x1.5325ec1fe804ep-5};
+static const double ssp_vec_gn_iov_mid_expected_state[5] = {0x1.354abcf8e6415p+20, -0x1.0626f49fada74p+22, 0x1.14492e3af3792p+22, -0x1.e347791486ae7p+16, 0x1.5325ec205a2fep-5};
 
 #endif

@@ -86,6 +86,6 @@ static const double ssp_vec_fail_iteration_cap_seg_coef[1][3][11] = {
     {{0x1.0adb6db256c12p+20, -0x1.341e858b9857fp+19, -0x1.fc78e2f135808p+12, 0x1.026dcf3c96980p+11, -0x1.929fc2a040000p-1, -0x1.f71728f540000p+0, 0x1.9931eb0000000p-8, 0x1.c8cde3c000000p-11, -0x1.c470000000000p-19, -0x1.dcf0000000000p-23, 0x1.c000000000000p-31}, {-0x1.1d68a38905125p+22, 0x1.0611f7e285d6bp+20, 0x1.324c842e65d87p+16, -0x1.55eadc4d505f0p+11, -0x1.b79e62d15a000p+6, 0x1.0fad6b9ad0000p+1, 0x1.fd433d9000000p-5, -0x1.a21ea78000000p-11, -0x1.3e95000000000p-16, 0x1.7d90000000000p-23, 0x1.f000000000000p-29}, {0x1.24ef07043d8f9p+22, 0x1.226f382c4c8fcp+20, -0x1.268a0407da83dp+16, -0x1.82d5c4db53ef0p+11, 0x1.8796bc50f5800p+6, 0x1.345658f4a0000p+1, -0x1.9fffb84000000p-5, -0x1.d3d3af8000000p-11, 0x1.d94d000000000p-17, 0x1.9d80000000000p-23, -0x1.3000000000000p-29}}};
 static const int ssp_vec_fail_iteration_cap_expected_iterations = 2;
 static const int ssp_vec_fail_iteration_cap_expected_n_state = 6;
-static const double ssp_vec_fail_iteration_cap_expected_state[6] = {0x1.3547095d5300dp+20, -0x1.0626fef7e3223p+22, 0x1.1448b9ac6362fp+22, -0x1.e34730d70e747p+16, 0x1.507bd223e933ap-5, 0x1.a96b305951972p-1};
+static const double ssp_vec_fail_iteration_cap_expected_state[6] = {0x1.3547095d52eb9p+20, -0x1.0626fef7e3224p+22, 0x1.1448b9ac63604p+22, -0x1.e34730d70e6dbp+16, 0x1.507bd2255709ap-5, 0x1.a96b30629b810p-1};
 
 #endif
