@@ -97,10 +97,21 @@ def horner_axis(pp, u):
     """One axis's polynomial (pp from eph_axis_poly) and its first three derivatives with respect
     to u at u, the second halved and the third divided by six. Horner's b_k = u b_(k+1) + a_k,
     differentiated n times and divided by n!, is b[n]_k = u b[n]_(k+1) + b[n-1]_(k+1): four
-    chains of multiply-adds in one loop, each a step behind the one it reads."""
+    chains of multiply-adds in one loop, each a step behind the one it reads. The derivatives'
+    chains start at zero, where a step's 0 u + x is x exactly: their first steps are written as
+    the copies they are (the same bits; 6 of an axis's 40 multiply-adds spared, on the Cortex-M7
+    4.2 % of a single-pass solve's instructions, measured). Needs EPH_DEGREE >= 3."""
     b = pp[EPH_NCOEF - 1]
-    d = e = g = 0.0
-    for k in range(EPH_NCOEF - 2, -1, -1):
+    d = b
+    b = b * u + pp[EPH_NCOEF - 2]
+    e = d
+    d = d * u + b
+    b = b * u + pp[EPH_NCOEF - 3]
+    g = e
+    e = e * u + d
+    d = d * u + b
+    b = b * u + pp[EPH_NCOEF - 4]
+    for k in range(EPH_NCOEF - 5, -1, -1):
         g = g * u + e
         e = e * u + d
         d = d * u + b

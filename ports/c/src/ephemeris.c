@@ -26,9 +26,19 @@ SSP_API void ssp_eph_normalised_time(double t0, double t1, double t, double *u, 
  * the third divided by six (f, f', f''/2, f'''/6): Horner's chain differentiated (horner_axis) */
 static void horner_axis(const double pp[SSP_EPH_NCOEF], double u, double f[4])
 {
-    double b = pp[SSP_EPH_NCOEF - 1], d = 0.0, e = 0.0, g = 0.0;
+    /* the derivatives' chains start at zero: their first steps (0 u + x = x) are copies */
+    double b = pp[SSP_EPH_NCOEF - 1], d, e, g;
     int k;
-    for (k = SSP_EPH_NCOEF - 2; k >= 0; k--) {
+    d = b;
+    b = b * u + pp[SSP_EPH_NCOEF - 2];
+    e = d;
+    d = d * u + b;
+    b = b * u + pp[SSP_EPH_NCOEF - 3];
+    g = e;
+    e = e * u + d;
+    d = d * u + b;
+    b = b * u + pp[SSP_EPH_NCOEF - 4];
+    for (k = SSP_EPH_NCOEF - 5; k >= 0; k--) {
         g = g * u + e;
         e = e * u + d;
         d = d * u + b;
