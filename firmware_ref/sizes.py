@@ -21,8 +21,8 @@ MAX_CARRIERS = 4      # distinct carrier frequencies the buffer holds (X1, X5 an
 # Light time: the ephemeris gives position and three derivatives at t_rx (one Horner sweep), and
 # tau follows from the satellite moving along that cubic (models.predict_motion): the first guess
 # |s(t_rx) - r| / c, off by |rho_dot| tau / c (~3e-7 s), then one Newton step (its error second
-# order: under 1e-11 m of range), folded into the geometry's evaluation. Two fixed-point iterations
-# (each contracting the error by |rho_dot| / c ~ 3e-5) did as well for more work, to 2026-12-22.
+# order: under 1e-11 m of range), folded into the geometry's evaluation. Until 2026-12-22 two
+# fixed-point iterations did it (each contracting the error by |rho_dot| / c ~ 3e-5), at 7 ns a row.
 # Ephemeris: per axis a Chebyshev series of degree EPH_DEGREE over a segment of at most
 # EPH_MAX_SPAN_S (measured on Kepler+J2 at 520 km and 1200 km: under 3 micrometres and 0.4 um/s;
 # on SGP4 the fit sits on SGP4's own ~0.25 mm floor; see docs/ephemeris.md). A pass longer than a

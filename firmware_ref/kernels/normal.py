@@ -249,9 +249,10 @@ def _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate):
 # before the model was fused: the model 44 -> 37-40 ns a row). The loops hand over in the columns
 # the outputs take later: the motion (position, velocity, acceleration, jerk) in BLK_MOTION, then
 # predict_motion's 14 results in BLK_GEOMETRY (BLK_SPARE the column they need beyond the
-# outputs'). Measured 2026-12-22, fused: the light time's two fixed-point iterations in a loop of
-# their own cost 7.0 ns a row; its first guess and the Newton step in the geometry's loop, 1.4 ns
-# more there, the model 33.0 -> 28.5 ns a row (with the first guess in a loop of its own, 30.0-30.5).
+# outputs'). Measured 2026-12-22, fused, three runs of each alternated: the light time's two
+# fixed-point iterations, a loop of their own, cost 5.6-7.0 ns a row; its first guess and Newton
+# step in the geometry's loop ~3.5 more there, the model 33.2-36.6 -> 30.4-30.9 ns a row (in one
+# run, the first guess in a loop of its own: 30.0-30.5 against 28.5 in the geometry's).
 BLK_MOTION = (BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE, BLK_DT, BLK_W_PR,
               BLK_W_RR)
 BLK_GEOMETRY = (BLK_RNG,) + BLK_MOTION + (BLK_SPARE,)
