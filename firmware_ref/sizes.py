@@ -42,7 +42,7 @@ EPH_MAX_SPAN_S = 1200.0
 # the normal equations' sums in BLOCK_ROWS lanes (normal._lane_sums): 344 B a block row, 2,752 B at
 # 8. Measured with the lane sums (2026-12-22): 4 rows (1,344 B) made a single-pass solve ~10 %
 # slower than 8 (0.225-0.237 against 0.208-0.211 ms; weighted pass 61-64 against 56-59 ns a row).
-# With the model as four loops over the block (normal._model_loops, 2026-12-22), 16 rows were no
+# With the model as loops over the block (normal._model_loops, 2026-12-22: four then), 16 rows were no
 # faster than 8 (the model 37.8 against 37.5 ns a row). 8 keeps N_MAX 1024, K_MAX 4 within 64 KiB
 # and N_MAX 2048 within 100 KiB. A port without double-precision SIMD may set it to 1 (344 B).
 BLOCK_ROWS = 8
