@@ -95,8 +95,8 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
     Steps:
       1. light time tau from |R(omega tau) s(t_rx - tau) - r| = c tau, s moving along the cubic of
          the segment's position and three derivatives at t_rx (the next term is ~1e-14 m over
-         15 ms): the first guess |s(t_rx) - r| / c (light_time), then one Newton step folded into
-         step 5. The series is evaluated at t_rx, which does not depend on the receiver:
+         15 ms): the first guess |s(t_rx) - r| / c, then one Newton step (step 5). The series
+         is evaluated at t_rx, which does not depend on the receiver:
          evaluated at t_rx - tau, its rounding (and a double's 7e-12 s resolution at t ~ 5e4 s,
          5e-8 m of flight) jittered the range as the iterate moved, and LM's cost test rejected
          good steps;
@@ -120,21 +120,9 @@ def predict_motion(px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz
     d rho_dot / d r, the unit line of sight u (receiver to satellite) and the satellite's velocity
     relative to the receiver in the rotating receive-time frame (for the troposphere rate).
     """
-    tau = light_time(px, py, pz, rx, ry, rz)
-    return predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz)
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def light_time(px, py, pz, rx, ry, rz):
-    """predict_motion's step 1: the light time's first guess |s(t_rx) - r| / c [s] (the satellite's
-    position at t_rx); predict_motion_at's Newton step finishes it."""
+    # 1. the light time's first guess (step 5 takes its Newton step)
     dx, dy, dz = px - rx, py - ry, pz - rz
-    return math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx, ry, rz):
-    """predict_motion's steps 2 to 5 from the light time's first guess tau (light_time)."""
+    tau = math.sqrt(dx * dx + dy * dy + dz * dz) * INV_C
     hax, hay, haz = 0.5 * ax, 0.5 * ay, 0.5 * az
     sjx, sjy, sjz = jx * ONE_SIXTH, jy * ONE_SIXTH, jz * ONE_SIXTH
     # the satellite at t_rx - tau: position, velocity and (for the partials) acceleration
@@ -142,7 +130,7 @@ def predict_motion_at(tau, px, py, pz, qvx, qvy, qvz, ax, ay, az, jx, jy, jz, rx
     vx, vy, vz = (_back(qvx, ax, 0.5 * jx, 0.0, tau), _back(qvy, ay, 0.5 * jy, 0.0, tau),
                   _back(qvz, az, 0.5 * jz, 0.0, tau))   # the velocity: its quadratic
     ax, ay, az = ax - jx * tau, ay - jy * tau, az - jz * tau
-    # 2. rotation with the converged tau
+    # 2. rotation with the first guess
     c, s = small_angle_cos_sin(OMEGA_E_RADPS * tau)
     spx, spy = sx * c + sy * s, sy * c - sx * s       # rotated satellite position s'
     dx, dy, dz = spx - rx, spy - ry, sz - rz

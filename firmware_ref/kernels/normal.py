@@ -242,8 +242,8 @@ def _store_row(blk, j, rng, rate, grx, gry, grz, hx, hy, hz, trop, trop_rate):
 
 
 # The model runs as three loops over the block: the satellite's motion at t_rx (ephemeris.eph_motion),
-# the light time and the geometry (models.predict_motion: light_time's first guess, then
-# predict_motion_at with its Newton step), then the troposphere and the outputs (row_model). One
+# the light time and the geometry (models.predict_motion: the light time's first guess, the
+# geometry there and its Newton step), then the troposphere and the outputs (row_model). One
 # loop over the whole model was one long chain of dependent square roots and divisions per vector
 # of rows, too long for the processor to overlap with the next (measured with the loops apart,
 # before the model was fused: the model 44 -> 37-40 ns a row). The loops hand over in the columns
