@@ -39,14 +39,16 @@ EPH_MAX_SPAN_S = 1200.0
 # pass 61.5 -> 55.8 ns a row, best of four runs each, alternated; 62.6 -> 57.9-59.4 in the
 # benchmark's runs), the results bit for bit the same;
 # with Clenshaw's longer body 8, 16 and 32 had been no faster (within 10 %). The scratch also holds
-# the normal equations' sums in BLOCK_ROWS lanes (normal._lane_sums): 344 B a block row, 2,752 B at
-# 8. Measured with the lane sums (2026-12-22): 4 rows (1,344 B) made a single-pass solve ~10 %
-# slower than 8 (0.225-0.237 against 0.208-0.211 ms; weighted pass 61-64 against 56-59 ns a row).
+# the normal equations' sums in BLOCK_ROWS lanes (normal._lane_sums; with the consider covariance's
+# troposphere row since 2026-12-24): 392 B a block row, 3,136 B at 8 (344 B and 2,752 B before).
+# Measured with the lane sums (2026-12-22): 4 rows (1,344 B) made a single-pass solve ~10 % slower
+# than 8 (0.225-0.237 against 0.208-0.211 ms; weighted pass 61-64 against 56-59 ns a row).
 # With the model as loops over the block (normal._model_loops, 2026-12-22: four then), 16 rows were no
 # faster than 8 (the model 37.8 against 37.5 ns a row). 8 keeps N_MAX 1024, K_MAX 4 within 64 KiB
-# and N_MAX 2048 within 100 KiB. A port without double-precision SIMD may set it to 1 (344 B).
+# and N_MAX 2048 within 100 KiB. A port without double-precision SIMD may set it to 1 (392 B).
 BLOCK_ROWS = 8
-LANE_SUMS = 27       # the normal equations' entries one pass's observations add to (normal._lane_sums)
+LANE_SUMS = 33       # the normal equations' entries one pass's observations add to (normal._lane_sums),
+                     # and the consider covariance's troposphere row (normal._lane_tropo)
 BLOCK_COLS = 16 + LANE_SUMS   # range and rate (then the residuals), their gradients, the ionosphere's
                      # delay and rate at scale 1, the troposphere's delay and rate (the consider
                      # covariance's); each row's time in its pass and weights; one column more for

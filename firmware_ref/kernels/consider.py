@@ -6,7 +6,9 @@ white noise: the estimate absorbs part of each, so the residuals and the chi-squ
 see them, and no white weight makes the error bound cover them. The covariance carries them as
 parameters the solve does not estimate, in the middle of the sandwich N^-1 (M + J^T W Sigma_c W J)
 N^-1 (covariance.py), the estimate unchanged. Their sums ride along the covariance's own pass over
-the rows (normal.accumulate with ACC_CONSIDER): no extra model evaluation.
+the rows (normal.accumulate with ACC_CONSIDER): no extra model evaluation; the troposphere's and
+the ionosphere's g rows lane by lane like the normal equations' own sums, the ephemeris's from
+those sums.
 
 - The troposphere's relative zenith error (consider_tropo_rel), one parameter for all rows:
   g = J^T W d with d the model's slant delay on code, its rate on Doppler; middle += sigma^2 g g^T.
@@ -100,61 +102,44 @@ def _shape_state(ws):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def consider_load(ws, p, b, v):
-    """The considered sums pass p's observations add to, as values (the row loop holds them over
-    the pass's run of rows and stores them once, consider_store; through memory with run-time
-    indices they cost as much as the weighted pass's own sums, measured):
-    (the troposphere's g row, the pass's ionosphere g row, each over the entries (0, 1, 2, b, b + 1,
-    v)), and the pass's 3 x 3 position block (row-major)."""
+def consider_add_row(ws, row, b, v, ne, g0, g1, g2, g3, g4, g5):
+    """A run of rows' share of g row ``row`` (0 the troposphere's, 1 + p pass p's ionosphere's) over
+    the entries (0, 1, 2, b, b + 1, v), the sixth only when ne == 6 (the pass's ionosphere scale
+    estimated; without it v is b). The row loop sums the shares lane by lane (normal._lane_tropo,
+    _lane_iono): one observation's is w d h, h its partials and d what the model puts on it."""
     g = ws.cov
-    sums = ws.chol.reshape(ws.chol.size)
-    o = p * SUMS_PER_PASS + _EPH
-    q = 1 + p
-    c = b + 1
-    return ((g[0, 0], g[0, 1], g[0, 2], g[0, b], g[0, c], g[0, v]),
-            (g[q, 0], g[q, 1], g[q, 2], g[q, b], g[q, c], g[q, v]),
-            (sums[o], sums[o + 1], sums[o + 2], sums[o + 3], sums[o + 4], sums[o + 5], sums[o + 6],
-             sums[o + 7], sums[o + 8]))
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def consider_store(ws, p, b, v, held, ne):
-    """consider_load's sums back (the sixth entry, the pass's ionosphere scale, only when
-    ne == 6: without iono_estimate v is b, which the fourth holds)."""
-    t, d, e = held
-    g = ws.cov
-    sums = ws.chol.reshape(ws.chol.size)
-    o = p * SUMS_PER_PASS + _EPH
-    q = 1 + p
-    c = b + 1
-    g[0, 0], g[0, 1], g[0, 2], g[0, b], g[0, c] = t[:5]
-    g[q, 0], g[q, 1], g[q, 2], g[q, b], g[q, c] = d[:5]
+    g[row, 0] += g0
+    g[row, 1] += g1
+    g[row, 2] += g2
+    g[row, b] += g3
+    g[row, b + 1] += g4
     if ne == 6:
-        g[0, v] = t[5]
-        g[q, v] = d[5]
-    (sums[o], sums[o + 1], sums[o + 2], sums[o + 3], sums[o + 4], sums[o + 5], sums[o + 6], sums[o + 7],
-     sums[o + 8]) = e
+        g[row, v] += g5
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def consider_observation(held, w, h0, h1, h2, h3, h4, h5, d_tropo, d_iono):
-    """One used observation's share of the held sums (consider_load): w its weight (1 for
-    Gauss-Newton), h its six partials (position, its pass's bias and drift, its ionosphere scale:
-    zero without iono_estimate, and then not stored), d_tropo and d_iono what the troposphere's
-    and the ionosphere's model put on it. The clock's wander is consider_clock_observation's."""
-    t, d, e = held
-    wt, wd = w * d_tropo, w * d_iono
-    w0, w1, w2 = w * h0, w * h1, w * h2
-    return ((t[0] + wt * h0, t[1] + wt * h1, t[2] + wt * h2, t[3] + wt * h3, t[4] + wt * h4, t[5] + wt * h5),
-            (d[0] + wd * h0, d[1] + wd * h1, d[2] + wd * h2, d[3] + wd * h3, d[4] + wd * h4, d[5] + wd * h5),
-            (e[0] + w0 * h0, e[1] + w0 * h1, e[2] + w0 * h2, e[3] + w1 * h0, e[4] + w1 * h1, e[5] + w1 * h2,
-             e[6] + w2 * h0, e[7] + w2 * h1, e[8] + w2 * h2))
+def consider_add_position_block(ws, p, n00, n01, n02, n11, n12, n22):
+    """A run of pass p's rows' share of the pass's 3 x 3 position block of the normal matrix (the
+    ephemeris's term, consider_finish), from the normal equations' own sums of the run (its upper
+    triangle: the block is symmetric)."""
+    sums = ws.chol.reshape(ws.chol.size)
+    o = p * SUMS_PER_PASS + _EPH
+    sums[o] += n00
+    sums[o + 1] += n01
+    sums[o + 2] += n02
+    sums[o + 3] += n01
+    sums[o + 4] += n11
+    sums[o + 5] += n12
+    sums[o + 6] += n02
+    sums[o + 7] += n12
+    sums[o + 8] += n22
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def consider_clock_observation(ws, st, middle, p, b, is_code, tau, w, h, v):
-    """One used observation's share of the clock's wander (st.consider_clock), h its six partials as
-    consider_observation's, tau its time in its pass."""
+    """One used observation's share of the clock's wander (st.consider_clock), w its weight, h its
+    six partials (position, its pass's bias and drift, its ionosphere scale: zero without
+    iono_estimate), tau its time in its pass."""
     sums = ws.chol.reshape(ws.chol.size)
     ne = 6 if iono_estimated(st) else 5
     _clock_wander(middle, sums, p * SUMS_PER_PASS, b, v, ne, is_code, tau, w, h, st.clock_q_white_m2ps,
@@ -208,8 +193,8 @@ def _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, q1, q2):
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def shape_load(ws, p):
     """Pass p's shape filter (SHAPE_PER_PASS entries) as values, for the row loop to hold over the
-    pass's run of rows (consider_load's reason: the filter is a chain of dependent updates, which
-    through memory waits on every store): z (c, delta, delta'), P (00 01 02 11 12 22), its last
+    pass's run of rows (the filter is a chain of dependent updates, which through memory waits on
+    every store): z (c, delta, delta'), P (00 01 02 11 12 22), its last
     time, its started flag, the pass's chi-square excess."""
     s, base = _shape_state(ws)
     o = base + p * SHAPE_PER_PASS

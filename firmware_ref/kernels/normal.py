@@ -20,11 +20,11 @@ from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS, LANE_SUMS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .consider import (
+    consider_add_position_block,
+    consider_add_row,
     consider_begin,
     consider_clock_observation,
-    consider_load,
-    consider_observation,
-    consider_store,
+    consider_flags,
     shape_load,
     shape_observation,
     shape_on,
@@ -45,9 +45,12 @@ BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of t
 # The normal equations' sums of a pass's run of rows, lane by lane: entry e of lane j at
 # BLK_LANES + e * BLOCK_ROWS + j, the block's row j added to lane j (_lane_sums), the lanes added in
 # order once the run ends (_lanes_store). Entries: the upper triangle over the state entries (0, 1,
-# 2, b, b + 1) (LANE_TRIANGLE), the right-hand side's five, then the ionosphere scale's column (seven).
+# 2, b, b + 1) (LANE_TRIANGLE), the right-hand side's five, the ionosphere scale's column (seven),
+# then the consider covariance's troposphere row over (0, 1, 2, b, b + 1, v) (six, consider.py). Its
+# ionosphere row (five) is summed only when the scale is not estimated: in the column's lanes.
 BLK_LANES = (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS
-LANE_RHS, LANE_COLUMN = 15, 20   # the lane entries where the right-hand side's and the column's start
+LANE_RHS, LANE_COLUMN, LANE_TROPO = 15, 20, 27   # the lane entries where those sums start
+LANE_IONO = LANE_COLUMN
 
 # The model's two kernels may fuse a multiplication and an addition into one rounding (LLVM's
 # "contract", where the CPU has FMA; never the rest of fast-math, which would fold the
@@ -442,6 +445,50 @@ def _lane_column(blk, m):
         blk[a + 6 * BLOCK_ROWS] += wv * blk[BLK_RES_PR + j] + vv * blk[BLK_RES_RR + j]
 
 
+# The consider covariance's lanes (consider.py), for its own pass over the rows alone: compiled apart,
+# a call a block, so that the other passes' inlined row loop stays as it was. Row by row into held
+# sums they cost ~30 ns a row; in lanes ~2 (measured 2026-12-24: the covariance's pass 77-78 -> 47-50
+# ns a row, the single-pass covariance 53-63 -> 31-37 us).
+@numba.njit(cache=True, error_model="numpy")
+def _lane_tropo(blk, m):
+    """The consider covariance's troposphere row g = J^T W d over (0, 1, 2, b, b + 1) lane by lane,
+    d the model's slant delay on the code and its rate on the Doppler (consider.py)."""
+    for j in range(m):
+        wt = blk[BLK_W_PR + j] * blk[BLK_TROP + j]
+        vt = blk[BLK_W_RR + j] * blk[BLK_TROP_RATE + j]
+        a = BLK_LANES + LANE_TROPO * BLOCK_ROWS + j
+        blk[a] += wt * blk[BLK_GX + j] + vt * blk[BLK_HX + j]
+        blk[a + 1 * BLOCK_ROWS] += wt * blk[BLK_GY + j] + vt * blk[BLK_HY + j]
+        blk[a + 2 * BLOCK_ROWS] += wt * blk[BLK_GZ + j] + vt * blk[BLK_HZ + j]
+        blk[a + 3 * BLOCK_ROWS] += wt
+        blk[a + 4 * BLOCK_ROWS] += wt * blk[BLK_DT + j] + vt
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lane_tropo_scale(blk, m):
+    """_lane_tropo's sixth entry, on the pass's ionosphere scale (its partials D, -D')."""
+    for j in range(m):
+        a = BLK_LANES + (LANE_TROPO + 5) * BLOCK_ROWS + j
+        blk[a] += (blk[BLK_W_PR + j] * blk[BLK_TROP + j] * blk[BLK_IONO + j]
+                   - blk[BLK_W_RR + j] * blk[BLK_TROP_RATE + j] * blk[BLK_IONO_RATE + j])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lane_iono(blk, m):
+    """The consider covariance's ionosphere row over (0, 1, 2, b, b + 1) lane by lane, d the model's
+    delay D on the code and -D' on the Doppler; in the scale column's lanes (LANE_IONO: summed only
+    when the scale is not estimated)."""
+    for j in range(m):
+        wd = blk[BLK_W_PR + j] * blk[BLK_IONO + j]
+        vd = -blk[BLK_W_RR + j] * blk[BLK_IONO_RATE + j]
+        a = BLK_LANES + LANE_IONO * BLOCK_ROWS + j
+        blk[a] += wd * blk[BLK_GX + j] + vd * blk[BLK_HX + j]
+        blk[a + 1 * BLOCK_ROWS] += wd * blk[BLK_GY + j] + vd * blk[BLK_HY + j]
+        blk[a + 2 * BLOCK_ROWS] += wd * blk[BLK_GZ + j] + vd * blk[BLK_HZ + j]
+        blk[a + 3 * BLOCK_ROWS] += wd
+        blk[a + 4 * BLOCK_ROWS] += wd * blk[BLK_DT + j] + vd
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _lane_total(blk, e):
     """Entry e's lanes added in order."""
@@ -468,13 +515,32 @@ def _lanes_store(nmat, rhs, blk, b, v, column):
         rhs[v] += _lane_total(blk, LANE_COLUMN + 6)
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _lanes_store_consider(ws, blk, p, b, v, estimate, tropo, iono, eph):
+    """The run's consider sums (consider.py): the troposphere's and pass p's ionosphere's g rows
+    from their lanes, the ephemeris's position block from the normal equations' (LANE_TRIANGLE's
+    entries 0, 1, 2, 5, 6, 9: (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))."""
+    if tropo:
+        consider_add_row(ws, 0, b, v, 6 if estimate else 5, _lane_total(blk, LANE_TROPO),
+                         _lane_total(blk, LANE_TROPO + 1), _lane_total(blk, LANE_TROPO + 2),
+                         _lane_total(blk, LANE_TROPO + 3), _lane_total(blk, LANE_TROPO + 4),
+                         _lane_total(blk, LANE_TROPO + 5) if estimate else 0.0)
+    if iono:
+        consider_add_row(ws, 1 + p, b, v, 5, _lane_total(blk, LANE_IONO), _lane_total(blk, LANE_IONO + 1),
+                         _lane_total(blk, LANE_IONO + 2), _lane_total(blk, LANE_IONO + 3),
+                         _lane_total(blk, LANE_IONO + 4), 0.0)
+    if eph:
+        consider_add_position_block(ws, p, _lane_total(blk, 0), _lane_total(blk, 1), _lane_total(blk, 2),
+                                    _lane_total(blk, 5), _lane_total(blk, 6), _lane_total(blk, 9))
+
+
 @numba.njit(cache=True, error_model="numpy")
-def _row_extras(ws, st, aux, i0, m, p, bi, vi, held, filt, scale, iono, estimate, with_aux, considered,
-                wander, shape):
-    """The block's used observations, row by row, in the sums beyond the normal equations: the
-    Gauss-Newton sandwich's J^T Sigma J (aux), the consider covariance's (held, and the clock's
-    wander into aux) and the chi-square test's shape filter (filt), with _stage_residuals' weights.
-    Returns (held, filt)."""
+def _row_extras(ws, st, aux, i0, m, p, bi, vi, filt, scale, iono, estimate, with_aux, wander, shape):
+    """The block's used observations, row by row, in the sums beyond the normal equations that
+    cannot be kept in lanes: the Gauss-Newton sandwich's J^T Sigma J (aux), the consider
+    covariance's clock wander (into aux: running sums in time order) and the chi-square test's
+    shape filter (filt: a Kalman filter along the pass), with _stage_residuals' weights. Returns
+    filt."""
     blk = ws.block_scratch
     flags = ws.meas_flags
     for j in range(m):
@@ -488,11 +554,9 @@ def _row_extras(ws, st, aux, i0, m, p, bi, vi, held, filt, scale, iono, estimate
             var = pr_variance(ws, st, i) if with_aux or shape else 0.0
             if with_aux:
                 _add_outer(aux, bi, gx, gy, gz, 1.0, dt, var * gx, var * gy, var * gz, var, var * dt)
-            if considered:
+            if wander:
                 dv = d if estimate else 0.0
-                held = consider_observation(held, w, gx, gy, gz, 1.0, dt, dv, blk[BLK_TROP + j], d)
-                if wander:
-                    consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv), vi)
+                consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv), vi)
             if shape:
                 filt = shape_observation(st, filt, dt, blk[BLK_RES_PR + j], var, scale * d, scale * d, 0.0)
         if f & HAS_DOPP and not f & EXCL_RR:
@@ -501,15 +565,13 @@ def _row_extras(ws, st, aux, i0, m, p, bi, vi, held, filt, scale, iono, estimate
             hx, hy, hz = blk[BLK_HX + j], blk[BLK_HY + j], blk[BLK_HZ + j]
             if with_aux:
                 _add_outer(aux, bi, hx, hy, hz, 0.0, 1.0, var * hx, var * hy, var * hz, 0.0, var)
-            if considered:
+            if wander:
                 dv = -d_rate if estimate else 0.0
-                held = consider_observation(held, w, hx, hy, hz, 0.0, 1.0, dv, blk[BLK_TROP_RATE + j], -d_rate)
-                if wander:
-                    consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv), vi)
+                consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv), vi)
             if shape:
                 filt = shape_observation(st, filt, dt, blk[BLK_RES_RR + j], var, -scale * d_rate, -scale * d_rate,
                                          -scale * d)
-    return held, filt
+    return filt
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -545,7 +607,9 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     if considered:
         consider_begin(ws, aux)
     shape = considered and shape_on(st)   # the chi-square test's ionosphere shape filter (consider.py)
-    wander = considered and st.consider_clock == 1
+    c_tropo, c_iono, c_clock, c_eph = consider_flags(st)
+    c_tropo, c_iono, c_eph = considered and c_tropo, considered and c_iono, considered and c_eph
+    wander = considered and c_clock
     rx, ry, rz = x[0], x[1], x[2]
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
@@ -559,7 +623,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     kc = klobuchar_set(st)
     column = estimate and build
     weighted = mode == ACC_WEIGHTED
-    extras = with_aux or considered or shape
+    extras = with_aux or wander or shape
     i0 = 0
     while i0 < ws.n_meas:
         # a run of one pass's rows, block by block: its sums lane by lane in the scratch (_lane_sums)
@@ -569,7 +633,6 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         scale = x[vi] if estimate else 1.0
         if build:
             _lanes_clear(blk)
-        held = consider_load(ws, p, bi, vi)   # loaded always (a few loads a pass): one type for numba
         filt = shape_load(ws, p)
         while i0 < ws.n_meas and pass_of[i0] == p:
             m = block_len(ws, i0, 1)
@@ -585,14 +648,19 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                 _lane_sums(blk, m)
                 if column:
                     _lane_column(blk, m)
+                if c_tropo:
+                    _lane_tropo(blk, m)
+                    if estimate:
+                        _lane_tropo_scale(blk, m)
+                if c_iono:
+                    _lane_iono(blk, m)
             if extras:
-                held, filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, held, filt, scale, iono,
-                                         estimate, with_aux, considered, wander, shape)
+                filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, filt, scale, iono, estimate, with_aux,
+                                   wander, shape)
             i0 += m
         if build:
             _lanes_store(nmat, rhs, blk, bi, vi, column)
-        if considered:
-            consider_store(ws, p, bi, vi, held, 6 if estimate else 5)
+            _lanes_store_consider(ws, blk, p, bi, vi, estimate, c_tropo, c_iono, c_eph)
         if shape:
             shape_store(ws, p, filt)
     if st.use_height_aid:

@@ -98,22 +98,33 @@ static void clock_wander(ssp_mat_t *middle, double *sums, int o, int b, int v, i
     }
 }
 
-SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int p, int b,
-                                      int is_code, double tau, double w, const double h[6], int v, double d_tropo,
-                                      double d_iono)
+/* a run of rows' share of g row `row` (0 the troposphere's, 1 + p pass p's ionosphere's) over the
+ * entries (0, 1, 2, b, b + 1, v), the sixth only when ne == 6 (consider.py consider_add_row) */
+SSP_API void ssp_consider_add_row(ssp_workspace_t *ws, int row, int b, int v, int ne, const double g[6])
 {
-    double *sums = &ws->chol[0][0];
-    int o = p * CONSIDER_SUMS_PER_PASS, e, a, k, ne = ssp_iono_estimated(st) ? 6 : 5;
-    for (e = 0; e < ne; e++) {
-        int ia = entry(e, b, v);
-        ws->cov[0][ia] += w * d_tropo * h[e];
-        ws->cov[1 + p][ia] += w * d_iono * h[e];
-    }
-    for (a = 0; a < 3; a++)
-        for (k = 0; k < 3; k++)
-            sums[o + CONSIDER_EPH + a * 3 + k] += w * h[a] * h[k];
-    if (st->consider_clock == 1)
-        clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, st->clock_q_white_m2ps, st->clock_q_rw_m2ps3);
+    int e;
+    for (e = 0; e < ne; e++)
+        ws->cov[row][entry(e, b, v)] += g[e];
+}
+
+/* a run of pass p's rows' share of the pass's 3 x 3 position block of the normal matrix, from its
+ * upper triangle (consider.py consider_add_position_block) */
+SSP_API void ssp_consider_add_position_block(ssp_workspace_t *ws, int p, double n00, double n01, double n02,
+                                             double n11, double n12, double n22)
+{
+    double *sums = &ws->chol[0][0] + p * CONSIDER_SUMS_PER_PASS + CONSIDER_EPH;
+    sums[0] += n00; sums[1] += n01; sums[2] += n02;
+    sums[3] += n01; sums[4] += n11; sums[5] += n12;
+    sums[6] += n02; sums[7] += n12; sums[8] += n22;
+}
+
+/* one used observation's share of the clock's wander (consider.py consider_clock_observation): w its
+ * weight, h its six partials, tau its time in its pass */
+SSP_API void ssp_consider_clock_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int p,
+                                            int b, int is_code, double tau, double w, const double h[6], int v)
+{
+    clock_wander(middle, &ws->chol[0][0], p * CONSIDER_SUMS_PER_PASS, b, v, ssp_iono_estimated(st) ? 6 : 5, is_code,
+                 tau, w, h, st->clock_q_white_m2ps, st->clock_q_rw_m2ps3);
 }
 
 /* one used observation of pass p through the pass's shape filter (consider.py shape_observation):

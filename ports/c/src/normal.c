@@ -18,8 +18,10 @@ enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BL
 /* the residuals take the place of the model they are taken from */
 enum { BLK_RES_PR = BLK_RNG, BLK_RES_RR = BLK_RATE };
 /* the lane sums' entries: the upper triangle over (0, 1, 2, b, b + 1) in lane_triangle's order, the
- * right-hand side's five, the ionosphere scale's column over (0, 1, 2, b, b + 1, v) and rhs[v] */
-enum { LANE_RHS = 15, LANE_COLUMN = 20, LANE_SUMS = 27 };
+ * right-hand side's five, the ionosphere scale's column over (0, 1, 2, b, b + 1, v) and rhs[v], the
+ * consider covariance's troposphere row over (0, 1, 2, b, b + 1, v); its ionosphere row over (0, 1,
+ * 2, b, b + 1), summed only when the scale is not estimated, in the column's lanes */
+enum { LANE_RHS = 15, LANE_COLUMN = 20, LANE_TROPO = 27, LANE_SUMS = 33, LANE_IONO = LANE_COLUMN };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
 #define LANE(ws, e, j) ((ws)->block_scratch[(BLK_LANES + (e)) * SSP_BLOCK_ROWS + (j)])
 
@@ -287,6 +289,43 @@ static void lane_column(ssp_workspace_t *ws, int m)
     }
 }
 
+/* the consider covariance's troposphere row over (0, 1, 2, b, b + 1), lane by lane (normal.py _lane_tropo) */
+static void lane_tropo(ssp_workspace_t *ws, int m)
+{
+    int j;
+    for (j = 0; j < m; j++) {
+        double wt = BLK(ws, BLK_W_PR, j) * BLK(ws, BLK_TROP, j), vt = BLK(ws, BLK_W_RR, j) * BLK(ws, BLK_TROP_RATE, j);
+        LANE(ws, LANE_TROPO, j) += wt * BLK(ws, BLK_GX, j) + vt * BLK(ws, BLK_HX, j);
+        LANE(ws, LANE_TROPO + 1, j) += wt * BLK(ws, BLK_GY, j) + vt * BLK(ws, BLK_HY, j);
+        LANE(ws, LANE_TROPO + 2, j) += wt * BLK(ws, BLK_GZ, j) + vt * BLK(ws, BLK_HZ, j);
+        LANE(ws, LANE_TROPO + 3, j) += wt;
+        LANE(ws, LANE_TROPO + 4, j) += wt * BLK(ws, BLK_DT, j) + vt;
+    }
+}
+
+/* lane_tropo's sixth entry, on the pass's ionosphere scale (normal.py _lane_tropo_scale) */
+static void lane_tropo_scale(ssp_workspace_t *ws, int m)
+{
+    int j;
+    for (j = 0; j < m; j++)
+        LANE(ws, LANE_TROPO + 5, j) += BLK(ws, BLK_W_PR, j) * BLK(ws, BLK_TROP, j) * BLK(ws, BLK_IONO, j)
+                                       - BLK(ws, BLK_W_RR, j) * BLK(ws, BLK_TROP_RATE, j) * BLK(ws, BLK_IONO_RATE, j);
+}
+
+/* the consider covariance's ionosphere row over (0, 1, 2, b, b + 1), lane by lane (normal.py _lane_iono) */
+static void lane_iono(ssp_workspace_t *ws, int m)
+{
+    int j;
+    for (j = 0; j < m; j++) {
+        double wd = BLK(ws, BLK_W_PR, j) * BLK(ws, BLK_IONO, j), vd = -BLK(ws, BLK_W_RR, j) * BLK(ws, BLK_IONO_RATE, j);
+        LANE(ws, LANE_IONO, j) += wd * BLK(ws, BLK_GX, j) + vd * BLK(ws, BLK_HX, j);
+        LANE(ws, LANE_IONO + 1, j) += wd * BLK(ws, BLK_GY, j) + vd * BLK(ws, BLK_HY, j);
+        LANE(ws, LANE_IONO + 2, j) += wd * BLK(ws, BLK_GZ, j) + vd * BLK(ws, BLK_HZ, j);
+        LANE(ws, LANE_IONO + 3, j) += wd;
+        LANE(ws, LANE_IONO + 4, j) += wd * BLK(ws, BLK_DT, j) + vd;
+    }
+}
+
 /* entry e's lanes added in order */
 static double lane_total(const ssp_workspace_t *ws, int e)
 {
@@ -319,12 +358,35 @@ static void lanes_store(ssp_mat_t *nmat, double *rhs, const ssp_workspace_t *ws,
     }
 }
 
-/* the block's used observations, row by row, in the sums beyond the normal equations: the
- * Gauss-Newton sandwich's aux, the consider covariance's and the chi-square test's shape filter, with
- * stage_residuals' weights */
+/* the run's consider sums: the troposphere's and pass p's ionosphere's g rows from their lanes, the
+ * ephemeris's position block from the normal equations' (the triangle's entries 0, 1, 2, 5, 6, 9)
+ * (normal.py _lanes_store_consider) */
+static void lanes_store_consider(ssp_workspace_t *ws, int p, int b, int v, int estimate, int tropo, int iono, int eph)
+{
+    double g[6];
+    int e;
+    if (tropo) {
+        for (e = 0; e < 5; e++)
+            g[e] = lane_total(ws, LANE_TROPO + e);
+        g[5] = estimate ? lane_total(ws, LANE_TROPO + 5) : 0.0;
+        ssp_consider_add_row(ws, 0, b, v, estimate ? 6 : 5, g);
+    }
+    if (iono) {
+        for (e = 0; e < 5; e++)
+            g[e] = lane_total(ws, LANE_IONO + e);
+        g[5] = 0.0;
+        ssp_consider_add_row(ws, 1 + p, b, v, 5, g);
+    }
+    if (eph)
+        ssp_consider_add_position_block(ws, p, lane_total(ws, 0), lane_total(ws, 1), lane_total(ws, 2),
+                                        lane_total(ws, 5), lane_total(ws, 6), lane_total(ws, 9));
+}
+
+/* the block's used observations, row by row, in the sums beyond the normal equations that cannot be
+ * kept in lanes: the Gauss-Newton sandwich's aux, the consider covariance's clock wander and the
+ * chi-square test's shape filter, with stage_residuals' weights */
 static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *aux, int i0, int m, int p, int bi,
-                       int vi, double scale, int iono, int estimate, int with_aux, int considered,
-                       int shape)
+                       int vi, double scale, int iono, int estimate, int with_aux, int wander, int shape)
 {
     int j;
     for (j = 0; j < m; j++) {
@@ -338,9 +400,8 @@ static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t 
             h[3] = 1.0; h[4] = dt; h[5] = estimate ? d : 0.0;
             if (with_aux)
                 add_sandwich(aux, bi, h, var);
-            if (considered)
-                ssp_consider_observation(ws, st, aux, p, bi, 1, dt, BLK(ws, BLK_W_PR, j), h,
-                                         vi, BLK(ws, BLK_TROP, j), d);
+            if (wander)
+                ssp_consider_clock_observation(ws, st, aux, p, bi, 1, dt, BLK(ws, BLK_W_PR, j), h, vi);
             if (shape)
                 ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_PR, j), var, scale * d, scale * d, 0.0);
         }
@@ -350,9 +411,8 @@ static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t 
             h[3] = 0.0; h[4] = 1.0; h[5] = estimate ? -d_rate : 0.0;
             if (with_aux)
                 add_sandwich(aux, bi, h, var);
-            if (considered)
-                ssp_consider_observation(ws, st, aux, p, bi, 0, dt, BLK(ws, BLK_W_RR, j), h,
-                                         vi, BLK(ws, BLK_TROP_RATE, j), -d_rate);
+            if (wander)
+                ssp_consider_clock_observation(ws, st, aux, p, bi, 0, dt, BLK(ws, BLK_W_RR, j), h, vi);
             if (shape)
                 ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_RR, j), var, -scale * d_rate, -scale * d_rate,
                                       -scale * d);
@@ -457,6 +517,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2_out, double *cost_out)
 {
     int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux, shape;
+    int c_tropo, c_iono, c_clock, c_eph;   /* the consider covariance's terms, by the settings */
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
     int iono = ssp_iono_modelled(st);
     int estimate = ssp_iono_estimated(st), v0 = 3 + 2 * ws->n_pass;   /* pass p's scale at x[v0 + p] */
@@ -479,6 +540,11 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     if (considered)
         ssp_consider_begin(ws, aux);
     shape = considered && ssp_shape_on(st);   /* the chi-square test's ionosphere shape filter */
+    ssp_consider_flags(st, &c_tropo, &c_iono, &c_clock, &c_eph);
+    c_tropo = considered && c_tropo;
+    c_iono = considered && c_iono;
+    c_clock = considered && c_clock;
+    c_eph = considered && c_eph;
     ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
     if (iono)
         iono_site(rx, ry, rz, &is);
@@ -496,13 +562,22 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                 lane_sums(ws, m);
                 if (estimate)
                     lane_column(ws, m);
+                if (c_tropo) {
+                    lane_tropo(ws, m);
+                    if (estimate)
+                        lane_tropo_scale(ws, m);
+                }
+                if (c_iono)
+                    lane_iono(ws, m);
             }
-            if (with_aux || considered || shape)
-                row_extras(ws, st, aux, i0, m, p, bi, vi, scale, iono, estimate, with_aux, considered, shape);
+            if (with_aux || c_clock || shape)
+                row_extras(ws, st, aux, i0, m, p, bi, vi, scale, iono, estimate, with_aux, c_clock, shape);
             i0 += m;
         }
-        if (build)
+        if (build) {
             lanes_store(nmat, rhs, ws, bi, vi, estimate);
+            lanes_store_consider(ws, p, bi, vi, estimate, c_tropo, c_iono, c_eph);
+        }
     }
     if (st->use_height_aid) {
         /* height pseudo-measurement: d h / d r is the local up vector */

@@ -78,9 +78,11 @@ SSP_API double ssp_radius(const double *x);
 /* consider.c */
 SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono, int *clock, int *eph);
 SSP_API void ssp_consider_begin(ssp_workspace_t *ws, ssp_mat_t *middle);
-SSP_API void ssp_consider_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int p, int b,
-                                      int is_code, double tau, double w, const double h[6], int v, double d_tropo,
-                                      double d_iono);
+SSP_API void ssp_consider_add_row(ssp_workspace_t *ws, int row, int b, int v, int ne, const double g[6]);
+SSP_API void ssp_consider_add_position_block(ssp_workspace_t *ws, int p, double n00, double n01, double n02,
+                                             double n11, double n12, double n22);
+SSP_API void ssp_consider_clock_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *middle, int p,
+                                            int b, int is_code, double tau, double w, const double h[6], int v);
 SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, ssp_mat_t *middle);
 SSP_API int ssp_shape_on(const ssp_settings_t *st);
 SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
