@@ -106,7 +106,8 @@ def consider_add_row(ws, row, b, v, ne, g0, g1, g2, g3, g4, g5):
     """A run of rows' share of g row ``row`` (0 the troposphere's, 1 + p pass p's ionosphere's) over
     the entries (0, 1, 2, b, b + 1, v), the sixth only when ne == 6 (the pass's ionosphere scale
     estimated; without it v is b). The row loop sums the shares lane by lane (normal._lane_tropo,
-    _lane_iono): one observation's is w d h, h its partials and d what the model puts on it."""
+    and the ionosphere's as the scale's column, _lane_column): one observation's is w d h, h its
+    partials and d what the model puts on it."""
     g = ws.cov
     g[row, 0] += g0
     g[row, 1] += g1
@@ -244,12 +245,13 @@ def shape_observation(st, f, tau, res, var, h0, h1, h2):
     ph1 = p01 * h0 + p11 * h1 + p12 * h2
     ph2 = p02 * h0 + p12 * h1 + p22 * h2
     sv = h0 * ph0 + h1 * ph1 + h2 * ph2 + var
+    inv_sv = 1.0 / sv   # one division where the update has eight (each a chain's slowest step)
     nu = res - (h0 * z0 + h1 * z1 + h2 * z2)
-    excess += nu * nu / sv - res * res / var
-    g = nu / sv
-    return (z0 + ph0 * g, z1 + ph1 * g, z2 + ph2 * g, p00 - ph0 * ph0 / sv, p01 - ph0 * ph1 / sv,
-            p02 - ph0 * ph2 / sv, p11 - ph1 * ph1 / sv, p12 - ph1 * ph2 / sv, p22 - ph2 * ph2 / sv, t_last,
-            started, excess)
+    g = nu * inv_sv
+    excess += nu * g - res * res / var
+    k0, k1, k2 = ph0 * inv_sv, ph1 * inv_sv, ph2 * inv_sv   # the gain
+    return (z0 + ph0 * g, z1 + ph1 * g, z2 + ph2 * g, p00 - ph0 * k0, p01 - ph0 * k1, p02 - ph0 * k2,
+            p11 - ph1 * k1, p12 - ph1 * k2, p22 - ph2 * k2, t_last, started, excess)
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -47,10 +47,10 @@ BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of t
 # order once the run ends (_lanes_store). Entries: the upper triangle over the state entries (0, 1,
 # 2, b, b + 1) (LANE_TRIANGLE), the right-hand side's five, the ionosphere scale's column (seven),
 # then the consider covariance's troposphere row over (0, 1, 2, b, b + 1, v) (six, consider.py). Its
-# ionosphere row (five) is summed only when the scale is not estimated: in the column's lanes.
+# ionosphere row is the column's first five entries: an observation's partial on the scale is the
+# model's delay D (code) or -D' (Doppler), what the row sums, J^T W d.
 BLK_LANES = (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS
 LANE_RHS, LANE_COLUMN, LANE_TROPO = 15, 20, 27   # the lane entries where those sums start
-LANE_IONO = LANE_COLUMN
 
 # The model's two kernels may fuse a multiplication and an addition into one rounding (LLVM's
 # "contract", where the CPU has FMA; never the rest of fast-math, which would fold the
@@ -445,7 +445,7 @@ def _lane_column(blk, m):
         blk[a + 6 * BLOCK_ROWS] += wv * blk[BLK_RES_PR + j] + vv * blk[BLK_RES_RR + j]
 
 
-# The consider covariance's lanes (consider.py), for its own pass over the rows alone: compiled apart,
+# The consider covariance's troposphere lanes (consider.py), for its own pass alone: compiled apart,
 # a call a block, so that the other passes' inlined row loop stays as it was. Row by row into held
 # sums they cost ~30 ns a row; in lanes ~2 (measured 2026-12-24: the covariance's pass 77-78 -> 47-50
 # ns a row, the single-pass covariance 53-63 -> 31-37 us).
@@ -471,22 +471,6 @@ def _lane_tropo_scale(blk, m):
         a = BLK_LANES + (LANE_TROPO + 5) * BLOCK_ROWS + j
         blk[a] += (blk[BLK_W_PR + j] * blk[BLK_TROP + j] * blk[BLK_IONO + j]
                    - blk[BLK_W_RR + j] * blk[BLK_TROP_RATE + j] * blk[BLK_IONO_RATE + j])
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _lane_iono(blk, m):
-    """The consider covariance's ionosphere row over (0, 1, 2, b, b + 1) lane by lane, d the model's
-    delay D on the code and -D' on the Doppler; in the scale column's lanes (LANE_IONO: summed only
-    when the scale is not estimated)."""
-    for j in range(m):
-        wd = blk[BLK_W_PR + j] * blk[BLK_IONO + j]
-        vd = -blk[BLK_W_RR + j] * blk[BLK_IONO_RATE + j]
-        a = BLK_LANES + LANE_IONO * BLOCK_ROWS + j
-        blk[a] += wd * blk[BLK_GX + j] + vd * blk[BLK_HX + j]
-        blk[a + 1 * BLOCK_ROWS] += wd * blk[BLK_GY + j] + vd * blk[BLK_HY + j]
-        blk[a + 2 * BLOCK_ROWS] += wd * blk[BLK_GZ + j] + vd * blk[BLK_HZ + j]
-        blk[a + 3 * BLOCK_ROWS] += wd
-        blk[a + 4 * BLOCK_ROWS] += wd * blk[BLK_DT + j] + vd
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -517,18 +501,19 @@ def _lanes_store(nmat, rhs, blk, b, v, column):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _lanes_store_consider(ws, blk, p, b, v, estimate, tropo, iono, eph):
-    """The run's consider sums (consider.py): the troposphere's and pass p's ionosphere's g rows
-    from their lanes, the ephemeris's position block from the normal equations' (LANE_TRIANGLE's
-    entries 0, 1, 2, 5, 6, 9: (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))."""
+    """The run's consider sums (consider.py): the troposphere's g row from its lanes, pass p's
+    ionosphere's from the scale column's (_lane_column), the ephemeris's position block from the
+    normal equations' (LANE_TRIANGLE's entries 0, 1, 2, 5, 6, 9: (0, 0), (0, 1), (0, 2), (1, 1),
+    (1, 2), (2, 2))."""
     if tropo:
         consider_add_row(ws, 0, b, v, 6 if estimate else 5, _lane_total(blk, LANE_TROPO),
                          _lane_total(blk, LANE_TROPO + 1), _lane_total(blk, LANE_TROPO + 2),
                          _lane_total(blk, LANE_TROPO + 3), _lane_total(blk, LANE_TROPO + 4),
                          _lane_total(blk, LANE_TROPO + 5) if estimate else 0.0)
     if iono:
-        consider_add_row(ws, 1 + p, b, v, 5, _lane_total(blk, LANE_IONO), _lane_total(blk, LANE_IONO + 1),
-                         _lane_total(blk, LANE_IONO + 2), _lane_total(blk, LANE_IONO + 3),
-                         _lane_total(blk, LANE_IONO + 4), 0.0)
+        consider_add_row(ws, 1 + p, b, v, 5, _lane_total(blk, LANE_COLUMN), _lane_total(blk, LANE_COLUMN + 1),
+                         _lane_total(blk, LANE_COLUMN + 2), _lane_total(blk, LANE_COLUMN + 3),
+                         _lane_total(blk, LANE_COLUMN + 4), 0.0)
     if eph:
         consider_add_position_block(ws, p, _lane_total(blk, 0), _lane_total(blk, 1), _lane_total(blk, 2),
                                     _lane_total(blk, 5), _lane_total(blk, 6), _lane_total(blk, 9))
@@ -646,14 +631,12 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
             chi2, cost_unw = _stage_residuals(ws, st, np.int64(i0), m, p, x[bi], x[bi + 1], weighted, chi2, cost_unw)
             if build:
                 _lane_sums(blk, m)
-                if column:
-                    _lane_column(blk, m)
+                if column or c_iono:
+                    _lane_column(blk, m)   # without the scale estimated: the ionosphere's consider row
                 if c_tropo:
                     _lane_tropo(blk, m)
                     if estimate:
                         _lane_tropo_scale(blk, m)
-                if c_iono:
-                    _lane_iono(blk, m)
             if extras:
                 filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, filt, scale, iono, estimate, with_aux,
                                    wander, shape)

@@ -135,6 +135,7 @@ SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st
     double *s = shape_state(ws) + p * CONSIDER_SHAPE_PER_PASS;
     double sig = st->consider_iono_shape_rel, a = 1.0 / st->consider_iono_shape_tc_s;
     double q1 = sig * sig, q2 = a * a * sig * sig, dt, p00, p01, p02, p11, p12, p22, ph0, ph1, ph2, sv, nu, g;
+    double inv_sv, k0, k1, k2;
     int k;
     if (s[10] == 0.0) {
         double c_sig = ssp_iono_estimated(st) ? 0.0 : st->consider_iono_rel;
@@ -168,18 +169,22 @@ SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st
     ph1 = p01 * h0 + p11 * h1 + p12 * h2;
     ph2 = p02 * h0 + p12 * h1 + p22 * h2;
     sv = h0 * ph0 + h1 * ph1 + h2 * ph2 + var;
+    inv_sv = 1.0 / sv;   /* one division where the update has eight */
     nu = res - (h0 * s[0] + h1 * s[1] + h2 * s[2]);
-    s[11] += nu * nu / sv - res * res / var;
-    g = nu / sv;
+    g = nu * inv_sv;
+    s[11] += nu * g - res * res / var;
+    k0 = ph0 * inv_sv;   /* the gain */
+    k1 = ph1 * inv_sv;
+    k2 = ph2 * inv_sv;
     s[0] += ph0 * g;
     s[1] += ph1 * g;
     s[2] += ph2 * g;
-    s[3] = p00 - ph0 * ph0 / sv;
-    s[4] = p01 - ph0 * ph1 / sv;
-    s[5] = p02 - ph0 * ph2 / sv;
-    s[6] = p11 - ph1 * ph1 / sv;
-    s[7] = p12 - ph1 * ph2 / sv;
-    s[8] = p22 - ph2 * ph2 / sv;
+    s[3] = p00 - ph0 * k0;
+    s[4] = p01 - ph0 * k1;
+    s[5] = p02 - ph0 * k2;
+    s[6] = p11 - ph1 * k1;
+    s[7] = p12 - ph1 * k2;
+    s[8] = p22 - ph2 * k2;
 }
 
 SSP_API double ssp_shape_excess(ssp_workspace_t *ws)

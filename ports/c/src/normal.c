@@ -19,9 +19,9 @@ enum { BLK_RNG = 0, BLK_RATE, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BL
 enum { BLK_RES_PR = BLK_RNG, BLK_RES_RR = BLK_RATE };
 /* the lane sums' entries: the upper triangle over (0, 1, 2, b, b + 1) in lane_triangle's order, the
  * right-hand side's five, the ionosphere scale's column over (0, 1, 2, b, b + 1, v) and rhs[v], the
- * consider covariance's troposphere row over (0, 1, 2, b, b + 1, v); its ionosphere row over (0, 1,
- * 2, b, b + 1), summed only when the scale is not estimated, in the column's lanes */
-enum { LANE_RHS = 15, LANE_COLUMN = 20, LANE_TROPO = 27, LANE_SUMS = 33, LANE_IONO = LANE_COLUMN };
+ * consider covariance's troposphere row over (0, 1, 2, b, b + 1, v); its ionosphere row is the
+ * column's first five entries (normal.py) */
+enum { LANE_RHS = 15, LANE_COLUMN = 20, LANE_TROPO = 27, LANE_SUMS = 33 };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
 #define LANE(ws, e, j) ((ws)->block_scratch[(BLK_LANES + (e)) * SSP_BLOCK_ROWS + (j)])
 
@@ -312,20 +312,6 @@ static void lane_tropo_scale(ssp_workspace_t *ws, int m)
                                        - BLK(ws, BLK_W_RR, j) * BLK(ws, BLK_TROP_RATE, j) * BLK(ws, BLK_IONO_RATE, j);
 }
 
-/* the consider covariance's ionosphere row over (0, 1, 2, b, b + 1), lane by lane (normal.py _lane_iono) */
-static void lane_iono(ssp_workspace_t *ws, int m)
-{
-    int j;
-    for (j = 0; j < m; j++) {
-        double wd = BLK(ws, BLK_W_PR, j) * BLK(ws, BLK_IONO, j), vd = -BLK(ws, BLK_W_RR, j) * BLK(ws, BLK_IONO_RATE, j);
-        LANE(ws, LANE_IONO, j) += wd * BLK(ws, BLK_GX, j) + vd * BLK(ws, BLK_HX, j);
-        LANE(ws, LANE_IONO + 1, j) += wd * BLK(ws, BLK_GY, j) + vd * BLK(ws, BLK_HY, j);
-        LANE(ws, LANE_IONO + 2, j) += wd * BLK(ws, BLK_GZ, j) + vd * BLK(ws, BLK_HZ, j);
-        LANE(ws, LANE_IONO + 3, j) += wd;
-        LANE(ws, LANE_IONO + 4, j) += wd * BLK(ws, BLK_DT, j) + vd;
-    }
-}
-
 /* entry e's lanes added in order */
 static double lane_total(const ssp_workspace_t *ws, int e)
 {
@@ -358,9 +344,9 @@ static void lanes_store(ssp_mat_t *nmat, double *rhs, const ssp_workspace_t *ws,
     }
 }
 
-/* the run's consider sums: the troposphere's and pass p's ionosphere's g rows from their lanes, the
- * ephemeris's position block from the normal equations' (the triangle's entries 0, 1, 2, 5, 6, 9)
- * (normal.py _lanes_store_consider) */
+/* the run's consider sums: the troposphere's g row from its lanes, pass p's ionosphere's from the
+ * scale column's, the ephemeris's position block from the normal equations' (the triangle's entries
+ * 0, 1, 2, 5, 6, 9) (normal.py _lanes_store_consider) */
 static void lanes_store_consider(ssp_workspace_t *ws, int p, int b, int v, int estimate, int tropo, int iono, int eph)
 {
     double g[6];
@@ -373,7 +359,7 @@ static void lanes_store_consider(ssp_workspace_t *ws, int p, int b, int v, int e
     }
     if (iono) {
         for (e = 0; e < 5; e++)
-            g[e] = lane_total(ws, LANE_IONO + e);
+            g[e] = lane_total(ws, LANE_COLUMN + e);
         g[5] = 0.0;
         ssp_consider_add_row(ws, 1 + p, b, v, 5, g);
     }
@@ -560,15 +546,13 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
             stage_residuals(ws, st, i0, m, p, x[bi], x[bi + 1], mode == SSP_ACC_WEIGHTED, &chi2, &cost_unw);
             if (build) {
                 lane_sums(ws, m);
-                if (estimate)
-                    lane_column(ws, m);
+                if (estimate || c_iono)
+                    lane_column(ws, m);   /* without the scale estimated: the ionosphere's consider row */
                 if (c_tropo) {
                     lane_tropo(ws, m);
                     if (estimate)
                         lane_tropo_scale(ws, m);
                 }
-                if (c_iono)
-                    lane_iono(ws, m);
             }
             if (with_aux || c_clock || shape)
                 row_extras(ws, st, aux, i0, m, p, bi, vi, scale, iono, estimate, with_aux, c_clock, shape);
