@@ -447,8 +447,8 @@ def _lane_column(blk, m):
 
 # The consider covariance's troposphere lanes (consider.py), for its own pass alone: compiled apart,
 # a call a block, so that the other passes' inlined row loop stays as it was. Row by row into held
-# sums they cost ~30 ns a row; in lanes ~2 (measured 2026-12-24: the covariance's pass 77-78 -> 47-50
-# ns a row, the single-pass covariance 53-63 -> 31-37 us).
+# sums they cost ~35 ns a row; in lanes ~2 (measured 2026-12-24: the covariance's pass 77-78 -> 47-50
+# ns a row against a weighted pass's 42-48, the single-pass covariance 49-63 -> 31-37 us).
 @numba.njit(cache=True, error_model="numpy")
 def _lane_tropo(blk, m):
     """The consider covariance's troposphere row g = J^T W d over (0, 1, 2, b, b + 1) lane by lane,
