@@ -14,6 +14,7 @@ from . import sizes, solver
 from . import workspace as wsp
 from .constants import C_MPS, FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
+from .kernels.covariance import FLAG_CHI2_FAILED, FLAG_EXCLUSION_UNISOLATED, FLAG_IONO_SCALE, FLAG_WEAK_GEOMETRY
 from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
 from .settings import IONO_KEYS, SettingsError, klobuchar_settings, make_settings, validate
@@ -145,6 +146,12 @@ class Solution:
     chi2_test: float | None = None             # what the test compares with it: chi2 with the
                                                # ionosphere's shape whitened out (= chi2 when off)
     chi2_test_passed: bool | None = None
+    # every estimated ionosphere scale inside its physical range (covariance.IONO_SCALE_MIN/MAX, to
+    # its formal 3.3 sigma); False fails the chi-square test too: the fit sits far from its prior
+    iono_scale_plausible: bool | None = None
+    # fault exclusion stayed within covariance.EXCLUSION_SHARE_MAX (10 %) of the observations; False
+    # fails the chi-square test too: a fault the exclusion did not isolate
+    exclusion_isolated: bool | None = None
     horizontal_error_bound_m: float | None = None
     # whether the bound's covariance carries the receiver clock's wander within each pass
     # (consider_clock, the oscillator stated); without it a wandering clock can take the error past
@@ -192,6 +199,8 @@ class Solution:
             "alternative_chi2": f(self.alternative_chi2),
             "integrity": {"chi2_test": f(self.chi2_test), "chi2_threshold": f(self.chi2_threshold),
                           "chi2_test_passed": self.chi2_test_passed,
+                          "iono_scale_plausible": self.iono_scale_plausible,
+                          "exclusion_isolated": self.exclusion_isolated,
                           "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
                           "bound_covers_clock": self.bound_covers_clock,
                           "weak_geometry": self.weak_geometry, "init_rejected": self.init_rejected,
@@ -576,10 +585,12 @@ class SspSolver:
             alternative_chi2=float(v.alt_chi2[0]) if ambiguous else None,
             chi2_threshold=float(v.chi2_threshold[0]) if ok else None,
             chi2_test=float(v.chi2_test[0]) if ok else None,
-            chi2_test_passed=not (integrity & 1) if ok else None,
+            chi2_test_passed=not (integrity & FLAG_CHI2_FAILED) if ok else None,
+            iono_scale_plausible=not (integrity & FLAG_IONO_SCALE) if ok else None,
+            exclusion_isolated=not (integrity & FLAG_EXCLUSION_UNISOLATED) if ok else None,
             horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
             bound_covers_clock=bool(self.st["consider_clock"]) if ok else None,
-            weak_geometry=bool(integrity & 2) if ok else None,
+            weak_geometry=bool(integrity & FLAG_WEAK_GEOMETRY) if ok else None,
             n_iono_free=n_iono_free,
             n_unpaired=n_unpaired,
             excluded_pr_rows=[i for i in excluded if flags[i] & wsp.EXCL_PR],

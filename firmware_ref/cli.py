@@ -20,6 +20,7 @@ from . import sizes
 from . import workspace as wsp
 from .api import InputError, SspSolver, enu_error, lla_to_ecef
 from .cli_args import parse_args
+from .kernels.covariance import EXCLUSION_SHARE_MAX, IONO_SCALE_MAX
 from .kernels.ionosphere import iono_estimated
 from .measlog import LogError, read_log
 from .settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
@@ -228,6 +229,14 @@ def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
                f"{sol.horizontal_error_bound_m:.1f} m"
                + ("" if sol.bound_covers_clock else " (without the clock's wander: --clock-q states the oscillator)")
                + (", WEAK GEOMETRY: the formal sigma is unreliable" if sol.weak_geometry else ""))
+    if sol.iono_scale_plausible is False:
+        scales = ", ".join(f"{c.iono_scale:.2f}" for c in sol.clocks if c.iono_scale is not None)
+        out.append(f"            the test FAILED on the ionosphere scale ({scales}): outside its physical range "
+                   f"0-{IONO_SCALE_MAX:g} of the model (rows already corrected for the ionosphere: "
+                   "--no-iono-estimate)")
+    if sol.exclusion_isolated is False:
+        out.append(f"            the test FAILED on the exclusion: {sol.n_rejected} observations excluded, more than "
+                   f"{EXCLUSION_SHARE_MAX:.0%} (a fault the exclusion did not isolate)")
     if truth and "ecef_m" in truth:
         e, n, u = enu_error(sol.ecef_m, truth["ecef_m"])
         out.append(f"truth       east {e:.2f} m, north {n:.2f} m, up {u:.2f} m; horizontal "

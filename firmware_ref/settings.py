@@ -155,13 +155,13 @@ DEFAULTS = {
     "consider_iono_rel": 0.5,
     "consider_clock": 0,
     "consider_eph_m": 0.5,
-    # the emulator's typical day (iov-outdoor-typical, seeds 1-50): the truth's delay over the broadcast
-    # model's, less its best scale, 0.146 RMS, its rate 0.0020 / s RMS, most of the rate in the
-    # travelling waves' one narrow band (periods of 60-230 s along the pierce point's track); a broad
-    # process must put enough power there, hence the short time (0.1 / 5 s = 0.02 / s in rate): the
-    # shortest of a 3 x 3 sweep with no failed test over seeds 10,000-10,099 (docs/solver.md, "The
-    # chi-square test")
-    "consider_iono_shape_rel": 0.1,
+    # the chi-square test's shape process, relative to the a-priori delay (ionosphere.iono_shape_ref:
+    # the broadcast set's, or twice the zero set's night delay): a day's level may be two to three
+    # times its set's, and the process is sized by the model, never by the estimated scale; the
+    # travelling waves' narrow band (periods of 60-230 s along the pierce point's track) needs the
+    # short time. 0.2: the smallest of 0.1 / 0.15 / 0.2 with no failed test over seeds 10,000-10,099
+    # on the typical and active days, with their set and the zero set (docs/solver.md)
+    "consider_iono_shape_rel": 0.2,
     "consider_iono_shape_tc_s": 5.0,
 }
 

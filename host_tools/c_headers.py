@@ -178,12 +178,13 @@ def _constants() -> list[tuple[str, float | int, str]]:
         "INV_C")
     add(prepare, "PASS_MIN_EXTRA_OBS")
     add(trig, "ONE_SIXTH", "PIO2_1", "PIO2_2", "PIO2_3", "TWO_OVER_PI", "PI_HALF")
-    add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M")
+    add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M", "ZERO_SET_SHAPE_REF")
     add(ionosphere, "FREQ_L1_HZ", "EARTH_RADIUS_M", "NIGHT_S", "PER_MIN_S", "PHI_I_MAX_SC", "DAY_X_MAX", "DAY_S",
         "INV_DAY_S", "INV_PI", "ONE_24TH", prefix="IONO_")
     add(normal, "ACC_COST", "ACC_UNWEIGHTED", "ACC_WEIGHTED", "ACC_SANDWICH", "ACC_CONSIDER")
     add(estimators, "COST_REL_EPS", "CLOCK_INIT_ROWS")
-    add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY")
+    add(covariance, "CHI2_Z", "K_MD", "WEAK_AXIS_RATIO", "FLAG_CHI2_FAILED", "FLAG_WEAK_GEOMETRY", "FLAG_IONO_SCALE",
+        "FLAG_EXCLUSION_UNISOLATED", "EXCLUSION_SHARE_MAX", "IONO_SCALE_MIN", "IONO_SCALE_MAX", "PRIOR_Z")
     add(robust, "REINCLUDE_FRACTION", "MEDIAN_BISECTIONS", "MEDIAN_LEVELS")
     add(coldstart, "EARTH_RADIUS_M", "SCAN_LINES", "SCAN_LINE_RAD", "SCAN_HORIZON_MARGIN_RAD", "SCAN_STEPS",
         "SCAN_ROWS")

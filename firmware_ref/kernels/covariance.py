@@ -19,6 +19,22 @@ K_MD = 5.33               # horizontal error bound multiplier (missed detection 
 WEAK_AXIS_RATIO = 20.0    # sigma_major / sigma_minor above this: the formal sigma is unreliable
 FLAG_CHI2_FAILED = 1
 FLAG_WEAK_GEOMETRY = 2
+FLAG_IONO_SCALE = 4       # a pass's estimated ionosphere scale outside its physical range (fails the test)
+# The estimated scale is a physical quantity: the ionosphere delays code and advances carrier, so a
+# scale below 0 is no ionosphere; above IONO_SCALE_MAX times the model (the zero set's 1.5 m vertical
+# night delay: 30 m, beyond a storm's L1 delay) is none either. A fault that looks like a divergence
+# of code and Doppler drives the scale there (a range-rate step of 1 m/s: -26), and the fit then
+# sits far from its prior while its whitened residuals look nominal. Nominal days stay well inside
+# (the emulator's typical and active days, with their set or the zero set: 0.3 to 9.2).
+IONO_SCALE_MIN = 0.0
+IONO_SCALE_MAX = 20.0
+FLAG_EXCLUSION_UNISOLATED = 8   # fault exclusion took more than EXCLUSION_SHARE_MAX (fails the test)
+# Fault exclusion is for outliers, a few observations each far off. A fix that needed more than
+# this share of its observations excluded has a fault the exclusion did not isolate (a step on half
+# a pass's pseudoranges: 17-20 % excluded, and the rest fitted the fault and passed the test);
+# nominal passes exclude none outdoors and at most 3.7 % indoors (seeds 20,000-20,099).
+EXCLUSION_SHARE_MAX = 0.1
+PRIOR_Z = 3.2905          # two-sided normal quantile of 1e-3: how far past its range a scale may sit, in its sigma
 
 @numba.njit(cache=True, error_model="numpy")
 def _covariance(ws, st):
@@ -96,14 +112,16 @@ def _covariance(ws, st):
     var_u = _bilinear(ws.cov, e[6], e[7], e[8], e[6], e[7], e[8])
     ws.sigma_h_m = math.sqrt(max(var_e + var_n, 0.0))
     ws.sigma_v_m = math.sqrt(max(var_u, 0.0))
-    _integrity(ws, e, var_e, var_n)
+    _integrity(ws, st, e, var_e, var_n)
     return st_codes.CONVERGED
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _integrity(ws, e, var_e, var_n):
+def _integrity(ws, st, e, var_e, var_n):
     """Chi-square test of chi2_test (chi2 with the ionosphere's shape whitened out, consider.py;
-    Wilson-Hilferty threshold at false-alarm 1e-3), a horizontal error bound K_MD * sigma_major
+    Wilson-Hilferty threshold at false-alarm 1e-3) and of each estimated ionosphere scale against
+    its physical range (_iono_scale_plausible: one outside fails the test too; so does an exclusion
+    of more than EXCLUSION_SHARE_MAX of the observations), a horizontal error bound K_MD * sigma_major
     (inflated by sqrt(chi2 / dof) when the white residuals say the sigmas are too small: the
     covariance does not carry the shape the test whitens, and without that inflation the bound
     missed 3 of 100 typical days, measured), and the weak-geometry flag (the error ellipse's axis
@@ -124,10 +142,30 @@ def _integrity(ws, e, var_e, var_n):
     else:
         ws.chi2_threshold = math.inf
         inflate = 1.0
+    if not _iono_scale_plausible(ws, st):
+        flags |= FLAG_IONO_SCALE | FLAG_CHI2_FAILED
+    if ws.n_excluded > EXCLUSION_SHARE_MAX * (ws.n_pr + ws.n_rr + ws.n_excluded):
+        flags |= FLAG_EXCLUSION_UNISOLATED | FLAG_CHI2_FAILED
     if minor <= 0.0 or major > WEAK_AXIS_RATIO * minor:
         flags |= FLAG_WEAK_GEOMETRY
     ws.integrity_flags = flags
     ws.hor_error_bound_m = K_MD * major * inflate
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _iono_scale_plausible(ws, st):
+    """Every estimated, observed ionosphere scale within [IONO_SCALE_MIN, IONO_SCALE_MAX] to
+    PRIOR_Z of its formal sigma (ws.cov, formed)."""
+    if not iono_estimated(st):
+        return True
+    for p in range(ws.n_pass):
+        if iono_scale_pinned(ws, p):
+            continue
+        k = 3 + 2 * ws.n_pass + p
+        margin = PRIOR_Z * math.sqrt(max(ws.cov[k, k], 0.0))
+        if ws.x[k] + margin < IONO_SCALE_MIN or ws.x[k] - margin > IONO_SCALE_MAX:
+            return False
+    return True
 
 
 @numba.njit(cache=True, error_model="numpy")

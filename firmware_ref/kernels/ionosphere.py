@@ -36,6 +36,10 @@ DAY_S = 86400.0
 INV_DAY_S = 1.0 / DAY_S
 INV_PI = 1.0 / math.pi
 ONE_24TH = 1.0 / 24.0
+# The chi-square test's shape process is sized by the a-priori delay: the broadcast set's delay, or
+# without a set, the zero set's night delay times this (Klobuchar's 5 ns constant is the night's
+# 1.5 m vertical at L1; a mid-latitude day's is two to four times that).
+ZERO_SET_SHAPE_REF = 2.0
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -57,6 +61,15 @@ def iono_scale_prior(st):
     """Where each pass's scale starts and what its prior holds it to: 1 with a broadcast set (the
     set as given), 0 without one (no ionosphere known; the zero set's night delay is its shape)."""
     return 1.0 if st.iono_model == IONO_KLOBUCHAR else 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def iono_shape_ref(st):
+    """What the model's delay is multiplied by to size the chi-square test's shape process (the
+    a-priori delay): 1 with a broadcast set, ZERO_SET_SHAPE_REF on the zero set. Never the
+    estimated scale: a fault that drives the scale far off would widen the very process that
+    whitens it (a range-rate step of 1 m/s drove it to -26 and passed the test)."""
+    return 1.0 if st.iono_model == IONO_KLOBUCHAR else ZERO_SET_SHAPE_REF
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")

@@ -32,7 +32,15 @@ from .consider import (
 )
 from .ephemeris import eph_axis_poly, eph_motion, eph_normalised_time
 from .geometry import enu_basis, geodetic_from_ecef
-from .ionosphere import iono_estimated, iono_modelled, iono_scale_pinned, iono_scale_prior, klobuchar_set, row_iono
+from .ionosphere import (
+    iono_estimated,
+    iono_modelled,
+    iono_scale_pinned,
+    iono_scale_prior,
+    iono_shape_ref,
+    klobuchar_set,
+    row_iono,
+)
 from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
 from .prepare import clock_link, pr_variance, rr_variance
 
@@ -520,13 +528,15 @@ def _lanes_store_consider(ws, blk, p, b, v, estimate, tropo, iono, eph):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _row_extras(ws, st, aux, i0, m, p, bi, vi, filt, scale, iono, estimate, with_aux, wander, shape):
+def _row_extras(ws, st, aux, i0, m, p, bi, vi, filt, iono, estimate, with_aux, wander, shape):
     """The block's used observations, row by row, in the sums beyond the normal equations that
     cannot be kept in lanes: the Gauss-Newton sandwich's J^T Sigma J (aux), the consider
     covariance's clock wander (into aux: running sums in time order) and the chi-square test's
     shape filter (filt: a Kalman filter along the pass), with _stage_residuals' weights. Returns
-    filt."""
+    filt. The shape is sized by the a-priori delay (ionosphere.iono_shape_ref), never by the pass's
+    estimated scale."""
     blk = ws.block_scratch
+    ref = iono_shape_ref(st)
     flags = ws.meas_flags
     for j in range(m):
         i = i0 + j
@@ -543,7 +553,7 @@ def _row_extras(ws, st, aux, i0, m, p, bi, vi, filt, scale, iono, estimate, with
                 dv = d if estimate else 0.0
                 consider_clock_observation(ws, st, aux, p, bi, True, dt, w, (gx, gy, gz, 1.0, dt, dv), vi)
             if shape:
-                filt = shape_observation(st, filt, dt, blk[BLK_RES_PR + j], var, scale * d, scale * d, 0.0)
+                filt = shape_observation(st, filt, dt, blk[BLK_RES_PR + j], var, ref * d, ref * d, 0.0)
         if f & HAS_DOPP and not f & EXCL_RR:
             w = blk[BLK_W_RR + j]
             var = rr_variance(ws, st, i) if with_aux or shape else 0.0
@@ -554,8 +564,8 @@ def _row_extras(ws, st, aux, i0, m, p, bi, vi, filt, scale, iono, estimate, with
                 dv = -d_rate if estimate else 0.0
                 consider_clock_observation(ws, st, aux, p, bi, False, dt, w, (hx, hy, hz, 0.0, 1.0, dv), vi)
             if shape:
-                filt = shape_observation(st, filt, dt, blk[BLK_RES_RR + j], var, -scale * d_rate, -scale * d_rate,
-                                         -scale * d)
+                filt = shape_observation(st, filt, dt, blk[BLK_RES_RR + j], var, -ref * d_rate, -ref * d_rate,
+                                         -ref * d)
     return filt
 
 
@@ -638,7 +648,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                     if estimate:
                         _lane_tropo_scale(blk, m)
             if extras:
-                filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, filt, scale, iono, estimate, with_aux,
+                filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, filt, iono, estimate, with_aux,
                                    wander, shape)
             i0 += m
         if build:

@@ -33,6 +33,7 @@
 #define SSP_PI_HALF (0x1.921fb54442d18p+0)  /* firmware_ref.kernels.trig.PI_HALF = 1.5707963267948966 */
 #define SSP_IONO_SHELL_M (0x1.55cc000000000p+18)  /* firmware_ref.kernels.ionosphere.IONO_SHELL_M = 350000.0 */
 #define SSP_IONO_TOPSIDE_SCALE_M (0x1.86a0000000000p+16)  /* firmware_ref.kernels.ionosphere.IONO_TOPSIDE_SCALE_M = 100000.0 */
+#define SSP_ZERO_SET_SHAPE_REF (0x1.0000000000000p+1)  /* firmware_ref.kernels.ionosphere.ZERO_SET_SHAPE_REF = 2.0 */
 #define SSP_IONO_FREQ_L1_HZ (0x1.779c018000000p+30)  /* firmware_ref.kernels.ionosphere.FREQ_L1_HZ = 1575420000.0 */
 #define SSP_IONO_EARTH_RADIUS_M (0x1.84dae00000000p+22)  /* firmware_ref.kernels.ionosphere.EARTH_RADIUS_M = 6371000.0 */
 #define SSP_IONO_NIGHT_S (0x1.5798ee2308c3ap-28)  /* firmware_ref.kernels.ionosphere.NIGHT_S = 5e-09 */
@@ -55,6 +56,12 @@
 #define SSP_WEAK_AXIS_RATIO (0x1.4000000000000p+4)  /* firmware_ref.kernels.covariance.WEAK_AXIS_RATIO = 20.0 */
 #define SSP_FLAG_CHI2_FAILED 1  /* firmware_ref.kernels.covariance.FLAG_CHI2_FAILED = 1 */
 #define SSP_FLAG_WEAK_GEOMETRY 2  /* firmware_ref.kernels.covariance.FLAG_WEAK_GEOMETRY = 2 */
+#define SSP_FLAG_IONO_SCALE 4  /* firmware_ref.kernels.covariance.FLAG_IONO_SCALE = 4 */
+#define SSP_FLAG_EXCLUSION_UNISOLATED 8  /* firmware_ref.kernels.covariance.FLAG_EXCLUSION_UNISOLATED = 8 */
+#define SSP_EXCLUSION_SHARE_MAX (0x1.999999999999ap-4)  /* firmware_ref.kernels.covariance.EXCLUSION_SHARE_MAX = 0.1 */
+#define SSP_IONO_SCALE_MIN (0x0.0p+0)  /* firmware_ref.kernels.covariance.IONO_SCALE_MIN = 0.0 */
+#define SSP_IONO_SCALE_MAX (0x1.4000000000000p+4)  /* firmware_ref.kernels.covariance.IONO_SCALE_MAX = 20.0 */
+#define SSP_PRIOR_Z (0x1.a52f1a9fbe76dp+1)  /* firmware_ref.kernels.covariance.PRIOR_Z = 3.2905 */
 #define SSP_REINCLUDE_FRACTION (0x1.999999999999ap-1)  /* firmware_ref.kernels.robust.REINCLUDE_FRACTION = 0.8 */
 #define SSP_MEDIAN_BISECTIONS 40  /* firmware_ref.kernels.robust.MEDIAN_BISECTIONS = 40 */
 #define SSP_MEDIAN_LEVELS 4  /* firmware_ref.kernels.robust.MEDIAN_LEVELS = 4 */

@@ -129,7 +129,7 @@ typedef struct {
 #define SSP_DEFAULT_CONSIDER_IONO_REL 0x1.0000000000000p-1  /* range [0.0, 2.0] */
 #define SSP_DEFAULT_CONSIDER_CLOCK 0  /* range [0, 1] */
 #define SSP_DEFAULT_CONSIDER_EPH_M 0x1.0000000000000p-1  /* range [0.0, 1000.0] */
-#define SSP_DEFAULT_CONSIDER_IONO_SHAPE_REL 0x1.999999999999ap-4  /* range [0.0, 1.0] */
+#define SSP_DEFAULT_CONSIDER_IONO_SHAPE_REL 0x1.999999999999ap-3  /* range [0.0, 1.0] */
 #define SSP_DEFAULT_CONSIDER_IONO_SHAPE_TC_S 0x1.4000000000000p+2  /* range [0.1, 3600.0] */
 
 static inline void ssp_settings_defaults(ssp_settings_t *st)

@@ -15,10 +15,32 @@ static double bilinear(ssp_mat_t *cov, const double a[3], const double b[3])
     return acc;
 }
 
+/* every estimated, observed ionosphere scale within [SSP_IONO_SCALE_MIN, SSP_IONO_SCALE_MAX] to
+ * SSP_PRIOR_Z of its formal sigma (covariance.py _iono_scale_plausible) */
+static int iono_scale_plausible(const ssp_workspace_t *ws, const ssp_settings_t *st)
+{
+    int p;
+    if (!ssp_iono_estimated(st))
+        return 1;
+    for (p = 0; p < ws->n_pass; p++) {
+        int k = 3 + 2 * ws->n_pass + p;
+        double margin;
+        if (ssp_iono_scale_pinned(ws, p))
+            continue;
+        margin = SSP_PRIOR_Z * sqrt(ssp_max(ws->cov[k][k], 0.0));
+        if (ws->x[k] + margin < SSP_IONO_SCALE_MIN || ws->x[k] - margin > SSP_IONO_SCALE_MAX)
+            return 0;
+    }
+    return 1;
+}
+
 /* chi-square test of chi2_test (chi2 with the ionosphere's shape whitened out; Wilson-Hilferty
- * threshold, false alarm 1e-3), horizontal error bound (inflated by the white chi2: the covariance
- * does not carry the shape), weak-geometry flag */
-static void integrity(ssp_workspace_t *ws, const double e[9], double var_e, double var_n)
+ * threshold, false alarm 1e-3) and of each estimated ionosphere scale against its physical range
+ * (one outside fails the test too; so does an exclusion of more than SSP_EXCLUSION_SHARE_MAX of the
+ * observations), horizontal error bound (inflated by the white chi2: the
+ * covariance does not carry the shape), weak-geometry flag */
+static void integrity(ssp_workspace_t *ws, const ssp_settings_t *st, const double e[9], double var_e,
+                      double var_n)
 {
     double cov_en = bilinear(ws->cov, &e[0], &e[3]);
     double half_tr = 0.5 * (var_e + var_n);
@@ -35,6 +57,10 @@ static void integrity(ssp_workspace_t *ws, const double e[9], double var_e, doub
         ws->chi2_threshold = INFINITY;
         inflate = 1.0;
     }
+    if (!iono_scale_plausible(ws, st))
+        flags |= SSP_FLAG_IONO_SCALE | SSP_FLAG_CHI2_FAILED;
+    if (ws->n_excluded > SSP_EXCLUSION_SHARE_MAX * (ws->n_pr + ws->n_rr + ws->n_excluded))
+        flags |= SSP_FLAG_EXCLUSION_UNISOLATED | SSP_FLAG_CHI2_FAILED;
     if (minor <= 0.0 || major > SSP_WEAK_AXIS_RATIO * minor)
         flags |= SSP_FLAG_WEAK_GEOMETRY;
     ws->integrity_flags = flags;
@@ -123,6 +149,6 @@ SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)
     var_u = bilinear(ws->cov, &e[6], &e[6]);
     ws->sigma_h_m = sqrt(ssp_max(var_e + var_n, 0.0));
     ws->sigma_v_m = sqrt(ssp_max(var_u, 0.0));
-    integrity(ws, e, var_e, var_n);
+    integrity(ws, st, e, var_e, var_n);
     return SSP_CONVERGED;
 }

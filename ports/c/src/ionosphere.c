@@ -20,6 +20,14 @@ SSP_API double ssp_iono_scale_prior(const ssp_settings_t *st)
     return st->iono_model == SSP_IONO_KLOBUCHAR ? 1.0 : 0.0;
 }
 
+/* the model's delay's multiplier that sizes the chi-square test's shape process (ionosphere.py
+ * iono_shape_ref): 1 with a broadcast set, SSP_ZERO_SET_SHAPE_REF on the zero set; never the
+ * estimated scale */
+SSP_API double ssp_iono_shape_ref(const ssp_settings_t *st)
+{
+    return st->iono_model == SSP_IONO_KLOBUCHAR ? 1.0 : SSP_ZERO_SET_SHAPE_REF;
+}
+
 SSP_API int ssp_iono_scale_pinned(const ssp_workspace_t *ws, int p)
 {
     return ws->pass_n_pr[p] == 0 || ws->pass_n_rr[p] == 0;

@@ -370,11 +370,13 @@ static void lanes_store_consider(ssp_workspace_t *ws, int p, int b, int v, int e
 
 /* the block's used observations, row by row, in the sums beyond the normal equations that cannot be
  * kept in lanes: the Gauss-Newton sandwich's aux, the consider covariance's clock wander and the
- * chi-square test's shape filter, with stage_residuals' weights */
+ * chi-square test's shape filter (sized by the a-priori delay, ssp_iono_shape_ref, never by the
+ * estimated scale), with stage_residuals' weights */
 static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *aux, int i0, int m, int p, int bi,
-                       int vi, double scale, int iono, int estimate, int with_aux, int wander, int shape)
+                       int vi, int iono, int estimate, int with_aux, int wander, int shape)
 {
     int j;
+    double ref = ssp_iono_shape_ref(st);
     for (j = 0; j < m; j++) {
         int i = i0 + j;
         unsigned f = ws->meas_flags[i];
@@ -389,7 +391,7 @@ static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t 
             if (wander)
                 ssp_consider_clock_observation(ws, st, aux, p, bi, 1, dt, BLK(ws, BLK_W_PR, j), h, vi);
             if (shape)
-                ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_PR, j), var, scale * d, scale * d, 0.0);
+                ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_PR, j), var, ref * d, ref * d, 0.0);
         }
         if ((f & SSP_HAS_DOPP) && !(f & SSP_EXCL_RR)) {
             double var = with_aux || shape ? ssp_rr_variance(ws, st, i) : 0.0;
@@ -400,8 +402,8 @@ static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t 
             if (wander)
                 ssp_consider_clock_observation(ws, st, aux, p, bi, 0, dt, BLK(ws, BLK_W_RR, j), h, vi);
             if (shape)
-                ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_RR, j), var, -scale * d_rate, -scale * d_rate,
-                                      -scale * d);
+                ssp_shape_observation(ws, st, p, dt, BLK(ws, BLK_RES_RR, j), var, -ref * d_rate, -ref * d_rate,
+                                      -ref * d);
         }
     }
 }
@@ -555,7 +557,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                 }
             }
             if (with_aux || c_clock || shape)
-                row_extras(ws, st, aux, i0, m, p, bi, vi, scale, iono, estimate, with_aux, c_clock, shape);
+                row_extras(ws, st, aux, i0, m, p, bi, vi, iono, estimate, with_aux, c_clock, shape);
             i0 += m;
         }
         if (build) {

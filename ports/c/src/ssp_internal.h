@@ -54,6 +54,7 @@ SSP_API int ssp_iono_estimated(const ssp_settings_t *st);
 SSP_API int ssp_iono_modelled(const ssp_settings_t *st);
 /* where each pass's scale starts and what its prior holds it to: 1 with a broadcast set, 0 without */
 SSP_API double ssp_iono_scale_prior(const ssp_settings_t *st);
+SSP_API double ssp_iono_shape_ref(const ssp_settings_t *st);
 /* pass p's scale held at its prior: only code and Doppler together observe it */
 SSP_API int ssp_iono_scale_pinned(const ssp_workspace_t *ws, int p);
 /* out: delay [m], its rate [m/s], its gradient with respect to r [3] */

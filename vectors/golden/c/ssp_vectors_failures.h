@@ -63,7 +63,7 @@
 #define SSP_VEC_FAILURES_CONSIDER_IONO_REL 0.5
 #define SSP_VEC_FAILURES_CONSIDER_CLOCK 0
 #define SSP_VEC_FAILURES_CONSIDER_EPH_M 0.5
-#define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_REL 0.1
+#define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_TC_S 5.0
 
 /* case fail-singular: every row from a motionless satellite (constant segments); expected status singular */

@@ -63,7 +63,7 @@
 #define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_REL 0.5
 #define SSP_VEC_LM_DEFAULT_CONSIDER_CLOCK 0
 #define SSP_VEC_LM_DEFAULT_CONSIDER_EPH_M 0.5
-#define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_SHAPE_REL 0.1
+#define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_SHAPE_TC_S 5.0
 
 /* case lm-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */

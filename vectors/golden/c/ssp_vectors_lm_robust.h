@@ -63,7 +63,7 @@
 #define SSP_VEC_LM_ROBUST_CONSIDER_IONO_REL 0.5
 #define SSP_VEC_LM_ROBUST_CONSIDER_CLOCK 0
 #define SSP_VEC_LM_ROBUST_CONSIDER_EPH_M 0.5
-#define SSP_VEC_LM_ROBUST_CONSIDER_IONO_SHAPE_REL 0.1
+#define SSP_VEC_LM_ROBUST_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_LM_ROBUST_CONSIDER_IONO_SHAPE_TC_S 5.0
 
 /* case lm-robust-outliers: every ninth pseudorange 100 m off; expected status converged */

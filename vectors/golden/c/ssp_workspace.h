@@ -21,7 +21,7 @@
 #define SSP_EPH_DEGREE 10
 #define SSP_EPH_NCOEF 11
 #define SSP_BLOCK_ROWS 8
-#define SSP_BLOCK_COLS 43
+#define SSP_BLOCK_COLS 49
 
 #define SSP_STATE_POS_ECEF_M 0  /* size 3; pass p's clocks at +2p */
 #define SSP_STATE_CLOCK_BIAS_M 3  /* size 1; pass p's clocks at +2p */
@@ -117,6 +117,6 @@ typedef struct {
     double alt_chi2;
 } ssp_workspace_t;
 
-/* sizeof(ssp_workspace_t) == 101248 at the default sizes on an LP64 target */
+/* sizeof(ssp_workspace_t) == 101632 at the default sizes on an LP64 target */
 
 #endif

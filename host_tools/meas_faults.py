@@ -1,0 +1,199 @@
+"""Faults on a receiver's measurement rows, and the sweep that holds the chi-square test to them.
+
+A fault the test cannot see must not move the fix far: over a sweep of fault sizes, each solve
+either fails its test or stays within ``K_SIGMA`` formal horizontal sigma of the same rows' fix
+without the fault (what the fault moved undetected). The kinds are the ones that look most like
+the ionosphere, which the estimated scale and the test's shape process are there to absorb:
+
+- ``rr-step``: a constant range-rate step on the second half of each pass (a frequency step of
+  the receiver's reference: Doppler changed by -step f / c);
+- ``rr-ramp``: a range-rate error growing linearly from 0 to ``size`` over the session;
+- ``pr-step``: a constant pseudorange step on the second half of each pass;
+- ``pr-ramp``: a pseudorange error growing from 0 to ``size`` over the session (code drifting
+  from carrier: the ionosphere's own signature).
+
+``python -m host_tools.meas_faults --seeds 30000-30019`` prints the sweep's table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from firmware_ref.api import Measurements, SspSolver, enu_error
+from firmware_ref.constants import C_MPS
+
+KINDS = ("rr-step", "rr-ramp", "pr-step", "pr-ramp")
+UNITS = {"rr-step": "m/s", "rr-ramp": "m/s", "pr-step": "m", "pr-ramp": "m"}
+# sizes from the smallest a test can hope to see to far past what a receiver would ever report
+SIZES = {"rr-step": (0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 3.76, 10.0),
+         "rr-ramp": (0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 5.0),
+         "pr-step": (0.5, 1.0, 2.0, 5.0, 10.0, 30.0),
+         "pr-ramp": (2.0, 5.0, 10.0, 20.0, 50.0, 100.0)}
+K_SIGMA = 3.0
+
+
+def inject(meas: Measurements, kind: str, size: float) -> Measurements:
+    """``meas`` with fault ``kind`` of ``size`` (m/s on range-rate, m on pseudorange) added."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown fault kind {kind!r}; known: {', '.join(KINDS)}")
+    n = len(meas)
+    t = np.asarray(meas.t_rx_s, float)
+    pid = np.asarray(meas.pass_id)
+    late = np.zeros(n, bool)
+    for p in np.unique(pid):
+        rows = np.flatnonzero(pid == p)
+        late[rows[len(rows) // 2:]] = True
+    ramp = (t - t.min()) / max(t.max() - t.min(), 1e-9)
+    dopp = np.array(meas.dopp_hz, float, copy=True)
+    pr = np.array(meas.pr_m, float, copy=True)
+    f = np.asarray(meas.freq_hz, float)
+    if kind == "rr-step":
+        dopp[late] -= size * f[late] / C_MPS
+    elif kind == "rr-ramp":
+        dopp -= size * ramp * f / C_MPS
+    elif kind == "pr-step":
+        pr[late] += size
+    else:
+        pr += size * ramp
+    return replace(meas, dopp_hz=dopp, pr_m=pr)
+
+
+@dataclass
+class Outcome:
+    """One faulted solve beside the same rows' clean fix."""
+
+    seed: int
+    kind: str
+    size: float
+    passed: bool            # the chi-square test passed
+    moved_h_m: float        # horizontal distance from the clean fix
+    sigma_h_m: float        # the faulted fix's formal horizontal sigma
+    error_h_m: float        # horizontal error against the truth
+    iono_scale: float | None
+
+    @property
+    def undetected_too_far(self) -> bool:
+        """The test passed and the fault moved the fix beyond K_SIGMA formal sigma."""
+        return self.passed and self.moved_h_m > K_SIGMA * self.sigma_h_m
+
+
+def _fix(meas: Measurements, settings: dict):
+    s = SspSolver(**settings)
+    s.load(meas)
+    return s.solve()
+
+
+def sweep(meas: Measurements, truth_ecef, seed: int, kinds=KINDS, sizes=None, settings=None) -> list[Outcome]:
+    """Every kind and size of fault on one session's rows, each solved as the clean rows are."""
+    settings = settings or {}
+    clean = _fix(meas, settings)
+    if clean.ecef_m is None:
+        return []
+    out = []
+    for kind in kinds:
+        for size in (sizes or SIZES)[kind]:
+            sol = _fix(inject(meas, kind, size), settings)
+            if sol.ecef_m is None:
+                # no estimate is no wrong answer: counted as detected
+                out.append(Outcome(seed, kind, size, False, float("nan"), float("nan"), float("nan"), None))
+                continue
+            moved = enu_error(sol.ecef_m, clean.ecef_m)
+            err = enu_error(sol.ecef_m, truth_ecef)
+            scale = sol.clocks[0].iono_scale if sol.clocks else None
+            out.append(Outcome(seed, kind, size, bool(sol.chi2_test_passed), float(np.hypot(moved[0], moved[1])),
+                               float(sol.sigma_h_m), float(np.hypot(err[0], err[1])), scale))
+    return out
+
+
+def table(outcomes: list[Outcome]) -> str:
+    """A Markdown table: per kind and size, how many solves passed the test and how many of those the
+    fault moved beyond K_SIGMA formal sigma, and the largest such move in sigma."""
+    lines = ["| fault | size | solves | test passed | passed, moved > 3 sigma | largest passed move / sigma |",
+             "|---|---:|---:|---:|---:|---:|"]
+    keys = sorted({(o.kind, o.size) for o in outcomes}, key=lambda k: (KINDS.index(k[0]), k[1]))
+    for kind, size in keys:
+        rows = [o for o in outcomes if o.kind == kind and o.size == size]
+        passed = [o for o in rows if o.passed]
+        worst = max((o.moved_h_m / o.sigma_h_m for o in passed), default=float("nan"))
+        lines.append(f"| {kind} | {size:g} {UNITS[kind]} | {len(rows)} | {len(passed)} | "
+                     f"{sum(o.undetected_too_far for o in rows)} | {worst:.2f} |")
+    return "\n".join(lines)
+
+
+def _seeds(text: str) -> range:
+    try:
+        a, _, b = text.partition("-")
+        lo, hi = int(a), int(b or a)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds must be N or N-M, got {text!r}") from None
+    if lo < 0 or hi < lo:
+        raise argparse.ArgumentTypeError(f"seeds must be N or N-M with 0 <= N <= M, got {text!r}")
+    return range(lo, hi + 1)
+
+
+def _commit() -> str:
+    import subprocess
+    from pathlib import Path
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (out.stdout.strip() or "unknown") + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    import datetime
+    import platform
+    from pathlib import Path
+
+    from host_tools.emulator import emulate
+    from host_tools.scenarios import scenario
+    p = argparse.ArgumentParser(prog="python -m host_tools.meas_faults", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--levels", default="typical,active",
+                   help="the truth ionosphere's day levels of iov-outdoor-typical, comma-separated "
+                        "(quiet, typical, active; default typical,active)")
+    p.add_argument("--seeds", type=_seeds, default=range(30000, 30020), help="N-M, inclusive (default 30000-30019)")
+    p.add_argument("--zero-set", action="store_true", help="drop the broadcast set: the solver's zero set")
+    p.add_argument("--out", type=Path, help="write the report here (Markdown) as well as to stdout")
+    a = p.parse_args(argv)
+    levels = [v.strip() for v in a.levels.split(",") if v.strip()]
+    bad = [v for v in levels if v not in ("quiet", "typical", "active")]
+    if bad or not levels:
+        p.error(f"--levels: unknown level {', '.join(bad) or '(none)'}; known: quiet, typical, active")
+    if a.out is not None and not a.out.parent.is_dir():
+        p.error(f"--out: no such directory {a.out.parent}")
+    argv_text = " ".join(argv if argv is not None else sys.argv[1:])
+    parts = [f"# The chi-square test against measurement faults\n\nGenerated by `python -m host_tools.meas_faults "
+             f"{argv_text}` on {datetime.date.today().isoformat()}, commit {_commit()}, {platform.machine()} "
+             f"{platform.python_implementation()} {platform.python_version()}. Per fault kind and size: the "
+             f"solves, those whose test passed, and of those the ones the fault moved beyond {K_SIGMA:g} formal "
+             "horizontal sigma from the same rows' clean fix (what it moved undetected), with the largest "
+             "such move. Kinds: host_tools/meas_faults.py.\n"]
+    for level in levels:
+        sc = scenario("iov-outdoor-typical")
+        sc = replace(sc, errors=replace(sc.errors, iono_level=level))
+        outcomes = []
+        for k, seed in enumerate(a.seeds):
+            ses = emulate(sc, seed)
+            meas = replace(ses.meas, iono_klobuchar=None) if a.zero_set else ses.meas
+            outcomes += sweep(meas, ses.user_ecef, seed)
+            print(f"{level}: seed {seed} ({k + 1} of {len(a.seeds)})", file=sys.stderr)
+        parts.append(f"## iov-outdoor-typical, {level} day{', zero set' if a.zero_set else ''}, seeds "
+                     f"{a.seeds.start}-{a.seeds.stop - 1}, default settings\n\n{table(outcomes)}\n")
+    text = "\n".join(parts)
+    print(text)
+    if a.out is not None:
+        a.out.write_text(text, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
