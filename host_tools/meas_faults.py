@@ -118,9 +118,9 @@ def table(outcomes: list[Outcome]) -> str:
     for kind, size in keys:
         rows = [o for o in outcomes if o.kind == kind and o.size == size]
         passed = [o for o in rows if o.passed]
-        worst = max((o.moved_h_m / o.sigma_h_m for o in passed), default=float("nan"))
+        worst = f"{max(o.moved_h_m / o.sigma_h_m for o in passed):.2f}" if passed else "-"
         lines.append(f"| {kind} | {size:g} {UNITS[kind]} | {len(rows)} | {len(passed)} | "
-                     f"{sum(o.undetected_too_far for o in rows)} | {worst:.2f} |")
+                     f"{sum(o.undetected_too_far for o in rows)} | {worst} |")
     return "\n".join(lines)
 
 
