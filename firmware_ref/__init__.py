@@ -61,3 +61,16 @@ def cache_base() -> Path:
 
 
 numba.config.CACHE_DIR = _kernel_cache_dir()
+
+
+def compile_note(non_default_sizes: bool = False) -> str | None:
+    """What a command says on stderr before its first solve when the kernels are not yet in numba's
+    cache for this machine and these sources (None when they are): the compilation takes minutes,
+    and a command that says nothing for that long looks hung. A workspace of other sizes (--n-max,
+    --k-max) is compiled once more (its types differ), which the cache's files do not show."""
+    cached = any(Path(numba.config.CACHE_DIR).glob("*/solver.solve_cold-*.nbi"))
+    if cached and not non_default_sizes:
+        return None
+    what = ("compiling the solver's kernels for this machine" if not cached
+            else "compiling the solver's kernels for these workspace sizes, unless done before")
+    return f"{what} (once: about 2 minutes on two cores; cached in {numba.config.CACHE_DIR})"

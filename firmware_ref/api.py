@@ -5,7 +5,9 @@ layer raises ``InputError`` with a message that names the offending row and fiel
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,7 +16,13 @@ from . import sizes, solver
 from . import workspace as wsp
 from .constants import C_MPS, FREQ_X1_HZ
 from .ephemeris import Ephemeris, EphemerisError, fit_rows
-from .kernels.covariance import FLAG_CHI2_FAILED, FLAG_EXCLUSION_UNISOLATED, FLAG_IONO_SCALE, FLAG_WEAK_GEOMETRY
+from .kernels.covariance import (
+    FLAG_CHI2_FAILED,
+    FLAG_EXCLUSION_UNISOLATED,
+    FLAG_IONO_SCALE,
+    FLAG_WEAK_GEOMETRY,
+    FLAG_WEIGHTS_LOOSE,
+)
 from .kernels.ephemeris import SPAN_TOLERANCE
 from .kernels.geometry import ecef_from_geodetic, enu_basis, geodetic_from_ecef
 from .settings import IONO_KEYS, SettingsError, klobuchar_settings, make_settings, validate
@@ -78,32 +86,65 @@ class Measurements:
     def from_columns(cls, t_rx_s, sv, sat_pos_m=None, sat_vel_mps=None, pr_m=None, dopp_hz=None,
                      pass_id=None, cn0_dbhz=None, freq_hz=None, row_labels=None, ephemeris=None,
                      epoch_utc=None, iono_klobuchar=None, clk_adj_ms=None) -> Measurements:
-        """Build from array-likes; absent optional columns become NaN / pass 0 / X1."""
-        t = np.asarray(t_rx_s, dtype=float)
+        """Build from array-likes; absent optional columns become NaN / pass 0 / X1. The columns are
+        checked by the rules load() applies (numbers of the right shape, integral sv and pass_id,
+        finite where a value is required): InputError names the first column and row that breaks
+        one, before anything is converted (1.7 is no satellite number, a string no time)."""
+        t = np.asarray(t_rx_s)
+        if t.ndim != 1:
+            raise InputError(f"column 't_rx_s': must be one-dimensional, got shape {t.shape}")
         n = t.shape[0]
 
-        def col(v, fill):
-            return np.full(n, fill, dtype=float) if v is None else np.asarray(v, dtype=float)
+        def raw(v, fill):
+            return np.full(n, fill) if v is None else np.asarray(v)
 
-        def states(v):
-            return None if v is None else np.asarray(v, dtype=float).reshape(n, 3)
+        given = cls(t_rx_s=t, sv=np.asarray(sv), pass_id=raw(pass_id, 0),
+                    sat_pos_m=None if sat_pos_m is None else np.asarray(sat_pos_m),
+                    sat_vel_mps=None if sat_vel_mps is None else np.asarray(sat_vel_mps),
+                    pr_m=raw(pr_m, np.nan), dopp_hz=raw(dopp_hz, np.nan), cn0_dbhz=raw(cn0_dbhz, np.nan),
+                    freq_hz=raw(freq_hz, FREQ_X1_HZ), row_labels=row_labels, ephemeris=ephemeris,
+                    epoch_utc=epoch_utc, clk_adj_ms=None if clk_adj_ms is None else np.asarray(clk_adj_ms))
+        if (sat_pos_m is None) != (sat_vel_mps is None):
+            raise InputError("sat_pos_m and sat_vel_mps come together (or neither: an ephemeris table)")
+        _check_columns(given)
+
+        def real(a):
+            return np.asarray(a, dtype=float)
 
         return cls(
-            t_rx_s=t,
-            sv=np.asarray(sv, dtype=np.int64),
-            pass_id=np.zeros(n, np.int64) if pass_id is None else np.asarray(pass_id, np.int64),
-            sat_pos_m=states(sat_pos_m),
-            sat_vel_mps=states(sat_vel_mps),
-            pr_m=col(pr_m, np.nan),
-            dopp_hz=col(dopp_hz, np.nan),
-            cn0_dbhz=col(cn0_dbhz, np.nan),
-            freq_hz=col(freq_hz, FREQ_X1_HZ),
+            t_rx_s=real(t),
+            sv=np.asarray(given.sv, dtype=np.int64),
+            pass_id=np.asarray(given.pass_id, dtype=np.int64),
+            sat_pos_m=None if sat_pos_m is None else real(given.sat_pos_m),
+            sat_vel_mps=None if sat_vel_mps is None else real(given.sat_vel_mps),
+            pr_m=real(given.pr_m),
+            dopp_hz=real(given.dopp_hz),
+            cn0_dbhz=real(given.cn0_dbhz),
+            freq_hz=real(given.freq_hz),
             row_labels=row_labels,
             ephemeris=ephemeris,
             epoch_utc=epoch_utc,
-            iono_klobuchar=None if iono_klobuchar is None else tuple(float(v) for v in iono_klobuchar),
-            clk_adj_ms=None if clk_adj_ms is None else np.asarray(clk_adj_ms, dtype=float),
+            iono_klobuchar=None if iono_klobuchar is None else klobuchar_values(iono_klobuchar),
+            clk_adj_ms=None if clk_adj_ms is None else real(given.clk_adj_ms),
         )
+
+
+def klobuchar_values(values) -> tuple[float, ...]:
+    """A broadcast Klobuchar set as the log and the API carry it: nine finite numbers (alpha0-3
+    [s, s/sc, ...], beta0-3 [s, s/sc, ...], receiver time 0's GPS second of day); InputError
+    otherwise."""
+    what = "iono_klobuchar must be nine numbers (alpha0-3, beta0-3, tod0_s)"
+    try:
+        out = tuple(values)
+    except TypeError:
+        raise InputError(f"{what}, got {values!r:.80}") from None
+    if len(out) != 9:
+        raise InputError(f"{what}, got {len(out)}")
+    for k, v in enumerate(out):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(v):
+            raise InputError(f"{what}: value {k + 1} is {v!r:.40}")
+    return tuple(float(v) for v in out)
 
 
 @dataclass
@@ -152,6 +193,9 @@ class Solution:
     # fault exclusion stayed within covariance.EXCLUSION_SHARE_MAX (10 %) of the observations; False
     # fails the chi-square test too: a fault the exclusion did not isolate
     exclusion_isolated: bool | None = None
+    # the white chi2 below its lower 1e-3 quantile: the sigmas are far wider than the residuals (a
+    # C/N0 reported far too low, fixed sigmas far too wide, or exact rows), and no test can fail then
+    weights_loose: bool | None = None
     horizontal_error_bound_m: float | None = None
     # whether the bound's covariance carries the receiver clock's wander within each pass
     # (consider_clock, the oscillator stated); without it a wandering clock can take the error past
@@ -200,7 +244,7 @@ class Solution:
             "integrity": {"chi2_test": f(self.chi2_test), "chi2_threshold": f(self.chi2_threshold),
                           "chi2_test_passed": self.chi2_test_passed,
                           "iono_scale_plausible": self.iono_scale_plausible,
-                          "exclusion_isolated": self.exclusion_isolated,
+                          "exclusion_isolated": self.exclusion_isolated, "weights_loose": self.weights_loose,
                           "horizontal_error_bound_m": f(self.horizontal_error_bound_m),
                           "bound_covers_clock": self.bound_covers_clock,
                           "weak_geometry": self.weak_geometry, "init_rejected": self.init_rejected,
@@ -227,8 +271,33 @@ def enu_error(est_ecef, truth_ecef) -> np.ndarray:
     return e @ (np.asarray(est_ecef, float) - np.asarray(truth_ecef, float))
 
 
+_AFTER_ROW_FIT = ("the rows were loaded with per-row satellite states (a log v1 file): solve() refits their "
+                  "table and would drop what is pushed after load(); load every row at once, or reset() first")
+
+
+class SolverBusyError(RuntimeError):
+    """An SspSolver called from a second thread while one of its calls runs."""
+
+
+def _exclusive(method):
+    """One thread at a time in a solver: its workspace is its whole state, and two solves in it at
+    once corrupt each other (measured: 10 of 20 came back TOO_FEW_MEASUREMENTS, no error). The
+    same thread may re-enter (solve's refits call load)."""
+    @functools.wraps(method)
+    def run(self, *args, **kwargs):
+        if not self._busy.acquire(blocking=False):
+            raise SolverBusyError(f"SspSolver.{method.__name__}: this solver is in use by another thread "
+                                  "(one solver per thread: its workspace is its state)")
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._busy.release()
+    return run
+
+
 class SspSolver:
-    """Owns one workspace (allocated here, once) and one settings record.
+    """Owns one workspace (allocated here, once) and one settings record. Not shared between
+    threads: a call while another thread's call runs raises SolverBusyError.
 
     >>> solver = SspSolver(solver=SOLVER_LM)       # settings by keyword, see settings.DEFAULTS
     >>> solver.load(measurements)                  # raises InputError naming a bad row or segment
@@ -262,6 +331,7 @@ class SspSolver:
         self._row_fit: Measurements | None = None   # rows whose table is fitted from their states
         self.ephemeris: Ephemeris | None = None     # the table load() put into the workspace
         self.last_refusal = ""    # why push() refused its last row ("" when it did not)
+        self._busy = threading.RLock()
 
     @property
     def workspace_bytes(self) -> int:
@@ -285,6 +355,7 @@ class SspSolver:
     def max_segments(self) -> int:
         return int(self.ws.eph_t0_s.shape[0])
 
+    @_exclusive
     def reset(self) -> None:
         """Empty the measurement buffer and the ephemeris table, and forget the pass ids."""
         solver.buffer_reset(self.ws)
@@ -292,11 +363,15 @@ class SspSolver:
         self._row_fit = None
         self.ephemeris = None
 
+    @_exclusive
     def push_segment(self, sv: int, t0_s: float, t1_s: float, coef) -> Status:
         """Add one ephemeris segment (coef: 3 x EPH_NCOEF), or replace the held one of the same
         satellite and span; returns the table's status, never raises (``last_refusal`` says why it
         refused)."""
         self.last_refusal = ""
+        if self._row_fit is not None:
+            self.last_refusal = _AFTER_ROW_FIT
+            return Status.INVALID_INPUT
         try:
             sv_, t0, t1 = _integer("sv", sv), _number("t0_s", t0_s), _number("t1_s", t1_s)
             c = np.asarray(coef, dtype=float)
@@ -332,6 +407,7 @@ class SspSolver:
                     f"{solver.SAT_SPEED_MAX_MPS:g} m/s: not a satellite")
         return f"{where}: {MESSAGES[Status(code)]}"
 
+    @_exclusive
     def push(self, t_rx_s: float, sv: int, pass_id: int, pr_m: float, dopp_hz: float, cn0_dbhz: float,
              freq_hz: float) -> Status:
         """Append one row (NaN for a missing observable); returns the buffer's status, never raises:
@@ -339,9 +415,14 @@ class SspSolver:
         the satellite must cover the time tag (NO_EPHEMERIS otherwise).
 
         Pass ids (any integers) get state slots in order of first appearance; one more than
-        K_MAX + 1 distinct ids is PASS_OUT_OF_RANGE. A refused row changes nothing.
+        K_MAX + 1 distinct ids is PASS_OUT_OF_RANGE. A refused row changes nothing. After a load()
+        of rows with per-row satellite states (whose table solve() refits from the rows it loaded),
+        a row is refused (INVALID_INPUT): the refit would drop it.
         """
         self.last_refusal = ""
+        if self._row_fit is not None:
+            self.last_refusal = _AFTER_ROW_FIT
+            return Status.INVALID_INPUT
         try:
             row = _row_values(t_rx_s, sv, pass_id, pr_m, dopp_hz, cn0_dbhz, freq_hz)
         except _RowError as exc:
@@ -383,6 +464,7 @@ class SspSolver:
                     f"{sizes.MAX_CARRIERS} (held: {held} Hz)")
         return MESSAGES[Status(code)]
 
+    @_exclusive
     def load(self, meas: Measurements, receiver_ecef=None) -> None:
         """Put the ephemeris and every row into the workspace, or raise InputError naming the first
         bad segment or row and field. Every column is checked (length, shape, type, finiteness)
@@ -435,6 +517,31 @@ class SspSolver:
         self._row_fit = meas if meas.ephemeris is None else None
         self.ephemeris = eph
 
+    def undetermined_passes(self) -> list[tuple[int, int, float]]:
+        """(pass id, observations, seconds) of each pass the pass rule refuses (status
+        PASS_UNDETERMINED): fewer observations than its clock unknowns + PASS_MIN_EXTRA_OBS, or one
+        satellite over less than pass_min_span_s. The kernel's rule (prepare.prepare), read off the
+        rows held, for a message that names the pass."""
+        from .kernels.prepare import PASS_MIN_EXTRA_OBS
+        v = self._out
+        n = int(v.n_meas[0])
+        slots = self.ws.meas_pass[:n]
+        flags = self.ws.meas_flags[:n]
+        out = []
+        for p, pid in enumerate(self._pass_ids):
+            rows = np.flatnonzero(slots == p)
+            if rows.size == 0:
+                continue
+            n_pr = int(np.count_nonzero(flags[rows] & wsp.HAS_PR))
+            n_obs = n_pr + int(np.count_nonzero(flags[rows] & wsp.HAS_DOPP))
+            unknowns = 2 - (n_pr == 0)
+            t = self.ws.meas_t_s[rows]
+            svs = np.unique(self.ws.eph_sv[self.ws.meas_seg[rows]])   # a row stores its segment
+            span = float(t.max() - t.min()) if svs.size == 1 else math.inf
+            if n_obs < unknowns + PASS_MIN_EXTRA_OBS or span < float(self.st["pass_min_span_s"]):
+                out.append((pid, n_obs, span))
+        return out
+
     def clock_adjust(self, pass_id: int, adj_ms: float) -> bool:
         """The receiver's accumulated clock adjustment for pass ``pass_id`` (whole milliseconds, as
         the log's clk_adj_ms) into the pass table; False when no row of that pass is held yet."""
@@ -459,14 +566,19 @@ class SspSolver:
                 i = int(rows[np.flatnonzero(~same)[0]])
                 where = meas.row_labels[i] if meas.row_labels else f"row {i}"
                 self.reset()
-                raise InputError(f"{where}: clk_adj_ms {adj[i]!r} differs from its pass's first row's {first!r}: "
+                raise InputError(f"{where}: clk_adj_ms {float(adj[i])!r} differs from its pass's first row's "
+                                 f"{float(first)!r}: "
                                  "a receiver adjusts its clock between passes (clock segments), not within one")
             if not math.isnan(first):
                 self._set_clock_adjust(k, first)
 
     def _load_ephemeris(self, eph: Ephemeris) -> None:
         if len(eph) > self.max_segments:
-            raise InputError(f"{len(eph)} ephemeris segments exceed the table (MAX_SEGMENTS = {self.max_segments})")
+            span = float(np.max(eph.t1_s) - np.min(eph.t0_s)) if len(eph) else 0.0
+            hint = (f"; the rows span {span:.4g} s ({span / 86400.0:.3g} days): are the time tags in seconds?"
+                    if span > 86400.0 else f"; the rows span {span:.4g} s")
+            raise InputError(f"{len(eph)} ephemeris segments exceed the table (MAX_SEGMENTS = {self.max_segments})"
+                             + hint)
         bad, code = solver.eph_push_table(self.ws, np.ascontiguousarray(eph.sv, np.int64),
                                           np.ascontiguousarray(eph.t0_s, float), np.ascontiguousarray(eph.t1_s, float),
                                           np.ascontiguousarray(eph.coef, float))
@@ -475,6 +587,7 @@ class SspSolver:
             self.reset()
             raise InputError(f"ephemeris segment {bad}: {reason}")
 
+    @_exclusive
     def solve(self, init_ecef=None) -> Solution:
         """Solve from ``init_ecef`` (ECEF metres) or, when None, from the cold-start candidates."""
         v = self._out
@@ -505,10 +618,11 @@ class SspSolver:
         constructor's (with ignore_broadcast_iono, explicit iono_* settings, or no set)."""
         values = self._base_iono
         if iono_klobuchar is not None and not self._own_iono:
+            k = klobuchar_values(iono_klobuchar)
             try:
-                values = klobuchar_settings(iono_klobuchar[:4], iono_klobuchar[4:8], iono_klobuchar[8])
+                values = klobuchar_settings(k[:4], k[4:8], k[8])
                 validate(values)
-            except (SettingsError, IndexError) as exc:
+            except SettingsError as exc:
                 raise InputError(f"the measurements' broadcast ionosphere (iono_klobuchar): {exc}") from None
         for k, v in values.items():
             self.st[k] = v
@@ -588,6 +702,7 @@ class SspSolver:
             chi2_test_passed=not (integrity & FLAG_CHI2_FAILED) if ok else None,
             iono_scale_plausible=not (integrity & FLAG_IONO_SCALE) if ok else None,
             exclusion_isolated=not (integrity & FLAG_EXCLUSION_UNISOLATED) if ok else None,
+            weights_loose=bool(integrity & FLAG_WEIGHTS_LOOSE) if ok else None,
             horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
             bound_covers_clock=bool(self.st["consider_clock"]) if ok else None,
             weak_geometry=bool(integrity & FLAG_WEAK_GEOMETRY) if ok else None,
@@ -640,7 +755,10 @@ def row_problem(row: dict, st) -> str:
     for name, v in (("pr_m", pr), ("dopp_hz", dopp)):
         if math.isinf(v):
             return f"{name} is not finite ({v!r})"
-    if not math.isnan(cn0) and not (0.0 <= cn0 <= solver.CN0_MAX_DBHZ):
+    if not math.isnan(cn0) and not (float(st.cn0_min_dbhz) <= cn0 <= solver.CN0_MAX_DBHZ):
+        if 0.0 <= cn0 < float(st.cn0_min_dbhz):
+            return (f"cn0_dbhz {cn0!r} is below the tracking threshold {float(st.cn0_min_dbhz):g} dB-Hz "
+                    "(setting cn0_min_dbhz; a C/N0 not reported is empty / NaN, never 0)")
         return f"cn0_dbhz {cn0!r} outside [0, {solver.CN0_MAX_DBHZ:g}] dB-Hz"
     f = row["freq_hz"]
     if not float(st.freq_min_hz) <= f <= float(st.freq_max_hz):

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sizes
+from . import compile_note, sizes
 from . import workspace as wsp
 from .api import InputError, SspSolver, enu_error, lla_to_ecef
-from .cli_args import parse_args
+from .cli_args import guarded, parse_args
 from .kernels.covariance import EXCLUSION_SHARE_MAX, IONO_SCALE_MAX
 from .kernels.ionosphere import iono_estimated
-from .measlog import LogError, read_log
-from .settings import DEFAULTS, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
+from .measlog import LogError, epoch_datetime, read_log, read_truth
+from .settings import DEFAULTS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
 from .status import Status
 
 EPILOG = """\
@@ -95,6 +95,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sigma-rr", type=float, metavar="MPS",
                    help=f"fixed range-rate sigma for every row (default: from C/N0, else "
                         f"{DEFAULTS['sigma_rr_mps']} m/s)")
+    p.add_argument("--short-pass", choices=("refuse", "pin"), default="refuse",
+                   help="a pass too short or too sparse to determine its own clock: refuse the solve (default; "
+                        "the report names the pass) or pin that pass's drift and solve")
+    p.add_argument("--cn0-min", type=float, metavar="DBHZ",
+                   help=f"tracking threshold: a row whose C/N0 is below it is unusable input, named by line "
+                        f"(default {DEFAULTS['cn0_min_dbhz']:g} dB-Hz; a C/N0 not reported is an empty field)")
     p.add_argument("--no-tropo", action="store_true", help="no troposphere model (pre-corrected data)")
     p.add_argument("--no-iono", action="store_true",
                    help="ignore the log's broadcast ionosphere ('# iono_klobuchar:' line; applied by default)")
@@ -119,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"iteration cap per start (1..{sizes.MAX_ITER}, default {DEFAULTS['max_iter']})")
     p.add_argument("--plot", type=Path, metavar="OUT.png",
                    help="also draw the fix with its error ellipses on the local east/north plane (about the "
-                        "truth when LOG.truth.json exists) and the residuals over the pass")
+                        "truth when LOG.truth.json exists) and the residuals over the pass (.png, .pdf or .svg; "
+                        "no suffix: .png), into an existing directory")
     p.add_argument("--footprint", action="store_true",
                    help="print the workspace footprint (every buffer, and the formula in bytes per row and "
                         "per segment) for --n-max, --k-max and exit")
@@ -157,6 +164,10 @@ def _settings_from(args) -> dict:
         if not args.clock_q:
             raise InputError("--clock-prior needs --clock-q WHITE,RW: the link's covariance is the oscillator's")
         s["clock_prior"] = 1
+    if args.short_pass == "pin":
+        s["short_pass"] = SHORT_PASS_PIN_DRIFT
+    if args.cn0_min is not None:
+        s["cn0_min_dbhz"] = args.cn0_min
     if args.sigma_pr is not None or args.sigma_rr is not None:
         s["weight_mode"] = WEIGHT_FIXED
         if args.sigma_pr is not None:
@@ -166,14 +177,22 @@ def _settings_from(args) -> dict:
     return s
 
 
-def _truth_for(log: Path) -> dict | None:
-    path = log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
-    if path is None or not path.exists():
-        return None
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def _plot_path(path: Path) -> Path:
+    """--plot's file, checked before the solve: a known format (no suffix: .png), in a writable
+    directory."""
+    if path.suffix == "":
+        path = path.with_suffix(".png")
+    if path.suffix.lower() not in PLOT_FORMATS:
+        raise InputError(f"--plot {path}: unknown format {path.suffix!r}; known: {', '.join(PLOT_FORMATS)}")
+    parent = path.parent
+    if not parent.is_dir():
+        raise InputError(f"--plot {path}: no such directory {parent}")
+    if not os.access(parent, os.W_OK) or path.is_dir() or (path.exists() and not os.access(path, os.W_OK)):
+        raise InputError(f"--plot {path}: not writable")
+    return path
 
 
 def _iono_note(meas, solver, sol, args) -> str:
@@ -195,7 +214,8 @@ def _iono_note(meas, solver, sol, args) -> str:
     return pairs + "not modelled (the log carries no broadcast set)"
 
 
-def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
+def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str,
+            undetermined: list[tuple[int, int, float]] = ()) -> str:
     out = [f"ssp-solve: {log}: {sol.n_used} rows ({sol.n_pr} pseudoranges, {sol.n_rr} Dopplers), "
            f"{len(sol.clocks)} pass(es)"]
     if ephemeris is not None:
@@ -210,6 +230,10 @@ def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
         out.append("init        rejected: its fit failed the chi-square test and the cold start found a "
                    "better one (this is the cold start's)")
     if not sol.status.has_estimate:
+        for pid, n_obs, span in undetermined:
+            span_text = "several satellites" if span == float("inf") else f"{span:g} s"
+            out.append(f"pass        {pid}: {n_obs} observations over {span_text} cannot determine its clock "
+                       "(drop it, merge it with its neighbour, or --short-pass pin to hold its drift)")
         return "\n".join(out)
     lat, lon, h = sol.lla
     out.append(f"position    lat {lat:.7f}, lon {lon:.7f}, h {h:.2f} m   "
@@ -234,6 +258,10 @@ def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str) -> str:
         out.append(f"            the test FAILED on the ionosphere scale ({scales}): outside its physical range "
                    f"0-{IONO_SCALE_MAX:g} of the model (rows already corrected for the ionosphere: "
                    "--no-iono-estimate)")
+    if sol.weights_loose:
+        out.append(f"            the weights do not describe the data: chi2 {sol.chi2:.3g} on {sol.dof} degrees of "
+                   "freedom, far below them (C/N0 reported too low, --sigma-pr/--sigma-rr too wide, or exact rows): "
+                   "no test can fail on such weights")
     if sol.exclusion_isolated is False:
         out.append(f"            the test FAILED on the exclusion: {sol.n_rejected} observations excluded, more than "
                    f"{EXCLUSION_SHARE_MAX:.0%} (a fault the exclusion did not isolate)")
@@ -250,15 +278,19 @@ def _usable(sol) -> bool:
 
 def gga_sentence(sol, epoch_utc: str, t_rx_s: float, n_sv: int, valid: bool) -> str:
     """NMEA 0183 GGA for the fix at epoch_utc + t_rx_s (the last row's time), talker GN."""
-    from datetime import datetime, timedelta
+    from datetime import timedelta
 
-    when = datetime.fromisoformat(epoch_utc.replace("Z", "+00:00")) + timedelta(seconds=t_rx_s)
+    try:
+        when = epoch_datetime(epoch_utc) + timedelta(seconds=t_rx_s)
+    except OverflowError:
+        raise ValueError(f"epoch_utc {epoch_utc} + {t_rx_s:g} s is beyond the calendar (year 9999)") from None
     lat, lon, h = sol.lla
 
     def dm(deg, width):
-        a = abs(deg)
-        d = int(a)
-        return f"{d:0{width}d}{(a - d) * 60.0:08.5f}"
+        # minutes rounded to GGA's five decimals first: 59.999996 is the next whole degree, not 60.00000
+        units = round(abs(deg) * 60.0 * 1e5)
+        d, m = divmod(units, 60 * 100000)
+        return f"{d:0{width}d}{m // 100000:02d}.{m % 100000:05d}"
 
     body = (f"GNGGA,{when:%H%M%S}.{when.microsecond // 10000:02d},{dm(lat, 2)},{'N' if lat >= 0 else 'S'},"
             f"{dm(lon, 3)},{'E' if lon >= 0 else 'W'},{1 if valid else 0},{min(n_sv, 99):02d},,{h:.1f},M,0.0,M,,")
@@ -300,6 +332,7 @@ def _print(text: str) -> None:
         os.dup2(devnull, sys.stdout.fileno())
 
 
+@guarded("ssp-solve")
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
     try:
@@ -318,10 +351,15 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
+        plot_path = _plot_path(args.plot) if args.plot is not None else None
         init = _parse_init(args.init) if args.init else None
         settings = _settings_from(args)
+        note = compile_note(args.n_max != sizes.N_MAX or args.k_max != sizes.K_MAX)
+        if note:
+            print(f"ssp-solve: {note}", file=sys.stderr, flush=True)
         solver = SspSolver(args.n_max, args.k_max, args.max_segments, ignore_broadcast_iono=args.no_iono, **settings)
         meas = read_log(args.log, max_rows=solver.n_max, max_passes=solver.k_max + 1)
+        truth = read_truth(args.log)
         solver.load(meas)
         sol = solver.solve(init)
     except (LogError, InputError, SettingsError) as exc:
@@ -333,7 +371,12 @@ def main(argv: list[str] | None = None) -> int:
                    else f"{sol.status.name.lower()} gives no estimate")
             print(f"ssp-solve: error: no GGA sentence: {why}", file=sys.stderr)
             return 2
-        _print(gga_sentence(sol, meas.epoch_utc, float(meas.t_rx_s[-1]), len(set(meas.sv.tolist())), _usable(sol)))
+        try:
+            gga = gga_sentence(sol, meas.epoch_utc, float(meas.t_rx_s[-1]), len(set(meas.sv.tolist())), _usable(sol))
+        except ValueError as exc:
+            print(f"ssp-solve: error: no GGA sentence: {exc}", file=sys.stderr)
+            return 2
+        _print(gga)
     elif args.csv:
         _print(_csv_lines(args.log, sol))
     elif args.json:
@@ -345,16 +388,20 @@ def main(argv: list[str] | None = None) -> int:
         aid = (f"height aid  {settings['height_aid_m']:g} m +- {settings['height_aid_sigma_m']:g} m (used)\n"
                if settings.get("use_height_aid") else "")
         iono = _iono_note(meas, solver, sol, args)
-        _print(aid + _report(args.log, sol, _truth_for(args.log), solver.ephemeris, iono))
+        undetermined = solver.undetermined_passes() if sol.status == Status.PASS_UNDETERMINED else []
+        _print(aid + _report(args.log, sol, truth, solver.ephemeris, iono, undetermined))
     if args.plot is not None:
         if not sol.status.has_estimate:
             print(f"ssp-solve: no plot: {sol.status.name.lower()} gives no estimate", file=sys.stderr)
         else:
             from .plot import solution_plot
-            truth = _truth_for(args.log)
-            solution_plot(sol, solver.residuals(), args.plot, str(args.log),
-                          None if truth is None else truth["ecef_m"])
-            print(f"ssp-solve: wrote {args.plot}", file=sys.stderr)
+            try:
+                solution_plot(sol, solver.residuals(), plot_path, str(args.log),
+                              None if truth is None else truth["ecef_m"])
+            except OSError as exc:
+                print(f"ssp-solve: error: --plot {plot_path}: {exc.strerror or exc}", file=sys.stderr)
+                return 2
+            print(f"ssp-solve: wrote {plot_path}", file=sys.stderr)
     return 0 if _usable(sol) else 1
 
 

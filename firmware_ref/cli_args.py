@@ -10,9 +10,60 @@ not be typed the way users type them. ``parse_args`` joins such a value to the o
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
+import os
 import re
 import sys
+import traceback
+
+# every tool's exit codes (docs/exit-codes.md): a verdict is never a crash's code
+EXIT_OK = 0          # the job done: a usable fix, budgets met, every case matches
+EXIT_VERDICT = 1     # a verdict: a fix without a usable estimate or a failed test, a budget exceeded,
+                     # a mismatch, no answer on the bus
+EXIT_UNUSABLE = 2    # unusable input: a file, frame, setting or option named in one line on stderr
+EXIT_INTERNAL = 3    # a bug: an exception the tool did not expect (SSP_TRACEBACK=1 prints where)
+
+
+class UnreadableFile(ValueError):
+    """A file a tool was given that cannot be read as text (the message names it and why)."""
+
+
+def read_text(path, what: str) -> str:
+    """The UTF-8 text of ``path``, a ``what`` ('budget file', 'results file'); UnreadableFile naming
+    the path when it is missing, a directory, unreadable or not UTF-8 (every tool's one-line error)."""
+    from pathlib import Path
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UnreadableFile(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise UnreadableFile(f"{path}: is a directory, not a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise UnreadableFile(f"{path}: the {what} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise UnreadableFile(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+
+
+def guarded(prog: str):
+    """A tool's main(argv) whose unexpected exception exits EXIT_INTERNAL with one line on stderr
+    (Python's own exit for an uncaught exception is 1, a verdict's code)."""
+    def wrap(main):
+        @functools.wraps(main)
+        def run(argv: list[str] | None = None) -> int:
+            try:
+                return main(argv)
+            except KeyboardInterrupt:
+                return 130
+            except Exception as exc:   # noqa: BLE001 -- the point: no bug leaves as a verdict's code
+                print(f"{prog}: internal error (a bug, not your input): {type(exc).__name__}: {exc} "
+                      "(SSP_TRACEBACK=1 prints where)", file=sys.stderr)
+                if os.environ.get("SSP_TRACEBACK"):
+                    traceback.print_exc()
+                return EXIT_INTERNAL
+        return run
+    return wrap
 
 # a comma-separated list of numbers whose first item is negative: -33.9,18.4,10  -20,5
 _NEGATIVE_LIST = re.compile(r"-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)+")

@@ -95,12 +95,26 @@ def _lines(path: Path):
             raise LogError(f"{path}: cannot read: {exc.strerror}") from None
 
 
-def parse_epoch_utc(text: str, where: str) -> str:
-    """An ISO 8601 UTC instant (ending in Z or +00:00), returned as written; LogError otherwise."""
+def epoch_datetime(text: str):
+    """The datetime of an ISO 8601 instant as the log writes it; a leap second (23:59:60) is the
+    instant after 23:59:59 (the log's time tags count SI seconds from it). ValueError if none."""
+    import re
     from datetime import datetime, timedelta
 
+    leap = re.match(r"^(.*T\d\d:\d\d:)60(\.\d+)?(Z|[+-]\d\d:\d\d)?$", text)
+    if leap:
+        head, frac, zone = leap.group(1), leap.group(2) or "", leap.group(3) or ""
+        return datetime.fromisoformat((head + "59" + frac + zone).replace("Z", "+00:00")) + timedelta(seconds=1)
+    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+
+
+def parse_epoch_utc(text: str, where: str) -> str:
+    """An ISO 8601 UTC instant (ending in Z or +00:00; a leap second's 23:59:60 too), returned as
+    written; LogError otherwise."""
+    from datetime import timedelta
+
     try:
-        when = datetime.fromisoformat(text.replace("Z", "+00:00"))
+        when = epoch_datetime(text)
     except ValueError:
         raise LogError(f"{where}: {EPOCH_KEY} {text!r} is not an ISO 8601 time (2008-09-20T12:25:40Z)") from None
     if when.utcoffset() != timedelta(0):
@@ -142,13 +156,23 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
     prev_t = -math.inf
     epoch_utc = None
     iono = None
+    seen: dict[str, int] = {}   # header key -> its line
     for lineno, line in _lines(path):
         if line.lstrip().startswith("#"):
             key, _, value = line.lstrip()[1:].partition(":")
-            if key.strip() == EPOCH_KEY:
-                epoch_utc = parse_epoch_utc(value.strip(), f"{path}:{lineno}")
-            elif key.strip() == IONO_KEY:
-                iono = parse_iono_klobuchar(value.strip(), f"{path}:{lineno}")
+            key = key.strip()
+            if key in (EPOCH_KEY, IONO_KEY):
+                parsed = (parse_epoch_utc if key == EPOCH_KEY else parse_iono_klobuchar)(value.strip(),
+                                                                                          f"{path}:{lineno}")
+                before = epoch_utc if key == EPOCH_KEY else iono
+                if key in seen and parsed != before:
+                    raise LogError(f"{path}:{lineno}: a second '# {key}:' line that differs from line {seen[key]}'s: "
+                                   "which one holds is not for the reader to guess")
+                seen.setdefault(key, lineno)
+                if key == EPOCH_KEY:
+                    epoch_utc = parsed
+                else:
+                    iono = parsed
             continue
         if not line.strip():
             continue
@@ -261,3 +285,34 @@ def write_log(path: str | Path, meas: Measurements, comments: list[str] | None =
                 fmt(meas.pr_m[i]), fmt(meas.dopp_hz[i]), fmt(meas.cn0_dbhz[i]), fmt(meas.freq_hz[i]),
                 "" if meas.clk_adj_ms is None else fmt(meas.clk_adj_ms[i]),
             ])
+
+
+def truth_path(log: str | Path) -> Path | None:
+    """The truth sidecar the emulator writes beside LOG.csv: LOG.truth.json (None for other names)."""
+    log = Path(log)
+    return log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
+
+
+def read_truth(log: str | Path) -> dict | None:
+    """The truth sidecar beside ``log`` (None when there is none), its user position ``ecef_m``
+    checked: three finite numbers. A file that is there but unreadable, not JSON or without a usable
+    ``ecef_m`` is a LogError naming it, never ignored."""
+    path = truth_path(log)
+    if path is None or not path.exists():
+        return None
+    import json
+
+    from .cli_args import UnreadableFile, read_text
+    try:
+        truth = json.loads(read_text(path, "truth sidecar"))
+    except UnreadableFile as exc:
+        raise LogError(str(exc)) from None
+    except ValueError as exc:
+        raise LogError(f"{path}: the truth sidecar is not JSON ({exc})") from None
+    if not isinstance(truth, dict) or "ecef_m" not in truth:
+        raise LogError(f"{path}: the truth sidecar has no 'ecef_m' (the user's ECEF position, metres)")
+    ecef = truth["ecef_m"]
+    if (not isinstance(ecef, list) or len(ecef) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in ecef)):
+        raise LogError(f"{path}: the truth sidecar's 'ecef_m' must be three finite numbers, got {ecef!r:.80}")
+    return truth

@@ -100,6 +100,8 @@ SETTINGS_DTYPE = np.dtype([
     # the residuals before the test
     ("consider_iono_shape_rel", np.float64),  # its 1-sigma, relative to the model's delay (0: off)
     ("consider_iono_shape_tc_s", np.float64), # its correlation time (a Matern-3/2 process's 1 / a)
+    ("cn0_min_dbhz", np.float64),     # tracking threshold: a row with a C/N0 below it is refused at push time
+                                      # (a missing C/N0 is NaN / HAS_CN0 = 0, never 0)
 ], align=True)
 
 DEFAULTS = {
@@ -163,6 +165,11 @@ DEFAULTS = {
     # on the typical and active days, with their set and the zero set (docs/solver.md)
     "consider_iono_shape_rel": 0.2,
     "consider_iono_shape_tc_s": 5.0,
+    # the DLL/FLL noise formulas hold while the loops track far from loss of lock; below ~20 dB-Hz
+    # their errors are the loops' nonlinear ones (slips) and no sigma the formulas give covers them:
+    # rows at 15 dB-Hz took the error past the bound, and a C/N0 of 0 ("not reported" on some
+    # receivers) made a test that nothing fails
+    "cn0_min_dbhz": 20.0,
 }
 
 # (low, high) inclusive ranges; the kernel check mirrors these.
@@ -221,6 +228,7 @@ RANGES = {
     "consider_eph_m": (0.0, 1e3),
     "consider_iono_shape_rel": (0.0, 1.0),
     "consider_iono_shape_tc_s": (0.1, 3600.0),
+    "cn0_min_dbhz": (0.0, 80.0),
 }
 # pairs that must be ordered: (low key, high key)
 ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))

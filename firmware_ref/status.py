@@ -90,5 +90,5 @@ MESSAGES = {
                              "which empties both)",
     Status.PASS_UNDETERMINED: "a pass cannot determine its own clock: fewer than its clock unknowns + 3 "
                               "observations, or one satellite over less than pass_min_span_s (drop it, "
-                              "merge it, or set short_pass = 1 to pin its drift)",
+                              "merge it, or pin its drift: setting short_pass = 1, ssp-solve --short-pass pin)",
 }

@@ -25,6 +25,12 @@ UNPAIRED = 32    # a single-carrier row of a satellite whose other rows are iono
                  # observables left out (prepare, with iono_free), the row kept and counted
 
 
+# the largest workspace a record holds: numpy's record types must fit a C int of bytes (~2 GB), and
+# the state's dense matrices grow as (6 + 3 k)^2
+N_MAX_LIMIT = 1 << 20
+K_MAX_LIMIT = 64
+
+
 def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segments: int | None = None) -> np.dtype:
     """C-layout record type of the workspace for ``n_max`` rows and ``k_max`` extra passes.
 
@@ -37,6 +43,9 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
     0.1 m and a 7 km/s range-rate to 0.5 mm/s."""
     if n_max < 1 or k_max < 0:
         raise ValueError(f"workspace sizes must be n_max >= 1 and k_max >= 0, got {n_max}, {k_max}")
+    if n_max > N_MAX_LIMIT or k_max > K_MAX_LIMIT:
+        raise ValueError(f"workspace sizes must be n_max <= {N_MAX_LIMIT:,} and k_max <= {K_MAX_LIMIT} (a record numpy "
+                         f"and a receiver can hold), got {n_max:,}, {k_max:,}")
     p_max = k_max + 1
     ns = sizes.max_state(k_max)
     n_seg = sizes.max_segments(k_max) if max_segments is None else max_segments

@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from firmware_ref.cli_args import UnreadableFile, read_text
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
@@ -42,7 +44,15 @@ LIMITS = {
 
 
 # key -> what it allows (booleans, not limits)
-FLAGS = {"allow_integrity_fail": "a failed chi-square test reported by the device does not fail the run"}
+FLAGS = {"allow_integrity_fail": "a failed chi-square test reported by the device does not fail the run",
+         "allow_not_converged": "an estimate that is not a converged fix (iteration cap, ambiguous, damping "
+                                "limit) does not fail the run"}
+# a table must hold the device to its answer: at least one of these (else any answer passes)
+ACCURACY_KEYS = ("horizontal_error_m", "vertical_error_m", "error_3d_m", "horizontal_error_sigmas",
+                 "reference_agreement_m")
+
+
+AVAILABILITY_MAX_S = 86400.0   # a day: the harness's waits are timers, and a timer has a range
 
 
 class BudgetError(ValueError):
@@ -52,18 +62,20 @@ class BudgetError(ValueError):
 def load_budgets(path: str | Path, scenario: str) -> dict[str, float]:
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BudgetError(f"{path}: no such budget file") from None
-    except IsADirectoryError:
-        raise BudgetError(f"{path}: is a directory, not a budget file") from None
-    except UnicodeDecodeError as exc:
-        raise BudgetError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except OSError as exc:
-        raise BudgetError(f"{path}: cannot read: {exc.strerror}") from None
+        data = tomllib.loads(read_text(path, "budget file"))
+    except UnreadableFile as exc:
+        raise BudgetError(str(exc)) from None
     except tomllib.TOMLDecodeError as exc:
         raise BudgetError(f"{path}: not valid TOML: {exc}") from None
-    return _table(path, data, scenario, ())
+    stray = [k for k, v in data.items() if not isinstance(v, dict)]
+    if stray:
+        raise BudgetError(f"{path}: {stray[0]} = {data[stray[0]]!r} is outside any table (every limit belongs "
+                          "to a [scenario] table)")
+    out = _table(path, data, scenario, ())
+    if not any(k in out for k in ACCURACY_KEYS):
+        raise BudgetError(f"{path}: [{scenario}] has no accuracy limit (one of {', '.join(ACCURACY_KEYS)}): "
+                          "a device answering anything would pass")
+    return out
 
 
 def _table(path: Path, data: dict, scenario: str, seen: tuple[str, ...]) -> dict[str, float]:
@@ -96,6 +108,9 @@ def _table(path: Path, data: dict, scenario: str, seen: tuple[str, ...]) -> dict
         if value < 0 or (key == "availability_s" and value == 0):
             raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} is impossible (must be "
                               f"{'positive' if key == 'availability_s' else 'at least 0'})")
+        if key == "availability_s" and value > AVAILABILITY_MAX_S:
+            raise BudgetError(f"{path}: [{scenario}] availability_s = {value!r} is longer than any run waits "
+                              f"(at most {AVAILABILITY_MAX_S:g} s)")
         if LIMITS[key][2] and value != int(value):
             raise BudgetError(f"{path}: [{scenario}] {key} = {value!r} must be a whole number")
         out[key] = float(value)

@@ -8,10 +8,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
-from firmware_ref.cli_args import parse_args
+from firmware_ref.cli_args import guarded, parse_args
 
 EPILOG = """\
 examples:
@@ -66,11 +67,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _unwritable(path: Path) -> str | None:
+    """Why a report cannot be written to ``path`` (its directory made if missing), checked before the
+    run so that a run is never lost to a bad path; None if it can."""
+    if path.is_dir():
+        return "is a directory"
+    above = path.parent
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    if not above.is_dir():
+        return f"{above} is not a directory"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot make its directory ({exc.strerror or exc})"
+    if not os.access(path.parent, os.W_OK):
+        return "its directory is not writable"
+    return None
+
+
 def _fail(msg: str) -> int:
     print(f"ssp-hil: error: {msg}", file=sys.stderr)
     return 2
 
 
+@guarded("ssp-hil")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parse_args(parser, argv)
@@ -78,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     from firmware_ref.can.bus import BusError
+    from firmware_ref.can.codec import FrameError
     from firmware_ref.measlog import LogError
     from host_tools.emulator import ScenarioError
     from host_tools.scenarios import scenario
@@ -87,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     from .faults import FaultSpec, FaultSpecError
     from .harness import format_report, junit_xml, plot_report, run
 
+    if args.seed < 0:
+        return _fail(f"--seed must be a whole number at least 0, not {args.seed}")
+    for option, path in (("--report", args.report), ("--junit", args.junit), ("--plot", args.plot)):
+        problem = _unwritable(path) if path is not None else None
+        if problem:
+            return _fail(f"{option} {path}: {problem}")
     try:
         faults = FaultSpec.parse(args.faults)
         if args.scenario:
@@ -120,19 +148,24 @@ def main(argv: list[str] | None = None) -> int:
                                              **wait)}[args.dut]()
     except DutError as exc:
         return _fail(str(exc))
+    from firmware_ref import compile_note
+    note = compile_note()
+    if note and args.dut == "reference":
+        print(f"ssp-hil: {note}", file=sys.stderr, flush=True)
     try:
         report = run(dut, budgets, scenario=args.scenario, log=args.log, seed=args.seed, faults=faults, fd=args.fd)
-    except (DutError, BusError, LogError) as exc:
+    except (DutError, BusError, LogError, FrameError) as exc:
         return _fail(str(exc))
-    if args.report:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(report.as_dict(), indent=1) + "\n")
-    if args.junit:
-        args.junit.parent.mkdir(parents=True, exist_ok=True)
-        args.junit.write_text(junit_xml(report))
-    if args.plot:
-        plot_report(report, args.plot)
     print(json.dumps(report.as_dict(), indent=1) if args.json else format_report(report))
+    try:
+        if args.report:
+            args.report.write_text(json.dumps(report.as_dict(), indent=1) + "\n")
+        if args.junit:
+            args.junit.write_text(junit_xml(report))
+        if args.plot:
+            plot_report(report, args.plot)
+    except OSError as exc:
+        return _fail(f"cannot write {exc.filename or 'a report'}: {exc.strerror or exc}")
     return 0 if report.verdict == "pass" else 1
 
 

@@ -100,15 +100,28 @@ def start_node_process(interface: str, channel: str, fd: bool, timeout_s: float,
     return proc
 
 
-def end_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
-    """SIGTERM, then SIGKILL after ``grace_s``: for processes this code started, by their handle."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
+def end_process(proc: subprocess.Popen, grace_s: float = 10.0, group: bool = False) -> None:
+    """SIGTERM, then SIGKILL after ``grace_s``: for processes this code started, by their handle.
+    ``group``: the process leads a session of its own (started with start_new_session) and its whole
+    process group is ended, so a wrapper script's children do not outlive it."""
+    def signal_it(sig):
+        try:
+            if group:
+                os.killpg(proc.pid, sig)
+            elif proc.poll() is None:
+                proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
+
+    if proc.poll() is None or group:
+        signal_it(signal.SIGTERM)
         try:
             proc.wait(grace_s)
         except subprocess.TimeoutExpired:
-            proc.kill()
+            signal_it(signal.SIGKILL)
             proc.wait(5)
+        if group:
+            signal_it(signal.SIGKILL)   # what the leader left behind when it went on SIGTERM
 
 
 class ProcessDut:
@@ -189,7 +202,9 @@ class CommandDut:
         from host_tools.canbus import SolutionCollector, send_control
 
         try:
-            self.proc = subprocess.Popen(self.argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            # a session of its own: stop() ends its process group, a wrapper's children included
+            self.proc = subprocess.Popen(self.argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                         start_new_session=True)
         except OSError as exc:
             raise DutError(f"cannot start {self.argv[0]!r}: {exc}") from None
         _watch_stderr(self.proc, self.said)
@@ -217,7 +232,7 @@ class CommandDut:
 
     def stop(self) -> None:
         if self.proc is not None:
-            end_process(self.proc)
+            end_process(self.proc, group=True)
             self.proc = None
 
 

@@ -11,7 +11,6 @@ chi-square test passed (unless the budget table says ``allow_integrity_fail = tr
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -24,10 +23,10 @@ from firmware_ref.api import enu_error
 from firmware_ref.can import codec
 from firmware_ref.can.node import ReferenceNode
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef
-from firmware_ref.measlog import read_log
+from firmware_ref.measlog import read_log, read_truth
 from firmware_ref.nrt import allocations_per_solve
 from firmware_ref.status import Status
-from host_tools.canbus import SolutionCollector, log_ephemeris, send_control, stream
+from host_tools.canbus import SolutionCollector, group_frames, log_ephemeris, send_control, stream
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario as named_scenario
 
@@ -72,9 +71,8 @@ class Report:
 def _load_input(scenario_name: str | None, log: Path | None, seed: int):
     if log is not None:
         meas = log_ephemeris(read_log(log))   # the table a receiver would hold for these rows
-        truth_path = log.with_name(log.name[:-4] + ".truth.json") if log.name.endswith(".csv") else None
-        truth = json.loads(truth_path.read_text()) if truth_path and truth_path.exists() else None
-        return meas, (np.array(truth["ecef_m"]) if truth else None), log.name
+        truth = read_truth(log)
+        return meas, (np.array(truth["ecef_m"], float) if truth else None), log.name
     ses = emulate(named_scenario(scenario_name), seed)
     return ses.meas, ses.user_ecef, scenario_name
 
@@ -85,13 +83,15 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
     make a device die mid-run)."""
     faults = faults or FaultSpec()
     meas, truth_ecef, name = _load_input(scenario, log, seed)
+    group_frames(meas, fd)   # a row that does not fit the message set is refused before the device starts
     report = Report(f"{name} on {dut.kind} ({'FD' if fd else 'classic'}), seed {seed}, "
                     f"faults {faults}")
     availability = budgets.get("availability_s", DEFAULT_AVAILABILITY_S)
     n = len(meas)
     injector = Injector(faults, np.random.default_rng(seed + 7919), n, fd)
     stats = report.stats
-    stats.update(measurements_sent=n, frames_sent=0, frames_received=0, status=None, iterations=None,
+    stats.update(has_truth=truth_ecef is not None, measurements_sent=n, frames_sent=0, frames_received=0,
+                 status=None, iterations=None,
                  total_iterations=None, horizontal_error_m=None, vertical_error_m=None, error_3d_m=None,
                  sigma_h_m=None, sigma_v_m=None, horizontal_error_sigmas=None, workspace_bytes=None,
                  nrt_allocations_per_solve=None, solve_latency_ms=None, time_to_solution_s=None,
@@ -124,6 +124,8 @@ def run(dut, budgets: dict[str, float], scenario: str | None = None, log: Path |
         s = stream(bus, meas, fd=fd, speed=0.0, transform=transform, reset=True,
                    on_sent=feed_shadow if shadow is not None else None)
         stats["frames_sent"] += s.frames_sent
+        # an answer that came before the question is no answer to it
+        stats["answers_before_request"] = collector.discard(SOLVE_REQUEST_ID)
         request = send_control(bus, "CTRL_SOLVE", {"SOLVE_ID": SOLVE_REQUEST_ID})
         if shadow is not None:
             feed_shadow([request])
@@ -222,8 +224,15 @@ def evaluate(report: Report, budgets: dict, dut_kind: str, corrupt_injected: int
     stats = report.stats
     report.checks = [c for c in report.checks if c.name == "bus"]
     status = stats["status_code"]
-    report.checks.append(Check("status", 0, status, status >= 0,
-                               "" if status >= 0 else f"device reports {stats['status']}: no estimate"))
+    if status is not None and status > 0:
+        # an estimate, but not a converged fix (iteration cap, ambiguous, damping limit)
+        allowed = bool(budgets.get("allow_not_converged", False))
+        report.checks.append(Check("status", 0, status, allowed,
+                                   f"device reports {stats['status']}: an estimate, not a converged fix"
+                                   + (" (allowed: allow_not_converged)" if allowed else "")))
+    else:
+        report.checks.append(Check("status", 0, status, status == 0,
+                                   "" if status == 0 else f"device reports {stats['status']}: no estimate"))
     if status >= 0:
         chi2_pass = stats.get("chi2_pass")
         allowed = bool(budgets.get("allow_integrity_fail", False))
@@ -237,6 +246,11 @@ def evaluate(report: Report, budgets: dict, dut_kind: str, corrupt_injected: int
             why = ""
         report.checks.append(Check("integrity_chi2", None, None if chi2_pass is None else float(chi2_pass), ok,
                                    why))
+    early = stats.get("answers_before_request", 0)
+    if early:
+        report.checks.append(Check("answers_before_request", 0, float(early), False,
+                                   f"the device sent {early} solution(s) carrying the request's SOLVE_ID "
+                                   f"{SOLVE_REQUEST_ID} before the request (a replayed fix is no answer)"))
     n = stats["measurements_sent"]
     lost = n - stats["measurements_accepted"] - stats["measurements_rejected"] - stats["measurements_dropped"]
     report.checks.append(Check("measurements_unaccounted", 0, lost, lost == 0,
@@ -256,7 +270,11 @@ def evaluate(report: Report, budgets: dict, dut_kind: str, corrupt_injected: int
                 continue   # only the reference device can be measured from here
             if key == "reference_agreement_m" and dut_kind == "reference":
                 continue   # the reference is its own yardstick
-            report.checks.append(Check(key, limit, None, False, f"{stat} not measured (no estimate)"))
+            accuracy = key in ("horizontal_error_m", "vertical_error_m", "error_3d_m", "horizontal_error_sigmas")
+            estimate = stats.get("status_code") is not None and stats["status_code"] >= 0
+            why = ("no truth to measure it against: no LOG.truth.json beside the log"
+                   if accuracy and estimate and not stats.get("has_truth", True) else "no estimate")
+            report.checks.append(Check(key, limit, None, False, f"{stat} not measured ({why})"))
             continue
         ok = measured <= limit
         report.checks.append(Check(key, limit, measured, ok, "" if ok else f"{measured:.4g} > {limit:g}"))

@@ -90,16 +90,22 @@ def clock_adjust_frames(meas: Measurements) -> list[tuple[int, bytes]]:
 
 
 def group_frames(meas: Measurements, fd: bool, seq0: int = 0) -> list[tuple[float, list[tuple[int, bytes]]]]:
-    """(t_rx relative to the first row, frames) per row; the log's pass ids map to 0..15."""
+    """(t_rx relative to the first row, frames) per row; the log's pass ids map to 0..15. A row
+    whose values do not fit the message set is a FrameError naming the row (its log line where the
+    rows carry labels), before any frame is sent by the callers that build them first."""
     pass_map = bus_passes(meas)
     out = []
     t_first = float(meas.t_rx_s[0])
     for i in range(len(meas)):
         pid = int(meas.pass_id[i])
         t = float(meas.t_rx_s[i]) - t_first
-        v = codec.group_values(t, meas.sv[i], pass_map[pid], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
-                               float(meas.cn0_dbhz[i]), float(meas.freq_hz[i]), seq0 + i)
-        out.append((t, codec.encode_group(v, fd)))
+        try:
+            v = codec.group_values(t, meas.sv[i], pass_map[pid], float(meas.pr_m[i]), float(meas.dopp_hz[i]),
+                                   float(meas.cn0_dbhz[i]), float(meas.freq_hz[i]), seq0 + i)
+            out.append((t, codec.encode_group(v, fd)))
+        except codec.FrameError as exc:
+            where = meas.row_labels[i] if meas.row_labels else f"row {i}"
+            raise codec.FrameError(f"{where}: does not fit the bus's message set: {exc}") from None
     return out
 
 
@@ -273,6 +279,15 @@ class SolutionCollector(can.Listener):
                 if left <= 0:
                     return None
                 self._cond.wait(left)
+
+    def discard(self, solve_id: int) -> int:
+        """Remove the queued solutions carrying ``solve_id``; returns how many there were (answers
+        to a request not yet made: a device replaying a canned fix)."""
+        with self._cond:
+            early = [sol for sol in self._done if sol.solve_id == solve_id]
+            for sol in early:
+                self._done.remove(sol)
+            return len(early)
 
     def received(self) -> list[CollectedSolution]:
         """The complete solutions not yet taken by expect(), oldest first (a copy)."""

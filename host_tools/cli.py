@@ -13,7 +13,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from firmware_ref.cli_args import parse_args
+from firmware_ref.cli_args import guarded, parse_args
 
 from .clock import OSCILLATORS
 from .progress import progress_line
@@ -24,7 +24,7 @@ examples:
   ssp-emu scenario iov-outdoor --seed 1 --out out/iov.csv          # then: ssp-solve out/iov.csv
   ssp-emu scenario iov-outdoor --seed 1 --out out/exact.csv --errors none   # solve with --no-tropo
   ssp-emu scenario foc-lat30-3pass --seed 4 --out out/foc.csv --oscillator ocxo
-  ssp-emu scenario iov-outdoor --tle tests/data/iss-2008.tle --lat 45.5 --lon -73.6 --h 40 --out out/tle.csv
+  ssp-emu scenario iov-outdoor --seed 1 --tle tests/data/iss-2008.tle --lat 45.5 --lon -73.6 --h 40 --out out/tle.csv
   ssp-emu table1
   ssp-emu budget iov-outdoor --seeds 20
   ssp-emu plot out/iov.csv --out out/iov.png
@@ -177,17 +177,16 @@ def cmd_table1(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from firmware_ref.measlog import LogError, read_log
+    from firmware_ref.measlog import LogError, read_log, read_truth
 
     from .plot import plot_log
 
     try:
         meas = read_log(args.log)
+        truth = read_truth(args.log)
     except LogError as exc:
         return _fail(str(exc))
     out = args.out or args.log.with_suffix(".png")
-    truth_path = args.log.with_name(args.log.name[:-4] + ".truth.json")
-    truth = json.loads(truth_path.read_text()) if truth_path.exists() else None
     where = plot_log(meas, truth, out, title=args.log.name)
     print(f"wrote {out} ({where})")
     return 0
@@ -237,6 +236,7 @@ def cmd_stream(args) -> int:
     import can
 
     from firmware_ref.can.bus import BusError, open_bus
+    from firmware_ref.can.codec import FrameError
     from firmware_ref.measlog import LogError, read_log
 
     from .canbus import SolutionCollector, log_ephemeris, record_to, replay, send_control, stream
@@ -303,7 +303,7 @@ def cmd_stream(args) -> int:
             for every in collector.received():      # the node's own fixes along the pass, oldest first
                 print(json.dumps(every.to_json_dict()))
             print(json.dumps(sol.to_json_dict()))
-    except (BusError, can.CanError) as exc:
+    except (BusError, can.CanError, FrameError) as exc:
         return _fail(str(exc))
     finally:
         notifier.stop()
@@ -368,7 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--log", type=Path, help="stream this measurement log instead")
     st.add_argument("--replay", type=Path, help="replay a python-can log file (.blf, .asc, .log)")
     st.add_argument("--seed", type=int, default=1, help="scenario seed (default 1)")
-    st.add_argument("--errors", choices=("default", "none"), default="default")
+    st.add_argument("--errors", choices=("default", "none"), default="default",
+                    help="the emulated scenario's error sources: all (default) or none (exact rows)")
     st.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
     st.add_argument("--channel", default="ssp", help="python-can channel (default ssp)")
     st.add_argument("--fd", action="store_true", help="CAN FD: one MEAS_FD frame per measurement")
@@ -397,6 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@guarded("ssp-emu")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parse_args(parser, argv)

@@ -467,7 +467,17 @@ def build_set(small: bool = False) -> dict:
     return {"schema_version": SCHEMA_VERSION, "generator": GENERATOR, "generator_version": firmware_ref.__version__,
             "state_layout": [list(t) for t in sizes.STATE_TABLE], "row_fields": list(ROW_FIELDS),
             "segment_fields": list(SEGMENT_FIELDS), "eph_degree": sizes.EPH_DEGREE,
-            "tolerances": TOLERANCES, "groups": groups}
+            "tolerances": TOLERANCES, "n_cases": sum(len(g["cases"]) for g in groups),
+            "digest": set_digest(groups), "groups": groups}
+
+
+def set_digest(groups: list) -> str:
+    """SHA-256 of the groups (inputs, settings, expected outputs) in canonical JSON: names the whole
+    set a port was checked against, and shows a set that lost or changed a case."""
+    import hashlib
+    import json
+    text = json.dumps(groups, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -483,7 +493,7 @@ def reference_results(vectors: dict) -> dict:
             res, steps = _run(c, g, trace=bool(c["iterations_trace"]))
             res["trace"] = steps
             out[c["id"]] = res
-    return {"cases": out}
+    return {"vectors_digest": vectors.get("digest"), "cases": out}
 
 
 # trace field -> the declared tolerance that governs it
@@ -506,7 +516,10 @@ def _number(v, where: str) -> float:
             raise _Malformed(f"{where}: {v['x']!r} is not a hex float") from None
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise _Malformed(f"{where}: expected a number, got {json_type(v)}")
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:
+        raise _Malformed(f"{where}: {str(v)[:12]}... ({len(str(v))} digits) is beyond a double") from None
 
 
 def _numbers(v, where: str, n: int) -> list[float]:
@@ -595,15 +608,14 @@ def check_results(vectors: dict, results) -> list[str]:
     diagonal, and per iteration the state, cost, chi2, normal matrix, right-hand side, damping,
     step, step norm, acceptance and residual RMS. A malformed results file (a top-level list,
     null where a number belongs, a wrong length) raises ValueError naming the case and field."""
-    tol = vectors["tolerances"]
-    missing_tol = [k for k in ("status", "iterations", "accepted", *{*TRACE_FIELDS.values()}, "cov_diag",
-                               "integrity")
-                   if k not in tol]
-    if missing_tol:
-        raise ValueError(f"vector file: tolerances lack {', '.join(sorted(missing_tol))}")
+    tol = _check_vector_file(vectors)
     if not isinstance(results, dict) or not isinstance(results.get("cases"), dict):
         raise ValueError(f"results file: expected an object with a \"cases\" object, got {json_type(results)}"
                          + ("" if not isinstance(results, dict) else " without one"))
+    have_digest = results.get("vectors_digest")
+    if have_digest is not None and have_digest != vectors["digest"]:
+        raise ValueError(f"results file: made from the vector set {str(have_digest)[:16]}..., not this one "
+                         f"({vectors['digest'][:16]}...)")
     got = results["cases"]
     bad: list[str] = []
     try:
@@ -636,7 +648,54 @@ def check_results(vectors: dict, results) -> list[str]:
                     _check_trace(bad, cid, c["iterations_trace"], r.get("trace"), tol)
     except _Malformed as exc:
         raise ValueError(f"results file: {exc}") from None
+    known = {c["id"] for g in vectors["groups"] for c in g["cases"]}
+    bad += [f"{cid}: in the results but not in the vector set" for cid in got if cid not in known]
     return bad
+
+
+def _check_vector_file(vectors) -> dict:
+    """The vector file's structure before any case is compared: its tolerances (each a table of
+    numbers, every one the check uses), its groups and cases, and its case count and digest (an
+    incomplete or edited set would check a port against less than the reference generated).
+    Returns the tolerances; ValueError naming what is wrong otherwise."""
+    if not isinstance(vectors, dict):
+        raise ValueError(f"vector file: expected an object, got {json_type(vectors)}")
+    for key in ("tolerances", "groups", "n_cases", "digest"):
+        if key not in vectors:
+            raise ValueError(f"vector file: no {key!r} (regenerate it with ssp-vectors generate)")
+    tol = vectors["tolerances"]
+    if not isinstance(tol, dict):
+        raise ValueError(f"vector file: tolerances: expected an object, got {json_type(tol)}")
+    missing_tol = [k for k in ("status", "iterations", "accepted", *{*TRACE_FIELDS.values()}, "cov_diag",
+                               "integrity")
+                   if k not in tol]
+    if missing_tol:
+        raise ValueError(f"vector file: tolerances lack {', '.join(sorted(missing_tol))}")
+    for name, t in tol.items():
+        if not isinstance(t, dict):
+            raise ValueError(f"vector file: tolerance {name!r}: expected an object, got {json_type(t)}")
+        for k, v in t.items():
+            if k in ("why", "exact"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"vector file: tolerance {name}.{k}: expected a number at least 0, got {v!r:.40}")
+    groups = vectors["groups"]
+    if not isinstance(groups, list) or not groups:
+        raise ValueError("vector file: no groups: a set without cases checks nothing")
+    for g in groups:
+        if not isinstance(g, dict) or not isinstance(g.get("cases"), list):
+            raise ValueError(f"vector file: group {g.get('id') if isinstance(g, dict) else g!r:.40}: no cases list")
+        for c in g["cases"]:
+            lacks = [k for k in ("id", "expected", "expected_status", "iterations_trace")
+                     if not isinstance(c, dict) or k not in c]
+            if lacks:
+                cid = c.get("id") if isinstance(c, dict) else None
+                raise ValueError(f"vector file: case {cid!r} in group {g.get('id')!r} lacks {', '.join(lacks)}")
+    n = sum(len(g["cases"]) for g in groups)
+    if n != vectors["n_cases"] or set_digest(groups) != vectors["digest"]:
+        raise ValueError(f"vector file: {n} cases whose digest is not the set's own (it declares "
+                         f"{vectors['n_cases']!r} cases): an incomplete or edited set")
+    return tol
 
 
 # ---------------------------------------------------------------------------------------------

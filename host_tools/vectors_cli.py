@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from firmware_ref.cli_args import parse_args
+from firmware_ref.cli_args import guarded, parse_args, read_text
 
 GOLDEN = Path(__file__).resolve().parents[1] / "vectors" / "golden"
 
@@ -24,12 +24,13 @@ def _fail(msg: str) -> int:
 
 
 def _load(path: Path, what: str) -> dict:
+    text = read_text(path, what)   # UnreadableFile is a ValueError: main's one-line error
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such {what}") from None
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    except ValueError as exc:   # e.g. an integer of more digits than Python converts
+        raise ValueError(f"{path}: the {what} is not usable JSON ({exc})") from None
 
 
 COEF_ABS_M = 1e-8   # measured between an AVX-512 and an AVX2 machine: 1.2e-9 m at most
@@ -78,6 +79,7 @@ def golden_diff(golden_dir: Path = GOLDEN) -> list[str]:
     return diffs
 
 
+@guarded("ssp-vectors")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="ssp-vectors",

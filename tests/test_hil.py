@@ -256,6 +256,87 @@ def test_bus_options_that_cannot_work_exit_2(args, msg):
     assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
+@pytest.mark.parametrize("args, msg", [
+    (["--seed", "-5"], "--seed must be a whole number at least 0, not -5"),
+    (["--report", "/etc/hostname/r.json"], "--report /etc/hostname/r.json: /etc/hostname is not a directory"),
+    (["--junit", "/"], "--junit /: is a directory"),
+])
+def test_a_bad_seed_or_report_path_is_one_line_before_the_run(args, msg):
+    """Before: --seed -5 died in numpy's ValueError, and --report to an unwritable path after the run,
+    with no verdict printed."""
+    p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, *args)
+    assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert p.stdout == ""
+
+
+def test_an_availability_beyond_any_timer_is_refused(tmp_path):
+    """Before: availability_s = 1e12 reached threading's timer: OverflowError, and exit 0."""
+    path = tmp_path / "b.toml"
+    path.write_text("[iov-outdoor]\navailability_s = 1e12\nhorizontal_error_m = 100\n")
+    with pytest.raises(BudgetError, match="availability_s = 1000000000000.0 is longer than any run waits"):
+        load_budgets(path, "iov-outdoor")
+
+
+@pytest.mark.parametrize("text,msg", [
+    ("[x]\niterations = 20\n", "[x] has no accuracy limit"),
+    ("horizontal_error_m = 5\n[x]\nhorizontal_error_m = 100\n", "horizontal_error_m = 5 is outside any table"),
+])
+def test_a_budget_table_must_hold_the_answer_and_every_key_belongs_to_a_table(tmp_path, text, msg):
+    """Before: a table without any accuracy limit passed a device answering anything, and a key
+    above every table was ignored."""
+    path = tmp_path / "b.toml"
+    path.write_text(text)
+    with pytest.raises(BudgetError, match=msg.replace("[", r"\[").replace("]", r"\]")):
+        load_budgets(path, "x")
+
+
+@pytest.fixture(scope="module")
+def outdoor_run():
+    return run(ReferenceDut(False), load_budgets(BUDGETS, "iov-outdoor"), scenario="iov-outdoor", seed=1)
+
+
+@pytest.mark.parametrize("code,allowed,passed", [(0, False, True), (1, False, False), (2, False, False),
+                                                 (3, True, True), (-2, True, False)])
+def test_the_status_check_passes_a_converged_fix_only(outdoor_run, code, allowed, passed):
+    """Before: any status >= 0 (iteration cap, ambiguous, damping limit) passed, while the table
+    printed 'limit 0'."""
+    from firmware_ref.status import Status
+    report = copy.deepcopy(outdoor_run)
+    report.stats.update(status_code=code, status=Status(code).name.lower())
+    budgets = {**load_budgets(BUDGETS, "iov-outdoor"), **({"allow_not_converged": True} if allowed else {})}
+    evaluate(report, budgets, "reference", 0)
+    check = next(c for c in report.checks if c.name == "status")
+    assert check.passed is passed and (passed or check.reason)
+
+
+def test_a_command_device_s_children_end_with_it(tmp_path):
+    """Before: stop() ended only the direct child; a wrapper script's children survived the run."""
+    import os
+
+    from hil.dut import end_process
+    pid_file = tmp_path / "child.pid"
+    proc = subprocess.Popen(["sh", "-c", f"sleep 300 & echo $! > {pid_file}; wait"], start_new_session=True)
+    for _ in range(100):
+        if pid_file.exists() and pid_file.read_text().strip():
+            break
+        threading.Event().wait(0.05)
+    child = int(pid_file.read_text())
+    os.kill(child, 0)                       # alive
+    end_process(proc, grace_s=5, group=True)
+    for _ in range(100):
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        try:
+            os.waitpid(child, os.WNOHANG)   # not our child: only its exit is awaited here
+        except ChildProcessError:
+            pass
+        threading.Event().wait(0.05)
+    with pytest.raises(ProcessLookupError):
+        os.kill(child, 0)
+
+
 def test_command_device_is_started_probed_and_stopped(tmp_path):
     """--dut command with a program on a bus shared between processes (here ssp-node on a
     python-can-remote server on 127.0.0.1): the harness starts it, waits for its answer to
@@ -291,3 +372,13 @@ def test_command_device_is_started_probed_and_stopped(tmp_path):
         end_process(server)
     p = hil_cli("run", "--scenario", "iov-outdoor", "--budgets", BUDGETS, "--dut", "command")
     assert p.returncode == 2 and "--interface and --channel" in p.stderr
+
+
+def test_a_log_without_truth_says_so_not_no_estimate(tmp_path):
+    """Before: 'horizontal_error_m not measured (no estimate)' though there was an estimate."""
+    log = tmp_path / "iov-outdoor.csv"
+    log.write_text((ROOT / "examples" / "iov-outdoor.csv").read_text())
+    r = run(ReferenceDut(False), load_budgets(BUDGETS, "iov-outdoor"), log=log)
+    check = next(c for c in r.checks if c.name == "horizontal_error_m")
+    assert r.stats["status"] == "converged" and not check.passed
+    assert "no truth to measure it against: no LOG.truth.json beside the log" in check.reason

@@ -320,3 +320,65 @@ def test_a_valid_settings_frame_is_applied():
     assert float(st_.clock_q_white_m2ps) == pytest.approx(4.0e-7, rel=1e-7)   # single precision on the bus
     assert float(st_.clock_q_rw_m2ps3) == pytest.approx(2.5e-9, rel=1e-7)
 
+
+
+# -- a pseudorange beyond the bus field ------------------------------------------------------------
+
+PR_MAX_M = 99951162.7775   # PR's 40 bits of 0.1 mm from -1e7 m: (2^40 - 1) 1e-4 - 1e7
+
+
+def _group(pr_m):
+    return codec.group_values(1.0, 1, 0, pr_m, 100.0, 45.0, 1593322500.0, 0)
+
+
+def test_the_pr_field_holds_its_largest_step_and_refuses_the_next():
+    """Before: the DBC's maximum was one raw step past 40 bits, and an in-range value at it raised
+    OverflowError inside the group CRC instead of FrameError."""
+    lo, hi = codec.signal_range("MEAS_FD", "PR")
+    assert hi == PR_MAX_M
+    frames = codec.encode_group(_group(PR_MAX_M), fd=True)
+    assert abs(codec.decode(*frames[0])["PR"] - PR_MAX_M) < 1e-6
+    for bad in (PR_MAX_M + 1e-4, 1e8, lo - 1.0):
+        with pytest.raises(codec.FrameError, match="PR"):
+            _group(bad)
+
+
+def test_a_log_beyond_the_pr_field_is_one_line_from_every_streaming_tool(tmp_path, capsys):
+    """Before: OverflowError tracebacks in ssp-hil --log and ssp-emu stream --log (a receiver clock
+    bias of a third of a second puts the pseudoranges past 9.995e7 m)."""
+    from firmware_ref.measlog import read_log
+    from hil.cli import main as hil_main
+    from host_tools.cli import main as emu_main
+    example = Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"
+    meas = read_log(example)
+    log = tmp_path / "iov-outdoor.csv"
+    write_log(log, replace(meas, pr_m=meas.pr_m + 9.9e7))
+    budgets = Path(__file__).resolve().parents[1] / "hil" / "budgets.toml"
+    for main in (lambda: hil_main(["run", "--log", str(log), "--budgets", str(budgets)]),
+                 lambda: emu_main(["stream", "--log", str(log)])):
+        assert main() == 2
+        err = capsys.readouterr().err.strip()
+        assert f"{log}:" in err and "does not fit the bus's message set" in err and '"PR"' in err
+        assert "\n" not in err
+
+
+def test_an_answer_sent_before_the_request_fails_the_run():
+    """Before: a solution carrying the harness's SOLVE_ID but sent before its CTRL_SOLVE was taken
+    as the answer (a device replaying a canned fix was caught only by the reference agreement)."""
+    import time
+
+    from hil.harness import SOLVE_REQUEST_ID
+    dut = ReferenceDut(False)
+    n = len(emulate(scenario("iov-outdoor"), 1).meas)
+
+    def early_answer(k):
+        if k == n - 1:
+            # the device answers a request nobody made yet, with the harness's id
+            arb, data = control_frame("CTRL_SOLVE", {"SOLVE_ID": SOLVE_REQUEST_ID})
+            dut.node.on_message_received(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+            dut.node.poll()
+            time.sleep(0.5)
+
+    r = run(dut, load_budgets(BUDGETS, "iov-outdoor"), scenario="iov-outdoor", seed=1, dut_hook=early_answer)
+    check = next(c for c in r.checks if c.name == "answers_before_request")
+    assert not check.passed and r.verdict == "fail" and r.stats["answers_before_request"] >= 1

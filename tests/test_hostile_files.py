@@ -233,6 +233,60 @@ def _set(results, path, value):
     return results
 
 
+def _check_cli(tmp_path, vec, results_text):
+    write_set(vec, tmp_path / "v")
+    (tmp_path / "r.json").write_text(results_text)
+    return run("-m", "host_tools.vectors_cli", "check", tmp_path / "v", tmp_path / "r.json")
+
+
+@pytest.mark.parametrize("mutate, msg", [
+    (lambda v: {k: x for k, x in v.items() if k != "groups"}, "vector file: no 'groups'"),
+    (lambda v: {**v, "groups": []}, "vector file: no groups: a set without cases checks nothing"),
+    (lambda v: {**v, "groups": v["groups"][1:]}, "an incomplete or edited set"),
+    (lambda v: {**v, "tolerances": {**v["tolerances"], "state": {"abs": "1e-6"}}},
+     "vector file: tolerance state.abs: expected a number at least 0, got '1e-6'"),
+    (lambda v: {**v, "groups": [{**v["groups"][0], "cases": [{k: x for k, x in v["groups"][0]["cases"][0].items()
+                                                              if k != "expected"}]}, *v["groups"][1:]]},
+     "lacks expected"),
+])
+def test_an_incomplete_or_malformed_vector_set_checks_nothing(tmp_path, small_vectors, mutate, msg):
+    """Before: a vector file without groups gave 'all 0 cases match' and exit 0, one without
+    'groups' or a case's 'expected' a KeyError, a tolerance given as a string a TypeError."""
+    vec, ref = small_vectors
+    bad = mutate(copy.deepcopy(vec))
+    with pytest.raises(ValueError, match=msg.replace("(", r"\(").replace(")", r"\)")):
+        check_results(bad, ref)
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "vectors.json").write_text(json.dumps(bad))
+    (tmp_path / "r.json").write_text(json.dumps(ref))
+    p = run("-m", "host_tools.vectors_cli", "check", tmp_path / "v", tmp_path / "r.json")
+    assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_results_with_extra_cases_or_from_another_set_do_not_pass(tmp_path, small_vectors):
+    vec, ref = small_vectors
+    extra = copy.deepcopy(ref)
+    extra["cases"]["made-up"] = extra["cases"]["lm-iov-mid"]
+    assert check_results(vec, extra) == ["made-up: in the results but not in the vector set"]
+    other = {**copy.deepcopy(ref), "vectors_digest": "0" * 64}
+    with pytest.raises(ValueError, match="made from the vector set 0000000000000000..., not this one"):
+        check_results(vec, other)
+
+
+def test_a_results_path_that_is_a_directory_or_a_number_beyond_a_double_is_one_line(tmp_path, small_vectors):
+    """Before: IsADirectoryError and OverflowError tracebacks."""
+    vec, ref = small_vectors
+    write_set(vec, tmp_path / "v")
+    p = run("-m", "host_tools.vectors_cli", "check", tmp_path / "v", tmp_path)
+    assert p.returncode == 2 and "is a directory, not a results file" in p.stderr and "Traceback" not in p.stderr
+    bad = copy.deepcopy(ref)
+    bad["cases"]["lm-iov-mid"]["state"][0] = 10 ** 400
+    text = json.dumps(bad)
+    p = _check_cli(tmp_path, vec, text)
+    assert p.returncode == 2 and "state[0]: 100000000000... (401 digits) is beyond a double" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+
+
 # -- item 18: the campaign cache trusts only what it wrote ----------------------------------------
 
 
@@ -260,3 +314,53 @@ def test_an_edited_cache_file_is_recomputed_and_said_so(tmp_path, monkeypatch):
     again, st3 = run_chunks("t", chunks, tmp_path, "serial", progress=False)
     assert st3["stale"] == 1 and again == first
     assert any("computed by other code" in ln and "recomputing" in ln for ln in lines)
+
+
+# -- the plot and the truth sidecar: one-line errors with exit 2, before any solve ------------------
+
+
+@pytest.mark.parametrize("target,msg", [("missing/fix.png", "no such directory"),
+                                        ("fix.bmpx", "unknown format '.bmpx'"),
+                                        ("EXAMPLE/fix.png", "no such directory")])
+def test_a_bad_plot_path_is_one_line_before_the_solve(tmp_path, capsys, target, msg):
+    """Before: a FileNotFoundError or ValueError traceback from matplotlib after the report."""
+    target = str(EXAMPLE) + "/fix.png" if target.startswith("EXAMPLE") else str(tmp_path / target)
+    assert solve_main([str(EXAMPLE), "--plot", target]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and out.err.startswith("ssp-solve: error: --plot") and msg in out.err
+    assert out.err.count("\n") == 1
+
+
+def test_a_plot_without_suffix_is_a_png_and_says_its_name(tmp_path, capsys):
+    assert solve_main([str(EXAMPLE), "--plot", str(tmp_path / "fix")]) == 0
+    assert (tmp_path / "fix.png").stat().st_size > 1000
+    assert f"wrote {tmp_path / 'fix.png'}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text,msg", [("{not json", "is not JSON"), ('{"lla": [1, 2, 3]}', "has no 'ecef_m'"),
+                                      ('{"ecef_m": "here"}', "three finite numbers"),
+                                      ('{"ecef_m": [1, 2]}', "three finite numbers"),
+                                      ('[1, 2, 3]', "has no 'ecef_m'"),
+                                      ('{"ecef_m": [1, 2, NaN]}', "three finite numbers")])
+def test_a_malformed_truth_sidecar_is_named_by_every_tool(tmp_path, capsys, text, msg):
+    """Before: ssp-solve ignored a file that was not JSON and died in TypeError or KeyError on one
+    that was; ssp-hil --log and ssp-emu plot raised JSONDecodeError, KeyError or TypeError."""
+    from hil.cli import main as hil_main
+    from host_tools.cli import main as emu_main
+    log = tmp_path / "iov-outdoor.csv"     # the budget file's table for it is [iov-outdoor]
+    log.write_text(EXAMPLE.read_text())
+    (tmp_path / "iov-outdoor.truth.json").write_text(text)
+    for main in (lambda: solve_main([str(log)]),
+                 lambda: hil_main(["run", "--log", str(log), "--budgets", str(ROOT / "hil" / "budgets.toml")]),
+                 lambda: emu_main(["plot", str(log), "--out", str(tmp_path / "p.png")])):
+        assert main() == 2
+        err = capsys.readouterr().err.strip()
+        assert "iov-outdoor.truth.json" in err and msg in err and "\n" not in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("args", [["--n-max", "1000000000"], ["--k-max", "100000"]])
+def test_a_workspace_beyond_any_record_is_named(capsys, args):
+    """Before: numpy's 'invalid shape in fixed-type tuple'."""
+    assert solve_main([str(EXAMPLE), *args]) == 2
+    err = capsys.readouterr().err
+    assert "workspace sizes must be n_max <= 1,048,576 and k_max <= 64" in err and err.count("\n") == 1

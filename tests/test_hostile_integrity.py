@@ -107,3 +107,59 @@ def test_a_range_rate_step_either_fails_the_test_or_barely_moves_the_fix(level):
     assert not bad, f"passed the test and moved beyond {K_SIGMA} sigma: {bad}"
     # the large steps are all caught
     assert not any(o.passed for o in outcomes if o.size >= 0.2)
+
+
+# -- C/N0 below any tracking threshold --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("cn0", [0.0, 10.0, 19.9])
+def test_a_c_n0_below_the_tracking_threshold_is_refused_by_name(typical_days, cn0):
+    """Before: a C/N0 of 0 (what a receiver may write for 'not reported') or of 15 dB-Hz was taken,
+    its DLL/FLL sigma so wide that the test could not fail (a 20 Hz Doppler ramp 5.3 km off, passed)."""
+    from dataclasses import replace
+
+    from firmware_ref.api import InputError
+    meas = typical_days[13].meas
+    c = np.array(meas.cn0_dbhz, copy=True)
+    c[100] = cn0
+    s = SspSolver()
+    with pytest.raises(InputError, match=rf"cn0_dbhz {cn0!r} is below the tracking threshold 20 dB-Hz"):
+        s.load(replace(meas, cn0_dbhz=c))
+    assert s.ws.n_meas == 0
+    # the threshold is a setting; a missing C/N0 (NaN) is no C/N0, and the row stays
+    c[100] = np.nan
+    s.load(replace(meas, cn0_dbhz=c))
+    assert s.ws.n_meas == len(meas)
+    s = SspSolver(cn0_min_dbhz=0.0)
+    c[100] = cn0
+    s.load(replace(meas, cn0_dbhz=c))
+    assert s.ws.n_meas == len(meas)
+
+
+def test_ssp_solve_names_the_line_of_a_row_below_the_threshold(tmp_path, capsys):
+    from pathlib import Path
+
+    from firmware_ref import cli
+    example = Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"
+    lines = example.read_text().splitlines()
+    header = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    cols = lines[header].split(",")
+    row = lines[header + 5].split(",")
+    row[cols.index("cn0_dbhz")] = "0"
+    lines[header + 5] = ",".join(row)
+    log = tmp_path / "weak.csv"
+    log.write_text("\n".join(lines) + "\n")
+    assert cli.main([str(log)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"weak.csv:{header + 6}" in err and "below the tracking threshold" in err and "\n" not in err
+    assert cli.main([str(log), "--cn0-min", "0"]) in (0, 1)
+
+
+def test_weights_far_wider_than_the_residuals_are_reported(typical_days):
+    """Sigmas a hundred times too wide make a test that nothing fails; the solution says the weights
+    do not describe the data (chi2 far below its degrees of freedom) rather than staying silent."""
+    meas = typical_days[13].meas
+    loose = _solve(meas, weight_mode=0, sigma_pr_m=100.0, sigma_rr_mps=5.0)
+    assert loose.weights_loose is True and loose.chi2 < 0.1 * loose.dof
+    assert loose.to_json_dict()["integrity"]["weights_loose"] is True
+    assert _solve(meas).weights_loose is False

@@ -282,3 +282,104 @@ def test_a_repeated_row_is_refused(log):
     s.st["iono_free"] = 0
     assert s.push(**{**args, "sv": 2, "freq_hz": 1190.51625e6}) == Status.CONVERGED
     assert int(s.ws.n_meas) == 3
+
+
+# -- the Python edge's columns: one set of rules for from_columns and load -------------------------
+
+
+def _columns(log, **changes):
+    base = dict(t_rx_s=log.t_rx_s, sv=log.sv, sat_pos_m=log.sat_pos_m, sat_vel_mps=log.sat_vel_mps, pr_m=log.pr_m,
+                dopp_hz=log.dopp_hz, cn0_dbhz=log.cn0_dbhz, freq_hz=log.freq_hz)
+    base.update(changes)
+    return base
+
+
+@pytest.mark.parametrize("change,msg", [
+    (dict(t_rx_s=100.0, sv=1), r"column 't_rx_s': must be one-dimensional, got shape \(\)"),
+    ("sv 1.7", r"row 3: column 'sv': not an integer"),
+    ("pass 0.6", r"row 5: column 'pass_id': not an integer"),
+    ("pr str", r"column 'pr_m': must be numbers, got dtype <U"),
+    ("dopp complex", r"column 'dopp_hz': must be numbers, got dtype complex"),
+    ("sv bool", r"column 'sv': must be numbers, got dtype bool"),
+    (dict(iono_klobuchar=("a",) * 9), r"iono_klobuchar must be nine numbers .*: value 1 is 'a'"),
+    (dict(iono_klobuchar=(1e-8, 0.0, 0.0)), r"iono_klobuchar must be nine numbers .*, got 3"),
+])
+def test_from_columns_applies_the_load_rules(log, change, msg):
+    """Before: 0-d inputs raised IndexError, sv 1.7 became 1 and pass 0.6 pass 0, strings, bools and
+    complex numbers were taken, three Klobuchar values gave 'tuple index out of range' and strings
+    a ValueError."""
+    if isinstance(change, str):
+        sv, pid = log.sv.astype(float), np.zeros(len(log))
+        sv[3] = 1.7 if change == "sv 1.7" else sv[3]
+        pid[5] = 0.6 if change == "pass 0.6" else 0.0
+        change = {"sv 1.7": dict(sv=sv), "pass 0.6": dict(pass_id=pid), "pr str": dict(pr_m=log.pr_m.astype(str)),
+                  "dopp complex": dict(dopp_hz=log.dopp_hz.astype(complex)),
+                  "sv bool": dict(sv=np.ones(len(log), bool))}[change]
+    with pytest.raises(InputError, match=msg):
+        Measurements.from_columns(**_columns(log, **change))
+    # the same rows by the same rules are fine
+    assert len(Measurements.from_columns(**_columns(log))) == len(log)
+
+
+def test_a_bad_broadcast_set_on_the_measurements_is_refused_by_load(log):
+    s = SspSolver()
+    with pytest.raises(InputError, match=r"iono_klobuchar must be nine numbers .*: value 1 is 'x'"):
+        s.load(replace(log, iono_klobuchar=("x",) * 9))
+
+
+def test_a_push_after_a_row_fitted_load_is_refused_by_name(log):
+    """Before: solve() re-ran load() for its table refits and silently dropped a row pushed since
+    (455 held, 454 used, 454 held after)."""
+    s = SspSolver()
+    s.load(log)
+    n = int(s.ws.n_meas)
+    code = s.push(float(log.t_rx_s[-1]) + 1.0, 1, 0, float(log.pr_m[-1]), float(log.dopp_hz[-1]), 45.0,
+                  float(log.freq_hz[-1]))
+    assert code == Status.INVALID_INPUT and "solve() refits their table" in s.last_refusal
+    assert s.push_segment(1, 0.0, 10.0, np.zeros((3, 11))) == Status.INVALID_INPUT
+    assert int(s.ws.n_meas) == n and s.solve().n_used == n
+
+
+def test_a_solver_used_from_two_threads_refuses_the_second(log):
+    """Before: two threads solving in one SspSolver gave TOO_FEW_MEASUREMENTS in 10 of 20, no error."""
+    import threading
+
+    from firmware_ref.api import SolverBusyError
+    s = SspSolver()
+    s.load(log)
+    s.solve()
+    inside, release = threading.Event(), threading.Event()
+    real = s._solve_once
+
+    def slow(init):
+        inside.set()
+        release.wait(30)
+        return real(init)
+
+    s._solve_once = slow
+    t = threading.Thread(target=s.solve)
+    t.start()
+    try:
+        assert inside.wait(30)
+        with pytest.raises(SolverBusyError, match="in use by another thread"):
+            s.solve()
+        with pytest.raises(SolverBusyError):
+            s.load(log)
+    finally:
+        release.set()
+        t.join(60)
+    assert s.solve().status == Status.CONVERGED   # free again
+
+
+def test_time_tags_in_milliseconds_get_a_unit_hint(log):
+    """Before: '227 ephemeris segments exceed the table' and nothing about the likely cause."""
+    ms = replace(log, t_rx_s=log.t_rx_s * 1000.0, sat_vel_mps=log.sat_vel_mps / 1000.0)
+    with pytest.raises(InputError, match=r"exceed the table .*; the rows span .* days\): are the time tags in seconds"):
+        SspSolver().load(ms)
+
+
+def test_a_clock_adjustment_that_changes_within_a_pass_is_named_in_plain_numbers(log):
+    adj = np.full(len(log), 2.0)
+    adj[10] = 1.0
+    with pytest.raises(InputError, match=r"clk_adj_ms 1\.0 differs from its pass's first row's 2\.0"):
+        SspSolver().load(replace(log, clk_adj_ms=adj))

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,3 +154,36 @@ def test_cli_clock_prior_reads_the_log_s_clock_adjustments(tmp_path, capsys):
     write_log(tmp_path / "stepped.csv", meas)
     main([str(tmp_path / "stepped.csv"), *args, "--clock-prior"])
     assert json.loads(capsys.readouterr().out)["integrity"]["chi2_test_passed"] is False
+
+
+@pytest.mark.parametrize("key,first,second", [
+    ("epoch_utc", "2026-12-15T06:00:00Z", "2026-12-15T07:00:00Z"),
+    ("iono_klobuchar", "9.3e-09 0 -5.96e-08 0 88064 0 -393216 65536 0",
+     "1.1e-08 0 -5.96e-08 0 88064 0 -393216 65536 0"),
+])
+def test_two_conflicting_header_lines_are_refused(tmp_path, key, first, second):
+    """Before: the last of two '# epoch_utc:' (or '# iono_klobuchar:') lines silently won. The same
+    value twice is no conflict."""
+    example = Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"
+    body = example.read_text()
+    log = tmp_path / "two.csv"
+    log.write_text(f"# {key}: {first}\n# {key}: {second}\n" + body)
+    with pytest.raises(LogError, match=rf"two.csv:2: a second '# {key}:' line that differs from line 1's"):
+        read_log(log)
+    log.write_text(f"# {key}: {first}\n# {key}: {first}\n" + body)
+    assert len(read_log(log)) > 0
+
+
+def test_a_leap_second_epoch_is_read_and_gives_the_next_second(tmp_path, capsys):
+    """Before: '23:59:60Z' was refused as 'not ISO 8601'."""
+    from firmware_ref import cli
+    from firmware_ref.measlog import epoch_datetime
+
+    assert epoch_datetime("2016-12-31T23:59:60Z").isoformat() == "2017-01-01T00:00:00+00:00"
+    assert epoch_datetime("2016-12-31T23:59:60.5Z").isoformat() == "2017-01-01T00:00:00.500000+00:00"
+    example = Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv"
+    log = tmp_path / "leap.csv"
+    log.write_text("# epoch_utc: 2016-12-31T23:59:60Z\n" + example.read_text())
+    assert read_log(log).epoch_utc == "2016-12-31T23:59:60Z"
+    assert cli.main([str(log), "--nmea"]) == 0
+    assert capsys.readouterr().out.startswith("$GNGGA,0009")   # 550 s after midnight

@@ -28,7 +28,8 @@ from firmware_ref.status import Status
 SHIPPED = Path(__file__).parent / "data" / "real"
 CASES = {
     # file stem: (expected horizontal error [m], margin [m], solver settings, seconds per time tag unit)
-    "gsdc2023-pixel7pro-gpsl1": (0.99, 1.0, {"use_tropo": 0}, 1.0),
+    # its pseudoranges are corrected for both atmospheres already: neither model, no ionosphere scale
+    "gsdc2023-pixel7pro-gpsl1": (0.99, 0.3, {"use_tropo": 0, "iono_estimate": 0}, 1.0),
     "iridium-hongkong-doppler": (120.8, 10.0, {"use_tropo": 0}, 60.0),
 }
 
@@ -61,3 +62,14 @@ def test_real_log_solves_without_prior(request, stem):
     horiz = float(np.hypot(e, n))
     print(f"{stem}: horizontal {horiz:.2f} m, up {u:.2f} m, sigma_h {sol.sigma_h_m:.2f} m")
     assert abs(horiz - expected) < margin, horiz
+
+
+def test_a_corrected_log_solved_with_an_ionosphere_scale_fails_on_the_scale():
+    """The Pixel log's pseudoranges carry no ionosphere: a scale estimated anyway runs to -10.5 (no
+    ionosphere advances code) and moved the fix 32.8 m up; the test says so now, where before it
+    only failed on its residuals, and the fix is not reported as good."""
+    log = SHIPPED / "gsdc2023-pixel7pro-gpsl1.csv"
+    s = SspSolver(use_tropo=0)
+    s.load(read_log(log))
+    sol = s.solve()
+    assert sol.clocks[0].iono_scale < -5.0 and sol.iono_scale_plausible is False and not sol.chi2_test_passed

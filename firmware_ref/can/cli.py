@@ -16,7 +16,7 @@ import threading
 
 import can
 
-from ..cli_args import parse_args
+from ..cli_args import guarded, parse_args
 
 EPILOG = """\
 examples:
@@ -41,8 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--idle-solve", type=float, default=0.5, metavar="S",
                    help="solve when no frame came for this long and new data is in (default 0.5 s; 0: "
                         "never, only on CTRL_SOLVE, at a pass's end or with --solve-every)")
-    p.add_argument("--solver", choices=("gn", "lm"), default="lm")
-    p.add_argument("--no-tropo", action="store_true")
+    p.add_argument("--solver", choices=("gn", "lm"), default="lm",
+                   help="the estimator: lm (weighted Levenberg-Marquardt, the default; estimates each pass's "
+                        "ionosphere scale) or gn (unweighted Gauss-Newton)")
+    p.add_argument("--no-tropo", action="store_true",
+                   help="no troposphere model (rows already corrected for it)")
     p.add_argument("--solve-every", type=int, default=0, metavar="N",
                    help="also solve after every N accepted measurement groups, and print each fix, so that it "
                         "tightens as a pass goes on (0: off, the default; a host sets the same with "
@@ -52,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@guarded("ssp-node")
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
     from .codec import signal_range
@@ -75,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     node = ReferenceNode(bus, fd=args.fd, idle_solve_s=args.idle_solve,
                          solver=SOLVER_GN if args.solver == "gn" else SOLVER_LM, use_tropo=0 if args.no_tropo else 1)
     node.solve_every = args.solve_every
+    from .. import compile_note
+    note = compile_note()
+    if note:
+        print(f"ssp-node: {note}", file=sys.stderr, flush=True)
     node.warm_up()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

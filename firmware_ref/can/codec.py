@@ -87,8 +87,13 @@ def crc16_ccitt(data: bytes) -> int:
 
 
 def group_crc(values: dict) -> int:
-    """CRC of a group: over its MEAS_FD encoding with CRC = 0 (SEQ included)."""
-    data = message("MEAS_FD").encode({**values, "CRC": 0}, scaling=True, strict=False)
+    """CRC of a group: over its MEAS_FD encoding with CRC = 0 (SEQ included). FrameError when a
+    value is outside its signal's range (a pseudorange of a 1 s clock bias, ~1e8 m, does not fit PR's
+    40 bits): nothing is clipped into a valid-looking group."""
+    try:
+        data = message("MEAS_FD").encode({**values, "CRC": 0}, scaling=True, strict=True)
+    except (cantools.database.EncodeError, OverflowError, ValueError) as exc:
+        raise FrameError(f"measurement group seq {values.get('SEQ')}: cannot encode: {exc}") from None
     return crc16_ccitt(bytes(data))
 
 

@@ -48,7 +48,9 @@ def buffer_clock_adjust(ws, pass_idx, adj_m):
 @numba.njit(cache=True, error_model="numpy")
 def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_dbhz, has_cn0, freq_hz):
     """Append one measurement row; returns 0 or an input-error status (row not stored). The
-    carrier must lie in the settings' band [freq_min_hz, freq_max_hz]: a wrong frequency scales the
+    C/N0, when given, must lie in [cn0_min_dbhz, CN0_MAX_DBHZ] (the tracking threshold: below it the
+    tracking-noise sigmas describe nothing). The carrier must lie in the settings' band [freq_min_hz,
+    freq_max_hz]: a wrong frequency scales the
     range-rate (-c / f * Doppler, formed here in double precision) and would pass as a measurement
     of something else. A segment of the row's satellite must cover its time tag (NO_EPHEMERIS);
     its carrier joins the carrier table unless held there already (CARRIER_TABLE_FULL beyond
@@ -67,7 +69,7 @@ def buffer_push(ws, st, t_s, sv, pass_idx, pr_m, has_pr, dopp_hz, has_dopp, cn0_
         return st_codes.INVALID_INPUT
     if (has_pr and not _finite(pr_m)) or (has_dopp and not _finite(dopp_hz)):
         return st_codes.INVALID_INPUT
-    if has_cn0 and not (_finite(cn0_dbhz) and 0.0 <= cn0_dbhz <= CN0_MAX_DBHZ):
+    if has_cn0 and not (_finite(cn0_dbhz) and st.cn0_min_dbhz <= cn0_dbhz <= CN0_MAX_DBHZ):
         return st_codes.INVALID_INPUT
     if not (st.freq_min_hz <= freq_hz <= st.freq_max_hz) or (has_pr and pr_m <= 0.0):
         return st_codes.INVALID_INPUT

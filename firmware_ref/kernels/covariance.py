@@ -34,6 +34,7 @@ FLAG_EXCLUSION_UNISOLATED = 8   # fault exclusion took more than EXCLUSION_SHARE
 # a pass's pseudoranges: 17-20 % excluded, and the rest fitted the fault and passed the test);
 # nominal passes exclude none outdoors and at most 3.7 % indoors (seeds 20,000-20,099).
 EXCLUSION_SHARE_MAX = 0.1
+FLAG_WEIGHTS_LOOSE = 16   # the white chi2 far below its degrees of freedom (a report, not a failed test)
 PRIOR_Z = 3.2905          # two-sided normal quantile of 1e-3: how far past its range a scale may sit, in its sigma
 
 @numba.njit(cache=True, error_model="numpy")
@@ -138,6 +139,10 @@ def _integrity(ws, st, e, var_e, var_n):
         ws.chi2_threshold = d * (1.0 - a + CHI2_Z * math.sqrt(a)) ** 3
         if ws.chi2_test > ws.chi2_threshold:
             flags |= FLAG_CHI2_FAILED
+        if ws.chi2 < d * (1.0 - a - CHI2_Z * math.sqrt(a)) ** 3:
+            # below the lower 1e-3 quantile: the sigmas are far wider than the residuals (a C/N0
+            # reported far too low, or fixed sigmas far too wide), and then no test can fail
+            flags |= FLAG_WEIGHTS_LOOSE
         inflate = max(1.0, math.sqrt(ws.chi2 / d))
     else:
         ws.chi2_threshold = math.inf

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from firmware_ref.cli_args import parse_args
+from firmware_ref.cli_args import guarded, parse_args
 
 EPILOG = """\
 campaigns:
@@ -97,6 +97,7 @@ def parse_options(campaign, pairs: list[str], seed: int) -> dict:
     return opts
 
 
+@guarded("ssp-campaign")
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
     from .definitions import CAMPAIGNS, write_records

@@ -58,6 +58,7 @@
 #define SSP_FLAG_WEAK_GEOMETRY 2  /* firmware_ref.kernels.covariance.FLAG_WEAK_GEOMETRY = 2 */
 #define SSP_FLAG_IONO_SCALE 4  /* firmware_ref.kernels.covariance.FLAG_IONO_SCALE = 4 */
 #define SSP_FLAG_EXCLUSION_UNISOLATED 8  /* firmware_ref.kernels.covariance.FLAG_EXCLUSION_UNISOLATED = 8 */
+#define SSP_FLAG_WEIGHTS_LOOSE 16  /* firmware_ref.kernels.covariance.FLAG_WEIGHTS_LOOSE = 16 */
 #define SSP_EXCLUSION_SHARE_MAX (0x1.999999999999ap-4)  /* firmware_ref.kernels.covariance.EXCLUSION_SHARE_MAX = 0.1 */
 #define SSP_IONO_SCALE_MIN (0x0.0p+0)  /* firmware_ref.kernels.covariance.IONO_SCALE_MIN = 0.0 */
 #define SSP_IONO_SCALE_MAX (0x1.4000000000000p+4)  /* firmware_ref.kernels.covariance.IONO_SCALE_MAX = 20.0 */

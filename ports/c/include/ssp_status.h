@@ -17,7 +17,7 @@
 #define SSP_INVALID_INPUT (-12)  /* invalid measurement: non-finite or impossible value */
 #define SSP_INVALID_SETTINGS (-13)  /* invalid solver settings */
 #define SSP_TIME_NOT_MONOTONIC (-14)  /* time tag earlier than the previous measurement */
-#define SSP_PASS_UNDETERMINED (-15)  /* a pass cannot determine its own clock: fewer than its clock unknowns + 3 observations, or one satellite over less than pass_min_span_s (drop it, merge it, or set short_pass = 1 to pin its drift) */
+#define SSP_PASS_UNDETERMINED (-15)  /* a pass cannot determine its own clock: fewer than its clock unknowns + 3 observations, or one satellite over less than pass_min_span_s (drop it, merge it, or pin its drift: setting short_pass = 1, ssp-solve --short-pass pin) */
 #define SSP_DUPLICATE_ROW (-16)  /* a measurement of the same satellite on the same carrier at the same time tag is already in the buffer */
 #define SSP_NO_EPHEMERIS (-17)  /* no ephemeris segment of the row's satellite covers its time tag (send the segment before the measurements) */
 #define SSP_EPHEMERIS_OVERLAP (-18)  /* an ephemeris segment overlaps one of the same satellite already held */

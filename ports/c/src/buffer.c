@@ -107,7 +107,7 @@ SSP_API int ssp_buffer_push(ssp_workspace_t *ws, const ssp_settings_t *st, doubl
         return SSP_INVALID_INPUT;
     if ((has_pr && !ssp_finite(pr_m)) || (has_dopp && !ssp_finite(dopp_hz)))
         return SSP_INVALID_INPUT;
-    if (has_cn0 && !(ssp_finite(cn0_dbhz) && 0.0 <= cn0_dbhz && cn0_dbhz <= SSP_CN0_MAX_DBHZ))
+    if (has_cn0 && !(ssp_finite(cn0_dbhz) && st->cn0_min_dbhz <= cn0_dbhz && cn0_dbhz <= SSP_CN0_MAX_DBHZ))
         return SSP_INVALID_INPUT;
     if (!(st->freq_min_hz <= freq_hz && freq_hz <= st->freq_max_hz) || (has_pr && pr_m <= 0.0))
         return SSP_INVALID_INPUT;

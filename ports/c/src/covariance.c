@@ -52,6 +52,11 @@ static void integrity(ssp_workspace_t *ws, const ssp_settings_t *st, const doubl
         ws->chi2_threshold = d * (q * q * q);
         if (ws->chi2_test > ws->chi2_threshold)
             flags |= SSP_FLAG_CHI2_FAILED;
+        {
+            double lo = 1.0 - a - SSP_CHI2_Z * sqrt(a);
+            if (ws->chi2 < d * (lo * lo * lo))   /* the sigmas far wider than the residuals: a report */
+                flags |= SSP_FLAG_WEIGHTS_LOOSE;
+        }
         inflate = ssp_max(1.0, sqrt(ws->chi2 / d));
     } else {
         ws->chi2_threshold = INFINITY;

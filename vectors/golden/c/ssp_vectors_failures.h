@@ -65,6 +65,7 @@
 #define SSP_VEC_FAILURES_CONSIDER_EPH_M 0.5
 #define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_TC_S 5.0
+#define SSP_VEC_FAILURES_CN0_MIN_DBHZ 20.0
 
 /* case fail-singular: every row from a motionless satellite (constant segments); expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

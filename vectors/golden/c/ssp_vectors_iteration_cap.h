@@ -65,6 +65,7 @@
 #define SSP_VEC_ITERATION_CAP_CONSIDER_EPH_M 0.5
 #define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_SHAPE_TC_S 5.0
+#define SSP_VEC_ITERATION_CAP_CN0_MIN_DBHZ 20.0
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;
