@@ -158,17 +158,15 @@ DEFAULTS = {
     "consider_clock": 0,
     "consider_eph_m": 0.5,
     # the chi-square test's shape process, relative to the a-priori delay (ionosphere.iono_shape_ref:
-    # the broadcast set's, or twice the zero set's night delay): a day's level may be two to three
-    # times its set's, and the process is sized by the model, never by the estimated scale; the
-    # travelling waves' narrow band (periods of 60-230 s along the pierce point's track) needs the
-    # short time. 0.2: the smallest of 0.1 / 0.15 / 0.2 with no failed test over seeds 10,000-10,099
-    # on the typical and active days, with their set and the zero set (docs/solver.md)
+    # the broadcast set's, or twice the zero set's night delay): a day's level may be several times
+    # its set's, and the process is sized by the model, never by the estimated scale; the travelling
+    # waves' narrow band needs the short time. How both were chosen: docs/solver.md, "The chi-square
+    # test and the ionosphere's shape"
     "consider_iono_shape_rel": 0.2,
     "consider_iono_shape_tc_s": 5.0,
-    # the DLL/FLL noise formulas hold while the loops track far from loss of lock; below ~20 dB-Hz
-    # their errors are the loops' nonlinear ones (slips) and no sigma the formulas give covers them:
-    # rows at 15 dB-Hz took the error past the bound, and a C/N0 of 0 ("not reported" on some
-    # receivers) made a test that nothing fails
+    # the DLL/FLL noise formulas hold while the loops track far from loss of lock; below it their
+    # errors are the loops' nonlinear ones (slips) and no sigma the formulas give covers them, and a
+    # C/N0 of 0 ("not reported" on some receivers) makes sigmas so wide that no test can fail
     "cn0_min_dbhz": 20.0,
 }
 

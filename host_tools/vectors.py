@@ -76,8 +76,9 @@ TOLERANCES = {
 }
 
 def integrity_outputs(ws):
-    """A solved case's integrity outputs, in the order of its "integrity" list (docs/vectors.md)."""
-    return ws.chi2, ws.chi2_test, ws.chi2_threshold, ws.hor_error_bound_m
+    """A solved case's integrity outputs, in the order of its "integrity" list (docs/vectors.md):
+    the integrity flags last, as a number (the test's verdict and why, exactly)."""
+    return ws.chi2, ws.chi2_test, ws.chi2_threshold, ws.hor_error_bound_m, float(ws.integrity_flags)
 
 
 ROW_FIELDS = ("t_rx_s", "sv", "pass_index", "pr_m", "has_pr", "dopp_hz", "has_dopp", "cn0_dbhz", "has_cn0",
@@ -418,6 +419,11 @@ def build_set(small: bool = False) -> dict:
                     **klobuchar_settings(*broadcast_coefficients("typical"), 18.0 * 3600.0)})
         g["cases"].append(_case("lm-iono-estimate-x1", "X1 on the afternoon pass, the set's scale estimated",
                                 _inputs(iono_x1, step), near, ["ionosphere", "iono-estimate", "k0"], g))
+        from .meas_faults import inject
+        g["cases"].append(_case("lm-iono-estimate-rr-step", "X1 with a 1 m/s range-rate step on the second half: "
+                                "the scale runs far below 0 and the test fails (integrity flags 1 and 4)",
+                                _inputs(inject(iono_x1, "rr-step", 1.0), step), near,
+                                ["ionosphere", "iono-estimate", "integrity"], g))
         groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)
@@ -427,6 +433,15 @@ def build_set(small: bool = False) -> dict:
         rows[k]["pr_m"] += 100.0          # gross errors: excluded
     g["cases"].append(_case("lm-robust-outliers", "every ninth pseudorange 100 m off", (rows, segs), near,
                             ["outliers", "fde"], g, trace=False))
+    rows = [dict(r) for r in nominal]
+    for k in range(1, len(rows), 4):
+        rows[k]["pr_m"] += 100.0
+    for k in range(3, len(rows), 4):
+        rows[k]["dopp_hz"] += 5.0 * rows[k]["freq_hz"] / C_MPS   # 5 m/s of range-rate
+    g["cases"].append(_case("lm-robust-unisolated", "every fourth pseudorange 100 m off and every fourth range-rate "
+                            "5 m/s: the exclusion takes more than a tenth of the observations, and the test fails "
+                            "(integrity flag 8)", (rows, segs), near, ["outliers", "fde", "integrity"], g,
+                            trace=False))
     if not small:
         g["cases"].append(_case("lm-robust-k2", "three passes with exclusion and reweighting on",
                                 _inputs(three, 4), near, ["k2", "reweight"], g, trace=False))

@@ -266,8 +266,7 @@ def test_a_repeated_row_is_refused(log):
     s = SspSolver()
     s.load(log.select(np.arange(10)))      # the table fitted to the first rows
     e = s.ephemeris
-    assert s.push_segment(2, e.t0_s[0], e.t1_s[0], e.coef[0]) == Status.CONVERGED   # a second satellite
-    s.reset()
+    s.reset()                              # (after a row-fitted load, solve's refit owns the table)
     for sv in (1, 2):
         assert s.push_segment(sv, e.t0_s[0], e.t1_s[0], e.coef[0]) == Status.CONVERGED
     args = dict(t_rx_s=float(log.t_rx_s[0]), sv=1, pass_id=0, pr_m=float(log.pr_m[0]),

@@ -130,10 +130,14 @@ def test_invalid_settings_at_kernel_and_edge(nominal):
 
 
 def test_edge_names_the_bad_row(nominal):
+    """from_columns applies load's column rules; each names the row by its label."""
     pr = nominal["pr_m"].copy()
     pr[7] = np.inf
-    m = meas_of(nominal, pr_m=pr)
-    m.row_labels = [f"log.csv:{i + 2}" for i in range(len(m))]
+    labels = [f"log.csv:{i + 2}" for i in range(len(pr))]
+    with pytest.raises(InputError, match="log.csv:9: column 'pr_m': infinite"):
+        meas_of(nominal, pr_m=pr, row_labels=labels)
+    m = meas_of(nominal, row_labels=labels)
+    m.pr_m = pr                       # a Measurements changed after it was built: load checks again
     with pytest.raises(InputError, match="log.csv:9: column 'pr_m': infinite"):
         SspSolver().load(m)
 

@@ -21,18 +21,17 @@ FLAG_CHI2_FAILED = 1
 FLAG_WEAK_GEOMETRY = 2
 FLAG_IONO_SCALE = 4       # a pass's estimated ionosphere scale outside its physical range (fails the test)
 # The estimated scale is a physical quantity: the ionosphere delays code and advances carrier, so a
-# scale below 0 is no ionosphere; above IONO_SCALE_MAX times the model (the zero set's 1.5 m vertical
-# night delay: 30 m, beyond a storm's L1 delay) is none either. A fault that looks like a divergence
-# of code and Doppler drives the scale there (a range-rate step of 1 m/s: -26), and the fit then
-# sits far from its prior while its whitened residuals look nominal. Nominal days stay well inside
-# (the emulator's typical and active days, with their set or the zero set: 0.3 to 9.2).
+# scale below 0 is no ionosphere; above IONO_SCALE_MAX times the model (twenty times the zero set's
+# night delay is beyond a storm's L1 delay) is none either. A fault that looks like a divergence of
+# code and Doppler, or a clock's wander, drives the scale there, and the fit then sits far from any
+# ionosphere while its whitened residuals look nominal (docs/solver.md, "The scale is physical").
 IONO_SCALE_MIN = 0.0
 IONO_SCALE_MAX = 20.0
 FLAG_EXCLUSION_UNISOLATED = 8   # fault exclusion took more than EXCLUSION_SHARE_MAX (fails the test)
 # Fault exclusion is for outliers, a few observations each far off. A fix that needed more than
 # this share of its observations excluded has a fault the exclusion did not isolate (a step on half
-# a pass's pseudoranges: 17-20 % excluded, and the rest fitted the fault and passed the test);
-# nominal passes exclude none outdoors and at most 3.7 % indoors (seeds 20,000-20,099).
+# a pass's pseudoranges, whose other half then fits the fault); nominal passes exclude far less
+# (docs/solver.md, "Exclusion is for outliers").
 EXCLUSION_SHARE_MAX = 0.1
 FLAG_WEIGHTS_LOOSE = 16   # the white chi2 far below its degrees of freedom (a report, not a failed test)
 PRIOR_Z = 3.2905          # two-sided normal quantile of 1e-3: how far past its range a scale may sit, in its sigma

@@ -68,7 +68,7 @@ def iono_shape_ref(st):
     """What the model's delay is multiplied by to size the chi-square test's shape process (the
     a-priori delay): 1 with a broadcast set, ZERO_SET_SHAPE_REF on the zero set. Never the
     estimated scale: a fault that drives the scale far off would widen the very process that
-    whitens it (a range-rate step of 1 m/s drove it to -26 and passed the test)."""
+    whitens it, and pass the test (docs/solver.md, "Sized by the model, never by the estimate")."""
     return 1.0 if st.iono_model == IONO_KLOBUCHAR else ZERO_SET_SHAPE_REF
 
 

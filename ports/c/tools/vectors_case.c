@@ -178,6 +178,7 @@ int VEC_RUN_CASE(const vec_case_t *c, vec_result_t *r)
     r->integrity[1] = ws_a.chi2_test;
     r->integrity[2] = ws_a.chi2_threshold;
     r->integrity[3] = ws_a.hor_error_bound_m;
+    r->integrity[4] = (double)ws_a.integrity_flags;
     r->n_trace = !c->cold && c->n_trace > 0 && ws_a.iterations > 0 ? ws_a.iterations : 0;
     if (r->n_trace > VEC_MAX_TRACE)
         r->n_trace = VEC_MAX_TRACE;

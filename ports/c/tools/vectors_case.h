@@ -44,7 +44,7 @@ typedef struct {
     int status, iterations, n_state;
     int refused_row, refused_segment;   /* -1 when nothing was refused */
     double state[VEC_MAX_STATE], cov_diag[VEC_MAX_STATE];
-    double integrity[4];                /* chi2, chi2_test, chi2_threshold, hor_error_bound_m */
+    double integrity[5];                /* chi2, chi2_test, chi2_threshold, hor_error_bound_m, integrity_flags */
     int n_trace;
     vec_iteration_t trace[VEC_MAX_TRACE];
     /* on a target with a clock (VEC_ON_TARGET): the solve's ticks and the stack it used, else -1 */

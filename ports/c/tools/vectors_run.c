@@ -104,8 +104,8 @@ static void print_result(const vec_case_t *c, const vec_result_t *r, int first, 
     print_doubles(r->state, ns);
     printf(", \"cov_diag\": ");
     print_doubles(r->cov_diag, ns);
-    printf(", \"integrity\": ");   /* chi2, chi2_test, chi2_threshold, hor_error_bound_m */
-    print_doubles(r->integrity, r->status >= 0 ? 4 : 0);
+    printf(", \"integrity\": ");   /* chi2, chi2_test, chi2_threshold, hor_error_bound_m, integrity_flags */
+    print_doubles(r->integrity, r->status >= 0 ? 5 : 0);
     printf(", \"trace\": [");
     for (k = 0; k < r->n_trace; k++) {
         const vec_iteration_t *it = &r->trace[k];
