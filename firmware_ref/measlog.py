@@ -154,25 +154,18 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
     labels: list[str] = []
     passes: set[int] = set()
     prev_t = -math.inf
-    epoch_utc = None
-    iono = None
-    seen: dict[str, int] = {}   # header key -> its line
+    header_parsers = {EPOCH_KEY: parse_epoch_utc, IONO_KEY: parse_iono_klobuchar}
+    headers: dict[str, tuple] = {}   # header key -> (its value, its first line)
     for lineno, line in _lines(path):
         if line.lstrip().startswith("#"):
             key, _, value = line.lstrip()[1:].partition(":")
             key = key.strip()
-            if key in (EPOCH_KEY, IONO_KEY):
-                parsed = (parse_epoch_utc if key == EPOCH_KEY else parse_iono_klobuchar)(value.strip(),
-                                                                                          f"{path}:{lineno}")
-                before = epoch_utc if key == EPOCH_KEY else iono
-                if key in seen and parsed != before:
-                    raise LogError(f"{path}:{lineno}: a second '# {key}:' line that differs from line {seen[key]}'s: "
-                                   "which one holds is not for the reader to guess")
-                seen.setdefault(key, lineno)
-                if key == EPOCH_KEY:
-                    epoch_utc = parsed
-                else:
-                    iono = parsed
+            if key in header_parsers:
+                parsed = header_parsers[key](value.strip(), f"{path}:{lineno}")
+                if key in headers and parsed != headers[key][0]:
+                    raise LogError(f"{path}:{lineno}: a second '# {key}:' line that differs from line "
+                                   f"{headers[key][1]}'s: which one holds is not for the reader to guess")
+                headers.setdefault(key, (parsed, lineno))
             continue
         if not line.strip():
             continue
@@ -253,8 +246,8 @@ def read_log(path: str | Path, max_rows: int | None = None, max_passes: int | No
         cn0_dbhz=np.array(rows["cn0_dbhz"]),
         freq_hz=freq,
         row_labels=labels,
-        epoch_utc=epoch_utc,
-        iono_klobuchar=iono,
+        epoch_utc=headers.get(EPOCH_KEY, (None,))[0],
+        iono_klobuchar=headers.get(IONO_KEY, (None,))[0],
         clk_adj_ms=np.array(rows["clk_adj_ms"]) if "clk_adj_ms" in col else None,
     )
 

@@ -47,9 +47,10 @@ LIMITS = {
 FLAGS = {"allow_integrity_fail": "a failed chi-square test reported by the device does not fail the run",
          "allow_not_converged": "an estimate that is not a converged fix (iteration cap, ambiguous, damping "
                                 "limit) does not fail the run"}
+# limits measured against the truth (a scenario's, or a log's LOG.truth.json)
+TRUTH_KEYS = ("horizontal_error_m", "vertical_error_m", "error_3d_m", "horizontal_error_sigmas")
 # a table must hold the device to its answer: at least one of these (else any answer passes)
-ACCURACY_KEYS = ("horizontal_error_m", "vertical_error_m", "error_3d_m", "horizontal_error_sigmas",
-                 "reference_agreement_m")
+ACCURACY_KEYS = (*TRUTH_KEYS, "reference_agreement_m")
 
 
 AVAILABILITY_MAX_S = 86400.0   # a day: the harness's waits are timers, and a timer has a range

@@ -30,7 +30,7 @@ from host_tools.canbus import SolutionCollector, group_frames, log_ephemeris, se
 from host_tools.emulator import emulate
 from host_tools.scenarios import scenario as named_scenario
 
-from .budgets import FLAGS, LIMITS
+from .budgets import FLAGS, LIMITS, TRUTH_KEYS
 from .faults import FaultSpec, Injector
 
 DEFAULT_AVAILABILITY_S = 30.0
@@ -270,10 +270,9 @@ def evaluate(report: Report, budgets: dict, dut_kind: str, corrupt_injected: int
                 continue   # only the reference device can be measured from here
             if key == "reference_agreement_m" and dut_kind == "reference":
                 continue   # the reference is its own yardstick
-            accuracy = key in ("horizontal_error_m", "vertical_error_m", "error_3d_m", "horizontal_error_sigmas")
             estimate = stats.get("status_code") is not None and stats["status_code"] >= 0
             why = ("no truth to measure it against: no LOG.truth.json beside the log"
-                   if accuracy and estimate and not stats.get("has_truth", True) else "no estimate")
+                   if key in TRUTH_KEYS and estimate and not stats.get("has_truth", True) else "no estimate")
             report.checks.append(Check(key, limit, None, False, f"{stat} not measured ({why})"))
             continue
         ok = measured <= limit
