@@ -35,6 +35,7 @@ from firmware_ref.constants import C_MPS, FREQ_X1_HZ, OMEGA_E_RADPS  # noqa: E40
 from firmware_ref.kernels.geometry import enu_basis, geodetic_from_ecef  # noqa: E402
 from firmware_ref.kernels.models import tropo_zenith_m  # noqa: E402
 from firmware_ref.kernels.normal import ACC_CONSIDER, ACC_COST, ACC_WEIGHTED, accumulate  # noqa: E402
+from firmware_ref.oscillators import class_densities  # noqa: E402
 
 START_OFFSET_M = np.array([2000.0, -1500.0, 800.0])
 # a baseline whose fix lands farther than this from ours did not solve the same problem to the end
@@ -250,6 +251,22 @@ def ns_per_row(meas, repeat: int, **settings) -> list[float]:
     return out
 
 
+def process_vs_white(meas, repeat: int) -> tuple[float, float, int, int]:
+    """Warm solves (the robust stages off) of ``meas`` with bias and drift constant over each pass
+    and with the clock as a process (a standard OCXO's densities), timed interleaved: (white ms,
+    process ms, their iterations)."""
+    solvers = {}
+    for name, extra in (("white", {}), ("process", {"clock_process": 1, **class_densities("ocxo")})):
+        s = SspSolver(use_tropo=1, fde=0, reweight=0, **extra)
+        s.load(meas)
+        once = ours_once(s)
+        once()
+        solvers[name] = (s, once)
+    t = interleaved_best({k: (once, repeat) for k, (_s, once) in solvers.items()})
+    return (t["white"] * 1e3, t["process"] * 1e3, int(solvers["white"][0].ws.iterations),
+            int(solvers["process"][0].ws.iterations))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=20, help="solves timed per case (default 20)")
@@ -296,6 +313,13 @@ def main(argv=None) -> int:
         for est in (0, 1):
             t = ns_per_row(meas, args.repeat, iono_estimate=est)
             print(f"{name:26s} {'on' if est else 'off':>9s} " + " ".join(f"{v:18.1f}" for v in t))
+        t = ns_per_row(meas, args.repeat, clock_process=1, **class_densities("ocxo"))
+        print(f"{name:26s} {'process':>9s} " + " ".join(f"{v:18.1f}" for v in t) + "   (the clock as a process)")
+    print(f"{'case':26s} {'white':>9s} {'process':>9s} {'ratio':>6s}   (warm solves in ms, the robust stages off, the "
+          "scale on; process: the clock's wander in the estimator, a standard OCXO's densities; iterations)")
+    for name, meas in cases(np.random.default_rng(5)).items():
+        t_w, t_p, it_w, it_p = process_vs_white(meas, args.repeat)
+        print(f"{name:26s} {t_w:9.3f} {t_p:9.3f} {t_p / t_w:5.2f}x   ({it_w} and {it_p} iterations)")
     return 0
 
 

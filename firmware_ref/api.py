@@ -197,9 +197,9 @@ class Solution:
     # C/N0 reported far too low, fixed sigmas far too wide, or exact rows), and no test can fail then
     weights_loose: bool | None = None
     horizontal_error_bound_m: float | None = None
-    # whether the bound's covariance carries the receiver clock's wander within each pass
-    # (consider_clock, the oscillator stated); without it a wandering clock can take the error past
-    # the bound (iov-outdoor: 1 of 100 fixes, Table 4)
+    # whether the bound's covariance carries the receiver clock's wander within each pass (the
+    # oscillator stated: clock_process, or consider_clock for GN); without it a wandering clock can
+    # take the error past the bound
     bound_covers_clock: bool | None = None
     weak_geometry: bool | None = None          # the formal sigma is unreliable (thin error ellipse)
     init_rejected: bool = False                # the given start's fit failed; this is the cold start's
@@ -704,7 +704,7 @@ class SspSolver:
             exclusion_isolated=not (integrity & FLAG_EXCLUSION_UNISOLATED) if ok else None,
             weights_loose=bool(integrity & FLAG_WEIGHTS_LOOSE) if ok else None,
             horizontal_error_bound_m=float(v.hor_error_bound_m[0]) if ok else None,
-            bound_covers_clock=bool(self.st["consider_clock"]) if ok else None,
+            bound_covers_clock=bool(self.st["consider_clock"] or self.st["clock_process"]) if ok else None,
             weak_geometry=bool(integrity & FLAG_WEAK_GEOMETRY) if ok else None,
             n_iono_free=n_iono_free,
             n_unpaired=n_unpaired,

@@ -23,6 +23,7 @@ from .cli_args import guarded, parse_args
 from .kernels.covariance import EXCLUSION_SHARE_MAX, IONO_SCALE_MAX
 from .kernels.ionosphere import iono_estimated
 from .measlog import LogError, epoch_datetime, read_log, read_truth
+from .oscillators import CLASSES, class_densities
 from .settings import DEFAULTS, SHORT_PASS_PIN_DRIFT, SOLVER_GN, SOLVER_LM, WEIGHT_FIXED, SettingsError
 from .status import Status
 
@@ -32,6 +33,7 @@ examples:
   ssp-solve LOG.csv --json --solver gn --no-tropo
   ssp-solve LOG.csv --init 45.50,-73.57,40 --sigma-pr 2 --sigma-rr 0.02
   ssp-solve LOG.csv --height-aid 40,5
+  ssp-solve LOG.csv --oscillator tcxo   # the receiver's clock wanders: the estimator carries it
   ssp-solve LOG.csv --plot out/fix.png
   ssp-solve LOG.csv --csv > fix.csv
   ssp-solve LOG.csv --nmea          # a GGA sentence (the log needs '# epoch_utc: ...')
@@ -47,6 +49,11 @@ A start given with --init whose fit fails the chi-square test is checked against
 when the cold start's fit is a different and better one it is kept, and the report says
 "init rejected".
 Coordinates south or west are typed as they are: --init -33.92,18.42,10  --height-aid -20,5
+
+A receiver clock wanders within a pass (a TCXO by hundreds of metres over ten minutes). Without
+--oscillator the solver takes bias and drift as constant over each pass, and on anything but a
+premium oscillator its chi-square test fails or its error bound does not bound; with it the
+estimate, the test and the bound carry that oscillator's wander.
 
 exit status:
   0  converged, and the chi-square test passed
@@ -111,13 +118,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not estimate the ionosphere from the pass itself; by default (LM) a scale of the model "
                         "ionosphere per pass is a state, observed by code and Doppler seeing it with opposite signs: "
                         "of the log's broadcast set, or without one of a constant vertical delay"),
+    p.add_argument("--oscillator", choices=sorted(CLASSES), metavar="CLASS",
+                   help="the receiver's oscillator class (" + ", ".join(sorted(CLASSES)) + "): its wander within "
+                        "each pass becomes part of the estimator (LM: generalized least squares; GN: the "
+                        "covariance considers it), so the chi-square test and the error bound carry it")
     p.add_argument("--clock-q", metavar="WHITE,RW",
-                   help="the receiver's oscillator, c^2 h0 / 2 [m^2/s] and c^2 2 pi^2 h-2 [m^2/s^3] (e.g. a premium "
-                        "OCXO 3.6e-7,7.1e-8): its wander within a pass joins the covariance (consider_clock)")
+                   help="the oscillator by its densities instead, c^2 h0 / 2 [m^2/s] and c^2 2 pi^2 h-2 [m^2/s^3] "
+                        "(e.g. a premium OCXO 3.6e-7,7.1e-8), used as --oscillator's")
     p.add_argument("--clock-prior", action="store_true",
-                   help="one oscillator across passes (LM, needs --clock-q): link consecutive passes' clock bias "
-                        "and drift by that oscillator's random walk over the gap; exactly where the log reports "
-                        "the receiver's clock adjustments (column clk_adj_ms), else the bias modulo 1 ms")
+                   help="one oscillator across passes (LM, needs --oscillator or --clock-q): link consecutive "
+                        "passes' clock bias and drift by its random walk over the gap; exactly where the log "
+                        "reports the receiver's clock adjustments (column clk_adj_ms), else the bias modulo 1 ms")
     p.add_argument("--height-aid", metavar="H,SIGMA",
                    help="add a height pseudo-measurement: ellipsoidal height H [m] with sigma SIGMA [m] "
                         "(a user on the ground or on a known floor); off unless given")
@@ -154,15 +165,23 @@ def _settings_from(args) -> dict:
         s["iono_free"] = 0
     if args.no_iono_estimate:
         s["iono_estimate"] = 0
+    if args.clock_q and args.oscillator:
+        raise InputError("--oscillator and --clock-q both state the oscillator: give one")
     if args.clock_q:
         try:
             q1, q2 = (float(v) for v in args.clock_q.split(","))
         except ValueError:
             raise InputError(f"--clock-q wants WHITE,RW (m^2/s, m^2/s^3), got {args.clock_q!r}") from None
-        s.update(consider_clock=1, clock_q_white_m2ps=q1, clock_q_rw_m2ps3=q2)
+        s.update(clock_q_white_m2ps=q1, clock_q_rw_m2ps3=q2)
+    elif args.oscillator:
+        s.update(class_densities(args.oscillator))
+    if args.clock_q or args.oscillator:
+        # LM weighs the rows by the clock's covariance; unweighted GN can only consider it
+        s["clock_process" if s["solver"] == SOLVER_LM else "consider_clock"] = 1
     if args.clock_prior:
-        if not args.clock_q:
-            raise InputError("--clock-prior needs --clock-q WHITE,RW: the link's covariance is the oscillator's")
+        if not (args.clock_q or args.oscillator):
+            raise InputError("--clock-prior needs --oscillator CLASS or --clock-q WHITE,RW: the link's covariance "
+                             "is the oscillator's")
         s["clock_prior"] = 1
     if args.short_pass == "pin":
         s["short_pass"] = SHORT_PASS_PIN_DRIFT
@@ -215,7 +234,7 @@ def _iono_note(meas, solver, sol, args) -> str:
 
 
 def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str,
-            undetermined: list[tuple[int, int, float]] = ()) -> str:
+            undetermined: list[tuple[int, int, float]] = (), clock_process: bool = False) -> str:
     out = [f"ssp-solve: {log}: {sol.n_used} rows ({sol.n_pr} pseudoranges, {sol.n_rr} Dopplers), "
            f"{len(sol.clocks)} pass(es)"]
     if ephemeris is not None:
@@ -245,13 +264,16 @@ def _report(log: Path, sol, truth: dict | None, ephemeris, iono: str,
         out.append(f"clock       pass {c.pass_id}: bias {bias}, drift {c.drift_mps:.4f} m/s")
     rms_pr = f"{sol.rms_pr_m:.3f} m" if sol.n_pr else "n/a"
     rms_rr = f"{sol.rms_rr_mps:.4f} m/s" if sol.n_rr else "n/a"
-    out.append(f"residuals   rms pr {rms_pr}, rms range-rate {rms_rr}, chi2 {sol.chi2:.1f} / dof {sol.dof}")
+    # with the clock as a process the rows' residuals are their innovations against its wander
+    whitened_rows = " (whitened by the clock's wander)" if clock_process else ""
+    out.append(f"residuals   rms pr {rms_pr}, rms range-rate {rms_rr}{whitened_rows}, chi2 {sol.chi2:.1f} / dof "
+               f"{sol.dof}")
     whitened = " with the ionosphere's shape whitened" if sol.chi2_test != sol.chi2 else ""
     out.append(f"integrity   chi2 test {'passed' if sol.chi2_test_passed else 'FAILED'} "
                f"({sol.chi2_test:.1f}{whitened}, threshold {sol.chi2_threshold:.1f}), "
                f"{sol.n_rejected} excluded, horizontal error bound "
                f"{sol.horizontal_error_bound_m:.1f} m"
-               + ("" if sol.bound_covers_clock else " (without the clock's wander: --clock-q states the oscillator)")
+               + ("" if sol.bound_covers_clock else " (without the clock's wander: --oscillator states it)")
                + (", WEAK GEOMETRY: the formal sigma is unreliable" if sol.weak_geometry else ""))
     if sol.iono_scale_plausible is False:
         scales = ", ".join(f"{c.iono_scale:.2f}" for c in sol.clocks if c.iono_scale is not None)
@@ -389,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
                if settings.get("use_height_aid") else "")
         iono = _iono_note(meas, solver, sol, args)
         undetermined = solver.undetermined_passes() if sol.status == Status.PASS_UNDETERMINED else []
-        _print(aid + _report(args.log, sol, truth, solver.ephemeris, iono, undetermined))
+        _print(aid + _report(args.log, sol, truth, solver.ephemeris, iono, undetermined,
+                             bool(settings.get("clock_process"))))
     if args.plot is not None:
         if not sol.status.has_estimate:
             print(f"ssp-solve: no plot: {sol.status.name.lower()} gives no estimate", file=sys.stderr)

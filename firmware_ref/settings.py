@@ -102,6 +102,9 @@ SETTINGS_DTYPE = np.dtype([
     ("consider_iono_shape_tc_s", np.float64), # its correlation time (a Matern-3/2 process's 1 / a)
     ("cn0_min_dbhz", np.float64),     # tracking threshold: a row with a C/N0 below it is refused at push time
                                       # (a missing C/N0 is NaN / HAS_CN0 = 0, never 0)
+    ("clock_process", np.int64),      # 1: the estimator carries the clock's wander within each pass as the
+                                      # two-state random walk of clock_q_white_m2ps, clock_q_rw_m2ps3
+                                      # (generalized least squares, kernels/clockproc.py; LM only)
 ], align=True)
 
 DEFAULTS = {
@@ -156,6 +159,7 @@ DEFAULTS = {
     "consider_tropo_rel": 0.02,
     "consider_iono_rel": 0.5,
     "consider_clock": 0,
+    "clock_process": 0,
     "consider_eph_m": 0.5,
     # the chi-square test's shape process, relative to the a-priori delay (ionosphere.iono_shape_ref:
     # the broadcast set's, or twice the zero set's night delay): a day's level may be several times
@@ -227,6 +231,7 @@ RANGES = {
     "consider_iono_shape_rel": (0.0, 1.0),
     "consider_iono_shape_tc_s": (0.1, 3600.0),
     "cn0_min_dbhz": (0.0, 80.0),
+    "clock_process": (0, 1),
 }
 # pairs that must be ordered: (low key, high key)
 ORDERED = (("freq_min_hz", "freq_max_hz"), ("height_min_m", "height_max_m"))
@@ -260,6 +265,12 @@ def validate(values: dict) -> None:
     if values.get("clock_prior") and values.get("solver") == SOLVER_GN:
         raise SettingsError("setting 'clock_prior' = 1 needs the weighted solver (solver = 1, LM): the "
                             "prior is a weighted pseudo-observation, which unweighted Gauss-Newton cannot weigh")
+    if values.get("clock_process") and values.get("solver") == SOLVER_GN:
+        raise SettingsError("setting 'clock_process' = 1 needs the weighted solver (solver = 1, LM): it weighs "
+                            "the rows by the clock's covariance, which unweighted Gauss-Newton does not")
+    if values.get("clock_process") and values.get("consider_clock"):
+        raise SettingsError("settings 'clock_process' = 1 and 'consider_clock' = 1 are two models of one clock: "
+                            "with the process in the estimator its wander is no longer a consider term; set one")
 
 
 IONO_KEYS = ("iono_model", "iono_alpha0", "iono_alpha1", "iono_alpha2", "iono_alpha3", "iono_beta0", "iono_beta1",

@@ -54,6 +54,16 @@ BLOCK_COLS = 16 + LANE_SUMS   # range and rate (then the residuals), their gradi
                      # covariance's); each row's time in its pass and weights; one column more for
                      # what the model's loops hand over (normal.BLK_GEOMETRY); the lane sums, one
                      # lane a row
+CLOCK_SWEEP_PER_PASS = 21   # the clock process's filter along a pass (kernels/clockproc.py): P (3), its
+                             # time and started flag, 8 columns' predictions of the clock's two states.
+                             # It lives in the block scratch's lanes, which the process leaves unused
+
+
+def block_scratch_len(k_max: int) -> int:
+    """Doubles of the row loop's block scratch: BLOCK_COLS columns of BLOCK_ROWS, the lanes at least
+    as long as every pass's clock sweep (they are at K_MAX <= 11)."""
+    lanes = LANE_SUMS * BLOCK_ROWS
+    return (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS + max(lanes, CLOCK_SWEEP_PER_PASS * (k_max + 1))
 
 
 def max_segments(k_max: int) -> int:

@@ -107,7 +107,8 @@ def workspace_dtype(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_segm
         ("eph_iono_share", f8, (n_seg,)),     # share of the ionosphere below the satellite (eph_push)
         ("eph_sv", u2, (n_seg,)),
         # -- the row loop's block scratch (normal.model_block): BLOCK_COLS columns of BLOCK_ROWS
-        ("block_scratch", f8, (sizes.BLOCK_COLS * sizes.BLOCK_ROWS,)),
+        # (its lanes hold the clock process's filters instead when that is on: kernels/clockproc.py)
+        ("block_scratch", f8, (sizes.block_scratch_len(k_max),)),
         # -- per pass
         ("pass_t0_s", f8, (p_max,)),       # clock epoch: first measurement of the pass
         ("pass_scale_pr", f8, (p_max,)),   # per-pass sigma scale found by reweighting (1 = as given)
@@ -227,13 +228,14 @@ def footprint_estimate(n_max: int = sizes.N_MAX, k_max: int = sizes.K_MAX, max_s
     n_seg = sizes.max_segments(k_max) if max_segments is None else max_segments
     return (BYTES_PER_ROW * n_max + BYTES_PER_SEGMENT * n_seg + BYTES_PER_STATE * ns
             + BYTES_PER_STATE2 * ns * ns + BYTES_PER_PASS * (k_max + 1) + BYTES_PER_ITER * sizes.MAX_ITER
-            + BYTES_PER_CANDIDATE * sizes.MAX_CANDIDATES + BYTES_PER_BLOCK_CELL * sizes.BLOCK_ROWS * sizes.BLOCK_COLS
+            + BYTES_PER_CANDIDATE * sizes.MAX_CANDIDATES + BYTES_PER_BLOCK_CELL * sizes.block_scratch_len(k_max)
             + BYTES_PER_CARRIER * sizes.MAX_CARRIERS + BYTES_FIXED)
 
 
 def footprint_formula() -> str:
     """The footprint as a formula in N_MAX and K_MAX (N_STATE = 6 + 3 K_MAX, MAX_SEGMENTS =
-    2 (K_MAX + 1); BLOCK_ROWS and BLOCK_COLS from sizes.py), padding aside."""
+    2 (K_MAX + 1); BLOCK_ROWS and BLOCK_COLS from sizes.py; the block scratch's lanes grow past
+    K_MAX 11 to hold the clock process's filters: sizes.block_scratch_len), padding aside."""
     return (f"bytes = {BYTES_PER_ROW} N_MAX + {BYTES_PER_SEGMENT} MAX_SEGMENTS + {BYTES_PER_STATE2} N_STATE^2"
             f" + {BYTES_PER_STATE} N_STATE + {BYTES_PER_PASS} (K_MAX + 1) + {BYTES_PER_ITER} MAX_ITER"
             f" + {BYTES_PER_CANDIDATE} MAX_CANDIDATES + {BYTES_PER_BLOCK_CELL} BLOCK_ROWS BLOCK_COLS"

@@ -52,7 +52,7 @@ _SIZE_MACROS = (
 )
 _FIXED_MACROS = (("SSP_EPH_NCOEF", sizes.EPH_NCOEF), ("SSP_MAX_ITER", sizes.MAX_ITER),
                  ("SSP_MAX_CANDIDATES", sizes.MAX_CANDIDATES), ("SSP_MAX_CARRIERS", sizes.MAX_CARRIERS),
-                 ("SSP_BLOCK_COLS * SSP_BLOCK_ROWS", sizes.BLOCK_COLS * sizes.BLOCK_ROWS))
+                 ("SSP_BLOCK_SCRATCH_LEN", sizes.block_scratch_len(sizes.K_MAX)))
 _CTYPE = {"f8": "double", "f4": "float", "i8": "int64_t", "i4": "int32_t", "u2": "uint16_t", "u1": "uint8_t"}
 
 
@@ -88,7 +88,14 @@ def workspace_header() -> str:
              f"#define SSP_MAX_ITER {sizes.MAX_ITER}", f"#define SSP_MAX_CANDIDATES {sizes.MAX_CANDIDATES}",
              f"#define SSP_MAX_CARRIERS {sizes.MAX_CARRIERS}",
              f"#define SSP_EPH_DEGREE {sizes.EPH_DEGREE}", f"#define SSP_EPH_NCOEF {sizes.EPH_NCOEF}",
-             f"#define SSP_BLOCK_ROWS {sizes.BLOCK_ROWS}", f"#define SSP_BLOCK_COLS {sizes.BLOCK_COLS}", ""]
+             f"#define SSP_BLOCK_ROWS {sizes.BLOCK_ROWS}", f"#define SSP_BLOCK_COLS {sizes.BLOCK_COLS}",
+             f"#define SSP_CLOCK_SWEEP_PER_PASS {sizes.CLOCK_SWEEP_PER_PASS}   /* the clock process's filter a pass */",
+             f"#define SSP_LANE_SUMS {sizes.LANE_SUMS}",
+             "/* the block scratch: its lanes hold every pass's clock sweep (sizes.block_scratch_len) */",
+             "#define SSP_BLOCK_SCRATCH_LEN ((SSP_BLOCK_COLS - SSP_LANE_SUMS) * SSP_BLOCK_ROWS + \\",
+             "    (SSP_LANE_SUMS * SSP_BLOCK_ROWS > SSP_CLOCK_SWEEP_PER_PASS * SSP_P_MAX \\",
+             "     ? SSP_LANE_SUMS * SSP_BLOCK_ROWS : SSP_CLOCK_SWEEP_PER_PASS * SSP_P_MAX))",
+             ""]
     for name, idx, size in sizes.STATE_TABLE:
         lines.append(f"#define SSP_STATE_{name.upper()} {idx}  /* size {size}; pass p's clocks at +2p */")
     lines.append("")
@@ -175,7 +182,7 @@ def _constants() -> list[tuple[str, float | int, str]]:
     add(buffer, "CN0_MAX_DBHZ", "IONO_FREE_MIN_SEPARATION")
     add(geometry, "GEODETIC_ITER")
     add(models, "STD_PRESSURE_HPA", "STD_TEMPERATURE_C", "STD_HUMIDITY", "TROPO_MAX_HEIGHT_M", "TROPO_MIN_HEIGHT_M",
-        "INV_C")
+        "TROPO_SCALE_HEIGHT_M", "TROPO_OFF_ABOVE_M", "INV_C")
     add(prepare, "PASS_MIN_EXTRA_OBS")
     add(trig, "ONE_SIXTH", "PIO2_1", "PIO2_2", "PIO2_3", "TWO_OVER_PI", "PI_HALF")
     add(ionosphere, "IONO_SHELL_M", "IONO_TOPSIDE_SCALE_M", "ZERO_SET_SHAPE_REF")

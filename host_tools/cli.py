@@ -55,7 +55,7 @@ with CTRL_RESET (--no-reset to append to what the node holds), sends each epheme
 the node's answer to that request as JSON. A --log file's rows carry satellite states, not an
 ephemeris: the table is fitted from them, at the transmit times an offline solve gives.
 --oscillator first sends CTRL_CLOCK with that class's densities and CTRL_SETTINGS (the solver's
-defaults) with CONSIDER_CLOCK: the node's covariance then carries the clock's wander; --clock-prior
+defaults) with CLOCK_PROCESS: the node's estimator then carries the clock's wander; --clock-prior
 (with --oscillator) sets CLOCK_PRIOR too and sends each pass's clock adjustment (CTRL_CLK_ADJ)
 after the reset, so consecutive passes are linked exactly.
 exit status: 0 sent (and, with --wait, answered), 1 no solution within --wait, 2 unusable input.
@@ -208,9 +208,9 @@ def cmd_budget(args) -> int:
     return 0
 
 
-def _settings_frame(solve_every: int, consider_clock: bool = False, clock_prior: bool = False) -> dict:
-    """CTRL_SETTINGS with the solver's default settings, SOLVE_EVERY, CONSIDER_CLOCK and CLOCK_PRIOR
-    (the frame sets them all)."""
+def _settings_frame(solve_every: int, clock_process: bool = False, clock_prior: bool = False) -> dict:
+    """CTRL_SETTINGS with the solver's default settings (LM), SOLVE_EVERY, CLOCK_PROCESS and
+    CLOCK_PRIOR (the frame sets them all)."""
     from firmware_ref.can.codec import signal_range
     from firmware_ref.settings import DEFAULTS, SOLVER_LM, WEIGHT_CN0
 
@@ -221,7 +221,7 @@ def _settings_frame(solve_every: int, consider_clock: bool = False, clock_prior:
             "WEIGHT_MODE": int(DEFAULTS["weight_mode"] == WEIGHT_CN0), "SOLVE_AT_PASS_END": 1,
             "MAX_ITER": int(DEFAULTS["max_iter"]), "SIGMA_PR": float(DEFAULTS["sigma_pr_m"]),
             "SIGMA_RR": float(DEFAULTS["sigma_rr_mps"]), "SOLVE_EVERY": solve_every,
-            "CONSIDER_CLOCK": int(consider_clock), "CLOCK_PRIOR": int(clock_prior)}
+            "CONSIDER_CLOCK": 0, "CLOCK_PRIOR": int(clock_prior), "CLOCK_PROCESS": int(clock_process)}
 
 
 def _clock_frame(name: str) -> dict:
@@ -248,7 +248,7 @@ def cmd_stream(args) -> int:
             raise ValueError("--clock-prior needs --oscillator (the prior is the oscillator's random walk)")
         clock = None if args.oscillator is None else _clock_frame(args.oscillator)
         settings = (None if args.solve_every is None and clock is None
-                    else _settings_frame(args.solve_every or 0, consider_clock=clock is not None,
+                    else _settings_frame(args.solve_every or 0, clock_process=clock is not None,
                                          clock_prior=args.clock_prior))
         if args.replay is None:
             if (args.name is None) == (args.log is None):
@@ -387,8 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "answer to CTRL_SOLVE, so that the fix tightens over the pass on screen")
     st.add_argument("--oscillator", choices=sorted(OSCILLATORS), default=None,
                     help="the receiver's oscillator class: first send CTRL_CLOCK with its densities and "
-                         "CTRL_SETTINGS (the solver's defaults) with CONSIDER_CLOCK, so that the node's "
-                         "covariance carries the clock's wander")
+                         "CTRL_SETTINGS (the solver's defaults) with CLOCK_PROCESS, so that the node's "
+                         "estimator, test and bound carry the clock's wander")
     st.add_argument("--clock-prior", action="store_true",
                     help="with --oscillator: link consecutive passes by its random walk (CLOCK_PRIOR) and send "
                          "each pass's reported clock adjustment (CTRL_CLK_ADJ)")

@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from firmware_ref.constants import C_MPS
+from firmware_ref.oscillators import CLASSES, densities
 
 
 @dataclass(frozen=True)
@@ -42,20 +43,12 @@ class Oscillator:
         return np.sqrt(self.h0 / (2.0 * tau) + (2.0 * math.pi**2 / 3.0) * self.h_2 * tau)
 
 
-# Brown & Hwang (Introduction to Random Signals and Applied Kalman Filtering, table 9.1) give
-# h0, h-2 for a compensated crystal (TCXO) 2e-19, 2e-20, an ovenized one (OCXO) 8e-20, 4e-23 and
-# rubidium 2e-20, 4e-29. "ocxo-good" is a premium double-oven part: sigma_y = 2e-12 at 1 s and
-# 5e-12 at 100 s. "ideal" has no wander at all. Allan deviations at 1 / 100 / 1000 s:
-#   tcxo 4.8e-10 / 3.6e-9 / 1.1e-8;  ocxo 2.0e-10 / 1.6e-10 / 5.1e-10;
-#   ocxo-good 2.1e-12 / 5.1e-12 / 1.6e-11;  rubidium 1.0e-10 / 1.0e-11 / 3.2e-12.
+# the classes' Allan parameters are the solver's (firmware_ref.oscillators, which cites them); the
+# emulator adds each one's spread of initial frequency offset, and "ideal", no wander at all
+_OFFSET_SIGMA = {"tcxo": 5e-7, "ocxo": 5e-8, "ocxo-good": 1e-8, "rubidium": 1e-10}
 OSCILLATORS = {
-    o.name: o for o in (
-        Oscillator("tcxo", 2e-19, 2e-20, 5e-7, "temperature-compensated crystal (typical receiver)"),
-        Oscillator("ocxo", 8e-20, 4e-23, 5e-8, "oven-controlled crystal"),
-        Oscillator("ocxo-good", 8e-24, 4e-26, 1e-8, "premium double-oven crystal"),
-        Oscillator("rubidium", 2e-20, 4e-29, 1e-10, "rubidium standard"),
-        Oscillator("ideal", 0.0, 0.0, 5e-7, "no random walk: constant bias and drift"),
-    )
+    **{name: Oscillator(name, c.h0, c.h_2, _OFFSET_SIGMA[name], c.description) for name, c in CLASSES.items()},
+    "ideal": Oscillator("ideal", 0.0, 0.0, 5e-7, "no random walk: constant bias and drift"),
 }
 
 
@@ -109,8 +102,7 @@ def overlapping_adev(x_s: np.ndarray, dt_s: float, m: int) -> float:
 
 
 def clock_prior_q(osc: Oscillator) -> dict:
-    """The solver's clock-prior settings for oscillator ``osc``: its white-FM and random-walk-FM
+    """The solver's clock-model settings for oscillator ``osc``: its white-FM and random-walk-FM
     densities in metres (c^2 h0 / 2 [m^2/s], c^2 2 pi^2 h-2 [m^2/s^3]), the q1 and q2 of the
     two-state model above."""
-    c2 = C_MPS * C_MPS
-    return {"clock_q_white_m2ps": c2 * osc.h0 / 2.0, "clock_q_rw_m2ps3": c2 * 2.0 * math.pi**2 * osc.h_2}
+    return densities(osc.h0, osc.h_2)

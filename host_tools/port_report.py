@@ -30,7 +30,9 @@ TIMED_CASES = (("lm-iov-mid", "single pass from a start 20 m off"),
                ("lm-k2", "three passes (k = 2) from a start"),
                ("lm-iov-overhead", "cold start, one pass"),
                ("lm-robust-outliers", "single pass, fault exclusion and reweighting on (the defaults)"),
-               ("lm-iono-x1", "single pass from a start, the broadcast ionosphere model on"))
+               ("lm-iono-x1", "single pass from a start, the broadcast ionosphere model on"),
+               ("lm-process-ocxo", "single pass from a start, the clock as a process (a standard OCXO)"),
+               ("lm-process-k2", "three passes (k = 2) from a start, the clock as a process"))
 TARGETS = {"m7": ("Cortex-M7 (FPv5 double-precision FPU)", 480e6),
            "m4": ("Cortex-M4F (single-precision FPU: doubles in software)", 168e6)}
 INSTRUCTIONS_PER_TICK = 40   # ports/c/cortex-m/cm_timer.h: 1 ns an instruction, 25 MHz SysTick

@@ -41,9 +41,13 @@ TOLERANCES = {
     "status": {"exact": True, "why": "an integer outcome: a port that differs has a different algorithm"},
     "iterations": {"exact": True, "why": "same arithmetic, same path; a different count means a logic change"},
     "accepted": {"exact": True, "why": "LM acceptance decisions follow the same cost comparisons"},
-    "state": {"abs": 1e-6, "why": "m, m, m/s. Rounding in the residuals (~1e-10 m at 1e6 m ranges) amplified "
-                                  "by the weak single-pass geometry stays below 1e-8; 1e-6 allows FMA contraction "
-                                  "and another summation order"},
+    "state": {"abs": 1e-6, "sigma_rel": 1e-7,
+              "why": "m, m, m/s. Rounding in the residuals (~1e-10 m at 1e6 m ranges) amplified "
+                     "by the weak single-pass geometry stays below 1e-8; 1e-6 allows FMA contraction "
+                     "and another summation order. Plus 1e-7 of the entry's formal sigma (the expected "
+                     "covariance's): a rounding difference moves the fix along its flattest direction in "
+                     "proportion to that direction's sigma (measured: a standard OCXO's pass in the clock "
+                     "process, sigma 440 m along track, 7.7e-6 m between a fused and an unfused build)"},
     "cov_diag": {"rel": 1e-6, "why": "inverse of a normal matrix with condition number up to ~1e10: eps * cond"},
     "integrity": {"rel": 1e-6, "abs": 1e-6,
                   "why": "chi2, chi2_test (the shape filter's whitened sum), the test's threshold and the "
@@ -62,7 +66,7 @@ TOLERANCES = {
                    "line of sight's 1e-9 m in a 1e6 m range) a weight of 1e6 (s/m)^2 makes 1e-5: measured "
                    "1.7e-9 N_ii on a port compiled with fused multiply-adds. Relative to the entry's own "
                    "size it cannot be compared: at the optimum the sums cancel to nothing"},
-    "dx": {"abs": 1e-6, "why": "the step inherits the state tolerance"},
+    "dx": {"abs": 1e-6, "sigma_rel": 1e-7, "why": "the step inherits the state tolerance"},
     "mu": {"rel": 1e-9, "gain_noise_rel": 1e-6,
            "why": "damping updates are a few multiplications per iteration. After an accepted step whose "
                   "cost fell by less than gain_noise_rel of itself the gain ratio that scales mu is a "
@@ -383,6 +387,31 @@ def build_set(small: bool = False) -> dict:
                                 ["k2", "multi-pass", "clock-prior", "clock-adjust"], g, clock_adjust=adjust))
         groups.append(g)
     if not small:
+        # the clock as a process in the estimator (clockproc.py): a standard OCXO's wander, one pass,
+        # the same pass with a minute's gap inside it, three passes; then three passes of a TCXO with
+        # the prior linking them
+        ocxo_pass = emulate(scenario("iov-outdoor-ocxo"), 1).meas
+        t_mid = float(np.median(ocxo_pass.t_rx_s))
+        gap = ocxo_pass.select(np.flatnonzero(np.abs(ocxo_pass.t_rx_s - t_mid) > 30.0))
+        g = _group("lm-clock-process", "LM with the receiver clock as a process (clock_process): a standard OCXO's "
+                   "two-state random walk within each pass, generalized least squares by a sweep along the pass",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "clock_process": 1,
+                    **clock_prior_q(oscillator("ocxo"))})
+        g["cases"].append(_case("lm-process-ocxo", "one pass of a standard OCXO", _inputs(ocxo_pass, step), near,
+                                ["clock-process", "k0"], g))
+        g["cases"].append(_case("lm-process-gap", "the same pass with 60 s missing in its middle",
+                                _inputs(gap, step), near, ["clock-process", "gap"], g))
+        g["cases"].append(_case("lm-process-k2", "three passes (k = 2), each with its own process",
+                                _inputs(three, 4), near, ["clock-process", "k2", "multi-pass"], g))
+        groups.append(g)
+        g = _group("lm-clock-process-prior", "LM with the clock process and the clock prior: three passes of one "
+                   "TCXO, its wander within each pass in the estimator, the passes linked by its random walk",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "clock_process": 1, "clock_prior": 1,
+                    **clock_prior_q(oscillator("tcxo"))})
+        g["cases"].append(_case("lm-process-k2-prior", "three passes (k = 2), consecutive clocks linked",
+                                _inputs(three, 4), near, ["clock-process", "clock-prior", "k2", "multi-pass"], g))
+        groups.append(g)
+    if not small:
         from firmware_ref.settings import klobuchar_settings
 
         from .ionosphere import broadcast_coefficients
@@ -424,6 +453,15 @@ def build_set(small: bool = False) -> dict:
                                 "the scale runs far below 0 and the test fails (integrity flags 1 and 4)",
                                 _inputs(inject(iono_x1, "rr-step", 1.0), step), near,
                                 ["ionosphere", "iono-estimate", "integrity"], g))
+        groups.append(g)
+        g = _group("lm-iono-clock-process", "LM estimating the broadcast set's scale with the clock as a process (a "
+                   "premium OCXO's densities): the chi-square test whitens the clock and the ionosphere's shape "
+                   "together (a five-state filter)",
+                   {"solver": SOLVER_LM, "fde": 0, "reweight": 0, "clock_process": 1,
+                    **clock_prior_q(oscillator("ocxo-good")),
+                    **klobuchar_settings(*broadcast_coefficients("typical"), 18.0 * 3600.0)})
+        g["cases"].append(_case("lm-iono-process-x1", "X1 on the afternoon pass", _inputs(iono_x1, step), near,
+                                ["ionosphere", "iono-estimate", "clock-process", "k0"], g))
         groups.append(g)
     # the robust stages, outputs only (their re-solves are not single iterations)
     nominal, segs = _inputs(iov, step)
@@ -555,12 +593,14 @@ def _close(have: float, want: float, abs_tol: float = 0.0, rel_tol: float = 0.0,
     return abs(have - want) <= abs_tol + rel_tol * (abs(want) if scale is None else scale)
 
 
-def _cmp_values(bad: list, where: str, have: list[float], want: list[float], tol: dict, scale=None) -> None:
-    """scale: None (relative to each expected value), one number, or one per entry."""
-    a = tol.get("abs", 0.0)
+def _cmp_values(bad: list, where: str, have: list[float], want: list[float], tol: dict, scale=None,
+                sigma=None) -> None:
+    """scale: None (relative to each expected value), one number, or one per entry; sigma: the
+    entries' formal sigmas, for a tolerance with sigma_rel (None: that part 0)."""
     r = tol.get("rel", tol.get("rel_of_max_diag", tol.get("rel_of_diag", 0.0)))
     for i, (h, w) in enumerate(zip(have, want)):
         s = scale[i] if isinstance(scale, list) else scale
+        a = tol.get("abs", 0.0) + (tol.get("sigma_rel", 0.0) * sigma[i] if sigma and i < len(sigma) else 0.0)
         if not _close(h, w, a, r, s):
             bound = a + r * (abs(w) if s is None else s)
             bad.append(f"{where}[{i}]: {h!r}, expected {w!r} (|diff| {abs(h - w):.3g} > {bound:.3g})")
@@ -575,7 +615,7 @@ def _gain_is_noise(want: list, k: int, tol_mu: dict) -> bool:
     return abs(before - after) < tol_mu["gain_noise_rel"] * abs(before)
 
 
-def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
+def _check_trace(bad: list, cid: str, want: list, have, tol: dict, sigma=None) -> None:
     if not isinstance(have, list):
         raise _Malformed(f"{cid}: trace: expected a list of {len(want)} iterations, got {json_type(have)}")
     if len(have) != len(want):
@@ -614,7 +654,11 @@ def _check_trace(bad: list, cid: str, want: list, have, tol: dict) -> None:
             elif tol_key == "rhs":
                 ns = len(w["x"])
                 scale = [from_f64(w["normal_upper"][i * ns - i * (i - 1) // 2]) for i in range(ns)]
-            _cmp_values(bad, f"{where}.{name}", have_v, want_v, tol[tol_key], scale)
+            if name == "step_norm":
+                sig = [max(sigma)] if sigma else None   # the largest step component: the largest sigma
+            else:
+                sig = sigma
+            _cmp_values(bad, f"{where}.{name}", have_v, want_v, tol[tol_key], scale, sig)
 
 
 def check_results(vectors: dict, results) -> list[str]:
@@ -650,6 +694,7 @@ def check_results(vectors: dict, results) -> list[str]:
                 for key in ("refused_row", "refused_segment"):
                     if key in exp and r.get(key) != exp[key]:
                         bad.append(f"{cid}: {key}: {r.get(key)!r}, expected {exp[key]!r}")
+                sigma = [math.sqrt(max(from_f64(v), 0.0)) for v in exp["cov_diag"]]
                 for name, tol_key in (("state", "state"), ("cov_diag", "cov_diag"), ("integrity", "integrity")):
                     want = [from_f64(v) for v in exp[name]]
                     have = r.get(name, [])
@@ -658,9 +703,9 @@ def check_results(vectors: dict, results) -> list[str]:
                         bad.append(f"{cid}: {name}: {n_have} values, expected {len(want)}")
                         continue
                     _cmp_values(bad, f"{cid}: {name}", _numbers(have, f"{cid}: {name}", len(want)), want,
-                                tol[tol_key])
+                                tol[tol_key], sigma=sigma if name == "state" else None)
                 if c["iterations_trace"]:
-                    _check_trace(bad, cid, c["iterations_trace"], r.get("trace"), tol)
+                    _check_trace(bad, cid, c["iterations_trace"], r.get("trace"), tol, sigma)
     except _Malformed as exc:
         raise ValueError(f"results file: {exc}") from None
     known = {c["id"] for g in vectors["groups"] for c in g["cases"]}

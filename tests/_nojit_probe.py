@@ -24,10 +24,12 @@ out = {}
 # the broadcast ionosphere model on (a typical day's Klobuchar set) and its scale, the default
 TYPICAL_DAY_SET = {"iono_model": 1, "iono_alpha0": 8.9e-9, "iono_alpha2": -5.9e-8, "iono_beta0": 88204.0,
                    "iono_beta2": -371889.0, "iono_tod0_s": 64800.0}
-for name, extra in (("plain", {"iono_estimate": 0}), ("iono", TYPICAL_DAY_SET)):
+# and the clock as a process (a standard OCXO's densities) with the test's five-state filter
+PROCESS = {"clock_process": 1, "clock_q_white_m2ps": 3.6e-3, "clock_q_rw_m2ps3": 7.1e-5, **TYPICAL_DAY_SET}
+for name, extra in (("plain", {"iono_estimate": 0}), ("iono", TYPICAL_DAY_SET), ("clock-process", PROCESS)):
     s = SspSolver(**extra)
     s.load(stack(cols))
     sol = s.solve(USER_ECEF + np.array([2000.0, -1500.0, 800.0]))
     out[name] = {"status": int(sol.status), "iterations": sol.iterations, "state": s.ws.x[:5].tolist(),
-                 "cov_diag": np.diag(sol.cov_state).tolist()}
+                 "cov_diag": np.diag(sol.cov_state).tolist(), "chi2_test": sol.chi2_test}
 print(json.dumps(out))

@@ -178,7 +178,7 @@ def test_c_node_refuses_hostile_frames_as_the_reference_node(lib):
                                                              "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
                                                              "SIGMA_PR": 3.0, "SIGMA_RR": 0.05,
                                                              "SOLVE_EVERY": 0, "CONSIDER_CLOCK": 0,
-                                                             "CLOCK_PRIOR": 0})[1])
+                                                             "CLOCK_PRIOR": 0, "CLOCK_PROCESS": 0})[1])
     bad_settings[0] &= 0x0F    # MAX_ITER (bits 4-9) 0: outside its range, the whole frame refused
     bad_settings[1] &= 0xFC
     extra = [can.Message(arbitration_id=codec.ID_MEAS_FD, data=b"\x00" * 12, is_extended_id=False),   # length
@@ -199,31 +199,33 @@ def test_c_node_refuses_hostile_frames_as_the_reference_node(lib):
 
 
 def test_the_receiver_states_its_oscillator_to_both_nodes_alike(lib):
-    """CTRL_CLOCK (the oscillator's densities) and CTRL_SETTINGS's CONSIDER_CLOCK: both nodes'
-    covariances then carry the clock's wander (a larger sigma_h and error bound, the same fix);
-    a negative density and the clock prior with Gauss-Newton are refused whole by both; SOL_INTEGRITY's
-    HEB_COVERS_CLOCK says the bound carries the wander."""
+    """CTRL_CLOCK (the oscillator's densities) and CTRL_SETTINGS's CLOCK_PROCESS: both nodes'
+    estimators then carry the clock's wander (a larger sigma_h and error bound, a fix metres from the
+    white one, the same on both); a density below its range, the clock prior with Gauss-Newton and the
+    process with the consider term are refused whole by both; SOL_INTEGRITY's HEB_COVERS_CLOCK says
+    the bound carries the wander."""
     from host_tools.clock import clock_prior_q, oscillator
 
     meas = emulate(scenario("iov-outdoor-typical"), 1).meas
     q = clock_prior_q(oscillator("ocxo-good"))
     base = {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
-            "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CLOCK_PRIOR": 0}
+            "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CLOCK_PRIOR": 0, "CONSIDER_CLOCK": 0}
 
     extra = [ctrl_msg("CTRL_CLOCK", {"Q_WHITE": q["clock_q_white_m2ps"], "Q_RW": q["clock_q_rw_m2ps3"]}),
-             ctrl_msg("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 1}),
+             ctrl_msg("CTRL_SETTINGS", {**base, "CLOCK_PROCESS": 1}),
              ctrl_msg("CTRL_CLOCK", {"Q_WHITE": 0.0, "Q_RW": q["clock_q_rw_m2ps3"]}),        # below its range
-             ctrl_msg("CTRL_SETTINGS", {**base, "SOLVER": 0, "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 1})]
+             ctrl_msg("CTRL_SETTINGS", {**base, "SOLVER": 0, "CLOCK_PROCESS": 0, "CLOCK_PRIOR": 1}),
+             ctrl_msg("CTRL_SETTINGS", {**base, "CLOCK_PROCESS": 1, "CONSIDER_CLOCK": 1})]
     ref, ref_sol, cnode, c_sol = run_both(lib, meas, False, extra=extra)
-    assert cnode.counters()["frames_control_rejected"] == 2
-    assert ref.solver.st.consider_clock == 1 and ref.solver.st.clock_q_rw_m2ps3 == pytest.approx(
+    assert cnode.counters()["frames_control_rejected"] == 3
+    assert ref.solver.st.clock_process == 1 and ref.solver.st.clock_q_rw_m2ps3 == pytest.approx(
         q["clock_q_rw_m2ps3"], rel=1e-6)
     assert_same(ref, ref_sol, cnode, c_sol)
-    plain = run_both(lib, meas, False, extra=[ctrl_msg("CTRL_SETTINGS", {**base, "CONSIDER_CLOCK": 0})])[1]
+    plain = run_both(lib, meas, False, extra=[ctrl_msg("CTRL_SETTINGS", {**base, "CLOCK_PROCESS": 0})])[1]
     assert ref_sol["SIGMA_H"] > 1.2 * plain["SIGMA_H"] and ref_sol["HEB"] > plain["HEB"]
     # SOL_INTEGRITY says which bound is which (assert_same: the C node's bit is the reference's)
     assert ref_sol["HEB_COVERS_CLOCK"] == 1 and plain["HEB_COVERS_CLOCK"] == 0
-    assert abs(ref_sol["POS_X"] - plain["POS_X"]) < 1e-3
+    assert abs(ref_sol["POS_X"] - plain["POS_X"]) > 1e-3   # the process moves the fix, not only its sigma
 
 
 def test_the_models_error_sizes_travel_in_ctrl_consider_to_both_nodes_alike(lib):
@@ -266,7 +268,8 @@ def test_the_clock_prior_over_the_bus_is_the_offline_one(lib):
     meas = emulate(scenario("foc-lat30-2pass"), 2).meas
     q = clock_prior_q(oscillator("ocxo"))
     settings = {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
-                "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CONSIDER_CLOCK": 0, "CLOCK_PRIOR": 1}
+                "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "SOLVE_EVERY": 0, "CONSIDER_CLOCK": 0, "CLOCK_PRIOR": 1,
+                "CLOCK_PROCESS": 0}
 
     bad = bytearray(control_frame("CTRL_CLK_ADJ", {"PASS": 0, "ADJ_MS": 0})[1])
     bad[1:5] = (2_000_000_000).to_bytes(4, "little")

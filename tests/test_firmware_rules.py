@@ -34,10 +34,11 @@ def test_zero_nrt_allocations_per_solve():
 def test_same_result_without_jit():
     jit_all = run_probe("_nojit_probe.py")
     py_all = run_probe("_nojit_probe.py", NUMBA_DISABLE_JIT="1")
-    assert set(jit_all) == set(py_all) == {"plain", "iono"}
+    assert set(jit_all) == set(py_all) == {"plain", "iono", "clock-process"}
     for name, jit in jit_all.items():
         py = py_all[name]
         assert jit["status"] == py["status"] == 0, name
         assert jit["iterations"] == py["iterations"], name
         np.testing.assert_allclose(py["state"], jit["state"], rtol=1e-9, atol=0.0)
         np.testing.assert_allclose(py["cov_diag"], jit["cov_diag"], rtol=1e-9)
+        np.testing.assert_allclose(py["chi2_test"], jit["chi2_test"], rtol=1e-9)

@@ -285,6 +285,12 @@ def test_counters_add_up_across_a_reset(session):
     ("CTRL_RESET", {"MAGIC": 0x5A}, "magic"),
     ("CTRL_SETTINGS", {"SOLVER": 0, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
                        "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "CLOCK_PRIOR": 1}, "needs the weighted solver"),
+    ("CTRL_SETTINGS", {"SOLVER": 0, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
+                       "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "CLOCK_PROCESS": 1},
+     "'clock_process' = 1 needs the weighted"),
+    ("CTRL_SETTINGS", {"SOLVER": 1, "USE_TROPO": 1, "WEIGHT_MODE": 1, "SOLVE_AT_PASS_END": 1, "MAX_ITER": 20,
+                       "SIGMA_PR": 3.0, "SIGMA_RR": 0.05, "CLOCK_PROCESS": 1, "CONSIDER_CLOCK": 1},
+     "two models of one clock"),
     ("CTRL_CLOCK", {}, "clock_q_white_m2ps"),                             # all zeros: below both ranges
     ("CTRL_CLOCK", {"Q_WHITE": 3.6e-3, "Q_RW": -1.0}, "clock_q_rw_m2ps3"),
     ("CTRL_CLOCK", {"Q_WHITE": float("nan"), "Q_RW": 7.1e-5}, "clock_q_white_m2ps"),
@@ -310,7 +316,7 @@ def test_a_valid_settings_frame_is_applied():
     node = ReferenceNode(None)
     frame_ = control_frame("CTRL_SETTINGS", {"SOLVER": 0, "USE_TROPO": 0, "WEIGHT_MODE": 0, "SOLVE_AT_PASS_END": 0,
                                             "MAX_ITER": 20, "SIGMA_PR": 2.5, "SIGMA_RR": 0.02, "SOLVE_EVERY": 0,
-                                            "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 0})
+                                            "CONSIDER_CLOCK": 1, "CLOCK_PRIOR": 0, "CLOCK_PROCESS": 0})
     node.on_message_received(frame(*frame_))
     st_ = node.solver.st
     assert node.counters.frames_control == 1 and int(st_.max_iter) == 20 and float(st_.sigma_pr_m) == 2.5

@@ -128,7 +128,7 @@ def test_cli_options_and_errors(good_log, capsys):
     for bad, msg in [(["--init", "45,-73"], "--init wants LAT,LON,H"),
                      (["--init", "95,0,0"], "latitude must be in"),
                      (["--sigma-pr", "-1"], "'sigma_pr_m' = -1.0 is outside"),
-                     (["--clock-prior"], "--clock-prior needs --clock-q")]:
+                     (["--clock-prior"], "--clock-prior needs --oscillator CLASS or --clock-q")]:
         assert main([str(path), *bad]) == 2
         assert msg in capsys.readouterr().err
     assert main(["--footprint"]) == 0

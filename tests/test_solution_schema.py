@@ -114,8 +114,9 @@ def test_ssp_emu_stream_asks_for_a_fix_every_n_groups_and_prints_each(capsys):
 
 
 def test_ssp_emu_stream_states_the_receiver_s_oscillator(capsys):
-    """--oscillator: CTRL_CLOCK and CTRL_SETTINGS with CONSIDER_CLOCK before the rows, so the node's
-    covariance carries the clock's wander: the same fix, a larger sigma_h than without."""
+    """--oscillator: CTRL_CLOCK and CTRL_SETTINGS with CLOCK_PROCESS before the rows, so the node's
+    estimator carries the clock's wander: a fix that moves (within a sigma), a larger sigma_h than
+    without, the bound saying it carries the wander."""
     from host_tools import cli as emu_cli
 
     sols = {}
@@ -127,6 +128,8 @@ def test_ssp_emu_stream_states_the_receiver_s_oscillator(capsys):
         sols[bool(extra)] = json.loads(capsys.readouterr().out.splitlines()[-1])
         validate(sols[bool(extra)])
     assert sols[True]["sigma_h_m"] > 1.2 * sols[False]["sigma_h_m"]
-    assert np.allclose(sols[True]["ecef_m"], sols[False]["ecef_m"], atol=1e-3)
+    moved = np.linalg.norm(np.subtract(sols[True]["ecef_m"], sols[False]["ecef_m"]))
+    assert 1e-3 < moved < sols[True]["sigma_h_m"]
+    assert sols[True]["integrity"]["bound_covers_clock"] and not sols[False]["integrity"]["bound_covers_clock"]
     assert emu_cli.main(["stream", "iov-outdoor", "--clock-prior"]) == 2
     assert "--clock-prior needs --oscillator" in capsys.readouterr().err

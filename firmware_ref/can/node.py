@@ -126,7 +126,7 @@ class NodeSolution:
     init_rejected: bool = False
     n_excluded: int = 0
     hor_error_bound_m: float | None = None
-    bound_covers_clock: bool | None = None   # Solution's: the oscillator stated (CONSIDER_CLOCK)
+    bound_covers_clock: bool | None = None   # Solution's: the oscillator stated (CLOCK_PROCESS, CONSIDER_CLOCK)
 
     def to_json_dict(self) -> dict:
         """The solution object of docs/solution.schema.json (ssp-solve --json's names), with the
@@ -446,7 +446,8 @@ class ReferenceNode(can.Listener):
         new = {"solver": SOLVER_LM if v["SOLVER"] else SOLVER_GN, "use_tropo": int(v["USE_TROPO"]),
                "weight_mode": WEIGHT_CN0 if v["WEIGHT_MODE"] else WEIGHT_FIXED, "max_iter": int(v["MAX_ITER"]),
                "sigma_pr_m": float(v["SIGMA_PR"]), "sigma_rr_mps": float(v["SIGMA_RR"]),
-               "consider_clock": int(v["CONSIDER_CLOCK"]), "clock_prior": int(v["CLOCK_PRIOR"])}
+               "consider_clock": int(v["CONSIDER_CLOCK"]), "clock_prior": int(v["CLOCK_PRIOR"]),
+               "clock_process": int(v["CLOCK_PROCESS"])}
         self._apply("CTRL_SETTINGS", new)
         self.solve_at_pass_end = bool(v["SOLVE_AT_PASS_END"])
         self.solve_every = int(v["SOLVE_EVERY"])

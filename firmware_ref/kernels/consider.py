@@ -66,7 +66,9 @@ def consider_flags(st):
     """(troposphere, ionosphere, clock, ephemeris): which considered terms the settings ask for."""
     tropo = st.consider_tropo_rel > 0.0 and st.use_tropo == 1
     iono = iono_modelled(st) and st.consider_iono_rel > 0.0 and not iono_estimated(st)
-    clock = st.consider_clock == 1 and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0)
+    # the clock's wander as a consider term, unless the estimator carries it (clockproc.py)
+    clock = (st.consider_clock == 1 and st.clock_process == 0
+             and (st.clock_q_white_m2ps > 0.0 or st.clock_q_rw_m2ps3 > 0.0))
     return tropo, iono, clock, st.consider_eph_m > 0.0
 
 
@@ -92,6 +94,24 @@ def consider_begin(ws, middle):
     for a in range(ns):
         for c in range(ns):
             middle[a, c] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def shape_sigmas(st):
+    """The shape process's parameters: the constant c's 1-sigma (consider_iono_rel when the scale is
+    not estimated, else 0), delta's and delta''s stationary variances and the inverse correlation
+    time a."""
+    sig = st.consider_iono_shape_rel
+    a = 1.0 / st.consider_iono_shape_tc_s
+    c_sig = st.consider_iono_rel if not iono_estimated(st) else 0.0
+    return c_sig, sig * sig, a * a * sig * sig, a
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def test_state_base(ws):
+    """Where the chi-square test's filters start: ws.cov as one array, after the g rows (the shape
+    filter's, or with the clock process the five-state one of clockproc.py)."""
+    return _shape_state(ws)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -218,11 +238,8 @@ def shape_observation(st, f, tau, res, var, h0, h1, h2):
     (shape_load): h its partials of (c, delta, delta') (code: D, D, 0; Doppler: -D', -D', -D).
     Returns the filter after it, the observation's nu^2 / S - res^2 / var added to the excess."""
     z0, z1, z2, p00, p01, p02, p11, p12, p22, t_last, started, excess = f
-    sig = st.consider_iono_shape_rel
-    a = 1.0 / st.consider_iono_shape_tc_s
-    q1, q2 = sig * sig, a * a * sig * sig        # the stationary variances of delta and delta'
+    c_sig, q1, q2, a = shape_sigmas(st)   # q1, q2: the stationary variances of delta and delta'
     if started == 0.0:
-        c_sig = st.consider_iono_rel if not iono_estimated(st) else 0.0
         z0 = z1 = z2 = 0.0
         p00, p01, p02, p11, p12, p22 = c_sig * c_sig, 0.0, 0.0, q1, 0.0, q2
         t_last, started = tau, 1.0

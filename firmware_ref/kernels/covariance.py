@@ -8,6 +8,7 @@ import numpy as np
 from .. import status as st_codes
 from ..settings import SOLVER_GN
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
+from .clockproc import process_on, test_excess
 from .consider import consider_finish, consider_flags, shape_excess, shape_on
 from .geometry import enu_basis, geodetic_from_ecef
 from .ionosphere import iono_estimated, iono_scale_pinned
@@ -56,7 +57,10 @@ def _covariance(ws, st):
     chi2, cost = accumulate(ws, st, ws.x, mode, ws.normal, ws.rhs, ws.normal_trial)
     ws.chi2 = chi2
     # the shape filters' sums are in ws.cov, which the inverse below overwrites
-    ws.chi2_test = chi2 + shape_excess(ws) if shape else chi2
+    if shape:
+        ws.chi2_test = chi2 + (test_excess(ws) if process_on(st) else shape_excess(ws))
+    else:
+        ws.chi2_test = chi2
     ws.cost = cost
     if considered:
         consider_finish(ws, st, ws.normal, ws.normal_trial)

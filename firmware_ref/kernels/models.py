@@ -18,22 +18,34 @@ from .trig import ONE_SIXTH
 STD_PRESSURE_HPA = 1013.25
 STD_TEMPERATURE_C = 15.0
 STD_HUMIDITY = 0.7
-TROPO_MAX_HEIGHT_M = 1.0e4   # model switched off above this (and below TROPO_MIN_HEIGHT_M)
-TROPO_MIN_HEIGHT_M = -1.0e3
+# The model's height range. Above the tropopause (TROPO_MAX_HEIGHT_M) the delay falls off with a
+# scale height (an exponential stratosphere) to nothing at TROPO_OFF_ABOVE_M; below the ellipsoid
+# it is the sea-level value (the height clamped at 0) down to TROPO_MIN_HEIGHT_M, far below any
+# plausible height (settings.height_min_m), and off further down (the Earth's centre, a cold-start
+# candidate). A model switched off within the plausible band was a step in the cost, on which an
+# iterate of a weakly determined fix (a TCXO's pass, sigma_h hundreds of metres to kilometres)
+# stopped, with a lower chi-square than the truth's.
+TROPO_MAX_HEIGHT_M = 1.0e4
+TROPO_SCALE_HEIGHT_M = 6.5e3
+TROPO_OFF_ABOVE_M = 1.0e5
+TROPO_MIN_HEIGHT_M = -5.0e4
 INV_C = 1.0 / C_MPS   # multiplications instead of divisions in the per-row model (an MCU's divide is slow)
 
 
 @numba.njit(cache=True, error_model="numpy")
 def tropo_zenith_m(lat, h):
-    """Saastamoinen zenith delay [m] (hydrostatic + wet) with a standard atmosphere at height h."""
-    if h < TROPO_MIN_HEIGHT_M or h > TROPO_MAX_HEIGHT_M:
+    """Saastamoinen zenith delay [m] (hydrostatic + wet) with a standard atmosphere at height h
+    (continuous over [TROPO_MIN_HEIGHT_M, TROPO_OFF_ABOVE_M], 0 outside)."""
+    if h < TROPO_MIN_HEIGHT_M or h > TROPO_OFF_ABOVE_M:
         return 0.0
-    hgt = max(h, 0.0)
+    hgt = min(max(h, 0.0), TROPO_MAX_HEIGHT_M)
     pres = STD_PRESSURE_HPA * (1.0 - 2.2557e-5 * hgt) ** 5.2568
     temp = STD_TEMPERATURE_C - 6.5e-3 * hgt + 273.16
     e = 6.108 * STD_HUMIDITY * math.exp((17.15 * temp - 4684.0) / (temp - 38.45))
     dry = 0.0022768 * pres / (1.0 - 0.00266 * math.cos(2.0 * lat) - 0.00028 * hgt / 1e3)
     wet = 0.002277 * (1255.0 / temp + 0.05) * e
+    if h > TROPO_MAX_HEIGHT_M:
+        return (dry + wet) * math.exp((TROPO_MAX_HEIGHT_M - h) / TROPO_SCALE_HEIGHT_M)
     return dry + wet
 
 

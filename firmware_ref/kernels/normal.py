@@ -19,6 +19,7 @@ import numpy as np
 from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS, LANE_SUMS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
+from .clockproc import N_COLS, clock_sweep, process_on, sweep_begin, test_begin
 from .consider import (
     consider_add_position_block,
     consider_add_row,
@@ -58,6 +59,11 @@ BLK_RES_PR, BLK_RES_RR = BLK_RNG, BLK_RATE   # the residuals take the place of t
 # ionosphere row is the column's first five entries: an observation's partial on the scale is the
 # model's delay D (code) or -D' (Doppler), what the row sums, J^T W d.
 BLK_LANES = (BLOCK_COLS - LANE_SUMS) * BLOCK_ROWS
+# the columns the clock process's sweep reads (clockproc.clock_sweep; BLK_SPARE its scratch) and where its
+# filters live (the lanes, which it leaves unused)
+BLK_SWEEP = (BLK_RES_PR, BLK_RES_RR, BLK_GX, BLK_GY, BLK_GZ, BLK_HX, BLK_HY, BLK_HZ, BLK_TROP, BLK_TROP_RATE,
+             BLK_IONO, BLK_IONO_RATE, BLK_DT, BLK_W_PR, BLK_W_RR, BLK_SPARE, BLK_LANES)
+assert N_COLS <= BLOCK_ROWS, "the sweep's columns fit in BLK_SPARE"
 LANE_RHS, LANE_COLUMN, LANE_TROPO = 15, 20, 27   # the lane entries where those sums start
 
 # The model's two kernels may fuse a multiplication and an addition into one rounding (LLVM's
@@ -605,6 +611,12 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     c_tropo, c_iono, c_clock, c_eph = consider_flags(st)
     c_tropo, c_iono, c_eph = considered and c_tropo, considered and c_iono, considered and c_eph
     wander = considered and c_clock
+    # the clock as a process (clockproc.py): its sweep takes the rows' weighting, sums and test filter
+    proc = process_on(st)
+    if proc:
+        sweep_begin(ws, BLK_LANES)
+        if shape:
+            test_begin(ws)
     rx, ry, rz = x[0], x[1], x[2]
     h, zenith, dzen_dh, upx, upy, upz, inv_r = site(rx, ry, rz, st.use_tropo)
     chi2 = 0.0
@@ -619,6 +631,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
     column = estimate and build
     weighted = mode == ACC_WEIGHTED
     extras = with_aux or wander or shape
+    lanes = build and not proc
     i0 = 0
     while i0 < ws.n_meas:
         # a run of one pass's rows, block by block: its sums lane by lane in the scratch (_lane_sums)
@@ -626,7 +639,7 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
         bi = 3 + 2 * p
         vi = v0 + p if estimate else bi
         scale = x[vi] if estimate else 1.0
-        if build:
+        if lanes:
             _lanes_clear(blk)
         filt = shape_load(ws, p)
         while i0 < ws.n_meas and pass_of[i0] == p:
@@ -638,6 +651,15 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                                  scale)
             else:
                 model_block(ws, np.int64(i0), np.int64(1), m, rx, ry, rz, zenith, dzen_dh, upx, upy, upz, inv_r)
+            if proc:
+                # weighted whatever the mode: the sweep reads each used observation's variance as its
+                # weight's inverse
+                _white, cost_unw = _stage_residuals(ws, st, np.int64(i0), m, p, x[bi], x[bi + 1], True, 0.0,
+                                                    cost_unw)
+                chi2 += clock_sweep(ws, st, nmat, rhs, BLK_SWEEP, np.int64(i0), m, p, bi, vi, estimate, iono, build,
+                                    c_tropo, c_iono, c_eph, shape)
+                i0 += m
+                continue
             chi2, cost_unw = _stage_residuals(ws, st, np.int64(i0), m, p, x[bi], x[bi + 1], weighted, chi2, cost_unw)
             if build:
                 _lane_sums(blk, m)
@@ -651,10 +673,10 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                 filt = _row_extras(ws, st, aux, np.int64(i0), m, p, bi, vi, filt, iono, estimate, with_aux,
                                    wander, shape)
             i0 += m
-        if build:
+        if lanes:
             _lanes_store(nmat, rhs, blk, bi, vi, column)
             _lanes_store_consider(ws, blk, p, bi, vi, estimate, c_tropo, c_iono, c_eph)
-        if shape:
+        if shape and not proc:
             shape_store(ws, p, filt)
     if st.use_height_aid:
         # height pseudo-measurement: d h / d r is the local up vector (position entries only)

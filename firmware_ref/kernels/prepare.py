@@ -61,8 +61,10 @@ def settings_check(st, max_iter_slots):
           and _in(st.consider_clock, b.consider_clock) and _in(st.consider_eph_m, b.consider_eph_m)
           and _in(st.consider_iono_shape_rel, b.consider_iono_shape_rel)
           and _in(st.consider_iono_shape_tc_s, b.consider_iono_shape_tc_s) and _in(st.cn0_min_dbhz, b.cn0_min_dbhz)
+          and _in(st.clock_process, b.clock_process)
           and st.freq_min_hz < st.freq_max_hz and st.height_min_m < st.height_max_m
-          and not (st.clock_prior and st.solver == SOLVER_GN))
+          and not (st.clock_prior and st.solver == SOLVER_GN)
+          and not (st.clock_process and (st.solver == SOLVER_GN or st.consider_clock)))
     return st_codes.CONVERGED if ok else st_codes.INVALID_SETTINGS
 
 

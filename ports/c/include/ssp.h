@@ -41,6 +41,10 @@ SSP_API void ssp_ecef_from_geodetic(double lat, double lon, double h, double ece
 
 /* solve.c: from the position in ws->x[0..2] (clocks initialised from the data) */
 SSP_API int ssp_solve_from(ssp_workspace_t *ws, const ssp_settings_t *st);
+/* the settings a solve accepts: every field in range, the ordered pairs in order and the options
+ * that need one another consistent; SSP_CONVERGED, else SSP_INVALID_SETTINGS (a node checks a
+ * control frame's settings with it before taking any of them) */
+SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots);
 /* coldstart.c: without a prior position; and from a start with the cold start as fallback */
 SSP_API int ssp_solve_cold(ssp_workspace_t *ws, const ssp_settings_t *st);
 SSP_API int ssp_solve_init(ssp_workspace_t *ws, const ssp_settings_t *st);

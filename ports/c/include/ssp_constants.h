@@ -22,7 +22,9 @@
 #define SSP_STD_TEMPERATURE_C (0x1.e000000000000p+3)  /* firmware_ref.kernels.models.STD_TEMPERATURE_C = 15.0 */
 #define SSP_STD_HUMIDITY (0x1.6666666666666p-1)  /* firmware_ref.kernels.models.STD_HUMIDITY = 0.7 */
 #define SSP_TROPO_MAX_HEIGHT_M (0x1.3880000000000p+13)  /* firmware_ref.kernels.models.TROPO_MAX_HEIGHT_M = 10000.0 */
-#define SSP_TROPO_MIN_HEIGHT_M (-0x1.f400000000000p+9)  /* firmware_ref.kernels.models.TROPO_MIN_HEIGHT_M = -1000.0 */
+#define SSP_TROPO_MIN_HEIGHT_M (-0x1.86a0000000000p+15)  /* firmware_ref.kernels.models.TROPO_MIN_HEIGHT_M = -50000.0 */
+#define SSP_TROPO_SCALE_HEIGHT_M (0x1.9640000000000p+12)  /* firmware_ref.kernels.models.TROPO_SCALE_HEIGHT_M = 6500.0 */
+#define SSP_TROPO_OFF_ABOVE_M (0x1.86a0000000000p+16)  /* firmware_ref.kernels.models.TROPO_OFF_ABOVE_M = 100000.0 */
 #define SSP_INV_C (0x1.ca726eb25f9dbp-29)  /* firmware_ref.kernels.models.INV_C = 3.3356409519815204e-09 */
 #define SSP_PASS_MIN_EXTRA_OBS 3  /* firmware_ref.kernels.prepare.PASS_MIN_EXTRA_OBS = 3 */
 #define SSP_ONE_SIXTH (0x1.5555555555555p-3)  /* firmware_ref.kernels.trig.ONE_SIXTH = 0.16666666666666666 */

@@ -74,6 +74,7 @@ typedef struct {
     double consider_iono_shape_rel;
     double consider_iono_shape_tc_s;
     double cn0_min_dbhz;
+    int64_t clock_process;
 } ssp_settings_t;
 
 #define SSP_DEFAULT_SOLVER 1  /* range [0, 1] */
@@ -133,6 +134,7 @@ typedef struct {
 #define SSP_DEFAULT_CONSIDER_IONO_SHAPE_REL 0x1.999999999999ap-3  /* range [0.0, 1.0] */
 #define SSP_DEFAULT_CONSIDER_IONO_SHAPE_TC_S 0x1.4000000000000p+2  /* range [0.1, 3600.0] */
 #define SSP_DEFAULT_CN0_MIN_DBHZ 0x1.4000000000000p+4  /* range [0.0, 80.0] */
+#define SSP_DEFAULT_CLOCK_PROCESS 0  /* range [0, 1] */
 
 static inline void ssp_settings_defaults(ssp_settings_t *st)
 {
@@ -193,6 +195,7 @@ static inline void ssp_settings_defaults(ssp_settings_t *st)
     st->consider_iono_shape_rel = SSP_DEFAULT_CONSIDER_IONO_SHAPE_REL;
     st->consider_iono_shape_tc_s = SSP_DEFAULT_CONSIDER_IONO_SHAPE_TC_S;
     st->cn0_min_dbhz = SSP_DEFAULT_CN0_MIN_DBHZ;
+    st->clock_process = SSP_DEFAULT_CLOCK_PROCESS;
 }
 
 /* every field inside its documented range (settings.RANGES) and the ordered pairs in order; NaN fails */
@@ -256,13 +259,14 @@ static inline int ssp_settings_in_range(const ssp_settings_t *st)
         && st->consider_iono_shape_rel >= 0x0.0p+0 && st->consider_iono_shape_rel <= 0x1.0000000000000p+0
         && st->consider_iono_shape_tc_s >= 0x1.999999999999ap-4 && st->consider_iono_shape_tc_s <= 0x1.c200000000000p+11
         && st->cn0_min_dbhz >= 0x0.0p+0 && st->cn0_min_dbhz <= 0x1.4000000000000p+6
+        && st->clock_process >= 0 && st->clock_process <= 1
         && st->freq_min_hz < st->freq_max_hz
         && st->height_min_m < st->height_max_m;
 }
 
 /* name, byte offset and kind (1 integer, 0 double) of every field: for a host that sets fields by name */
 typedef struct { const char *name; size_t offset; int is_int; } ssp_settings_field_t;
-#define SSP_SETTINGS_N_FIELDS 57
+#define SSP_SETTINGS_N_FIELDS 58
 static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"solver", offsetof(ssp_settings_t, solver), 1},
     {"max_iter", offsetof(ssp_settings_t, max_iter), 1},
@@ -321,6 +325,7 @@ static const ssp_settings_field_t ssp_settings_fields[SSP_SETTINGS_N_FIELDS] = {
     {"consider_iono_shape_rel", offsetof(ssp_settings_t, consider_iono_shape_rel), 0},
     {"consider_iono_shape_tc_s", offsetof(ssp_settings_t, consider_iono_shape_tc_s), 0},
     {"cn0_min_dbhz", offsetof(ssp_settings_t, cn0_min_dbhz), 0},
+    {"clock_process", offsetof(ssp_settings_t, clock_process), 1},
 };
 
 #endif

@@ -147,9 +147,9 @@ static void answer(node_t *n, int solve_id, int status, double latency_ms)
     sg.chi2_pass = (uint8_t)(ok && !(ws->integrity_flags & SSP_FLAG_CHI2_FAILED));
     sg.weak_geometry = (uint8_t)(ok && (ws->integrity_flags & SSP_FLAG_WEAK_GEOMETRY));
     sg.init_rejected = (uint8_t)(ws->init_rejected != 0);
-    /* the bound carries the clock's wander when the oscillator was stated (the solver's consider
-       condition; CTRL_CLOCK's range keeps its densities positive) */
-    sg.heb_covers_clock = (uint8_t)(ok && n->st.consider_clock == 1
+    /* the bound carries the clock's wander when the oscillator was stated (the estimator's process or
+       the covariance's consider term; CTRL_CLOCK's range keeps its densities positive) */
+    sg.heb_covers_clock = (uint8_t)(ok && (n->st.consider_clock == 1 || n->st.clock_process == 1)
                                     && (n->st.clock_q_white_m2ps > 0.0 || n->st.clock_q_rw_m2ps3 > 0.0));
     sg.n_excluded = (uint16_t)min_l(ws->n_excluded, 65535);
     sg.heb = (uint32_t)round_clip(ok ? ws->hor_error_bound_m : 0.0, 0.1, 0.0, 1677721.5);
@@ -718,8 +718,8 @@ static int control(node_t *n, uint32_t fid, const uint8_t *data)
         st.sigma_rr_mps = ssp_dbc_ctrl_settings_sigma_rr_decode(v.sigma_rr);
         st.consider_clock = v.consider_clock;
         st.clock_prior = v.clock_prior;
-        if (!ssp_settings_in_range(&st) || st.max_iter > SSP_MAX_ITER
-            || (st.clock_prior && st.solver == SSP_SOLVER_GN))
+        st.clock_process = v.clock_process;
+        if (ssp_settings_check(&st, SSP_MAX_ITER) != SSP_CONVERGED)
             return 0;
         n->st = st;
         n->solve_at_pass_end = v.solve_at_pass_end;

@@ -29,7 +29,9 @@ SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono,
 {
     *tropo = st->consider_tropo_rel > 0.0 && st->use_tropo == 1;
     *iono = ssp_iono_modelled(st) && st->consider_iono_rel > 0.0 && !ssp_iono_estimated(st);
-    *clock = st->consider_clock == 1 && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
+    /* the clock's wander as a consider term, unless the estimator carries it (clockproc.c) */
+    *clock = st->consider_clock == 1 && st->clock_process == 0
+             && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
     *eph = st->consider_eph_m > 0.0;
 }
 
@@ -62,7 +64,7 @@ static double wander_earlier(const double *sums, int k, int is_code, double tau,
 }
 
 /* state index of an observation's partial e: position 0-2, bias b, drift b + 1, scale v */
-static int entry(int e, int b, int v)
+SSP_API int ssp_state_entry(int e, int b, int v)
 {
     return e < 3 ? e : (e < 5 ? b + e - 3 : v);
 }
@@ -79,9 +81,9 @@ static void clock_wander(ssp_mat_t *middle, double *sums, int o, int b, int v, i
         c_e[e] = wander_earlier(sums, o + e, is_code, tau, q1, q2);
     }
     for (e = 0; e < ne; e++) {
-        int ia = entry(e, b, v);
+        int ia = ssp_state_entry(e, b, v);
         for (c = 0; c < ne; c++) {
-            int ic = entry(c, b, v);
+            int ic = ssp_state_entry(c, b, v);
             middle[ia][ic] += a[e] * c_e[c] + c_e[e] * a[c] + a[e] * a[c] * k_self;
         }
     }
@@ -104,7 +106,7 @@ SSP_API void ssp_consider_add_row(ssp_workspace_t *ws, int row, int b, int v, in
 {
     int e;
     for (e = 0; e < ne; e++)
-        ws->cov[row][entry(e, b, v)] += g[e];
+        ws->cov[row][ssp_state_entry(e, b, v)] += g[e];
 }
 
 /* a run of pass p's rows' share of the pass's 3 x 3 position block of the normal matrix, from its
@@ -225,9 +227,9 @@ SSP_API void ssp_consider_finish(ssp_workspace_t *ws, const ssp_settings_t *st, 
             gk[4] = nmat[b + 1][k];
             gk[5] = nmat[v][k];
             for (e = 0; e < ne; e++) {
-                int ia = entry(e, b, v);
+                int ia = ssp_state_entry(e, b, v);
                 for (f = 0; f < ne; f++) {
-                    int ic = entry(f, b, v);
+                    int ic = ssp_state_entry(f, b, v);
                     middle[ia][ic] += v2 * gk[e] * gk[f];
                 }
             }

@@ -87,7 +87,7 @@ SSP_API int ssp_covariance(ssp_workspace_t *ws, const ssp_settings_t *st)
                    ws->normal, ws->rhs, ws->normal_trial, &chi2, &cost);
     ws->chi2 = chi2;
     /* the shape filters' sums are in ws->cov, which the inverse below overwrites */
-    ws->chi2_test = shape ? chi2 + ssp_shape_excess(ws) : chi2;
+    ws->chi2_test = shape ? chi2 + (ssp_process_on(st) ? ssp_test_excess(ws) : ssp_shape_excess(ws)) : chi2;
     ws->cost = cost;
     if (considered) {
         ssp_consider_finish(ws, st, ws->normal, ws->normal_trial);

@@ -10,14 +10,16 @@ SSP_API double ssp_tropo_zenith_m(double lat, double h)
 {
     /* Saastamoinen, standard atmosphere (RTKLIB's values) */
     double hgt, pres, temp, e, dry, wet;
-    if (h < SSP_TROPO_MIN_HEIGHT_M || h > SSP_TROPO_MAX_HEIGHT_M)
+    if (h < SSP_TROPO_MIN_HEIGHT_M || h > SSP_TROPO_OFF_ABOVE_M)
         return 0.0;
-    hgt = ssp_max(h, 0.0);
+    hgt = ssp_min(ssp_max(h, 0.0), SSP_TROPO_MAX_HEIGHT_M);
     pres = SSP_STD_PRESSURE_HPA * pow(1.0 - 2.2557e-5 * hgt, 5.2568);
     temp = SSP_STD_TEMPERATURE_C - 6.5e-3 * hgt + 273.16;
     e = 6.108 * SSP_STD_HUMIDITY * exp((17.15 * temp - 4684.0) / (temp - 38.45));
     dry = 0.0022768 * pres / (1.0 - 0.00266 * cos(2.0 * lat) - 0.00028 * hgt / 1e3);
     wet = 0.002277 * (1255.0 / temp + 0.05) * e;
+    if (h > SSP_TROPO_MAX_HEIGHT_M)   /* above the tropopause: an exponential stratosphere (models.py) */
+        return (dry + wet) * exp((SSP_TROPO_MAX_HEIGHT_M - h) / SSP_TROPO_SCALE_HEIGHT_M);
     return dry + wet;
 }
 

@@ -25,8 +25,11 @@ enum { LANE_RHS = 15, LANE_COLUMN = 20, LANE_TROPO = 27, LANE_SUMS = 33 };
 #define BLK(ws, col, j) ((ws)->block_scratch[(col) * SSP_BLOCK_ROWS + (j)])
 #define LANE(ws, e, j) ((ws)->block_scratch[(BLK_LANES + (e)) * SSP_BLOCK_ROWS + (j)])
 
-/* the block scratch holds the columns above and the lane sums (a negative size fails to compile) */
-typedef char ssp_block_cols_match[SSP_BLOCK_COLS == BLK_LANES + LANE_SUMS ? 1 : -1];
+/* the block scratch holds the columns above and the lane sums (a negative size fails to compile); its
+ * lanes hold every pass's clock sweep when the clock is a process (clockproc.c) */
+typedef char ssp_block_cols_match[SSP_BLOCK_COLS == BLK_LANES + LANE_SUMS && SSP_LANE_SUMS == LANE_SUMS ? 1 : -1];
+typedef char ssp_sweeps_fit[SSP_BLOCK_SCRATCH_LEN >= BLK_LANES * SSP_BLOCK_ROWS + SSP_CLOCK_SWEEP_PER_PASS * SSP_P_MAX
+                            ? 1 : -1];
 
 /* upper triangle of m += (w h) h^T over the entries (0, 1, 2, b, b + 1) */
 static void add_outer(ssp_mat_t *m, int b, const double h[5], const double w[5])
@@ -408,6 +411,58 @@ static void row_extras(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t 
     }
 }
 
+/* the block's rows through pass p's clock filter in time order, code before Doppler at an epoch
+ * (clockproc.py clock_sweep): their whitened terms into the normal equations (build), the consider
+ * sums, the rows' whitened residuals and (shape) the test's filter; returns the block's chi2 */
+static double clock_sweep(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, double *rhs, int i0, int m,
+                          int p, int b, int v, int estimate, int iono, int build, int c_tropo, int c_iono, int c_eph,
+                          int shape)
+{
+    double chi2 = 0.0, ref = ssp_iono_shape_ref(st), col[SSP_SWEEP_COLS], res_out;
+    ssp_sweep_t sw;
+    int j;
+    sw.filter = &LANE(ws, 0, 0) + p * SSP_CLOCK_SWEEP_PER_PASS;
+    sw.idx[0] = 0; sw.idx[1] = 1; sw.idx[2] = 2; sw.idx[3] = b; sw.idx[4] = b + 1; sw.idx[5] = v;
+    sw.ne = estimate ? 6 : 5;
+    sw.ncol = c_tropo ? SSP_SWEEP_COLS : SSP_SWEEP_COLS - 1;
+    sw.p = p;
+    sw.build = build;
+    sw.c_tropo = c_tropo;
+    sw.c_iono = c_iono;
+    sw.c_eph = c_eph;
+    sw.shape = shape;
+    for (j = 0; j < m; j++) {
+        int i = i0 + j;
+        unsigned f = ws->meas_flags[i];
+        double dt = BLK(ws, BLK_DT, j);
+        double d = iono ? BLK(ws, BLK_IONO, j) : 0.0, d_rate = iono ? BLK(ws, BLK_IONO_RATE, j) : 0.0;
+        if (f & SSP_HAS_PR) {
+            int used = !(f & SSP_EXCL_PR);
+            /* a used observation's variance is its weight's inverse (stage_residuals') */
+            double var = used ? 1.0 / BLK(ws, BLK_W_PR, j) : ssp_pr_variance(ws, st, i);
+            double res = used ? BLK(ws, BLK_RES_PR, j) : (double)ws->meas_res_pr_m[i];
+            col[0] = BLK(ws, BLK_GX, j); col[1] = BLK(ws, BLK_GY, j); col[2] = BLK(ws, BLK_GZ, j);
+            col[3] = 1.0; col[4] = dt; col[SSP_SWEEP_COL_IONO] = d; col[SSP_SWEEP_COL_RES] = res;
+            col[SSP_SWEEP_COL_TROPO] = BLK(ws, BLK_TROP, j);
+            chi2 += ssp_sweep_observation(ws, st, nmat, rhs, &sw, col, 1, dt, res, var, used, ref * d, ref * d, 0.0,
+                                          &res_out);
+            ws->meas_res_pr_m[i] = (float)res_out;
+        }
+        if (f & SSP_HAS_DOPP) {
+            int used = !(f & SSP_EXCL_RR);
+            double var = used ? 1.0 / BLK(ws, BLK_W_RR, j) : ssp_rr_variance(ws, st, i);
+            double res = used ? BLK(ws, BLK_RES_RR, j) : (double)ws->meas_res_rr_mps[i];
+            col[0] = BLK(ws, BLK_HX, j); col[1] = BLK(ws, BLK_HY, j); col[2] = BLK(ws, BLK_HZ, j);
+            col[3] = 0.0; col[4] = 1.0; col[SSP_SWEEP_COL_IONO] = -d_rate; col[SSP_SWEEP_COL_RES] = res;
+            col[SSP_SWEEP_COL_TROPO] = BLK(ws, BLK_TROP_RATE, j);
+            chi2 += ssp_sweep_observation(ws, st, nmat, rhs, &sw, col, 0, dt, res, var, used, -ref * d_rate,
+                                          -ref * d_rate, -ref * d, &res_out);
+            ws->meas_res_rr_mps[i] = (float)res_out;
+        }
+    }
+    return chi2;
+}
+
 /* each pass's ionosphere scale observed as its prior with sigma iono_scale_sigma (normal.py _iono_scale_prior) */
 static double iono_scale_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int v0,
                                int build, ssp_mat_t *nmat, double *rhs)
@@ -504,7 +559,7 @@ static double clock_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, c
 SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int mode,
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2_out, double *cost_out)
 {
-    int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux, shape;
+    int considered = (mode & SSP_ACC_CONSIDER) != 0, ns = ws->n_state, build, with_aux, shape, proc, lanes;
     int c_tropo, c_iono, c_clock, c_eph;   /* the consider covariance's terms, by the settings */
     double rx = x[0], ry = x[1], rz = x[2], chi2 = 0.0, cost_unw = 0.0;
     int iono = ssp_iono_modelled(st);
@@ -533,6 +588,14 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
     c_iono = considered && c_iono;
     c_clock = considered && c_clock;
     c_eph = considered && c_eph;
+    /* the clock as a process (clockproc.c): its sweep takes the rows' weighting, sums and test filter */
+    proc = ssp_process_on(st);
+    if (proc) {
+        ssp_sweep_begin(&LANE(ws, 0, 0), ws->n_pass);
+        if (shape)
+            ssp_test_begin(ws);
+    }
+    lanes = build && !proc;
     ssp_site(rx, ry, rz, (int)st->use_tropo, &site);
     if (iono)
         iono_site(rx, ry, rz, &is);
@@ -540,11 +603,21 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         /* a run of one pass's rows, block by block, its sums lane by lane */
         int p = ws->meas_pass[i0], bi = 3 + 2 * p, vi = estimate ? v0 + p : bi;
         double scale = estimate ? x[vi] : 1.0;
-        if (build)
+        if (lanes)
             lanes_clear(ws);
         while (i0 < ws->n_meas && ws->meas_pass[i0] == p) {
             int m = ssp_block_len(ws, i0, 1);
             ssp_model_block(ws, i0, 1, m, rx, ry, rz, &site, iono, &is, st, scale);
+            if (proc) {
+                /* weighted whatever the mode: the sweep reads each used observation's variance as its
+                   weight's inverse */
+                double white = 0.0;
+                stage_residuals(ws, st, i0, m, p, x[bi], x[bi + 1], 1, &white, &cost_unw);
+                chi2 += clock_sweep(ws, st, nmat, rhs, i0, m, p, bi, vi, estimate, iono, build, c_tropo, c_iono, c_eph,
+                                    shape);
+                i0 += m;
+                continue;
+            }
             stage_residuals(ws, st, i0, m, p, x[bi], x[bi + 1], mode == SSP_ACC_WEIGHTED, &chi2, &cost_unw);
             if (build) {
                 lane_sums(ws, m);
@@ -560,7 +633,7 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                 row_extras(ws, st, aux, i0, m, p, bi, vi, iono, estimate, with_aux, c_clock, shape);
             i0 += m;
         }
-        if (build) {
+        if (lanes) {
             lanes_store(nmat, rhs, ws, bi, vi, estimate);
             lanes_store_consider(ws, p, bi, vi, estimate, c_tropo, c_iono, c_eph);
         }

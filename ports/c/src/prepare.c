@@ -8,7 +8,9 @@ SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots)
 {
     /* the ranges are generated from settings.RANGES into ssp_settings.h */
     return ssp_settings_in_range(st) && st->max_iter <= max_iter_slots
-           && !(st->clock_prior && st->solver == SSP_SOLVER_GN) ? SSP_CONVERGED : SSP_INVALID_SETTINGS;
+           && !(st->clock_prior && st->solver == SSP_SOLVER_GN)
+           && !(st->clock_process && (st->solver == SSP_SOLVER_GN || st->consider_clock)) ? SSP_CONVERGED
+                                                                                         : SSP_INVALID_SETTINGS;
 }
 
 /* row i's variance of one observable: its carrier's tracking noise at its C/N0, lin u (1 + quad u)

@@ -61,7 +61,6 @@ SSP_API int ssp_iono_scale_pinned(const ssp_workspace_t *ws, int p);
 SSP_API void ssp_row_iono(const ssp_settings_t *st, const ssp_iono_site_t *is, const double up[3], const double g[3],
                           const double ud[3], double rho, double t_s, double scale, double out[5]);
 /* prepare.c */
-SSP_API int ssp_settings_check(const ssp_settings_t *st, int max_iter_slots);
 SSP_API double ssp_pr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i);
 SSP_API double ssp_rr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i);
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st);
@@ -77,6 +76,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
                             ssp_mat_t *nmat, double *rhs, ssp_mat_t *aux, double *chi2, double *cost);
 SSP_API double ssp_radius(const double *x);
 /* consider.c */
+/* state index of an observation's partial e: position 0-2, bias b, drift b + 1, scale v */
+SSP_API int ssp_state_entry(int e, int b, int v);
 SSP_API void ssp_consider_flags(const ssp_settings_t *st, int *tropo, int *iono, int *clock, int *eph);
 SSP_API void ssp_consider_begin(ssp_workspace_t *ws, ssp_mat_t *middle);
 SSP_API void ssp_consider_add_row(ssp_workspace_t *ws, int row, int b, int v, int ne, const double g[6]);
@@ -89,6 +90,30 @@ SSP_API int ssp_shape_on(const ssp_settings_t *st);
 SSP_API void ssp_shape_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
                                    double var, double h0, double h1, double h2);
 SSP_API double ssp_shape_excess(ssp_workspace_t *ws);
+/* clockproc.c: the clock as a process; a pass's filter whitens up to SSP_SWEEP_COLS columns (the partials
+ * on position, bias, drift, the ionosphere, then the residual, then the troposphere's consider direction,
+ * which only the covariance's pass whitens) */
+enum { SSP_SWEEP_COLS = 8, SSP_SWEEP_COL_IONO = 5, SSP_SWEEP_COL_RES = 6, SSP_SWEEP_COL_TROPO = 7 };
+SSP_API int ssp_process_on(const ssp_settings_t *st);
+/* every pass's filter (SSP_CLOCK_SWEEP_PER_PASS doubles each, from filters) unstarted */
+SSP_API void ssp_sweep_begin(double *filters, int n_pass);
+/* a block's sweep through pass p's filter: its state indices (position, bias, drift, scale: ne of them), the
+ * columns whitened (ncol) and which sums take the terms */
+typedef struct {
+    double *filter;
+    int idx[6], ne, ncol, p, build, c_tropo, c_iono, c_eph, shape;
+} ssp_sweep_t;
+/* one observation (code or Doppler; its columns in col, its residual res, variance var) through the pass's
+ * filter, its terms into the sums when used and into the test's filter (h2-h4 its partials on the shape's
+ * states); returns its chi2 term (0 when not used), its whitened residual in *res_out */
+SSP_API double ssp_sweep_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, double *rhs,
+                                     const ssp_sweep_t *sw, double col[SSP_SWEEP_COLS], int is_code, double tau,
+                                     double res, double var, int used, double h2, double h3, double h4,
+                                     double *res_out);
+SSP_API void ssp_test_begin(ssp_workspace_t *ws);
+SSP_API double ssp_test_excess(ssp_workspace_t *ws);
+SSP_API void ssp_test_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
+                                  double var, int is_code, double h2, double h3, double h4, double clock_term);
 /* linalg.c */
 SSP_API int ssp_cholesky(ssp_mat_t *a, ssp_mat_t *lower, int n, double pivot_rel_tol);
 SSP_API void ssp_cholesky_solve(ssp_mat_t *lower, const double *b, double *out, int n);

@@ -9,6 +9,7 @@
  * (normal matrix, right-hand side, step, cost, residual RMS) from the kernels at that state. */
 #define SSP_API static
 #include "../src/buffer.c"
+#include "../src/clockproc.c"
 #include "../src/coldstart.c"
 #include "../src/consider.c"
 #include "../src/covariance.c"

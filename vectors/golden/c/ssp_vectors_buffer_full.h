@@ -66,6 +66,7 @@
 #define SSP_VEC_BUFFER_FULL_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_BUFFER_FULL_CONSIDER_IONO_SHAPE_TC_S 5.0
 #define SSP_VEC_BUFFER_FULL_CN0_MIN_DBHZ 20.0
+#define SSP_VEC_BUFFER_FULL_CLOCK_PROCESS 0
 
 /* case fail-buffer-full: row 16 does not fit; expected status buffer_full */
 static const int ssp_vec_fail_buffer_full_n_rows = 23;

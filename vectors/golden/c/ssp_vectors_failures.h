@@ -66,6 +66,7 @@
 #define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_FAILURES_CONSIDER_IONO_SHAPE_TC_S 5.0
 #define SSP_VEC_FAILURES_CN0_MIN_DBHZ 20.0
+#define SSP_VEC_FAILURES_CLOCK_PROCESS 0
 
 /* case fail-singular: every row from a motionless satellite (constant segments); expected status singular */
 static const int ssp_vec_fail_singular_n_rows = 23;

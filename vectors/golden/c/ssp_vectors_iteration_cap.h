@@ -66,6 +66,7 @@
 #define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_ITERATION_CAP_CONSIDER_IONO_SHAPE_TC_S 5.0
 #define SSP_VEC_ITERATION_CAP_CN0_MIN_DBHZ 20.0
+#define SSP_VEC_ITERATION_CAP_CLOCK_PROCESS 0
 
 /* case fail-iteration-cap: far start, two iterations allowed; expected status iteration_cap */
 static const int ssp_vec_fail_iteration_cap_n_rows = 23;

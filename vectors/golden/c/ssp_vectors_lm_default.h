@@ -66,6 +66,7 @@
 #define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_LM_DEFAULT_CONSIDER_IONO_SHAPE_TC_S 5.0
 #define SSP_VEC_LM_DEFAULT_CN0_MIN_DBHZ 20.0
+#define SSP_VEC_LM_DEFAULT_CLOCK_PROCESS 0
 
 /* case lm-iov-mid: a 61 deg Pulsar-0 pass, pseudorange + Doppler; expected status converged */
 static const int ssp_vec_lm_iov_mid_n_rows = 23;

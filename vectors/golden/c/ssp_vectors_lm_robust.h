@@ -66,6 +66,7 @@
 #define SSP_VEC_LM_ROBUST_CONSIDER_IONO_SHAPE_REL 0.2
 #define SSP_VEC_LM_ROBUST_CONSIDER_IONO_SHAPE_TC_S 5.0
 #define SSP_VEC_LM_ROBUST_CN0_MIN_DBHZ 20.0
+#define SSP_VEC_LM_ROBUST_CLOCK_PROCESS 0
 
 /* case lm-robust-outliers: every ninth pseudorange 100 m off; expected status converged */
 static const int ssp_vec_lm_robust_outliers_n_rows = 23;

@@ -22,6 +22,12 @@
 #define SSP_EPH_NCOEF 11
 #define SSP_BLOCK_ROWS 8
 #define SSP_BLOCK_COLS 49
+#define SSP_CLOCK_SWEEP_PER_PASS 21   /* the clock process's filter a pass */
+#define SSP_LANE_SUMS 33
+/* the block scratch: its lanes hold every pass's clock sweep (sizes.block_scratch_len) */
+#define SSP_BLOCK_SCRATCH_LEN ((SSP_BLOCK_COLS - SSP_LANE_SUMS) * SSP_BLOCK_ROWS + \
+    (SSP_LANE_SUMS * SSP_BLOCK_ROWS > SSP_CLOCK_SWEEP_PER_PASS * SSP_P_MAX \
+     ? SSP_LANE_SUMS * SSP_BLOCK_ROWS : SSP_CLOCK_SWEEP_PER_PASS * SSP_P_MAX))
 
 #define SSP_STATE_POS_ECEF_M 0  /* size 3; pass p's clocks at +2p */
 #define SSP_STATE_CLOCK_BIAS_M 3  /* size 1; pass p's clocks at +2p */
@@ -77,7 +83,7 @@ typedef struct {
     double eph_poly[SSP_MAX_SEGMENTS][3][SSP_EPH_NCOEF];
     double eph_iono_share[SSP_MAX_SEGMENTS];
     uint16_t eph_sv[SSP_MAX_SEGMENTS];
-    double block_scratch[SSP_BLOCK_COLS * SSP_BLOCK_ROWS];
+    double block_scratch[SSP_BLOCK_SCRATCH_LEN];
     double pass_t0_s[SSP_P_MAX];
     double pass_scale_pr[SSP_P_MAX];
     double pass_scale_rr[SSP_P_MAX];

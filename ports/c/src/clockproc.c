@@ -1,0 +1,247 @@
+/* The receiver clock as a process (firmware_ref/kernels/clockproc.py): within a pass the clock is
+ * its bias and drift states plus the oscillator's two-state random walk from zero at the pass's
+ * first observation; a two-state Kalman filter along the pass whitens every column the normal
+ * equations need (partials, residual, consider directions), so that the sums are J^T (R + C)^-1 J
+ * and its kin in O(rows); each pass's filter lives in the block scratch's lanes, which the white
+ * weighting's lane sums use and the process leaves free. The chi-square test then whitens the clock and the ionosphere's shape
+ * together (a five-state filter in ws->cov after the g rows). */
+#include <math.h>
+
+#include "ssp_internal.h"
+
+enum { SW_P00, SW_P01, SW_P11, SW_T_LAST, SW_STARTED, SW_Z0 };
+enum { T_Z = 0, T_P = 5, T_T = 20, T_STARTED = 21, T_SUM = 22, TEST_PER_PASS = 23, N_TEST = 5 };
+
+typedef char ssp_sweep_size_match[SW_Z0 + 2 * SSP_SWEEP_COLS == SSP_CLOCK_SWEEP_PER_PASS ? 1 : -1];
+#if (1 + SSP_P_MAX) * SSP_N_STATE + 23 * SSP_P_MAX > SSP_N_STATE * SSP_N_STATE
+#error "the g rows and the test filters do not fit the covariance's matrix"
+#endif
+
+SSP_API int ssp_process_on(const ssp_settings_t *st)
+{
+    return st->clock_process == 1 && (st->clock_q_white_m2ps > 0.0 || st->clock_q_rw_m2ps3 > 0.0);
+}
+
+SSP_API void ssp_sweep_begin(double *filters, int n_pass)
+{
+    int k;
+    for (k = 0; k < SSP_CLOCK_SWEEP_PER_PASS * n_pass; k++)
+        filters[k] = 0.0;
+}
+
+/* the pass's filter moved to time tau (started at its first observation with P = 0) */
+static void predict(double *s, double tau, double q1, double q2, int ncol)
+{
+    double dt, p00, p01, p11;
+    int c;
+    if (s[SW_STARTED] == 0.0) {
+        s[SW_STARTED] = 1.0;
+        s[SW_T_LAST] = tau;
+        return;
+    }
+    dt = tau - s[SW_T_LAST];
+    if (dt == 0.0)
+        return;
+    p00 = s[SW_P00];
+    p01 = s[SW_P01];
+    p11 = s[SW_P11];
+    s[SW_P00] = p00 + 2.0 * dt * p01 + dt * dt * p11 + q1 * dt + q2 * dt * dt * dt / 3.0;
+    s[SW_P01] = p01 + dt * p11 + 0.5 * q2 * dt * dt;
+    s[SW_P11] = p11 + q2 * dt;
+    for (c = 0; c < ncol; c++)
+        s[SW_Z0 + 2 * c] += dt * s[SW_Z0 + 2 * c + 1];
+    s[SW_T_LAST] = tau;
+}
+
+/* one observation (code: h = (1, 0), Doppler: (0, 1)) of variance var through the pass's filter s: its first
+ * ncol columns in col become their innovations; returns S (only a used observation updates the filter) */
+static double whiten(double *s, const ssp_settings_t *st, double tau, int is_code, double var, int used,
+                     double col[SSP_SWEEP_COLS], int ncol)
+{
+    double sv, k0, k1, hp0, hp1;
+    int c, off;
+    predict(s, tau, st->clock_q_white_m2ps, st->clock_q_rw_m2ps3, ncol);
+    if (is_code) {
+        sv = s[SW_P00] + var;
+        k0 = s[SW_P00] / sv;
+        k1 = s[SW_P01] / sv;
+        off = 0;
+    } else {
+        sv = s[SW_P11] + var;
+        k0 = s[SW_P01] / sv;
+        k1 = s[SW_P11] / sv;
+        off = 1;
+    }
+    for (c = 0; c < ncol; c++) {
+        double nu = col[c] - s[SW_Z0 + 2 * c + off];
+        col[c] = nu;
+        if (used) {
+            s[SW_Z0 + 2 * c] += k0 * nu;
+            s[SW_Z0 + 2 * c + 1] += k1 * nu;
+        }
+    }
+    if (used) {
+        hp0 = is_code ? s[SW_P00] : s[SW_P01];
+        hp1 = is_code ? s[SW_P01] : s[SW_P11];
+        s[SW_P00] -= k0 * hp0;
+        s[SW_P01] -= k0 * hp1;
+        s[SW_P11] -= k1 * hp1;
+    }
+    return sv;
+}
+
+/* one whitened observation's terms over its ne state entries idx: the normal equations (build), the
+ * consider g rows, the position block */
+static void add_whitened(ssp_workspace_t *ws, ssp_mat_t *nmat, double *rhs, const double col[SSP_SWEEP_COLS],
+                         double inv_s, int p, const int idx[6], int ne, int build, int c_tropo, int c_iono,
+                         int c_eph)
+{
+    int e, f;
+    if (build) {
+        double r = col[SSP_SWEEP_COL_RES];
+        for (e = 0; e < ne; e++) {
+            double a = col[e] * inv_s, *row = nmat[idx[e]];
+            rhs[idx[e]] += a * r;
+            for (f = e; f < ne; f++)
+                row[idx[f]] += a * col[f];
+        }
+    }
+    if (c_tropo) {
+        double t = col[SSP_SWEEP_COL_TROPO] * inv_s;
+        for (e = 0; e < ne; e++)
+            ws->cov[0][idx[e]] += t * col[e];
+    }
+    if (c_iono) {
+        double d = col[SSP_SWEEP_COL_IONO] * inv_s;
+        for (e = 0; e < 5; e++)
+            ws->cov[1 + p][idx[e]] += d * col[e];
+    }
+    if (c_eph)
+        ssp_consider_add_position_block(ws, p, col[0] * col[0] * inv_s, col[0] * col[1] * inv_s,
+                                        col[0] * col[2] * inv_s, col[1] * col[1] * inv_s, col[1] * col[2] * inv_s,
+                                        col[2] * col[2] * inv_s);
+}
+
+SSP_API double ssp_sweep_observation(ssp_workspace_t *ws, const ssp_settings_t *st, ssp_mat_t *nmat, double *rhs,
+                                     const ssp_sweep_t *sw, double col[SSP_SWEEP_COLS], int is_code, double tau,
+                                     double res, double var, int used, double h2, double h3, double h4,
+                                     double *res_out)
+{
+    double sv = whiten(sw->filter, st, tau, is_code, var, used, col, sw->ncol), term = 0.0;
+    if (used) {
+        term = col[SSP_SWEEP_COL_RES] * col[SSP_SWEEP_COL_RES] / sv;
+        add_whitened(ws, nmat, rhs, col, 1.0 / sv, sw->p, sw->idx, sw->ne, sw->build, sw->c_tropo, sw->c_iono,
+                     sw->c_eph);
+        if (sw->shape)
+            ssp_test_observation(ws, st, sw->p, tau, res, var, is_code, h2, h3, h4, term);
+    }
+    *res_out = col[SSP_SWEEP_COL_RES] * sqrt(var / sv);
+    return term;
+}
+
+/* the test filters' scratch: pass 0's, after the g rows of ws->cov (consider.py test_state_base) */
+static double *test_state(ssp_workspace_t *ws)
+{
+    return (double *)(void *)ws->cov + (1 + ws->n_pass) * SSP_N_STATE;
+}
+
+/* packed index of the upper triangle's (i, j) of a 5 x 5 matrix, either order (clockproc.py PACKED) */
+static const unsigned char packed[N_TEST][N_TEST] = {{0, 1, 2, 3, 4}, {1, 5, 6, 7, 8}, {2, 6, 9, 10, 11},
+                                                     {3, 7, 10, 12, 13}, {4, 8, 11, 13, 14}};
+#define pk(i, j) packed[i][j]
+
+SSP_API void ssp_test_begin(ssp_workspace_t *ws)
+{
+    int k;
+    for (k = 0; k < TEST_PER_PASS * ws->n_pass; k++)
+        test_state(ws)[k] = 0.0;
+}
+
+SSP_API double ssp_test_excess(ssp_workspace_t *ws)
+{
+    const double *t = test_state(ws);
+    double acc = 0.0;
+    int p;
+    for (p = 0; p < ws->n_pass; p++)
+        acc += t[p * TEST_PER_PASS + T_SUM];
+    return acc;
+}
+
+SSP_API void ssp_test_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
+                                  double var, int is_code, double h2, double h3, double h4, double clock_term)
+{
+    double *o = test_state(ws) + p * TEST_PER_PASS, *z = o + T_Z, *pp = o + T_P;
+    double q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
+    double sig = st->consider_iono_shape_rel, a = 1.0 / st->consider_iono_shape_tc_s;
+    double c_sig = ssp_iono_estimated(st) ? 0.0 : st->consider_iono_rel, s1 = sig * sig, s2 = a * a * sig * sig;
+    double dt, h[N_TEST], ph[N_TEST], sv, nu, g;
+    int i, j, k;
+    if (o[T_STARTED] == 0.0) {
+        for (k = 0; k < N_TEST + 15; k++)
+            o[k] = 0.0;
+        pp[pk(2, 2)] = c_sig * c_sig;
+        pp[pk(3, 3)] = s1;
+        pp[pk(4, 4)] = s2;
+        o[T_T] = tau;
+        o[T_STARTED] = 1.0;
+    }
+    dt = tau - o[T_T];
+    if (dt != 0.0) {
+        /* F: the clock's [[1, dt], [0, 1]], the constant c, the shape's Matern-3/2 transition F_m; each
+         * row of F has at most two entries: row r = fc[r][0] e_(fi[r][0]) + fc[r][1] e_(fi[r][1]) */
+        double e = exp(-a * dt), fpf[15];
+        double m00 = e * (1.0 + a * dt), m01 = e * dt, m10 = -e * a * a * dt, m11 = e * (1.0 - a * dt);
+        double z1 = z[1], z3 = z[3], z4 = z[4];
+        const int fi[N_TEST][2] = {{0, 1}, {1, 1}, {2, 2}, {3, 4}, {3, 4}};
+        double fc[N_TEST][2];
+        fc[0][0] = 1.0; fc[0][1] = dt;
+        fc[1][0] = 1.0; fc[1][1] = 0.0;
+        fc[2][0] = 1.0; fc[2][1] = 0.0;
+        fc[3][0] = m00; fc[3][1] = m01;
+        fc[4][0] = m10; fc[4][1] = m11;
+        z[0] += dt * z1;
+        z[3] = m00 * z3 + m01 * z4;
+        z[4] = m10 * z3 + m11 * z4;
+        /* P <- F P F^T + Q_d: the clock's Q(dt), the shape's P_inf - F_m P_inf F_m^T */
+        k = 0;
+        for (i = 0; i < N_TEST; i++)
+            for (j = i; j < N_TEST; j++) {
+                int ai = fi[i][0], bi = fi[i][1], aj = fi[j][0], bj = fi[j][1];
+                fpf[k++] = fc[i][0] * (fc[j][0] * pp[pk(ai, aj)] + fc[j][1] * pp[pk(ai, bj)])
+                           + fc[i][1] * (fc[j][0] * pp[pk(bi, aj)] + fc[j][1] * pp[pk(bi, bj)]);
+            }
+        for (k = 0; k < 15; k++)
+            pp[k] = fpf[k];
+        pp[pk(0, 0)] += q1 * dt + q2 * dt * dt * dt / 3.0;
+        pp[pk(0, 1)] += 0.5 * q2 * dt * dt;
+        pp[pk(1, 1)] += q2 * dt;
+        pp[pk(3, 3)] += s1 - (m00 * m00 * s1 + m01 * m01 * s2);
+        pp[pk(3, 4)] -= m00 * m10 * s1 + m01 * m11 * s2;
+        pp[pk(4, 4)] += s2 - (m10 * m10 * s1 + m11 * m11 * s2);
+        o[T_T] = tau;
+    }
+    h[0] = is_code ? 1.0 : 0.0;
+    h[1] = is_code ? 0.0 : 1.0;
+    h[2] = h2;
+    h[3] = h3;
+    h[4] = h4;
+    for (i = 0; i < N_TEST; i++) {
+        double acc = 0.0;
+        for (k = 0; k < N_TEST; k++)
+            acc += pp[pk(i, k)] * h[k];
+        ph[i] = acc;
+    }
+    sv = var;
+    nu = res;
+    for (k = 0; k < N_TEST; k++) {
+        sv += h[k] * ph[k];
+        nu -= h[k] * z[k];
+    }
+    g = nu / sv;
+    o[T_SUM] += nu * g - clock_term;
+    for (i = 0; i < N_TEST; i++) {
+        z[i] += ph[i] * g;
+        for (j = i; j < N_TEST; j++)
+            pp[pk(i, j)] -= ph[i] * ph[j] / sv;
+    }
+}
