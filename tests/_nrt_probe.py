@@ -38,9 +38,9 @@ parts = [exact_rows(iov_orbit(), USER_ECEF, np.arange(100.0, 540.0, 1.0), pass_i
 # the broadcast ionosphere model on (the typical day's Klobuchar set) runs the same path too
 IONO = {"iono_model": 1, "iono_alpha0": 8.9e-9, "iono_alpha2": -5.9e-8, "iono_beta0": 88204.0,
         "iono_beta2": -371889.0, "iono_tod0_s": 64800.0}
-# the clock as a process (the standard OCXO's densities), with the ionosphere so the chi-square
-# test's five-state filter runs too
-PROCESS = {"clock_process": 1, "clock_q_white_m2ps": 3.6e-3, "clock_q_rw_m2ps3": 7.1e-5, **IONO}
+# the clock as a process (the standard OCXO's densities) and continued over the gap (the prior),
+# with the ionosphere so the chi-square test's five-state filter runs too
+PROCESS = {"clock_process": 1, "clock_prior": 1, "clock_q_white_m2ps": 3.6e-3, "clock_q_rw_m2ps3": 7.1e-5, **IONO}
 for solver, extra in ((0, {}), (1, {}), ("1-iono", IONO), ("1-clock-process", PROCESS)):
     s = SspSolver(solver=0 if solver == 0 else 1, **extra)
     s.load(stack(*parts))

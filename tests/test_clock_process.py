@@ -101,6 +101,66 @@ def test_sweep_is_the_dense_generalized_least_squares():
     assert np.linalg.norm(wout.ecef_m - x_ref[:3]) > 1.0
 
 
+def test_clock_prior_continues_the_process_over_the_gap():
+    """Two passes of one standard OCXO 1.5 h apart, the clock prior on: the solver's per-pass
+    clocks linked by the process continued from pass 1's last observation give the dense fit in
+    which one random walk runs through both passes (its only clock states pass 1's bias and drift),
+    built from the exact generator alone."""
+    t1, t2 = np.arange(41620.0, 41820.0, 4.0), np.arange(47180.0, 47600.0, 4.0)
+    t = np.r_[t1, t2]
+    rng = np.random.default_rng(3802)
+    xs, ys = simulate_clock(oscillator("ocxo"), t, 0.0, 0.0, rng)
+    bias, drift = 1234.5, -3.2
+    y_pass = []
+    for tp, k in ((t1, slice(0, t1.size)), (t2, slice(t1.size, t.size))):
+        b_p = bias + drift * (tp[0] - t[0])
+        y_pass.append(_observed(USER_ECEF, tp, b_p, drift) + np.r_[C * xs[k], C * ys[k]])
+    noise = [np.r_[rng.normal(0.0, SIG_PR, tp.size), rng.normal(0.0, SIG_RR, tp.size)] for tp in (t1, t2)]
+    y_pass = [yp + nz for yp, nz in zip(y_pass, noise)]
+    # the dense model: rows ordered pass 1's code, its Doppler, pass 2's code, its Doppler; one
+    # process from t[0]; clock states b, d at t[0]
+    n1, n = t1.size, t.size
+    full = _process_cov(t)                      # code at t, then Doppler at t
+    order = np.r_[np.arange(n1), n + np.arange(n1), n1 + np.arange(n - n1), n + n1 + np.arange(n - n1)]
+    sigma = full[np.ix_(order, order)] + np.diag(np.r_[np.full(n1, SIG_PR ** 2), np.full(n1, SIG_RR ** 2),
+                                                       np.full(n - n1, SIG_PR ** 2), np.full(n - n1, SIG_RR ** 2)])
+    w = np.linalg.inv(sigma)
+    y = np.r_[y_pass[0], y_pass[1]]
+
+    def model(xv):
+        f1 = _observed(xv[:3], t1, xv[3], xv[4])
+        f2 = _observed(xv[:3], t2, xv[3] + xv[4] * (t2[0] - t[0]), xv[4])
+        return np.r_[f1, f2]
+
+    x = np.r_[USER_ECEF + 300.0, bias, drift]
+    for _ in range(8):
+        jac = np.empty((y.size, 5))
+        for k in range(3):
+            d = np.zeros(5)
+            d[k] = 1.0
+            jac[:, k] = (model(x + d) - model(x - d)) / 2.0
+        jac[:, 3] = np.r_[np.ones(n1), np.zeros(n1), np.ones(n - n1), np.zeros(n - n1)]
+        jac[:, 4] = np.r_[t1 - t[0], np.ones(n1), t2 - t[0], np.ones(n - n1)]
+        x = x + np.linalg.solve(jac.T @ w @ jac, jac.T @ w @ (y - model(x)))
+
+    parts = []
+    for k, (tp, yp) in enumerate(zip((t1, t2), y_pass)):
+        rows = exact_rows(iov_orbit(), USER_ECEF, tp, pass_id=k)
+        rows["pr_m"] = yp[:tp.size]
+        rows["dopp_hz"] = -yp[tp.size:] * rows["freq_hz"] / C
+        parts.append(rows)
+    s = SspSolver(clock_process=1, clock_prior=1, clock_step_m=0.0, clock_q_white_m2ps=Q1, clock_q_rw_m2ps3=Q2,
+                  use_tropo=0, weight_mode=0, sigma_pr_m=SIG_PR, sigma_rr_mps=SIG_RR, fde=0, reweight=0,
+                  consider_eph_m=0.0, consider_tropo_rel=0.0, iono_estimate=0)
+    s.load(stack(*parts))
+    out = s.solve(USER_ECEF + np.array([1000.0, -800.0, 500.0]))
+    assert out.status == status.CONVERGED
+    # 3.6 mm from the dense fit here; without the prior 0.49 m (sigma_h 27 m)
+    np.testing.assert_allclose(out.ecef_m, x[:3], atol=0.01)
+    assert out.clocks[0].bias_m == pytest.approx(x[3], abs=0.01)
+    assert out.clocks[0].drift_mps == pytest.approx(x[4], abs=1e-4)
+
+
 def test_tiny_densities_are_the_white_weighting():
     """A process of negligible density changes nothing: the sweep's sums are the lane sums' (the
     white weighting) to rounding."""
@@ -185,3 +245,52 @@ def test_outlier_excluded_under_a_wandering_clock():
     sol = s.solve()
     assert sol.n_rejected == 1
     assert s.ws.meas_flags[k] & EXCL_PR
+
+
+def test_ssp_solve_states_the_oscillator(tmp_path, capsys):
+    """--oscillator CLASS puts the class's wander in the estimator (LM) or the covariance (GN): the
+    report says the residuals are whitened and the bound carries the wander; the oscillator stated
+    twice, an unknown class and --clock-prior without an oscillator are one-line errors, exit 2."""
+    from pathlib import Path
+
+    from firmware_ref import cli
+    from firmware_ref.oscillators import CLASSES
+
+    log = str(Path(__file__).resolve().parents[1] / "examples" / "iov-outdoor.csv")
+    assert cli.main([log, "--oscillator", "ocxo-good", "--json"]) in (0, 1)
+    import json
+    out = json.loads(capsys.readouterr().out)
+    assert out["integrity"]["bound_covers_clock"] is True
+    assert cli.main([log, "--oscillator", "ocxo-good"]) in (0, 1)
+    report = capsys.readouterr().out
+    assert "whitened by the clock's wander" in report and "without the clock's wander" not in report
+    assert cli.main([log, "--oscillator", "ocxo-good", "--solver", "gn"]) in (0, 1)
+    report = capsys.readouterr().out
+    assert "whitened" not in report and "without the clock's wander" not in report   # GN: considered
+    for argv, why in ((["--oscillator", "tcxo", "--clock-q", "1,1"], "both state the oscillator"),
+                      (["--clock-prior"], "--clock-prior needs --oscillator")):
+        assert cli.main([log, *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert why in err and "\n" not in err, err
+    with pytest.raises(SystemExit) as exc:   # argparse's own: its usage, then the one line naming the choice
+        cli.main([log, "--oscillator", "quartz"])
+    assert exc.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--oscillator: invalid choice: 'quartz'" in last and all(c in last for c in CLASSES)
+
+
+def test_clock_campaign_reports_and_refuses_bad_options(tmp_path, capsys):
+    """The campaign behind docs/reports/clock-process.md: a one-seed run writes its table with
+    the provenance line; bad options exit 2 with argparse's one-line error."""
+    from host_tools import clock_campaign
+
+    out = tmp_path / "clock.md"
+    assert clock_campaign.main(["--seeds", "38200-38200", "--workers", "1", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "Generated by `python -m host_tools.clock_campaign" in text and text.count("| 1 of 1 |") == 12
+    capsys.readouterr()
+    for argv in (["--seeds", "9-1"], ["--workers", "0"], ["--out", str(tmp_path / "no" / "x.md")]):
+        with pytest.raises(SystemExit) as exc:
+            clock_campaign.main(argv)
+        assert exc.value.code == 2
+        assert "error:" in capsys.readouterr().err

@@ -383,7 +383,7 @@ def test_iono_free_rows_are_weighted_by_both_signals_noise():
 
 def test_ssp_solve_combines_a_dual_frequency_log_and_says_so(tmp_path, capsys):
     """ssp-solve on an X1 + X5 log: the report names the ionosphere-free rows; --no-iono-free keeps
-    the two carriers as rows; --clock-q states the oscillator (its wander joins the covariance:
+    the two carriers as rows; --clock-q states the oscillator (its wander joins the estimator:
     sigma grows) and a malformed one is named."""
     from firmware_ref.cli import main as solve_main
     from firmware_ref.measlog import write_log

@@ -42,7 +42,7 @@ from ..sizes import CLOCK_SWEEP_PER_PASS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
 from .consider import _entry, consider_add_position_block, shape_sigmas, test_state_base
 from .ionosphere import iono_shape_ref
-from .prepare import pr_variance, rr_variance
+from .prepare import clock_link, link_steps, pr_variance, rr_variance
 
 # a pass's sweep: P (00, 01, 11), the last time, the started flag, then each column's prediction
 # (e_x, e_y): the partials on position (3), bias, drift, the ionosphere (its scale's partial, or its
@@ -212,6 +212,66 @@ def clock_sweep(ws, st, nmat, rhs, blk_cols, i0, m, p, b, v, estimate, iono, bui
 # packed index of the upper triangle's (i, j) of a 5 x 5 matrix, either order
 PACKED = tuple(tuple(min(i, j) * N_TEST - min(i, j) * (min(i, j) - 1) // 2 + abs(j - i) for j in range(N_TEST))
                for i in range(N_TEST))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def process_link(ws, st, x, build, nmat, rhs, base, estimate):
+    """The clock prior with the clock as a process (settings.clock_prior): the same random walk
+    continued from each pass's last observation over the gap to the next pass's first. Pass p's
+    filter (ws.block_scratch from base, left by the sweep) predicts the wander at its last
+    observation T as a linear function of the states, e(delta) = z_r - sum_c z_c delta_c, with
+    covariance P_T; over the gap g = t0_{p+1} - t0_p - T it moves by F = [[1, g], [0, 1]] and gains
+    Q(g). The pseudo-observations of zero
+        b_{p+1} - b_p - d_p tau - (e_x + g e_y)  and  d_{p+1} - d_p - e_y,   tau = t0_{p+1} - t0_p,
+    have covariance F P_T F^T + Q(g): the link adds only what the passes' own sweeps have not seen
+    (a link from pass start to pass start counted the wander within pass p twice). The bias link
+    takes the receiver's clock steps out as the white one does (prepare.link_steps). Passes that
+    overlap in time are linked at pass p's last observation (g = 0). Returns the links' chi2; with
+    build, their terms over (position, b_p, d_p, b_{p+1}, d_{p+1}, pass p's scale)."""
+    chi2 = 0.0
+    q1, q2 = st.clock_q_white_m2ps, st.clock_q_rw_m2ps3
+    blk = ws.block_scratch
+    for p in range(ws.n_pass - 1):
+        if not clock_link(ws, st, p):
+            continue
+        o = base + p * SWEEP_PER_PASS
+        tau = ws.pass_t0_s[p + 1] - ws.pass_t0_s[p]
+        g = max(tau - blk[o + T_LAST], 0.0)
+        a00 = (blk[o + P00] + 2.0 * g * blk[o + P01] + g * g * blk[o + P11] + q1 * g
+               + q2 * g * g * g / 3.0)
+        a01 = blk[o + P01] + g * blk[o + P11] + 0.5 * q2 * g * g
+        a11 = blk[o + P11] + q2 * g
+        det = a00 * a11 - a01 * a01
+        w11, w12, w22 = a11 / det, -a01 / det, a00 / det
+        zr = Z0 + 2 * COL_RES
+        ex = blk[o + zr] + g * blk[o + zr + 1]      # the predicted wander at t0_{p+1}, at x
+        ey = blk[o + zr + 1]
+        i = 3 + 2 * p
+        e1 = link_steps(ws, st, p, -(x[i + 2] - x[i] - x[i + 1] * tau - ex))   # observed 0 less predicted
+        e2 = -(x[i + 3] - x[i + 1] - ey)
+        g1 = w11 * e1 + w12 * e2
+        g2 = w12 * e1 + w22 * e2
+        chi2 += e1 * g1 + e2 * g2
+        if not build:
+            continue
+        # the predictions' partials: the explicit ones, and -(-z_c) through the wander's estimate
+        v = 3 + 2 * ws.n_pass + p
+        n_e = 8 if estimate else 7
+        idx = (0, 1, 2, i, i + 1, i + 2, i + 3, v)
+        cols = (0, 1, 2, 3, 4, -1, -1, COL_IONO)   # pass p's whitened column behind each entry
+        h1s = (0.0, 0.0, 0.0, -1.0, -tau, 1.0, 0.0, 0.0)
+        h2s = (0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0)
+        for r in range(n_e):
+            cr = cols[r]
+            h1r = h1s[r] + (blk[o + Z0 + 2 * cr] + g * blk[o + Z0 + 2 * cr + 1] if cr >= 0 else 0.0)
+            h2r = h2s[r] + (blk[o + Z0 + 2 * cr + 1] if cr >= 0 else 0.0)
+            rhs[idx[r]] += h1r * g1 + h2r * g2
+            for c in range(r, n_e):
+                cc = cols[c]
+                h1c = h1s[c] + (blk[o + Z0 + 2 * cc] + g * blk[o + Z0 + 2 * cc + 1] if cc >= 0 else 0.0)
+                h2c = h2s[c] + (blk[o + Z0 + 2 * cc + 1] if cc >= 0 else 0.0)
+                nmat[idx[r], idx[c]] += w11 * h1r * h1c + w12 * (h1r * h2c + h2r * h1c) + w22 * h2r * h2c
+    return chi2
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")

@@ -19,7 +19,7 @@ import numpy as np
 from ..settings import SOLVER_GN
 from ..sizes import BLOCK_COLS, BLOCK_ROWS, LANE_SUMS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
-from .clockproc import N_COLS, clock_sweep, process_on, sweep_begin, test_begin
+from .clockproc import N_COLS, clock_sweep, process_link, process_on, sweep_begin, test_begin
 from .consider import (
     consider_add_position_block,
     consider_add_row,
@@ -43,7 +43,7 @@ from .ionosphere import (
     row_iono,
 )
 from .models import INV_C, predict_motion, tropo_delay_and_rate, tropo_zenith_m
-from .prepare import clock_link, pr_variance, rr_variance
+from .prepare import clock_link, link_steps, pr_variance, rr_variance
 
 # columns of the block scratch (ws.block_scratch, 1-D: column c of row j at c * BLOCK_ROWS + j): the
 # model's (model_block), the rows' times and weights (_stage_residuals), then the lane sums
@@ -685,7 +685,10 @@ def accumulate(ws, st, x, mode, nmat, rhs, aux):
                          st.height_aid_sigma_m * st.height_aid_sigma_m)
         cost_unw += res * res
     if st.clock_prior:
-        chi2 += _clock_prior(ws, st, x, build, nmat, rhs)
+        if proc:
+            chi2 += process_link(ws, st, x, build, nmat, rhs, BLK_LANES, estimate)
+        else:
+            chi2 += _clock_prior(ws, st, x, build, nmat, rhs)
     if estimate:
         chi2 += _iono_scale_prior(ws, st, x, v0, build, nmat, rhs)
     if build:
@@ -723,16 +726,7 @@ def _clock_prior(ws, st, x, build, nmat, rhs):
         det = qbb * qdd - qbd * qbd
         w11, w12, w22 = qdd / det, -qbd / det, qbb / det
         i = 3 + 2 * p
-        e1 = -(x[i + 2] - x[i] - x[i + 1] * tau)   # residual: observed 0 less predicted
-        adj = ws.pass_clock_adj_m[p + 1] - ws.pass_clock_adj_m[p]
-        if math.isfinite(adj):
-            # the receiver reported the steps it made: the free-running clock's bias is b + adj
-            e1 -= adj
-        elif st.clock_step_m > 0.0:
-            # the receiver may have stepped its clock by whole clock_step_m between the passes (it
-            # keeps its bias within a millisecond): the bias link holds modulo the step, which is
-            # sound while the random walk's bias sigma over tau stays well below half a step
-            e1 -= st.clock_step_m * math.floor(e1 / st.clock_step_m + 0.5)
+        e1 = link_steps(ws, st, p, -(x[i + 2] - x[i] - x[i + 1] * tau))   # residual: observed 0 less predicted
         e2 = -(x[i + 3] - x[i + 1])
         g1 = w11 * e1 + w12 * e2                  # W e
         g2 = w12 * e1 + w22 * e2

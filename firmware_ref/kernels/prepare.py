@@ -260,3 +260,20 @@ def clock_prior_links(ws, st):
         if clock_link(ws, st, p):
             n += 1
     return n
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def link_steps(ws, st, p, e1):
+    """The bias link's residual e1 between passes p and p + 1 with the receiver's clock steps taken
+    out: the adjustments it reported for the two passes (pass_clock_adj_m, buffer_clock_adjust) or,
+    where it did not, e1 modulo clock_step_m."""
+    adj = ws.pass_clock_adj_m[p + 1] - ws.pass_clock_adj_m[p]
+    if math.isfinite(adj):
+        # the receiver reported the steps it made: the free-running clock's bias is b + adj
+        return e1 - adj
+    if st.clock_step_m > 0.0:
+        # the receiver may have stepped its clock by whole clock_step_m between the passes (it
+        # keeps its bias within a millisecond): the bias link holds modulo the step, which is
+        # sound while the random walk's bias sigma over tau stays well below half a step
+        return e1 - st.clock_step_m * math.floor(e1 / st.clock_step_m + 0.5)
+    return e1

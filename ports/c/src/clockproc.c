@@ -139,6 +139,57 @@ SSP_API double ssp_sweep_observation(ssp_workspace_t *ws, const ssp_settings_t *
     return term;
 }
 
+SSP_API double ssp_process_link(const ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int build,
+                                ssp_mat_t *nmat, double *rhs, const double *filters, int estimate)
+{
+    double chi2 = 0.0, q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
+    int p;
+    for (p = 0; p + 1 < ws->n_pass; p++) {
+        const double *s = filters + p * SSP_CLOCK_SWEEP_PER_PASS, *zr = s + SW_Z0 + 2 * SSP_SWEEP_COL_RES;
+        double tau, g, a00, a01, a11, det, w11, w12, w22, ex, ey, e1, e2, g1, g2, h1s[8], h2s[8];
+        int i = 3 + 2 * p, n_e = estimate ? 8 : 7, idx[8], cols[8], r, c;
+        if (!ssp_clock_link(ws, st, p))
+            continue;
+        tau = ws->pass_t0_s[p + 1] - ws->pass_t0_s[p];
+        g = ssp_max(tau - s[SW_T_LAST], 0.0);
+        a00 = s[SW_P00] + 2.0 * g * s[SW_P01] + g * g * s[SW_P11] + q1 * g + q2 * g * g * g / 3.0;
+        a01 = s[SW_P01] + g * s[SW_P11] + 0.5 * q2 * g * g;
+        a11 = s[SW_P11] + q2 * g;
+        det = a00 * a11 - a01 * a01;
+        w11 = a11 / det;
+        w12 = -a01 / det;
+        w22 = a00 / det;
+        ex = zr[0] + g * zr[1];   /* the predicted wander at t0_{p+1}, at x */
+        ey = zr[1];
+        e1 = ssp_link_steps(ws, st, p, -(x[i + 2] - x[i] - x[i + 1] * tau - ex));
+        e2 = -(x[i + 3] - x[i + 1] - ey);
+        g1 = w11 * e1 + w12 * e2;
+        g2 = w12 * e1 + w22 * e2;
+        chi2 += e1 * g1 + e2 * g2;
+        if (!build)
+            continue;
+        /* entries: position, b_p, d_p, b_{p+1}, d_{p+1}, pass p's scale; the whitened column behind each */
+        idx[0] = 0; idx[1] = 1; idx[2] = 2; idx[3] = i; idx[4] = i + 1; idx[5] = i + 2; idx[6] = i + 3;
+        idx[7] = 3 + 2 * ws->n_pass + p;
+        cols[0] = 0; cols[1] = 1; cols[2] = 2; cols[3] = 3; cols[4] = 4; cols[5] = -1; cols[6] = -1;
+        cols[7] = SSP_SWEEP_COL_IONO;
+        for (r = 0; r < 8; r++) {
+            const double *z = s + SW_Z0 + 2 * cols[r];
+            double e1r = r == 3 ? -1.0 : (r == 4 ? -tau : (r == 5 ? 1.0 : 0.0));
+            double e2r = r == 4 ? -1.0 : (r == 6 ? 1.0 : 0.0);
+            h1s[r] = e1r + (cols[r] >= 0 ? z[0] + g * z[1] : 0.0);
+            h2s[r] = e2r + (cols[r] >= 0 ? z[1] : 0.0);
+        }
+        for (r = 0; r < n_e; r++) {
+            rhs[idx[r]] += h1s[r] * g1 + h2s[r] * g2;
+            for (c = r; c < n_e; c++)
+                nmat[idx[r]][idx[c]] += w11 * h1s[r] * h1s[c] + w12 * (h1s[r] * h2s[c] + h2s[r] * h1s[c])
+                                        + w22 * h2s[r] * h2s[c];
+        }
+    }
+    return chi2;
+}
+
 /* the test filters' scratch: pass 0's, after the g rows of ws->cov (consider.py test_state_base) */
 static double *test_state(ssp_workspace_t *ws)
 {

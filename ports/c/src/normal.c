@@ -521,7 +521,7 @@ static double clock_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, c
     double chi2 = 0.0, q1 = st->clock_q_white_m2ps, q2 = st->clock_q_rw_m2ps3;
     int p;
     for (p = 0; p + 1 < ws->n_pass; p++) {
-        double tau, qbb, qbd, qdd, det, w11, w12, w22, e1, e2, g1, g2, adj, h1[4], h2[4];
+        double tau, qbb, qbd, qdd, det, w11, w12, w22, e1, e2, g1, g2, h1[4], h2[4];
         int i = 3 + 2 * p, r, c;
         if (!ssp_clock_link(ws, st, p))
             continue;
@@ -533,12 +533,7 @@ static double clock_prior(const ssp_workspace_t *ws, const ssp_settings_t *st, c
         w11 = qdd / det;
         w12 = -qbd / det;
         w22 = qbb / det;
-        e1 = -(x[i + 2] - x[i] - x[i + 1] * tau);
-        adj = ws->pass_clock_adj_m[p + 1] - ws->pass_clock_adj_m[p];
-        if (isfinite(adj))
-            e1 -= adj;    /* the steps the receiver reported */
-        else if (st->clock_step_m > 0.0)
-            e1 -= st->clock_step_m * floor(e1 / st->clock_step_m + 0.5);
+        e1 = ssp_link_steps(ws, st, p, -(x[i + 2] - x[i] - x[i + 1] * tau));
         e2 = -(x[i + 3] - x[i + 1]);
         g1 = w11 * e1 + w12 * e2;
         g2 = w12 * e1 + w22 * e2;
@@ -646,7 +641,8 @@ SSP_API void ssp_accumulate(ssp_workspace_t *ws, const ssp_settings_t *st, const
         cost_unw += res * res;
     }
     if (st->clock_prior)
-        chi2 += clock_prior(ws, st, x, build, nmat, rhs);
+        chi2 += proc ? ssp_process_link(ws, st, x, build, nmat, rhs, &LANE(ws, 0, 0), estimate)
+                     : clock_prior(ws, st, x, build, nmat, rhs);
     if (estimate)
         chi2 += iono_scale_prior(ws, st, x, v0, build, nmat, rhs);
     if (build) {

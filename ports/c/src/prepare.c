@@ -185,3 +185,15 @@ SSP_API int ssp_clock_link(const ssp_workspace_t *ws, const ssp_settings_t *st, 
            && !ws->pass_bias_pinned[p] && !ws->pass_drift_pinned[p] && !ws->pass_bias_pinned[p + 1]
            && !ws->pass_drift_pinned[p + 1];
 }
+
+/* the bias link's residual e1 between passes p and p + 1 with the receiver's clock steps taken out: the
+ * adjustments it reported, or else e1 modulo clock_step_m (prepare.py link_steps) */
+SSP_API double ssp_link_steps(const ssp_workspace_t *ws, const ssp_settings_t *st, int p, double e1)
+{
+    double adj = ws->pass_clock_adj_m[p + 1] - ws->pass_clock_adj_m[p];
+    if (isfinite(adj))
+        return e1 - adj;
+    if (st->clock_step_m > 0.0)
+        return e1 - st->clock_step_m * floor(e1 / st->clock_step_m + 0.5);
+    return e1;
+}

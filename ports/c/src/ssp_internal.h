@@ -65,6 +65,7 @@ SSP_API double ssp_pr_variance(const ssp_workspace_t *ws, const ssp_settings_t *
 SSP_API double ssp_rr_variance(const ssp_workspace_t *ws, const ssp_settings_t *st, int i);
 SSP_API int ssp_prepare(ssp_workspace_t *ws, const ssp_settings_t *st);
 SSP_API int ssp_clock_link(const ssp_workspace_t *ws, const ssp_settings_t *st, int p);
+SSP_API double ssp_link_steps(const ssp_workspace_t *ws, const ssp_settings_t *st, int p, double e1);
 /* normal.c */
 typedef struct { double h, zenith, dzen_dh, up[3], inv_r; } ssp_site_t;
 SSP_API void ssp_site(double rx, double ry, double rz, int use_tropo, ssp_site_t *site);
@@ -110,6 +111,9 @@ SSP_API double ssp_sweep_observation(ssp_workspace_t *ws, const ssp_settings_t *
                                      const ssp_sweep_t *sw, double col[SSP_SWEEP_COLS], int is_code, double tau,
                                      double res, double var, int used, double h2, double h3, double h4,
                                      double *res_out);
+/* the clock prior as the process continued over each gap, from the passes' filters (clockproc.py process_link) */
+SSP_API double ssp_process_link(const ssp_workspace_t *ws, const ssp_settings_t *st, const double *x, int build,
+                                ssp_mat_t *nmat, double *rhs, const double *filters, int estimate);
 SSP_API void ssp_test_begin(ssp_workspace_t *ws);
 SSP_API double ssp_test_excess(ssp_workspace_t *ws);
 SSP_API void ssp_test_observation(ssp_workspace_t *ws, const ssp_settings_t *st, int p, double tau, double res,
