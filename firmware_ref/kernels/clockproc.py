@@ -40,7 +40,7 @@ import numba
 
 from ..sizes import CLOCK_SWEEP_PER_PASS
 from ..workspace import EXCL_PR, EXCL_RR, HAS_DOPP, HAS_PR
-from .consider import _entry, consider_add_position_block, shape_sigmas, test_state_base
+from .consider import consider_add_position_block, shape_sigmas, state_entry, test_state_base
 from .ionosphere import iono_shape_ref
 from .prepare import clock_link, link_steps, pr_variance, rr_variance
 
@@ -52,7 +52,7 @@ P00, P01, P11, T_LAST, STARTED, Z0 = 0, 1, 2, 3, 4, 5
 N_COLS = 8
 COL_IONO, COL_RES, COL_TROPO = 5, 6, 7
 SWEEP_PER_PASS = Z0 + 2 * N_COLS
-assert SWEEP_PER_PASS == CLOCK_SWEEP_PER_PASS, "sizes.CLOCK_SWEEP_PER_PASS sizes the workspace's sweep"
+assert SWEEP_PER_PASS == CLOCK_SWEEP_PER_PASS, "sizes.CLOCK_SWEEP_PER_PASS sizes the block scratch for it"
 # the test's five-state filter: z (5), P packed upper (15), its last time, its started flag, the
 # pass's sum nu^2 / S
 N_TEST = 5
@@ -125,19 +125,19 @@ def _add_whitened(ws, nmat, rhs, col, inv_s, p, b, v, ne, build, c_tropo, c_iono
     troposphere's, pass p's ionosphere's) and the pass's position block."""
     if build:
         for e in range(ne):
-            ie = _entry(e, b, v)
+            ie = state_entry(e, b, v)
             a = col[e] * inv_s
             rhs[ie] += a * col[COL_RES]
             for f in range(e, ne):
-                nmat[ie, _entry(f, b, v)] += a * col[f]
+                nmat[ie, state_entry(f, b, v)] += a * col[f]
     if c_tropo:
         t = col[COL_TROPO] * inv_s
         for e in range(ne):
-            ws.cov[0, _entry(e, b, v)] += t * col[e]
+            ws.cov[0, state_entry(e, b, v)] += t * col[e]
     if c_iono:
         d = col[COL_IONO] * inv_s
         for e in range(5):
-            ws.cov[1 + p, _entry(e, b, v)] += d * col[e]
+            ws.cov[1 + p, state_entry(e, b, v)] += d * col[e]
     if c_eph:
         consider_add_position_block(ws, p, col[0] * col[0] * inv_s, col[0] * col[1] * inv_s,
                                     col[0] * col[2] * inv_s, col[1] * col[1] * inv_s, col[1] * col[2] * inv_s,

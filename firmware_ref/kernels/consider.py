@@ -168,7 +168,7 @@ def consider_clock_observation(ws, st, middle, p, b, is_code, tau, w, h, v):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _entry(e, b, v):
+def state_entry(e, b, v):
     """State index of an observation's partial e: position 0-2, bias b, drift b + 1, scale v."""
     if e < 3:
         return e
@@ -196,9 +196,9 @@ def _clock_wander(middle, sums, o, b, v, ne, is_code, tau, w, h, q1, q2):
            _wander_earlier(sums, o + 2, is_code, tau, q1, q2), _wander_earlier(sums, o + 3, is_code, tau, q1, q2),
            _wander_earlier(sums, o + 4, is_code, tau, q1, q2), _wander_earlier(sums, o + 5, is_code, tau, q1, q2))
     for e in range(ne):
-        ia = _entry(e, b, v)
+        ia = state_entry(e, b, v)
         for c in range(ne):
-            ic = _entry(c, b, v)
+            ic = state_entry(c, b, v)
             middle[ia, ic] += a[e] * c_e[c] + c_e[e] * a[c] + a[e] * a[c] * k_self
     for e in range(ne):
         a_e = a[e]
@@ -309,7 +309,7 @@ def consider_finish(ws, st, nmat, middle):
                 # g_k = N_p e_k: the pass's position block, and its clock and scale entries (nmat's own)
                 gk = (sums[o + k], sums[o + 3 + k], sums[o + 6 + k], nmat[b, k], nmat[b + 1, k], nmat[v, k])
                 for e in range(ne):
-                    ia = _entry(e, b, v)
+                    ia = state_entry(e, b, v)
                     for f in range(ne):
-                        ic = _entry(f, b, v)
+                        ic = state_entry(f, b, v)
                         middle[ia, ic] += v2 * gk[e] * gk[f]
